@@ -1,0 +1,1 @@
+//! Serial wire format (see wire-format section of PROTOCOL.md).
