@@ -1,0 +1,155 @@
+//! Exact discretisation of one linear section of the rig.
+//!
+//! Between switches the rig is linear and time-invariant. In relative coordinates
+//! `z = v − ξ` (so that every pulse, displacement- or acceleration-defined, enters the same
+//! way) one mass on stiffness `k` and damper `c` obeys
+//!
+//! `m z̈ + c ż + k z = −m ξ̈(t)`  (3.3 and 2.14 written for the relative motion)
+//!
+//! With the input `ξ̈` linear over a step of length `h` (first-order hold), the state after the
+//! step is exactly `x(h) = Φ x(0) + Γ0 u(0) + Γ1 u(h)`. `Φ`, `Γ0`, `Γ1` come from one matrix
+//! exponential of the augmented 4×4 system `[x, u, u̇]` (nalgebra), so the only error is the
+//! hold of the input itself: zero for piecewise-linear inputs (rectangular pulses, recorded
+//! accelerations) and O((ωh)²) relative for smooth ones.
+
+use nalgebra::{Matrix2, Matrix4, Vector2};
+
+/// State-transition matrices of one section `(k, c, m)` over a step `h`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Propagator {
+    pub k: f64,
+    pub c: f64,
+    pub m: f64,
+    pub h: f64,
+    pub phi: Matrix2<f64>,
+    pub gamma0: Vector2<f64>,
+    pub gamma1: Vector2<f64>,
+}
+
+impl Propagator {
+    pub fn new(k: f64, c: f64, m: f64, h: f64) -> Self {
+        // Augmented generator for x' = A x + B u, u' = s, s' = 0 (s = slope of the hold).
+        let mut g = Matrix4::<f64>::zeros();
+        g[(0, 1)] = 1.0;
+        g[(1, 0)] = -k / m;
+        g[(1, 1)] = -c / m;
+        g[(1, 2)] = -1.0; // B = [0, -1]: the base acceleration forces the relative motion
+        g[(2, 3)] = 1.0;
+        let e = (g * h).exp();
+        let phi = Matrix2::new(e[(0, 0)], e[(0, 1)], e[(1, 0)], e[(1, 1)]);
+        let ga = Vector2::new(e[(0, 2)], e[(1, 2)]);
+        let gb = Vector2::new(e[(0, 3)], e[(1, 3)]);
+        // u(t) = u0 + (u1 - u0) t/h  ⇒  x(h) = Φ x0 + Γa u0 + Γb (u1 - u0)/h
+        let (gamma0, gamma1) = if h > 0.0 {
+            (ga - gb / h, gb / h)
+        } else {
+            (Vector2::zeros(), Vector2::zeros())
+        };
+        Self {
+            k,
+            c,
+            m,
+            h,
+            phi,
+            gamma0,
+            gamma1,
+        }
+    }
+
+    /// State `[z, ż]` after one step, with base acceleration `u0` at its start and `u1` at
+    /// its end.
+    #[inline]
+    pub fn step(&self, x: Vector2<f64>, u0: f64, u1: f64) -> Vector2<f64> {
+        self.phi * x + self.gamma0 * u0 + self.gamma1 * u1
+    }
+
+    pub fn matches(&self, k: f64, c: f64, m: f64, h: f64) -> bool {
+        self.k == k && self.c == c && self.m == m && self.h == h
+    }
+}
+
+/// A small most-recently-used cache of propagators, so the regular sample step of each
+/// stiffness state costs one 2×2 product instead of a matrix exponential. Fixed capacity,
+/// no allocation after construction.
+#[derive(Debug, Clone)]
+pub struct PropagatorCache {
+    entries: [Option<Propagator>; 8],
+    next: usize,
+}
+
+impl Default for PropagatorCache {
+    fn default() -> Self {
+        Self {
+            entries: [None; 8],
+            next: 0,
+        }
+    }
+}
+
+impl PropagatorCache {
+    pub fn get(&mut self, k: f64, c: f64, m: f64, h: f64) -> Propagator {
+        for p in self.entries.iter().flatten() {
+            if p.matches(k, c, m, h) {
+                return *p;
+            }
+        }
+        let p = Propagator::new(k, c, m, h);
+        self.entries[self.next] = Some(p);
+        self.next = (self.next + 1) % self.entries.len();
+        p
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn free_damped_oscillation_matches_closed_form() {
+        let (m, k, zeta): (f64, f64, f64) = (0.0753, 936.6, 0.045);
+        let c = 2.0 * zeta * (k * m).sqrt();
+        let wn = (k / m).sqrt();
+        let wd = wn * (1.0 - zeta * zeta).sqrt();
+        let h = 1e-4;
+        let p = Propagator::new(k, c, m, h);
+        let mut x = Vector2::new(1e-3, 0.0);
+        let n = 2000;
+        for _ in 0..n {
+            x = p.step(x, 0.0, 0.0);
+        }
+        let t = n as f64 * h;
+        let exact =
+            1e-3 * (-zeta * wn * t).exp() * ((wd * t).cos() + zeta * wn / wd * (wd * t).sin());
+        assert!((x[0] - exact).abs() < 1e-12, "{} vs {}", x[0], exact);
+    }
+
+    #[test]
+    fn ramp_input_is_exact() {
+        // Undamped z'' + w² z = -a t (a ramp): z = -(a/w²)(t - sin(wt)/w).
+        let (m, k) = (1.0, 4.0 * std::f64::consts::PI.powi(2));
+        let w = (k / m).sqrt();
+        let a = 3.0;
+        let h = 0.05; // coarse on purpose: a ramp is held exactly
+        let p = Propagator::new(k, 0.0, m, h);
+        let mut x = Vector2::zeros();
+        let mut t: f64 = 0.0;
+        for _ in 0..40 {
+            x = p.step(x, a * t, a * (t + h));
+            t += h;
+        }
+        let exact = -(a / (w * w)) * (t - (w * t).sin() / w);
+        assert!((x[0] - exact).abs() < 1e-12);
+    }
+
+    #[test]
+    fn cache_reuses_entries() {
+        let mut c = PropagatorCache::default();
+        let a = c.get(1.0, 0.1, 1.0, 0.01);
+        let b = c.get(1.0, 0.1, 1.0, 0.01);
+        assert_eq!(a, b);
+        for i in 0..20 {
+            c.get(1.0 + i as f64, 0.0, 1.0, 0.01);
+        }
+        assert!(c.get(1.0, 0.1, 1.0, 0.01).matches(1.0, 0.1, 1.0, 0.01));
+    }
+}

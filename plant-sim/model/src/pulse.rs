@@ -1,0 +1,516 @@
+//! Base excitations: the thesis's pulses, the shaker pulses of chapter 6 and recorded data.
+//!
+//! Every pulse gives the base displacement, velocity and acceleration at a time measured from
+//! its onset, consistently (velocity is the exact integral of the acceleration), so the
+//! relative-coordinate integrator and the absolute responses agree.
+
+use std::f64::consts::PI;
+
+use crate::propagator::Propagator;
+
+/// Base motion at one instant.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct BaseMotion {
+    /// ξ, m
+    pub disp_m: f64,
+    /// ξ̇, m/s
+    pub vel_mps: f64,
+    /// ξ̈, m/s²
+    pub accel_mps2: f64,
+}
+
+/// Shape of an analytic acceleration pulse on `0 ≤ t ≤ τ`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Shape {
+    /// `½(1 − cos 2πt/τ)` (3.2)
+    VersedSine,
+    /// `sin πt/τ` (2.10)
+    HalfSine,
+    /// `1` (2.8)
+    Rectangular,
+}
+
+impl Shape {
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "versed-sine" => Some(Shape::VersedSine),
+            "half-sine" => Some(Shape::HalfSine),
+            "rectangular" => Some(Shape::Rectangular),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Shape::VersedSine => "versed-sine",
+            Shape::HalfSine => "half-sine",
+            Shape::Rectangular => "rectangular",
+        }
+    }
+}
+
+/// A base excitation, evaluated at the time since its onset.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Pulse {
+    /// The base stays at rest.
+    None,
+    /// Base displacement `ξ = ξc/2 (1 − cos 2πt/τ)` on `0 ≤ t ≤ τ` (3.2): the pulse of the
+    /// chapter-3 studies. Smooth velocity, acceleration jumps at both ends.
+    VersedSine { amplitude_m: f64, tau_s: f64 },
+    /// Base acceleration pulse `A·shape(t)` (the shock-machine and SRS convention). The base
+    /// keeps the velocity it gained.
+    Acceleration {
+        shape: Shape,
+        amplitude_mps2: f64,
+        tau_s: f64,
+    },
+    /// The mass starts with this absolute velocity; the base stays at rest (an impulse
+    /// `I = m v̇₀`, 2.7).
+    Impulse { velocity_mps: f64 },
+    /// Tabulated base acceleration, linear between samples, integrated exactly.
+    Tabulated(Tabulated),
+}
+
+impl Pulse {
+    /// Base motion at time `t` since onset. At a discontinuity of the acceleration
+    /// (pulse start and end), this is the value just after `t`.
+    pub fn at(&self, t: f64) -> BaseMotion {
+        self.eval(t, false)
+    }
+
+    /// Base motion just before `t` (the left limit of the acceleration).
+    pub fn at_left(&self, t: f64) -> BaseMotion {
+        self.eval(t, true)
+    }
+
+    fn eval(&self, t: f64, left: bool) -> BaseMotion {
+        let inside = |tau: f64| {
+            if left {
+                t > 0.0 && t <= tau
+            } else {
+                (0.0..tau).contains(&t)
+            }
+        };
+        match *self {
+            Pulse::None | Pulse::Impulse { .. } => BaseMotion::default(),
+            Pulse::VersedSine { amplitude_m, tau_s } => {
+                if inside(tau_s) {
+                    let w = 2.0 * PI / tau_s;
+                    let a = 0.5 * amplitude_m;
+                    BaseMotion {
+                        disp_m: a * (1.0 - (w * t).cos()),
+                        vel_mps: a * w * (w * t).sin(),
+                        accel_mps2: a * w * w * (w * t).cos(),
+                    }
+                } else {
+                    BaseMotion::default()
+                }
+            }
+            Pulse::Acceleration {
+                shape,
+                amplitude_mps2: a,
+                tau_s: tau,
+            } => {
+                if t <= 0.0 && !(t == 0.0 && !left) {
+                    return BaseMotion::default();
+                }
+                let (disp, vel) = shape_integrals(shape, a, tau, t.min(tau));
+                let accel = if inside(tau) {
+                    a * shape_value(shape, t, tau)
+                } else {
+                    0.0
+                };
+                if t > tau {
+                    let (_, v_end) = shape_integrals(shape, a, tau, tau);
+                    BaseMotion {
+                        disp_m: disp + v_end * (t - tau),
+                        vel_mps: v_end,
+                        accel_mps2: 0.0,
+                    }
+                } else {
+                    BaseMotion {
+                        disp_m: disp,
+                        vel_mps: vel,
+                        accel_mps2: accel,
+                    }
+                }
+            }
+            Pulse::Tabulated(ref tab) => tab.at(t),
+        }
+    }
+
+    /// Initial absolute velocity of the mass (non-zero only for [`Pulse::Impulse`]).
+    pub fn initial_mass_velocity(&self) -> f64 {
+        match *self {
+            Pulse::Impulse { velocity_mps } => velocity_mps,
+            _ => 0.0,
+        }
+    }
+
+    /// Duration `τ` over which the pulse acts, s (0 for an impulse or no pulse). For the
+    /// shaker pulses this is the effective duration, half the shaker period (6.2.2).
+    pub fn duration(&self) -> f64 {
+        match *self {
+            Pulse::None | Pulse::Impulse { .. } => 0.0,
+            Pulse::VersedSine { tau_s, .. } | Pulse::Acceleration { tau_s, .. } => tau_s,
+            Pulse::Tabulated(ref t) => t.effective_duration_s,
+        }
+    }
+
+    /// Times since onset where the acceleration may jump (the integrator steps onto them).
+    pub fn breakpoints(&self) -> [f64; 2] {
+        match *self {
+            Pulse::None | Pulse::Impulse { .. } => [0.0, 0.0],
+            Pulse::VersedSine { tau_s, .. } | Pulse::Acceleration { tau_s, .. } => [0.0, tau_s],
+            Pulse::Tabulated(ref t) => [0.0, t.end_s()],
+        }
+    }
+
+    /// Peak |ξ| (the `ξc` of the normalisation in 3.3.2), m.
+    pub fn peak_disp(&self) -> f64 {
+        match *self {
+            Pulse::VersedSine { amplitude_m, .. } => amplitude_m.abs(),
+            Pulse::Tabulated(ref t) => t.peak_disp,
+            Pulse::Acceleration { .. } => {
+                // Grows without bound after the pulse; report the value at its end.
+                self.at(self.duration()).disp_m.abs()
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// Peak |ξ̈| (the `ξ̈c` of the normalisation in 3.3.2), m/s².
+    pub fn peak_accel(&self) -> f64 {
+        match *self {
+            Pulse::VersedSine { amplitude_m, tau_s } => {
+                0.5 * amplitude_m.abs() * (2.0 * PI / tau_s).powi(2)
+            }
+            Pulse::Acceleration { amplitude_mps2, .. } => amplitude_mps2.abs(),
+            Pulse::Tabulated(ref t) => t.peak_accel,
+            _ => 0.0,
+        }
+    }
+
+    /// Time after which the base is at rest or moves uniformly, s since onset.
+    pub fn end_s(&self) -> f64 {
+        self.breakpoints()[1]
+    }
+}
+
+fn shape_value(shape: Shape, t: f64, tau: f64) -> f64 {
+    match shape {
+        Shape::VersedSine => 0.5 * (1.0 - (2.0 * PI * t / tau).cos()),
+        Shape::HalfSine => (PI * t / tau).sin(),
+        Shape::Rectangular => 1.0,
+    }
+}
+
+/// (displacement, velocity) at `0 ≤ t ≤ τ` of an acceleration pulse starting from rest.
+fn shape_integrals(shape: Shape, a: f64, tau: f64, t: f64) -> (f64, f64) {
+    match shape {
+        Shape::Rectangular => (0.5 * a * t * t, a * t),
+        Shape::HalfSine => {
+            let w = PI / tau;
+            (
+                a / w * (t - (w * t).sin() / w),
+                a / w * (1.0 - (w * t).cos()),
+            )
+        }
+        Shape::VersedSine => {
+            let w = 2.0 * PI / tau;
+            (
+                0.5 * a * (0.5 * t * t + ((w * t).cos() - 1.0) / (w * w)),
+                0.5 * a * (t - (w * t).sin() / w),
+            )
+        }
+    }
+}
+
+/// A tabulated base acceleration with its exact integrals.
+///
+/// Between samples the acceleration is linear, so velocity and displacement are the exact
+/// quadratic and cubic integrals: consistent to rounding, whatever the sample spacing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tabulated {
+    pub dt_s: f64,
+    pub accel: Vec<f64>,
+    vel: Vec<f64>,
+    disp: Vec<f64>,
+    /// The τ reported by [`Pulse::duration`], s.
+    pub effective_duration_s: f64,
+    pub peak_accel: f64,
+    pub peak_disp: f64,
+}
+
+impl Tabulated {
+    /// From uniformly sampled base acceleration (m/s²) starting at the onset.
+    ///
+    /// With `zero_final_velocity`, a constant is removed from the record so that the base
+    /// ends at rest: a recorded shock with a small accelerometer offset would otherwise make
+    /// the base drift away after the pulse.
+    pub fn from_accel(
+        dt_s: f64,
+        mut accel: Vec<f64>,
+        effective_duration_s: f64,
+        zero_final_velocity: bool,
+    ) -> Self {
+        if zero_final_velocity && accel.len() > 1 {
+            // Trapezoidal integral equals the exact integral of the linear interpolant.
+            let n = accel.len();
+            let integral: f64 = accel.windows(2).map(|w| 0.5 * (w[0] + w[1]) * dt_s).sum();
+            let span = (n - 1) as f64 * dt_s;
+            let offset = integral / span;
+            for a in &mut accel {
+                *a -= offset;
+            }
+        }
+        let n = accel.len();
+        let mut vel = vec![0.0; n];
+        let mut disp = vec![0.0; n];
+        for i in 1..n {
+            let (a0, a1, h) = (accel[i - 1], accel[i], dt_s);
+            vel[i] = vel[i - 1] + 0.5 * h * (a0 + a1);
+            disp[i] = disp[i - 1] + h * vel[i - 1] + h * h * (2.0 * a0 + a1) / 6.0;
+        }
+        let peak_accel = accel.iter().fold(0.0f64, |m, a| m.max(a.abs()));
+        let peak_disp = disp.iter().fold(0.0f64, |m, d| m.max(d.abs()));
+        Self {
+            dt_s,
+            accel,
+            vel,
+            disp,
+            effective_duration_s,
+            peak_accel,
+            peak_disp,
+        }
+    }
+
+    pub fn end_s(&self) -> f64 {
+        self.dt_s * (self.accel.len().saturating_sub(1)) as f64
+    }
+
+    fn at(&self, t: f64) -> BaseMotion {
+        let n = self.accel.len();
+        if t < 0.0 || n == 0 {
+            return BaseMotion::default();
+        }
+        let end = self.end_s();
+        if t >= end {
+            let (x, v) = (self.disp[n - 1], self.vel[n - 1]);
+            return BaseMotion {
+                disp_m: x + v * (t - end),
+                vel_mps: v,
+                accel_mps2: 0.0,
+            };
+        }
+        let i = ((t / self.dt_s) as usize).min(n - 2);
+        let s = t - i as f64 * self.dt_s;
+        let h = self.dt_s;
+        let (a0, a1) = (self.accel[i], self.accel[i + 1]);
+        let slope = (a1 - a0) / h;
+        BaseMotion {
+            disp_m: self.disp[i] + self.vel[i] * s + 0.5 * a0 * s * s + slope * s * s * s / 6.0,
+            vel_mps: self.vel[i] + a0 * s + 0.5 * slope * s * s,
+            accel_mps2: a0 + slope * s,
+        }
+    }
+
+    /// Scales the record so that its peak acceleration is `peak_mps2`.
+    pub fn scaled_to_peak(mut self, peak_mps2: f64) -> Self {
+        if self.peak_accel > 0.0 {
+            let f = peak_mps2 / self.peak_accel;
+            for v in self
+                .accel
+                .iter_mut()
+                .chain(self.vel.iter_mut())
+                .chain(self.disp.iter_mut())
+            {
+                *v *= f;
+            }
+            self.peak_accel *= f.abs();
+            self.peak_disp *= f.abs();
+        }
+        self
+    }
+}
+
+/// The shaker of 6.2: a damped SDOF (natural frequency `f_s`, damping `ζ_s`) driven by short
+/// half-sine force pulses. Returns its table acceleration, tabulated until it has decayed.
+fn shaker_response(
+    f_s: f64,
+    zeta_s: f64,
+    impulses: &[(f64, f64)],
+    width_s: f64,
+) -> Vec<(f64, f64)> {
+    let w = 2.0 * PI * f_s;
+    let dt = (width_s / 200.0).min(1.0 / (f_s * 2000.0));
+    // x'' + 2ζw x' + w² x = F(t)/M, written as the propagator's form with u = -F/M.
+    let prop = Propagator::new(w * w, 2.0 * zeta_s * w, 1.0, dt);
+    let force = |t: f64| -> f64 {
+        impulses
+            .iter()
+            .map(|&(t0, a)| {
+                let s = t - t0;
+                if (0.0..=width_s).contains(&s) {
+                    a * (PI * s / width_s).sin()
+                } else {
+                    0.0
+                }
+            })
+            .sum()
+    };
+    let last = impulses.iter().map(|i| i.0).fold(0.0, f64::max) + width_s;
+    // Run until the free decay is below 1e-5 of its start: e^{-ζ w t} = 1e-5.
+    let decay_s = (1e-5f64).ln().abs() / (zeta_s.max(1e-3) * w);
+    let n = ((last + decay_s.min(40.0 / f_s)) / dt).ceil() as usize;
+    let mut x = nalgebra::Vector2::zeros();
+    let mut out = Vec::with_capacity(n + 1);
+    for i in 0..=n {
+        let t = i as f64 * dt;
+        let f = force(t);
+        let accel = f - 2.0 * zeta_s * w * x[1] - w * w * x[0];
+        out.push((t, accel));
+        x = prop.step(x, -f, -force(t + dt));
+    }
+    out
+}
+
+/// Damping of the shaker that makes the second impulse 77 % of the first (6.1, 6.2.2):
+/// `B/A = e^{−ζ ω t0}` with `t0` half the damped period.
+pub const SHAKER_ZETA: f64 = 0.0832;
+
+/// The decaying-sinusoid base acceleration of 6.2.1: the shaker's response to one short
+/// impulse. `tau_s` is the effective duration (half the shaker period), so `f_s = 1/(2τ)`.
+pub fn decaying_sine(amplitude_mps2: f64, tau_s: f64, zeta_s: f64) -> Pulse {
+    let f_s = 1.0 / (2.0 * tau_s);
+    let resp = shaker_response(f_s, zeta_s, &[(0.0, 1.0)], tau_s / 5.0);
+    tabulate(resp, tau_s, amplitude_mps2)
+}
+
+/// The two-impulse shaker pulse of 6.2.2: a second impulse at half the shaker's damped
+/// period, scaled by `e^{−ζ ω t0}` (6.1) so that it cancels the first one's ringing (77 % for
+/// the thesis's shaker). Impulses are `τ/5` long (5 ms for τ = 25 ms, as in the thesis).
+pub fn shaker_pulse(amplitude_mps2: f64, tau_s: f64, zeta_s: f64) -> Pulse {
+    let f_s = 1.0 / (2.0 * tau_s);
+    let w = 2.0 * PI * f_s;
+    let t0 = PI / (w * (1.0 - zeta_s * zeta_s).sqrt());
+    let b = (-zeta_s * w * t0).exp();
+    let resp = shaker_response(f_s, zeta_s, &[(0.0, 1.0), (t0, b)], tau_s / 5.0);
+    tabulate(resp, tau_s, amplitude_mps2)
+}
+
+/// Second-impulse amplitude ratio of the shaker pulse for a shaker damping ζ_s (6.1).
+pub fn shaker_second_impulse_ratio(zeta_s: f64) -> f64 {
+    (-zeta_s * PI / (1.0 - zeta_s * zeta_s).sqrt()).exp()
+}
+
+fn tabulate(resp: Vec<(f64, f64)>, tau_s: f64, amplitude: f64) -> Pulse {
+    let dt = resp.get(1).map(|r| r.0).unwrap_or(1e-5);
+    let accel: Vec<f64> = resp.into_iter().map(|r| r.1).collect();
+    // The shaker returns to rest by itself, so no velocity correction is needed.
+    Pulse::Tabulated(Tabulated::from_accel(dt, accel, tau_s, false).scaled_to_peak(amplitude))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check_consistency(p: &Pulse, t_end: f64) {
+        // Velocity is the integral of acceleration, displacement of velocity.
+        let n = 20000;
+        let h = t_end / n as f64;
+        let (mut v, mut x) = (0.0, 0.0);
+        let mut prev = p.at(0.0);
+        for i in 1..=n {
+            let t = i as f64 * h;
+            let cur = p.at_left(t);
+            v += 0.5 * h * (prev.accel_mps2 + cur.accel_mps2);
+            x += 0.5 * h * (prev.vel_mps + cur.vel_mps);
+            prev = p.at(t);
+        }
+        let end = p.at(t_end);
+        let scale = p.peak_accel().max(1e-12) * t_end;
+        assert!(
+            (end.vel_mps - v).abs() < 1e-5 * scale,
+            "{p:?}: v {} vs {v}",
+            end.vel_mps
+        );
+        assert!(
+            (end.disp_m - x).abs() < 1e-5 * scale * t_end,
+            "{p:?}: x {} vs {x}",
+            end.disp_m
+        );
+    }
+
+    #[test]
+    fn analytic_pulses_are_consistent() {
+        check_consistency(
+            &Pulse::VersedSine {
+                amplitude_m: 1e-3,
+                tau_s: 0.025,
+            },
+            0.05,
+        );
+        for shape in [Shape::VersedSine, Shape::HalfSine, Shape::Rectangular] {
+            check_consistency(
+                &Pulse::Acceleration {
+                    shape,
+                    amplitude_mps2: 9.81,
+                    tau_s: 0.011,
+                },
+                0.03,
+            );
+        }
+    }
+
+    #[test]
+    fn versed_sine_is_3_2() {
+        let p = Pulse::VersedSine {
+            amplitude_m: 2.0,
+            tau_s: 1.0,
+        };
+        assert_eq!(p.at(0.5).disp_m, 2.0);
+        assert!(p.at(1.0).disp_m.abs() < 1e-15);
+        assert_eq!(p.at(1.5), BaseMotion::default());
+        assert!((p.peak_accel() - 4.0 * PI * PI).abs() < 1e-12);
+        // acceleration jumps at the ends: right limit at 0, left limit at τ
+        assert!((p.at(0.0).accel_mps2 - 4.0 * PI * PI).abs() < 1e-9);
+        assert!((p.at_left(1.0).accel_mps2 - 4.0 * PI * PI).abs() < 1e-9);
+        assert_eq!(p.at(1.0).accel_mps2, 0.0);
+    }
+
+    #[test]
+    fn shaker_pulse_has_little_residual() {
+        let tau = 0.025;
+        let single = decaying_sine(10.0, tau, SHAKER_ZETA);
+        let double = shaker_pulse(10.0, tau, SHAKER_ZETA);
+        let ring = |p: &Pulse| {
+            (0..2000)
+                .map(|i| p.at(2.5 * tau + i as f64 * 1e-5).accel_mps2.abs())
+                .fold(0.0, f64::max)
+        };
+        // The second impulse cancels the ringing (6.2.2, fig. 6.5).
+        assert!(
+            ring(&double) < 0.1 * ring(&single),
+            "{} {}",
+            ring(&double),
+            ring(&single)
+        );
+        assert!((shaker_second_impulse_ratio(SHAKER_ZETA) - 0.77).abs() < 0.005);
+        assert!((double.peak_accel() - 10.0).abs() < 1e-9);
+        // The shaker table returns to rest.
+        let end = double.at(double.end_s() + 1.0);
+        assert!(end.vel_mps.abs() < 1e-4 * 10.0 * tau, "{end:?}");
+        check_consistency(&double, 0.1);
+    }
+
+    #[test]
+    fn tabulated_removes_offset_when_asked() {
+        let acc: Vec<f64> = (0..1000)
+            .map(|i| 0.05 + if i < 100 { 10.0 } else { 0.0 })
+            .collect();
+        let tab = Tabulated::from_accel(1e-4, acc, 0.01, true);
+        let p = Pulse::Tabulated(tab);
+        assert!(p.at(1.0).vel_mps.abs() < 1e-12);
+    }
+}
