@@ -1,1 +1,277 @@
-fn main() {}
+//! plant-sim: the simulated switchable-stiffness rig.
+//!
+//! `plant-sim sweep …` runs the model studies that reproduce the thesis's figures;
+//! `plant-sim run …` is the simulator process that stands in for the DAQ board.
+
+mod ipc;
+mod scenario;
+mod sim;
+mod summary;
+mod sweep;
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use rig_protocol::RigName;
+use serde_json::json;
+
+use crate::scenario::{Fault, Scenario};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "plant-sim",
+    version,
+    about = "The simulated switchable-stiffness rig: model studies and the simulator process",
+    long_about = "The simulated switchable-stiffness shock-isolation rig of the thesis \
+                  (Ledezma Ramirez, ISVR).\n\n\
+                  `plant-sim sweep ...` prints the model studies as CSV (and draws them with \
+                  --plot).\n`plant-sim run ...` publishes <rig>/accel and <rig>/truth over \
+                  iceoryx2 and applies <rig>/coil commands, standing in for the DAQ board."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Model studies: CSV on stdout, header first.
+    #[command(subcommand)]
+    Sweep(sweep::Sweep),
+    /// Run the simulated rig as a sample source for rigd (or passive with --coil).
+    Run(Box<RunArgs>),
+}
+
+#[derive(Debug, Args)]
+struct RunArgs {
+    /// Rig name: services are <rig>/accel, <rig>/coil, <rig>/truth, ...
+    #[arg(long, default_value = "rig")]
+    rig: String,
+    /// Scenario file (TOML, the fields of the flags below); flags override it.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Rig preset of Table 5.1: nylon-12v, nylon-18v, titanium-12v, titanium-18v.
+    #[arg(long)]
+    preset: Option<String>,
+    /// simple or compound (secondary mass Δm on Δk, clamped by inelastic impacts).
+    #[arg(long)]
+    model: Option<String>,
+    /// Compound model: frequency ratio Ω = ω_s/ω_p (μ from 4.43).
+    #[arg(long)]
+    omega: Option<f64>,
+    /// Override the preset's damping ratio (both coil states), e.g. 0.005 for the delay study.
+    #[arg(long)]
+    zeta: Option<f64>,
+    /// versed-sine, half-sine, rectangular, impulse, decaying-sine, shaker, csv:FILE, none.
+    #[arg(long)]
+    pulse: Option<String>,
+    /// Pulse duration over the coils-on natural period, τ/T.
+    #[arg(long, conflicts_with = "tau")]
+    tau_hat: Option<f64>,
+    /// Pulse duration τ, s.
+    #[arg(long)]
+    tau: Option<f64>,
+    /// versed-sine: peak base displacement ξc (m, default 0.0005); impulse: mass velocity
+    /// (m/s, default 0.05); csv: scale factor; others: peak base acceleration (m/s²).
+    #[arg(long)]
+    amplitude: Option<f64>,
+    /// Pulse onset, s (default 0.2: the controller sees the rig at rest first).
+    #[arg(long)]
+    onset: Option<f64>,
+    /// Length of the run, s (default 2).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Sample rate, Hz (default 10000).
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Lock-step: wait for the command answering sample n before producing n+1.
+    #[arg(long)]
+    lockstep: bool,
+    /// Run passive with the coils held on or off (no controller).
+    #[arg(long, value_name = "on|off")]
+    coil: Option<String>,
+    /// Coil state before the first command: on (default) or off.
+    #[arg(long, value_name = "on|off")]
+    initial_coil: Option<String>,
+    /// Coil model: rl (default: L = 2.55 mH, R = 18.82 Ω) or ideal.
+    #[arg(long)]
+    coil_model: Option<String>,
+    /// Actuation delay between a command and the coil, s (transport + driver).
+    #[arg(long)]
+    delay: Option<f64>,
+    /// Sensor noise, g rms (default 0.003); 0 for none.
+    #[arg(long)]
+    noise: Option<f64>,
+    /// Offset at the mass channel's ADC input, V (the controller must remove it).
+    #[arg(long)]
+    mass_offset: Option<f64>,
+    /// Seed of the sensor noise.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Fault to inject, KIND@T[+DURATION], repeatable: drop, nan, saturate, freeze, stall
+    /// (wall-clock pause), crash (exit at T without a word).
+    #[arg(long = "fault", value_name = "KIND@T[+DUR]")]
+    faults: Vec<Fault>,
+    /// How to wait for commands in lock-step: event (default) or busy.
+    #[arg(long, default_value = "event")]
+    wait: String,
+    /// Watchdog (real time): coils to the safe state when commands stop for this long, ms.
+    #[arg(long, default_value_t = 100)]
+    watchdog_ms: u64,
+    /// The safe coil state of the watchdog: off (default, de-energised) or on.
+    #[arg(long, default_value = "off")]
+    safe_coil: String,
+    /// Lock-step: give up waiting for the controller after this long, s.
+    #[arg(long, default_value_t = 5.0)]
+    controller_timeout: f64,
+    /// How long to wait for a controller to appear before starting, s.
+    #[arg(long, default_value_t = 10.0)]
+    connect_timeout: f64,
+    /// Print a JSON summary on stdout when the run ends.
+    #[arg(long)]
+    json: bool,
+    /// Print the effective scenario as TOML and exit.
+    #[arg(long)]
+    print_scenario: bool,
+}
+
+fn on_off(name: &str, v: &str) -> Result<f64> {
+    match v {
+        "on" => Ok(1.0),
+        "off" => Ok(0.0),
+        _ => anyhow::bail!("{name} {v:?}: use on or off"),
+    }
+}
+
+fn run(a: RunArgs) -> Result<()> {
+    let rig = RigName::new(&a.rig)?;
+    let mut sc = match &a.config {
+        Some(p) => Scenario::from_file(p)?,
+        None => Scenario::default(),
+    };
+    macro_rules! set {
+        ($field:ident, $v:expr) => {
+            if let Some(v) = $v {
+                sc.$field = v;
+            }
+        };
+    }
+    set!(preset, a.preset.clone());
+    set!(model, a.model.clone());
+    set!(omega, a.omega);
+    if a.zeta.is_some() {
+        sc.zeta = a.zeta;
+    }
+    set!(pulse, a.pulse.clone());
+    if a.tau.is_some() || a.tau_hat.is_some() {
+        sc.tau_s = a.tau;
+        sc.tau_hat = a.tau_hat;
+    }
+    if a.amplitude.is_some() {
+        sc.amplitude = a.amplitude;
+    }
+    set!(onset_s, a.onset);
+    set!(duration_s, a.duration);
+    set!(rate_hz, a.rate);
+    set!(initial_coil, a.initial_coil.clone());
+    set!(coil_model, a.coil_model.clone());
+    set!(actuation_delay_s, a.delay);
+    set!(noise_g_rms, a.noise);
+    set!(mass_offset_v, a.mass_offset);
+    set!(seed, a.seed);
+    sc.faults.extend(a.faults.iter().copied());
+    if a.print_scenario {
+        print!("{}", toml::to_string(&sc)?);
+        return Ok(());
+    }
+    let built = sc.build()?;
+    let passive_level = a.coil.as_deref().map(|c| on_off("--coil", c)).transpose()?;
+    if let Some(level) = passive_level {
+        sc.initial_coil = if level > 0.5 { "on" } else { "off" }.into();
+    }
+    let wait = match a.wait.as_str() {
+        "event" => ipc::WaitMode::Event,
+        "busy" => ipc::WaitMode::Busy,
+        w => anyhow::bail!("--wait {w:?}: use event or busy"),
+    };
+    let safe_level = on_off("--safe-coil", &a.safe_coil)?;
+    let built = if passive_level.is_some() {
+        sc.build()?
+    } else {
+        built
+    };
+    let mut core = sim::SimCore::new(
+        &built,
+        sc.rate_hz,
+        sc.duration_s,
+        sc.onset_s,
+        sc.actuation_delay_s,
+        &sc.faults,
+        sc.seed,
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+            .context("cannot install the SIGINT/SIGTERM handler")?;
+    }
+    let opts = ipc::IpcOptions {
+        rig: rig.clone(),
+        lockstep: a.lockstep,
+        passive_level,
+        wait,
+        resend_after: Duration::from_millis(200),
+        controller_timeout: Duration::from_secs_f64(a.controller_timeout.max(0.01)),
+        watchdog: Duration::from_millis(a.watchdog_ms.max(1)),
+        safe_level,
+        connect_timeout: Duration::from_secs_f64(a.connect_timeout.max(0.0)),
+        quiet: false,
+    };
+    let started = std::time::Instant::now();
+    ipc::run(&mut core, &opts, stop)?;
+    let wall = started.elapsed().as_secs_f64();
+    let stats = core.plant().stats();
+    let header = json!({
+        "rig": rig.as_str(),
+        "preset": built.preset.name(),
+        "model": sc.model,
+        "pulse": built.pulse_name,
+        "sigma": built.rig.sigma(),
+        "mode": if passive_level.is_some() { format!("passive-{}", sc.initial_coil) } else { "controlled".into() },
+        "lockstep": a.lockstep,
+        "rate_hz": sc.rate_hz,
+        "duration_s": sc.duration_s,
+        "actuation_delay_s": sc.actuation_delay_s,
+        "wall_time_s": wall,
+        "steps_per_second": core.produced() as f64 / wall.max(1e-9),
+    });
+    let summary = core.summary.to_json(header, stats.switches, stats.impacts);
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        eprintln!(
+            "plant-sim: {} samples in {:.2} s, {} commands, {} switches",
+            core.produced(),
+            wall,
+            summary["commands_received"],
+            stats.switches
+        );
+    }
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Sweep(s) => sweep::run(s),
+        Command::Run(a) => run(*a),
+    };
+    if let Err(e) = result {
+        eprintln!("plant-sim: error: {e:#}");
+        std::process::exit(2);
+    }
+}

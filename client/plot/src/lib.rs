@@ -177,8 +177,14 @@ fn draw<DB: DrawingBackend>(
     let rows = panels.len().div_ceil(columns);
     let areas = root.split_evenly((rows, columns));
     for (panel, area) in panels.iter().zip(areas.iter()) {
-        let xs = panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
-        let ys = panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.1));
+        let xs = panel
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.0));
+        let ys = panel
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.1));
         let (x0, x1) = range(xs);
         let (y0, y1) = range(ys);
         let mut chart = ChartBuilder::on(area)
@@ -203,14 +209,18 @@ fn draw<DB: DrawingBackend>(
                 }))
                 .map_err(|e| e.to_string())?;
             if !panel.shaded_label.is_empty() {
-                shade
-                    .label(&panel.shaded_label)
-                    .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], fill.filled()));
+                shade.label(&panel.shaded_label).legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 16, y + 5)], fill.filled())
+                });
             }
         }
         for (i, s) in panel.series.iter().enumerate() {
             let color = PALETTE[i % PALETTE.len()];
-            let pts = s.points.iter().copied().filter(|p| p.0.is_finite() && p.1.is_finite());
+            let pts = s
+                .points
+                .iter()
+                .copied()
+                .filter(|p| p.0.is_finite() && p.1.is_finite());
             let anno = match s.style {
                 Style::Line => chart
                     .draw_series(LineSeries::new(pts, color.stroke_width(2)))
@@ -222,8 +232,9 @@ fn draw<DB: DrawingBackend>(
                     .draw_series(pts.map(|p| Circle::new(p, 3, color.filled())))
                     .map_err(|e| e.to_string())?,
             };
-            anno.label(&s.name)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2)));
+            anno.label(&s.name).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], color.stroke_width(2))
+            });
         }
         chart
             .configure_series_labels()
@@ -242,8 +253,18 @@ mod tests {
 
     fn panel() -> Panel {
         let mut p = Panel::new("test", "x", "y")
-            .with(Series::line("sin", (0..100).map(|i| (i as f64 * 0.1, (i as f64 * 0.1).sin())).collect()))
-            .with(Series::dashed("cos", (0..100).map(|i| (i as f64 * 0.1, (i as f64 * 0.1).cos())).collect()))
+            .with(Series::line(
+                "sin",
+                (0..100)
+                    .map(|i| (i as f64 * 0.1, (i as f64 * 0.1).sin()))
+                    .collect(),
+            ))
+            .with(Series::dashed(
+                "cos",
+                (0..100)
+                    .map(|i| (i as f64 * 0.1, (i as f64 * 0.1).cos()))
+                    .collect(),
+            ))
             .with(Series::points("pts", vec![(1.0, 0.5), (2.0, -0.5)]));
         p.shaded = vec![(2.0, 3.0)];
         p.shaded_label = "coils off".into();
@@ -261,7 +282,11 @@ mod tests {
         let bytes = std::fs::read(&png).unwrap();
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
         let text = std::fs::read_to_string(&svg).unwrap();
-        assert!(text.starts_with("<svg") && text.contains("cos"), "{}", &text[..100]);
+        assert!(
+            text.starts_with("<svg") && text.contains("cos"),
+            "{}",
+            &text[..100]
+        );
         assert!(matches!(
             render(&dir.join("a.jpg"), &[panel()], 1, 10, 10),
             Err(PlotError::Format { .. })

@@ -181,6 +181,8 @@ pub struct Plant {
     stats: PlantStats,
     /// Upper limit for a section, so guards are checked often enough (≤ 1/200 of a period).
     max_section_s: f64,
+    /// An impulse still to come: (time, velocity given to the mass).
+    kick: Option<(f64, f64)>,
 }
 
 /// Time tolerance of event location, relative to the high-stiffness period.
@@ -193,8 +195,13 @@ impl Plant {
     /// pulse starting at `onset_s`.
     pub fn new(p: RigParams, pulse: Pulse, onset_s: f64, initial_level: f64) -> Self {
         let level = initial_level.clamp(0.0, 1.0);
+        // An impulse at t = 0 is an initial velocity; later, a velocity jump at the onset.
         let v0 = pulse.initial_mass_velocity();
-        let x = Vector2::new(0.0, v0);
+        let (x, kick) = if onset_s > 0.0 && v0 != 0.0 {
+            (Vector2::zeros(), Some((onset_s, v0)))
+        } else {
+            (Vector2::new(0.0, v0), None)
+        };
         let mech = match p.compound {
             Some(_) if level < 0.5 => Mech::Detached(x, x),
             _ => Mech::Attached(x),
@@ -218,6 +225,7 @@ impl Plant {
             cache: PropagatorCache::default(),
             stats: PlantStats::default(),
             max_section_s: period / 200.0,
+            kick,
         }
     }
 
@@ -399,6 +407,19 @@ impl Plant {
 
     fn apply_due_commands(&mut self) -> bool {
         let mut applied = false;
+        if let Some((tk, dv)) = self.kick
+            && tk <= self.t + EVENT_TOL * self.p.period_on()
+        {
+            // The impulse I = m·Δv (2.7) changes every mass's velocity, not its position.
+            self.mech = match self.mech {
+                Mech::Attached(x) => Mech::Attached(x + Vector2::new(0.0, dv)),
+                Mech::Detached(a, b) => {
+                    Mech::Detached(a + Vector2::new(0.0, dv), b + Vector2::new(0.0, dv))
+                }
+            };
+            self.kick = None;
+            applied = true;
+        }
         while let Some(t_apply) = self.schedule.next_time() {
             if t_apply > self.t + EVENT_TOL * self.p.period_on() {
                 break;
@@ -443,6 +464,9 @@ impl Plant {
             let mut t_next = t_end.min(self.t + self.max_section_s);
             if let Some(tc) = self.schedule.next_time() {
                 t_next = t_next.min(tc.max(self.t));
+            }
+            if let Some((tk, _)) = self.kick {
+                t_next = t_next.min(tk.max(self.t));
             }
             for bp in self.pulse.breakpoints() {
                 let tb = bp + self.onset_s;
@@ -675,6 +699,17 @@ mod tests {
         let vmax = 1.0 / (2.0 * PI);
         assert!((o.vd.abs() - PI * vmax).abs() < 1e-9);
         assert_eq!(plant.stats().switches, 1);
+    }
+
+    #[test]
+    fn impulse_after_onset_is_a_velocity_jump() {
+        let p = RigParams::normalised(0.5, 0.0);
+        let mut plant = Plant::new(p, Pulse::Impulse { velocity_mps: 1.0 }, 0.5, 1.0);
+        plant.advance_to(0.5 - 1e-9);
+        assert_eq!(plant.observe().vd, 0.0);
+        plant.advance_to(0.75);
+        let o = plant.observe();
+        assert!((o.v - 1.0 / (2.0 * PI)).abs() < 1e-9, "{}", o.v);
     }
 
     #[test]

@@ -1,0 +1,293 @@
+//! The simulator on iceoryx2: publishes `<rig>/accel` and `<rig>/truth`, applies
+//! `<rig>/coil`, in lock-step or paced in real time.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, bail};
+use iceoryx2::prelude::*;
+use rig_protocol::{
+    AccelSample, CoilCommand, CommandReason, NodeOptions, PROTOCOL_VERSION, RigName, SimTruth,
+    create_node, mono_ns, open_topic, open_wakeup,
+};
+
+use crate::sim::SimCore;
+
+/// How the simulator waits for the controller's command in lock-step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitMode {
+    /// Spin on the subscriber (lowest latency, burns a core).
+    Busy,
+    /// Sleep on the `<rig>/coil` wake-up event.
+    Event,
+}
+
+pub struct IpcOptions {
+    pub rig: RigName,
+    pub lockstep: bool,
+    /// `None`: a controller drives the coils. `Some(level)`: passive, coils held.
+    pub passive_level: Option<f64>,
+    pub wait: WaitMode,
+    /// Lock-step: resend a sample when its command has not come after this long.
+    pub resend_after: Duration,
+    /// Lock-step: give up on the controller after this long without a command.
+    pub controller_timeout: Duration,
+    /// Real time: watchdog time after which the coils go to the safe state.
+    pub watchdog: Duration,
+    /// Coil level of the watchdog's safe state.
+    pub safe_level: f64,
+    /// How long to wait for a controller to appear before starting.
+    pub connect_timeout: Duration,
+    pub quiet: bool,
+}
+
+const RING: usize = 1 << 16;
+
+/// Takes every pending command; returns the highest sample sequence answered.
+/// `t_arrival`: simulation time of arrival (real time); lock-step uses the answered sample's.
+fn drain(
+    coil_sub: &iceoryx2::port::subscriber::Subscriber<ipc::Service, CoilCommand, ()>,
+    publish_mono: &[u64],
+    dt: f64,
+    core: &mut SimCore,
+    current_seq: u64,
+    t_arrival: Option<f64>,
+) -> Option<u64> {
+    let mut answered: Option<u64> = None;
+    while let Ok(Some(cmd)) = coil_sub.receive() {
+        let c = *cmd;
+        let now = mono_ns();
+        let pub_ns = publish_mono[(c.answers_seq as usize) % RING];
+        if pub_ns > 0 && now >= pub_ns && c.answers_seq + RING as u64 > current_seq {
+            core.summary.latency(now - pub_ns);
+        }
+        core.summary.commands_received += 1;
+        if c.answers_seq + 1 < current_seq {
+            core.summary.late_commands += 1;
+        }
+        if c.reason == CommandReason::Shutdown as u32 {
+            core.summary.shutdown_command_seen = true;
+        }
+        core.summary.last_command_reason = Some(c.reason);
+        let t = t_arrival.unwrap_or(c.answers_seq as f64 * dt);
+        core.command(c.level, t);
+        answered = Some(answered.map_or(c.answers_seq, |a| a.max(c.answers_seq)));
+    }
+    answered
+}
+
+fn sample_of(p: &crate::sim::Produced) -> AccelSample {
+    AccelSample {
+        seq: p.seq,
+        t_ns: (p.t_s * 1e9).round() as u64,
+        publish_mono_ns: 0,
+        base_accel_mps2: p.base_mps2,
+        mass_accel_mps2: p.mass_mps2,
+        version: PROTOCOL_VERSION,
+        flags: p.flags,
+    }
+}
+
+fn truth_of(p: &crate::sim::Produced) -> SimTruth {
+    let o = &p.truth;
+    SimTruth {
+        seq: p.seq,
+        t_ns: (p.t_s * 1e9).round() as u64,
+        disp_m: o.v,
+        vel_mps: o.vd,
+        accel_mps2: o.vdd,
+        base_disp_m: o.base.disp_m,
+        base_vel_mps: o.base.vel_mps,
+        base_accel_mps2: o.base.accel_mps2,
+        k_eff_npm: o.k_eff,
+        coil_current_a: o.current_a,
+        secondary_disp_m: o.v2,
+        secondary_vel_mps: o.vd2,
+        energy_j: o.energy,
+        version: PROTOCOL_VERSION,
+        coil_applied: o.coil_on() as u32,
+        attached: o.attached as u32,
+        flags: p.flags,
+    }
+}
+
+/// Runs the simulation over iceoryx2 until the scenario ends or `stop` is set.
+pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Result<()> {
+    let node = create_node(
+        &opt.rig,
+        &NodeOptions {
+            node_name: "plant-sim".into(),
+        },
+    )?;
+    let accel = open_topic::<AccelSample>(&node)?;
+    let accel_pub = accel.publisher_builder().create().map_err(|e| {
+        anyhow::anyhow!(
+            "cannot publish {}/accel: {e:?}. Another source (plant-sim or rig-daq) is already \
+             running for rig {:?}; a rig has exactly one sample source",
+            opt.rig,
+            opt.rig.as_str()
+        )
+    })?;
+    let accel_notifier = open_wakeup::<AccelSample>(&node)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("accel wake-up notifier: {e:?}"))?;
+    let truth = open_topic::<SimTruth>(&node)?;
+    let truth_pub = truth
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot publish {}/truth: {e:?}", opt.rig))?;
+    let coil = open_topic::<CoilCommand>(&node)?;
+    let coil_sub = coil
+        .subscriber_builder()
+        .buffer_size(rig_protocol::service::ACCEL_BUFFER)
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe {}/coil: {e:?}", opt.rig))?;
+    let coil_listener = open_wakeup::<CoilCommand>(&node)?
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("coil wake-up listener: {e:?}"))?;
+
+    let controlled = opt.passive_level.is_none();
+    if let Some(level) = opt.passive_level {
+        core.command(level, 0.0);
+    } else {
+        if !opt.quiet {
+            eprintln!(
+                "plant-sim: waiting for a controller on {}/coil",
+                opt.rig.as_str()
+            );
+        }
+        let ok = rig_protocol::service::wait_until(opt.connect_timeout, || {
+            stop.load(Ordering::Relaxed) || coil.dynamic_config().number_of_publishers() > 0
+        });
+        if !ok {
+            bail!(
+                "no controller appeared on {}/coil within {:?}: start rigd --rig {} \
+                 (or run passive with --coil on|off)",
+                opt.rig.as_str(),
+                opt.connect_timeout,
+                opt.rig.as_str()
+            );
+        }
+    }
+
+    let dt = core.dt();
+    let mut publish_mono = vec![0u64; RING];
+    let start = Instant::now();
+    let mut last_command_wall = Instant::now();
+    let mut watchdog_tripped = false;
+    let mut stall_total = Duration::ZERO;
+
+    while !stop.load(Ordering::Relaxed) {
+        // Real time: commands that came in since the last sample are applied now.
+        if !opt.lockstep && controlled {
+            let (t_now, n) = (core.time(), core.produced());
+            if drain(&coil_sub, &publish_mono, dt, core, n, Some(t_now)).is_some() {
+                last_command_wall = Instant::now();
+                if watchdog_tripped {
+                    watchdog_tripped = false;
+                }
+            } else if !watchdog_tripped
+                && core.produced() > 0
+                && last_command_wall.elapsed() > opt.watchdog
+            {
+                watchdog_tripped = true;
+                core.summary.watchdog_trips += 1;
+                core.safe_state(opt.safe_level);
+            }
+        }
+        let Some(p) = core.next() else { break };
+        if p.crash {
+            // As if the process died: no summary, no goodbye.
+            // SAFETY: _exit ends the process immediately, which is the point.
+            unsafe { libc::_exit(70) };
+        }
+        if p.stall_s > 0.0 {
+            let d = Duration::from_secs_f64(p.stall_s);
+            stall_total += d;
+            std::thread::sleep(d);
+        }
+        let mut sample = sample_of(&p);
+        if p.send {
+            sample.publish_mono_ns = mono_ns();
+            publish_mono[(p.seq as usize) % RING] = sample.publish_mono_ns;
+            accel_pub
+                .send_copy(sample)
+                .map_err(|e| anyhow::anyhow!("send sample: {e:?}"))?;
+            let _ = accel_notifier.notify();
+        }
+        truth_pub
+            .send_copy(truth_of(&p))
+            .map_err(|e| anyhow::anyhow!("send truth: {e:?}"))?;
+
+        if opt.lockstep && controlled && p.send && !core.summary.controller_lost {
+            // Wait for the command that answers this sample.
+            let waited_since = Instant::now();
+            let mut sent_at = Instant::now();
+            loop {
+                if let Some(a) = drain(&coil_sub, &publish_mono, dt, core, p.seq, None)
+                    && a >= p.seq
+                {
+                    break;
+                }
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                if waited_since.elapsed() > opt.controller_timeout {
+                    core.summary.controller_lost = true;
+                    core.summary.watchdog_trips += 1;
+                    core.safe_state(opt.safe_level);
+                    if !opt.quiet {
+                        eprintln!(
+                            "plant-sim: no command for sample {} within {:?}: controller lost, \
+                             coils to the safe state, running on without lock-step",
+                            p.seq, opt.controller_timeout
+                        );
+                    }
+                    break;
+                }
+                if sent_at.elapsed() > opt.resend_after {
+                    // The controller may have subscribed after we sent it: send it again.
+                    sample.publish_mono_ns = mono_ns();
+                    publish_mono[(p.seq as usize) % RING] = sample.publish_mono_ns;
+                    let _ = accel_pub.send_copy(sample);
+                    let _ = accel_notifier.notify();
+                    core.summary.resends += 1;
+                    sent_at = Instant::now();
+                }
+                match opt.wait {
+                    WaitMode::Busy => std::hint::spin_loop(),
+                    WaitMode::Event => {
+                        let _ = coil_listener.timed_wait(|_| {}, Duration::from_millis(5));
+                    }
+                }
+            }
+        } else if !opt.lockstep {
+            // Pace: the next sample is due at start + (n+1)·dt (+ any stall).
+            let due = start + stall_total + Duration::from_secs_f64((p.seq + 1) as f64 * dt);
+            loop {
+                let now = Instant::now();
+                if now >= due {
+                    break;
+                }
+                let left = due - now;
+                if left > Duration::from_micros(300) {
+                    std::thread::sleep(left - Duration::from_micros(200));
+                } else {
+                    std::hint::spin_loop();
+                }
+            }
+        }
+    }
+    // Whatever is still in flight counts.
+    if controlled {
+        let (t_now, n) = (core.time(), core.produced());
+        let _ = drain(&coil_sub, &publish_mono, dt, core, n, Some(t_now));
+    }
+    if stop.load(Ordering::Relaxed) && core.produced() < core.total() {
+        core.summary.interrupted = true;
+    }
+    Ok(())
+}

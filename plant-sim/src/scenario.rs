@@ -1,0 +1,415 @@
+//! The scenario of a simulator run: rig, pulse, sensors, coil, faults. From a TOML file,
+//! overridden by command-line flags; validated before anything starts.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use rig_model::params::CoilParams;
+use rig_model::pulse::{self, Pulse, Shape, Tabulated};
+use rig_model::sensor::{G, SensorParams};
+use rig_model::{Preset, RigParams};
+use serde::{Deserialize, Serialize};
+
+/// A fault injected into the run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fault {
+    pub kind: FaultKind,
+    /// Simulation time the fault starts, s.
+    pub at_s: f64,
+    /// How long it lasts, s (simulation time; wall time for `stall`). 0 = one sample.
+    #[serde(default)]
+    pub duration_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultKind {
+    /// Samples are not published (their sequence numbers are skipped).
+    Drop,
+    /// The mass channel reads NaN.
+    Nan,
+    /// Both channels read full scale with the saturation flags set.
+    Saturate,
+    /// Both channels repeat their last reading.
+    Freeze,
+    /// The plant stops publishing (wall-clock duration), then carries on.
+    Stall,
+    /// The simulator exits without a word, as if it crashed (stops at `at_s`).
+    Crash,
+}
+
+impl std::str::FromStr for Fault {
+    type Err = String;
+    /// `KIND@T[+DUR]`, e.g. `stall@0.5+1.0`, `nan@0.3`, `drop@0.4+0.01`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (kind, rest) = s
+            .split_once('@')
+            .ok_or_else(|| format!("{s:?}: a fault is KIND@T[+DURATION]"))?;
+        let kind = match kind {
+            "drop" => FaultKind::Drop,
+            "nan" => FaultKind::Nan,
+            "saturate" => FaultKind::Saturate,
+            "freeze" => FaultKind::Freeze,
+            "stall" => FaultKind::Stall,
+            "crash" => FaultKind::Crash,
+            k => {
+                return Err(format!(
+                    "{k:?}: fault kinds are drop, nan, saturate, freeze, stall, crash"
+                ));
+            }
+        };
+        let (at, dur) = match rest.split_once('+') {
+            Some((a, d)) => (a, d),
+            None => (rest, "0"),
+        };
+        let num = |t: &str| -> Result<f64, String> {
+            t.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite() && *v >= 0.0)
+                .ok_or_else(|| format!("{s:?}: {t:?} is not a time >= 0 in s"))
+        };
+        Ok(Fault {
+            kind,
+            at_s: num(at)?,
+            duration_s: num(dur)?,
+        })
+    }
+}
+
+/// The whole scenario, as in a TOML file. Every field has a default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scenario {
+    /// Rig preset of Table 5.1.
+    pub preset: String,
+    /// `simple` or `compound`.
+    pub model: String,
+    /// Compound model: frequency ratio Ω (μ from 4.43).
+    pub omega: f64,
+    /// Overrides the preset's damping: ζ for both states (fixed ratio each), if set.
+    pub zeta: Option<f64>,
+    /// `ideal` or `rl`.
+    pub coil_model: String,
+    /// Actuation (transport + driver) delay before a command reaches the coil, s.
+    pub actuation_delay_s: f64,
+    /// Pulse: versed-sine, half-sine, rectangular, impulse, decaying-sine, shaker,
+    /// csv:FILE or none.
+    pub pulse: String,
+    /// Pulse duration τ, s (or give tau_hat).
+    pub tau_s: Option<f64>,
+    /// Pulse duration over the coils-on natural period, τ/T.
+    pub tau_hat: Option<f64>,
+    /// versed-sine: peak base displacement ξc, m. impulse: initial mass velocity, m/s.
+    /// Others: peak base acceleration, m/s².
+    pub amplitude: Option<f64>,
+    /// When the pulse starts, s.
+    pub onset_s: f64,
+    /// Length of the run, s.
+    pub duration_s: f64,
+    /// Sample rate, Hz.
+    pub rate_hz: f64,
+    /// Coil state before any command arrives (and with no controller): on or off.
+    pub initial_coil: String,
+    /// Sensor noise, g rms (both channels).
+    pub noise_g_rms: f64,
+    /// True offset at the ADC input of the mass channel, V (the controller must remove it).
+    pub mass_offset_v: f64,
+    /// True offset at the ADC input of the base channel, V.
+    pub base_offset_v: f64,
+    /// Seed of the noise.
+    pub seed: u64,
+    pub faults: Vec<Fault>,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self {
+            preset: "nylon-12v".into(),
+            model: "simple".into(),
+            omega: 3.0,
+            zeta: None,
+            coil_model: "rl".into(),
+            actuation_delay_s: 0.0,
+            pulse: "versed-sine".into(),
+            tau_s: None,
+            tau_hat: None,
+            amplitude: None,
+            onset_s: 0.2,
+            duration_s: 2.0,
+            rate_hz: 10_000.0,
+            initial_coil: "on".into(),
+            noise_g_rms: 0.003,
+            mass_offset_v: 0.0,
+            base_offset_v: 0.0,
+            seed: 1,
+            faults: Vec::new(),
+        }
+    }
+}
+
+/// Everything built from a validated scenario.
+pub struct Built {
+    pub rig: RigParams,
+    pub preset: Preset,
+    pub pulse: Pulse,
+    pub pulse_name: String,
+    pub tau_s: f64,
+    pub initial_level: f64,
+    pub mass_sensor: SensorParams,
+    pub base_sensor: SensorParams,
+}
+
+impl Scenario {
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read scenario file {}", path.display()))?;
+        toml::from_str(&text).with_context(|| format!("scenario file {}", path.display()))
+    }
+
+    pub fn build(&self) -> Result<Built> {
+        let preset = Preset::parse(&self.preset).map_err(|e| anyhow::anyhow!("preset: {e}"))?;
+        let mut rig = preset.params();
+        if let Some(z) = self.zeta {
+            if !(0.0..1.0).contains(&z) {
+                bail!("zeta = {z} is out of range: must be in [0, 1)");
+            }
+            rig.c_on_nspm = rig_model::params::damping_constant(z, rig.k_on_npm, rig.mass_kg);
+            rig.c_off_nspm = rig_model::params::damping_constant(z, rig.k_off_npm, rig.mass_kg);
+        }
+        rig.coil = match self.coil_model.as_str() {
+            "rl" => rig.coil,
+            "ideal" => CoilParams::Ideal,
+            m => bail!("coil_model = {m:?} is not valid: use rl or ideal"),
+        };
+        match self.model.as_str() {
+            "simple" => {}
+            "compound" => {
+                if !(self.omega > 0.0 && self.omega.is_finite()) {
+                    bail!("omega = {} is out of range: must be > 0", self.omega);
+                }
+                rig = rig.with_compound_omega(self.omega, 0.0);
+            }
+            m => bail!("model = {m:?} is not valid: use simple or compound"),
+        }
+        rig.validate().map_err(|e| anyhow::anyhow!("rig: {e}"))?;
+        if !(self.rate_hz >= 100.0 && self.rate_hz <= 100_000.0) {
+            bail!("rate = {} Hz is out of range: 100 to 100000", self.rate_hz);
+        }
+        if !(self.duration_s > 0.0 && self.duration_s <= 3600.0) {
+            bail!(
+                "duration = {} s is out of range: (0, 3600]",
+                self.duration_s
+            );
+        }
+        if !(self.onset_s >= 0.0 && self.onset_s < self.duration_s) {
+            bail!(
+                "onset = {} s is out of range: [0, duration = {})",
+                self.onset_s,
+                self.duration_s
+            );
+        }
+        if !(0.0..=1.0).contains(&self.actuation_delay_s) {
+            bail!(
+                "actuation delay = {} s is out of range: [0, 1]",
+                self.actuation_delay_s
+            );
+        }
+        if !(0.0..=1.0).contains(&self.noise_g_rms) {
+            bail!("noise = {} g rms is out of range: [0, 1]", self.noise_g_rms);
+        }
+        let initial_level = match self.initial_coil.as_str() {
+            "on" => 1.0,
+            "off" => 0.0,
+            c => bail!("initial coil = {c:?} is not valid: use on or off"),
+        };
+        let t_on = rig.period_on();
+        let tau_s = match (self.tau_s, self.tau_hat) {
+            (Some(_), Some(_)) => bail!("give the pulse duration as tau or tau-hat, not both"),
+            (Some(t), None) => t,
+            (None, Some(r)) => r * t_on,
+            // Default: the thesis's shortest shaker pulse, τ/T = 0.44.
+            (None, None) => 0.44 * t_on,
+        };
+        let needs_tau =
+            !matches!(self.pulse.as_str(), "impulse" | "none") && !self.pulse.starts_with("csv:");
+        if needs_tau && !(tau_s > 0.0 && tau_s <= 10.0) {
+            bail!("pulse duration τ = {tau_s} s is out of range: (0, 10]");
+        }
+        let amp = self.amplitude;
+        let check_amp = |a: f64, unit: &str, max: f64| -> Result<f64> {
+            if a.is_finite() && a.abs() <= max && a != 0.0 {
+                Ok(a)
+            } else {
+                bail!("amplitude = {a} {unit} is out of range: non-zero, |a| <= {max}")
+            }
+        };
+        let pulse = match self.pulse.as_str() {
+            "none" => Pulse::None,
+            "versed-sine" => Pulse::VersedSine {
+                amplitude_m: check_amp(amp.unwrap_or(0.5e-3), "m", 0.05)?,
+                tau_s,
+            },
+            "half-sine" | "rectangular" => Pulse::Acceleration {
+                shape: Shape::parse(&self.pulse).expect("listed"),
+                amplitude_mps2: check_amp(amp.unwrap_or(10.0), "m/s²", 1000.0)?,
+                tau_s,
+            },
+            "impulse" => Pulse::Impulse {
+                velocity_mps: check_amp(amp.unwrap_or(0.05), "m/s", 10.0)?,
+            },
+            "decaying-sine" => pulse::decaying_sine(
+                check_amp(amp.unwrap_or(15.0), "m/s²", 1000.0)?,
+                tau_s,
+                pulse::SHAKER_ZETA,
+            ),
+            "shaker" => pulse::shaker_pulse(
+                check_amp(amp.unwrap_or(15.0), "m/s²", 1000.0)?,
+                tau_s,
+                pulse::SHAKER_ZETA,
+            ),
+            p if p.starts_with("csv:") => {
+                let path = PathBuf::from(&p[4..]);
+                let scale = amp.unwrap_or(1.0);
+                load_csv(&path, scale)?
+            }
+            p => bail!(
+                "pulse = {p:?} is not valid: use versed-sine, half-sine, rectangular, impulse, \
+                 decaying-sine, shaker, csv:FILE or none"
+            ),
+        };
+        let mut mass_sensor = SensorParams::mass_default();
+        let mut base_sensor = SensorParams::base_default();
+        for (s, off) in [
+            (&mut mass_sensor, self.mass_offset_v),
+            (&mut base_sensor, self.base_offset_v),
+        ] {
+            s.noise_mps2_rms = self.noise_g_rms * G;
+            s.true_offset_v = off;
+        }
+        for f in &self.faults {
+            if f.at_s > self.duration_s {
+                bail!(
+                    "fault {:?} at {} s is after the end of the run ({} s)",
+                    f.kind,
+                    f.at_s,
+                    self.duration_s
+                );
+            }
+        }
+        let pulse_name = self.pulse.clone();
+        Ok(Built {
+            rig,
+            preset,
+            tau_s: if needs_tau { tau_s } else { pulse.duration() },
+            pulse,
+            pulse_name,
+            initial_level,
+            mass_sensor,
+            base_sensor,
+        })
+    }
+}
+
+/// A recorded base acceleration: CSV with a header and columns `t_s,base_accel_mps2`
+/// (uniformly sampled; extra columns are ignored), times from the onset.
+fn load_csv(path: &Path, scale: f64) -> Result<Pulse> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read pulse file {}", path.display()))?;
+    let mut t = Vec::new();
+    let mut a = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let mut cols = line.split(',');
+        let (c0, c1) = (cols.next(), cols.next());
+        let (Some(c0), Some(c1)) = (c0, c1) else {
+            bail!(
+                "{}:{}: need two columns t_s,base_accel_mps2",
+                path.display(),
+                i + 1
+            );
+        };
+        match (c0.trim().parse::<f64>(), c1.trim().parse::<f64>()) {
+            (Ok(x), Ok(y)) if x.is_finite() && y.is_finite() => {
+                t.push(x);
+                a.push(y * scale);
+            }
+            _ if t.is_empty() && i == 0 => continue, // header
+            _ => bail!("{}:{}: not two numbers: {line:?}", path.display(), i + 1),
+        }
+    }
+    if t.len() < 2 {
+        bail!("{}: need at least two samples", path.display());
+    }
+    let dt = t[1] - t[0];
+    if dt <= 0.0 {
+        bail!("{}: times must increase", path.display());
+    }
+    for w in t.windows(2) {
+        if ((w[1] - w[0]) / dt - 1.0).abs() > 1e-3 {
+            bail!(
+                "{}: samples must be uniformly spaced (found steps {} and {} s)",
+                path.display(),
+                dt,
+                w[1] - w[0]
+            );
+        }
+    }
+    let span = dt * (t.len() - 1) as f64;
+    Ok(Pulse::Tabulated(Tabulated::from_accel(dt, a, span, true)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn faults_parse() {
+        let f: Fault = "stall@0.5+1.0".parse().unwrap();
+        assert_eq!(f.kind, FaultKind::Stall);
+        assert_eq!((f.at_s, f.duration_s), (0.5, 1.0));
+        let f: Fault = "nan@0.3".parse().unwrap();
+        assert_eq!(f.duration_s, 0.0);
+        assert!("boom@1".parse::<Fault>().is_err());
+        assert!("nan".parse::<Fault>().is_err());
+        assert!("nan@-1".parse::<Fault>().is_err());
+    }
+
+    #[test]
+    fn defaults_build_and_bad_values_name_the_key() {
+        let b = Scenario::default().build().unwrap();
+        assert!((b.tau_s / b.rig.period_on() - 0.44).abs() < 1e-12);
+        let s = Scenario {
+            rate_hz: 5.0,
+            ..Default::default()
+        };
+        assert!(s.build().unwrap_err().to_string().contains("rate = 5 Hz"));
+        let s = Scenario {
+            pulse: "square".into(),
+            ..Default::default()
+        };
+        assert!(
+            s.build()
+                .unwrap_err()
+                .to_string()
+                .contains("pulse = \"square\"")
+        );
+        let toml_err = toml::from_str::<Scenario>("presett = \"x\"")
+            .unwrap_err()
+            .to_string();
+        assert!(toml_err.contains("presett"), "{toml_err}");
+    }
+
+    #[test]
+    fn scenario_file_round_trips() {
+        let s = Scenario {
+            faults: vec!["drop@0.4+0.01".parse().unwrap()],
+            ..Default::default()
+        };
+        let text = toml::to_string(&s).unwrap();
+        assert_eq!(toml::from_str::<Scenario>(&text).unwrap(), s);
+    }
+}

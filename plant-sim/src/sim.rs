@@ -1,0 +1,195 @@
+//! The simulated rig as a sample source, independent of the transport (iceoryx2 or a serial
+//! port): produces sample n, takes the commands that answer samples, accumulates the run's
+//! summary.
+
+use rig_model::Plant;
+use rig_model::engine::Observation;
+use rig_model::sensor::{Accelerometer, Reading};
+use rig_protocol::sample_flags;
+
+use crate::scenario::{Built, Fault, FaultKind};
+use crate::summary::SummaryAcc;
+
+/// One produced sample.
+#[derive(Debug, Clone, Copy)]
+pub struct Produced {
+    pub seq: u64,
+    pub t_s: f64,
+    pub base: Reading,
+    pub mass: Reading,
+    /// What the host sees, m/s² (NaN when a NaN fault is active).
+    pub base_mps2: f64,
+    pub mass_mps2: f64,
+    pub flags: u32,
+    pub truth: Observation,
+    /// false while a drop fault is active: the sample is produced but not sent.
+    pub send: bool,
+    /// Wall-clock stall to perform before sending, s.
+    pub stall_s: f64,
+    /// The simulator should exit now, as if it crashed.
+    pub crash: bool,
+}
+
+pub struct SimCore {
+    plant: Plant,
+    mass: Accelerometer,
+    base: Accelerometer,
+    dt: f64,
+    n: u64,
+    n_total: u64,
+    delay: f64,
+    faults: Vec<Fault>,
+    stalled: Vec<bool>,
+    last: Option<(Reading, Reading)>,
+    frozen: bool,
+    pub summary: SummaryAcc,
+    last_level: f64,
+}
+
+impl SimCore {
+    pub fn new(
+        b: &Built,
+        rate_hz: f64,
+        duration_s: f64,
+        onset_s: f64,
+        delay_s: f64,
+        faults: &[Fault],
+        seed: u64,
+    ) -> Self {
+        let plant = Plant::new(b.rig, b.pulse.clone(), onset_s, b.initial_level);
+        let dt = 1.0 / rate_hz;
+        let n_total = (duration_s * rate_hz).round() as u64;
+        Self {
+            plant,
+            mass: Accelerometer::new(b.mass_sensor, seed),
+            base: Accelerometer::new(b.base_sensor, seed.wrapping_add(0x5DEECE66D)),
+            dt,
+            n: 0,
+            n_total,
+            delay: delay_s,
+            faults: faults.to_vec(),
+            stalled: vec![false; faults.len()],
+            last: None,
+            frozen: false,
+            summary: SummaryAcc::new(b, onset_s, n_total as usize),
+            last_level: b.initial_level,
+        }
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    pub fn total(&self) -> u64 {
+        self.n_total
+    }
+
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    fn fault_active(&self, kind: FaultKind, t: f64) -> bool {
+        self.faults
+            .iter()
+            .any(|f| f.kind == kind && t >= f.at_s && t < f.at_s + f.duration_s.max(0.5 * self.dt))
+    }
+
+    /// Produces the next sample, or `None` when the run is over.
+    pub fn next(&mut self) -> Option<Produced> {
+        if self.n >= self.n_total {
+            return None;
+        }
+        let seq = self.n;
+        let t = seq as f64 * self.dt;
+        self.plant.advance_to(t);
+        let truth = self.plant.observe();
+        let freeze = self.fault_active(FaultKind::Freeze, t);
+        if freeze != self.frozen {
+            if let Some((b, m)) = self.last {
+                self.base.set_frozen(freeze, b);
+                self.mass.set_frozen(freeze, m);
+            }
+            self.frozen = freeze;
+        }
+        let mut base = self.base.measure(truth.base.accel_mps2);
+        let mut mass = self.mass.measure(truth.vdd);
+        if self.fault_active(FaultKind::Saturate, t) {
+            let hi = self.mass.params.calibration.count_range().1;
+            for (r, ch) in [(&mut base, &self.base), (&mut mass, &self.mass)] {
+                r.counts = hi;
+                r.accel_mps2 = ch.params.calibration.counts_to_mps2(hi);
+                r.saturated = true;
+            }
+        }
+        self.last = Some((base, mass));
+        let mut flags = sample_flags::SIMULATED;
+        if base.saturated {
+            flags |= sample_flags::BASE_SATURATED;
+        }
+        if mass.saturated {
+            flags |= sample_flags::MASS_SATURATED;
+        }
+        if truth.coil_on() {
+            flags |= sample_flags::COIL_ON;
+        }
+        let mass_mps2 = if self.fault_active(FaultKind::Nan, t) {
+            f64::NAN
+        } else {
+            mass.accel_mps2
+        };
+        let mut stall_s = 0.0;
+        for (i, f) in self.faults.iter().enumerate() {
+            if f.kind == FaultKind::Stall && !self.stalled[i] && t >= f.at_s {
+                self.stalled[i] = true;
+                stall_s += f.duration_s;
+            }
+        }
+        let crash = self
+            .faults
+            .iter()
+            .any(|f| f.kind == FaultKind::Crash && t >= f.at_s);
+        let send = !self.fault_active(FaultKind::Drop, t);
+        self.summary.record(seq, t, &truth, send);
+        self.n += 1;
+        Some(Produced {
+            seq,
+            t_s: t,
+            base,
+            mass,
+            base_mps2: base.accel_mps2,
+            mass_mps2,
+            flags,
+            truth,
+            send,
+            stall_s,
+            crash,
+        })
+    }
+
+    /// Applies a command answering `answers_seq`, arriving at simulation time `t_arrival`:
+    /// the coil sees it after the actuation delay.
+    pub fn command(&mut self, level: f64, t_arrival: f64) {
+        let t_apply = t_arrival.max(self.plant.time()) + self.delay;
+        self.plant.schedule().at(t_apply, level);
+        self.last_level = level;
+    }
+
+    /// The level of the last command taken.
+    pub fn last_level(&self) -> f64 {
+        self.last_level
+    }
+
+    /// The watchdog's safe coil state, from now (no actuation delay: the board's own driver).
+    pub fn safe_state(&mut self, level: f64) {
+        let t = self.plant.time();
+        self.plant.schedule().at(t, level);
+    }
+
+    pub fn time(&self) -> f64 {
+        self.plant.time()
+    }
+
+    pub fn produced(&self) -> u64 {
+        self.n
+    }
+}

@@ -1,0 +1,173 @@
+//! What a simulator run achieved: maximax responses (raw and normalised as in 3.3.2), the
+//! residual decay from the peaks, switches, commands and loop latency; printed as JSON.
+
+use rig_analysis::{DecayOptions, DecayPeaks, log_decrement};
+use rig_model::engine::Observation;
+use serde_json::{Value, json};
+
+use crate::scenario::Built;
+
+/// Accumulates one run.
+pub struct SummaryAcc {
+    onset_s: f64,
+    tau_s: f64,
+    peak_base_disp: f64,
+    peak_base_accel: f64,
+    period_on: f64,
+    max_abs_disp: f64,
+    max_rel_disp: f64,
+    max_abs_accel: f64,
+    /// Relative displacement from the end of the pulse on, for the decay.
+    tail: Vec<f64>,
+    tail_start_s: f64,
+    dt: f64,
+    pub samples_produced: u64,
+    pub samples_sent: u64,
+    pub commands_received: u64,
+    pub late_commands: u64,
+    pub resends: u64,
+    pub watchdog_trips: u64,
+    pub shutdown_command_seen: bool,
+    pub last_command_reason: Option<u32>,
+    pub final_coil_on: bool,
+    latencies_ns: Vec<u64>,
+    pub interrupted: bool,
+    pub controller_lost: bool,
+}
+
+impl SummaryAcc {
+    pub fn new(b: &Built, onset_s: f64, capacity: usize) -> Self {
+        let t_on = b.rig.period_on();
+        // Residual phase: from a quarter period after the pulse (the base has stopped).
+        let tail_start_s = onset_s + b.tau_s + 0.25 * t_on;
+        Self {
+            onset_s,
+            tau_s: b.tau_s,
+            peak_base_disp: b.pulse.peak_disp(),
+            peak_base_accel: b.pulse.peak_accel(),
+            period_on: t_on,
+            max_abs_disp: 0.0,
+            max_rel_disp: 0.0,
+            max_abs_accel: 0.0,
+            tail: Vec::with_capacity(capacity),
+            tail_start_s,
+            dt: 0.0,
+            samples_produced: 0,
+            samples_sent: 0,
+            commands_received: 0,
+            late_commands: 0,
+            resends: 0,
+            watchdog_trips: 0,
+            shutdown_command_seen: false,
+            last_command_reason: None,
+            final_coil_on: b.initial_level >= 0.5,
+            latencies_ns: Vec::with_capacity(capacity),
+            interrupted: false,
+            controller_lost: false,
+        }
+    }
+
+    pub fn record(&mut self, seq: u64, t: f64, o: &Observation, sent: bool) {
+        if seq == 1 {
+            self.dt = t;
+        }
+        self.samples_produced += 1;
+        if sent {
+            self.samples_sent += 1;
+        }
+        self.max_abs_disp = self.max_abs_disp.max(o.v.abs());
+        self.max_rel_disp = self.max_rel_disp.max(o.z.abs());
+        self.max_abs_accel = self.max_abs_accel.max(o.vdd.abs());
+        if t >= self.tail_start_s {
+            self.tail.push(o.z);
+        }
+        self.final_coil_on = o.coil_on();
+    }
+
+    pub fn latency(&mut self, ns: u64) {
+        self.latencies_ns.push(ns);
+    }
+
+    fn percentile(sorted: &[u64], p: f64) -> Option<f64> {
+        if sorted.is_empty() {
+            return None;
+        }
+        let i = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
+        Some(sorted[i.min(sorted.len() - 1)] as f64 / 1000.0)
+    }
+
+    /// The summary as JSON, with the counters of the plant.
+    pub fn to_json(&mut self, header: Value, switches: u64, impacts: u64) -> Value {
+        let norm = |v: f64, by: f64| if by > 0.0 { json!(v / by) } else { Value::Null };
+        let decay = if self.dt > 0.0 && self.tail.len() > 16 {
+            log_decrement(
+                &self.tail,
+                self.dt,
+                &DecayOptions {
+                    peaks: DecayPeaks::Positive,
+                    min_relative_amplitude: 0.05,
+                    peak_threshold: 0.01,
+                    ..Default::default()
+                },
+            )
+            .ok()
+        } else {
+            None
+        };
+        let residual = match &decay {
+            Some(d) => json!({
+                "decay_ratio_per_cycle": d.mean_decay_ratio.recip(),
+                "zeta_eq": d.zeta,
+                "zeta_eq_fit": d.zeta_fit,
+                "peaks_used": d.n_peaks,
+                "first_peak_m": d.peaks.first().map(|p| p.value),
+                "damped_frequency_hz": d.damped_frequency,
+                "natural_frequency_hz": d.natural_frequency,
+            }),
+            None => Value::Null,
+        };
+        self.latencies_ns.sort_unstable();
+        let l = &self.latencies_ns;
+        let mut obj = header;
+        let extra = json!({
+            "samples_sent": self.samples_sent,
+            "samples_produced": self.samples_produced,
+            "commands_received": self.commands_received,
+            "late_commands": self.late_commands,
+            "resent_samples": self.resends,
+            "watchdog_trips": self.watchdog_trips,
+            "switch_count": switches,
+            "impacts": impacts,
+            "shutdown_command_seen": self.shutdown_command_seen,
+            "last_command_reason": self.last_command_reason,
+            "final_coil": if self.final_coil_on { "on" } else { "off" },
+            "interrupted": self.interrupted,
+            "controller_lost": self.controller_lost,
+            "pulse_onset_s": self.onset_s,
+            "pulse_tau_s": self.tau_s,
+            "pulse_tau_hat": self.tau_s / self.period_on,
+            "maximax": {
+                "abs_disp_m": self.max_abs_disp,
+                "rel_disp_m": self.max_rel_disp,
+                "abs_accel_mps2": self.max_abs_accel,
+                "abs_disp_norm": norm(self.max_abs_disp, self.peak_base_disp),
+                "rel_disp_norm": norm(self.max_rel_disp, self.peak_base_disp),
+                "abs_accel_norm": norm(self.max_abs_accel, self.peak_base_accel),
+                "peak_base_disp_m": self.peak_base_disp,
+                "peak_base_accel_mps2": self.peak_base_accel,
+            },
+            "residual": residual,
+            "latency_us": {
+                "count": l.len(),
+                "p50": Self::percentile(l, 50.0),
+                "p99": Self::percentile(l, 99.0),
+                "p99_9": Self::percentile(l, 99.9),
+                "max": l.last().map(|v| *v as f64 / 1000.0),
+            },
+        });
+        if let (Value::Object(a), Value::Object(b)) = (&mut obj, extra) {
+            a.extend(b);
+        }
+        obj
+    }
+}

@@ -1,0 +1,464 @@
+//! `plant-sim sweep …`: the model studies as CSV on stdout, optionally drawn like the thesis's
+//! figures. Column names and flags are an interface users' scripts rely on.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use rig_model::Preset;
+use rig_model::pulse::Shape;
+use rig_model::studies::{self, Damping, Model};
+use rig_plot::{Panel, Series};
+
+/// A list of values: `a,b,c` or `start:stop:step` (stop included).
+#[derive(Debug, Clone, PartialEq)]
+pub struct List(pub Vec<f64>);
+
+impl std::str::FromStr for List {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let num = |t: &str| -> Result<f64, String> {
+            let v: f64 = t
+                .trim()
+                .parse()
+                .map_err(|_| format!("{t:?} is not a number"))?;
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(format!("{t:?} is not finite"))
+            }
+        };
+        if s.contains(':') {
+            let parts: Vec<&str> = s.split(':').collect();
+            if parts.len() != 3 {
+                return Err(format!("{s:?}: a range is start:stop:step"));
+            }
+            let (a, b, step) = (num(parts[0])?, num(parts[1])?, num(parts[2])?);
+            if step <= 0.0 || b < a {
+                return Err(format!("{s:?}: need start <= stop and step > 0"));
+            }
+            let n = ((b - a) / step + 1e-9).floor() as usize + 1;
+            if n > 100_000 {
+                return Err(format!("{s:?}: {n} values is too many (at most 100000)"));
+            }
+            Ok(List((0..n).map(|i| a + i as f64 * step).collect()))
+        } else {
+            let v = s.split(',').map(num).collect::<Result<Vec<_>, _>>()?;
+            if v.is_empty() {
+                return Err("empty list".into());
+            }
+            Ok(List(v))
+        }
+    }
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Sweep {
+    /// Passive SDOF shock response spectrum (figs 2.5-2.9). Columns:
+    /// tau_hat,primary,residual,maximax
+    Srs(SrsArgs),
+    /// Shock stage (3.3): switched over passive maximax (figs 3.6-3.10, 3.22-3.25). Columns:
+    /// tau_hat,sigma,delay1,delay2,abs_disp_ratio,rel_disp_ratio,abs_accel_ratio
+    Shock(ShockArgs),
+    /// Residual on-off law (4.3): decay and equivalent damping (figs 4.11, 4.13, 4.20).
+    /// Columns: sigma,zeta,decay_ratio_per_cycle,zeta_eq,zeta_eq_theory
+    Residual(ResidualArgs),
+    /// Compound model: energy dissipated by one impact (4.38, figs 4.18-4.21). Columns:
+    /// omega,sigma,mu,energy_dissipated_pct,energy_dissipated_pct_theory
+    Impact(ImpactArgs),
+    /// Largest switching delay before the on-off law goes unstable (App. D, fig. E2).
+    /// Columns: sigma,max_stable_delay_over_tm
+    DelayStability(DelayArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct PlotArg {
+    /// Also draw the sweep like the thesis's figure (.png or .svg).
+    #[arg(long, value_name = "FILE")]
+    pub plot: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct SrsArgs {
+    /// versed-sine, half-sine or rectangular (unit pulse; response normalised by it).
+    #[arg(long)]
+    pub pulse: String,
+    /// Pulse duration over natural period, τ/T: LIST.
+    #[arg(long, value_name = "LIST")]
+    pub tau_hat: List,
+    /// Viscous damping ratio ζ.
+    #[arg(long, default_value_t = 0.0)]
+    pub zeta: f64,
+    #[command(flatten)]
+    pub plot: PlotArg,
+}
+
+#[derive(Debug, Args)]
+pub struct ShockArgs {
+    /// simple or compound.
+    #[arg(long, default_value = "simple")]
+    pub model: String,
+    /// Stiffness ratio σ = Δk/k: LIST (taken from --preset when given).
+    #[arg(long, value_name = "LIST")]
+    pub sigma: Option<List>,
+    /// τ/T of the versed-sine pulse, T the coils-on period: LIST.
+    #[arg(long, value_name = "LIST")]
+    pub tau_hat: List,
+    /// Switch-off delay after the onset, Δ1 = Δt1/τ: LIST.
+    #[arg(long, value_name = "LIST", default_value = "0")]
+    pub delay1: List,
+    /// Switch-on delay after the pulse, Δ2 = Δt2/τ: LIST.
+    #[arg(long, value_name = "LIST", default_value = "0")]
+    pub delay2: List,
+    /// Compound model: frequency ratio Ω = ω_s/ω_p (μ from 4.43).
+    #[arg(long, default_value_t = 3.0)]
+    pub omega: f64,
+    /// Damping ratio ζ = c/2√(km), the damper fixed in both states (3.3.4).
+    #[arg(long, default_value_t = 0.0, conflicts_with = "preset")]
+    pub zeta: f64,
+    /// Use a rig preset's σ and its measured ζ_on, ζ_off (Table 5.1) instead of --sigma/--zeta.
+    #[arg(long)]
+    pub preset: Option<String>,
+    #[command(flatten)]
+    pub plot: PlotArg,
+}
+
+#[derive(Debug, Args)]
+pub struct ResidualArgs {
+    #[arg(long, default_value = "simple")]
+    pub model: String,
+    /// σ: LIST.
+    #[arg(long, value_name = "LIST")]
+    pub sigma: List,
+    /// Passive damping ratio ζ (fixed damper): LIST.
+    #[arg(long, value_name = "LIST", default_value = "0")]
+    pub zeta: List,
+    /// Compound model: Ω.
+    #[arg(long, default_value_t = 3.0)]
+    pub omega: f64,
+    #[command(flatten)]
+    pub plot: PlotArg,
+}
+
+#[derive(Debug, Args)]
+pub struct ImpactArgs {
+    /// Frequency ratio Ω = ω_s/ω_p: LIST (odd integers reconnect at the equilibrium).
+    #[arg(long, value_name = "LIST")]
+    pub omega: List,
+    /// σ: LIST.
+    #[arg(long, value_name = "LIST")]
+    pub sigma: List,
+    #[command(flatten)]
+    pub plot: PlotArg,
+}
+
+#[derive(Debug, Args)]
+pub struct DelayArgs {
+    /// σ: LIST.
+    #[arg(long, value_name = "LIST")]
+    pub sigma: List,
+    #[command(flatten)]
+    pub plot: PlotArg,
+}
+
+/// Computes `f` over `items` on all cores, keeping the order.
+fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(items.len().max(1));
+    let chunk = items.len().div_ceil(threads.max(1)).max(1);
+    std::thread::scope(|s| {
+        let handles: Vec<_> = items
+            .chunks(chunk)
+            .map(|c| s.spawn(|| c.iter().map(&f).collect::<Vec<R>>()))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().expect("sweep worker panicked"))
+            .collect()
+    })
+}
+
+fn model(name: &str) -> Result<Model> {
+    Model::parse(name).with_context(|| format!("--model {name:?}: use simple or compound"))
+}
+
+fn check_sigma(list: &[f64]) -> Result<()> {
+    if let Some(s) = list.iter().find(|s| !(0.0..1.0).contains(*s)) {
+        bail!("--sigma {s}: σ = Δk/k must be in [0, 1)");
+    }
+    Ok(())
+}
+
+fn check_positive(name: &str, list: &[f64]) -> Result<()> {
+    if let Some(v) = list.iter().find(|v| **v <= 0.0) {
+        bail!("{name} {v}: must be > 0");
+    }
+    Ok(())
+}
+
+fn write_csv(header: &str, rows: &[Vec<f64>]) -> Result<()> {
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    writeln!(out, "{header}")?;
+    for r in rows {
+        let line: Vec<String> = r.iter().map(|v| format!("{v:.6}")).collect();
+        writeln!(out, "{}", line.join(","))?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
+fn plot(path: &Option<PathBuf>, panels: Vec<Panel>) -> Result<()> {
+    if let Some(p) = path {
+        let h = 420 * panels.len() as u32;
+        rig_plot::render(p, &panels, 1, 900, h)?;
+        eprintln!("plot written to {}", p.display());
+    }
+    Ok(())
+}
+
+/// Groups rows by the value in column `key` into series of (column x, column y).
+fn series_by(rows: &[Vec<f64>], key: usize, x: usize, y: usize, label: &str) -> Vec<Series> {
+    let mut keys: Vec<f64> = Vec::new();
+    for r in rows {
+        if !keys.iter().any(|k| (k - r[key]).abs() < 1e-12) {
+            keys.push(r[key]);
+        }
+    }
+    keys.iter()
+        .map(|k| {
+            Series::line(
+                format!("{label} = {k}"),
+                rows.iter()
+                    .filter(|r| (r[key] - k).abs() < 1e-12)
+                    .map(|r| (r[x], r[y]))
+                    .collect(),
+            )
+        })
+        .collect()
+}
+
+pub fn run(sweep: Sweep) -> Result<()> {
+    match sweep {
+        Sweep::Srs(a) => {
+            let shape = Shape::parse(&a.pulse).with_context(|| {
+                format!(
+                    "--pulse {:?}: use versed-sine, half-sine or rectangular",
+                    a.pulse
+                )
+            })?;
+            check_positive("--tau-hat", &a.tau_hat.0)?;
+            if !(0.0..1.0).contains(&a.zeta) {
+                bail!("--zeta {}: must be in [0, 1)", a.zeta);
+            }
+            let rows: Vec<Vec<f64>> = par_map(&a.tau_hat.0, |&r| {
+                let p = studies::srs_point(shape, r, a.zeta);
+                vec![p.tau_hat, p.primary, p.residual, p.maximax]
+            });
+            write_csv("tau_hat,primary,residual,maximax", &rows)?;
+            let col = |i: usize| rows.iter().map(|r| (r[0], r[i])).collect::<Vec<_>>();
+            plot(
+                &a.plot.plot,
+                vec![
+                    Panel::new(
+                        &format!("SRS, {} pulse, ζ = {}", shape.name(), a.zeta),
+                        "τ/T",
+                        "response / pulse amplitude",
+                    )
+                    .with(Series::line("maximax", col(3)))
+                    .with(Series::dashed("residual", col(2)))
+                    .with(Series::line("primary", col(1))),
+                ],
+            )
+        }
+        Sweep::Shock(a) => {
+            let m = model(&a.model)?;
+            let (sigmas, damping) = match &a.preset {
+                Some(name) => {
+                    let p = Preset::parse(name)?;
+                    (vec![p.params().sigma()], Damping::Preset(p))
+                }
+                None => {
+                    let s = a
+                        .sigma
+                        .as_ref()
+                        .context("--sigma LIST is required (or --preset)")?;
+                    (s.0.clone(), Damping::Fixed(a.zeta))
+                }
+            };
+            check_sigma(&sigmas)?;
+            check_positive("--tau-hat", &a.tau_hat.0)?;
+            if m == Model::Compound && (a.omega <= 0.0 || sigmas.contains(&0.0)) {
+                bail!("the compound model needs --omega > 0 and σ > 0");
+            }
+            for (name, l) in [("--delay1", &a.delay1.0), ("--delay2", &a.delay2.0)] {
+                if let Some(d) = l.iter().find(|d| !(0.0..=1.0).contains(*d)) {
+                    bail!("{name} {d}: a fraction of τ in [0, 1]");
+                }
+            }
+            let mut cases = Vec::new();
+            for &t in &a.tau_hat.0 {
+                for &s in &sigmas {
+                    for &d1 in &a.delay1.0 {
+                        for &d2 in &a.delay2.0 {
+                            cases.push((t, s, d1, d2));
+                        }
+                    }
+                }
+            }
+            let rows: Vec<Vec<f64>> = par_map(&cases, |&(t, s, d1, d2)| {
+                let p = studies::shock_point(m, s, t, d1, d2, a.omega, damping);
+                vec![
+                    p.tau_hat,
+                    p.sigma,
+                    p.delay1,
+                    p.delay2,
+                    p.abs_disp_ratio,
+                    p.rel_disp_ratio,
+                    p.abs_accel_ratio,
+                ]
+            });
+            write_csv(
+                "tau_hat,sigma,delay1,delay2,abs_disp_ratio,rel_disp_ratio,abs_accel_ratio",
+                &rows,
+            )?;
+            let mk = |title: &str, col: usize| {
+                let mut p = Panel::new(title, "σ", "switched / passive maximax");
+                p.series = series_by(&rows, 0, 1, col, "τ/T");
+                p
+            };
+            plot(
+                &a.plot.plot,
+                vec![
+                    mk("absolute displacement (fig. 3.6)", 4),
+                    mk("relative displacement (fig. 3.7)", 5),
+                    mk("absolute acceleration (fig. 3.8)", 6),
+                ],
+            )
+        }
+        Sweep::Residual(a) => {
+            let m = model(&a.model)?;
+            check_sigma(&a.sigma.0)?;
+            if let Some(z) = a.zeta.0.iter().find(|z| !(0.0..0.5).contains(*z)) {
+                bail!("--zeta {z}: must be in [0, 0.5) (the law is for lightly damped rigs)");
+            }
+            let mut cases = Vec::new();
+            for &z in &a.zeta.0 {
+                for &s in &a.sigma.0 {
+                    cases.push((s, z));
+                }
+            }
+            let rows: Vec<Vec<f64>> = par_map(&cases, |&(s, z)| {
+                let p = studies::residual_point(m, s, z, a.omega);
+                vec![
+                    p.sigma,
+                    p.zeta,
+                    p.decay_ratio_per_cycle,
+                    p.zeta_eq,
+                    p.zeta_eq_theory,
+                ]
+            });
+            write_csv(
+                "sigma,zeta,decay_ratio_per_cycle,zeta_eq,zeta_eq_theory",
+                &rows,
+            )?;
+            let mut p = Panel::new(
+                "equivalent damping of the on-off law (figs 4.11, 4.13)",
+                "σ",
+                "ζ_eq",
+            );
+            p.series = series_by(&rows, 1, 0, 3, "simulated, ζ");
+            p.series.extend(
+                series_by(&rows, 1, 0, 4, "theory, ζ")
+                    .into_iter()
+                    .map(|s| Series {
+                        style: rig_plot::Style::Dashed,
+                        ..s
+                    }),
+            );
+            plot(&a.plot.plot, vec![p])
+        }
+        Sweep::Impact(a) => {
+            check_sigma(&a.sigma.0)?;
+            check_positive("--omega", &a.omega.0)?;
+            check_positive("--sigma", &a.sigma.0)?;
+            let mut cases = Vec::new();
+            for &o in &a.omega.0 {
+                for &s in &a.sigma.0 {
+                    cases.push((o, s));
+                }
+            }
+            let rows: Vec<Vec<f64>> = par_map(&cases, |&(o, s)| {
+                let p = studies::impact_point(o, s);
+                vec![
+                    p.omega,
+                    p.sigma,
+                    p.mu,
+                    p.energy_dissipated_pct,
+                    p.energy_dissipated_pct_theory,
+                ]
+            });
+            write_csv(
+                "omega,sigma,mu,energy_dissipated_pct,energy_dissipated_pct_theory",
+                &rows,
+            )?;
+            let mut p = Panel::new(
+                "energy dissipated at the first impact (fig. 4.19)",
+                "σ",
+                "% of the energy",
+            );
+            p.series = series_by(&rows, 0, 1, 3, "simulated, Ω");
+            p.series.extend(
+                series_by(&rows, 0, 1, 4, "(4.38), Ω")
+                    .into_iter()
+                    .map(|s| Series {
+                        style: rig_plot::Style::Dashed,
+                        ..s
+                    }),
+            );
+            plot(&a.plot.plot, vec![p])
+        }
+        Sweep::DelayStability(a) => {
+            check_sigma(&a.sigma.0)?;
+            check_positive("--sigma", &a.sigma.0)?;
+            let rows: Vec<Vec<f64>> = par_map(&a.sigma.0, |&s| {
+                vec![s, studies::max_stable_delay_over_tm(s)]
+            });
+            write_csv("sigma,max_stable_delay_over_tm", &rows)?;
+            plot(
+                &a.plot.plot,
+                vec![
+                    Panel::new(
+                        "largest stable switching delay (fig. E2)",
+                        "σ",
+                        "delay / T_m",
+                    )
+                    .with(Series::line(
+                        "stability limit",
+                        rows.iter().map(|r| (r[0], r[1])).collect(),
+                    )),
+                ],
+            )
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lists_parse() {
+        assert_eq!("0.1,0.2".parse::<List>().unwrap().0, vec![0.1, 0.2]);
+        let r = "0:1:0.25".parse::<List>().unwrap().0;
+        assert_eq!(r.len(), 5);
+        assert!((r[4] - 1.0).abs() < 1e-12);
+        assert!("1:0:0.1".parse::<List>().is_err());
+        assert!("a,b".parse::<List>().is_err());
+        assert!("0:1".parse::<List>().is_err());
+        assert!("0:1:0".parse::<List>().is_err());
+    }
+}
