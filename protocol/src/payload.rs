@@ -731,6 +731,31 @@ mod tests {
     }
 
     #[test]
+    fn protocol_md_documents_every_payload() {
+        // The layout tables of PROTOCOL.md part 1 name each payload with its type name and
+        // size; a layout change must update them.
+        let doc = include_str!("../PROTOCOL.md");
+        // SAFETY: type_name() only returns a static string.
+        let cases = unsafe {
+            [
+                (AccelSample::type_name(), size_of::<AccelSample>()),
+                (CoilCommand::type_name(), size_of::<CoilCommand>()),
+                (Telemetry::type_name(), size_of::<Telemetry>()),
+                (Event::type_name(), size_of::<Event>()),
+                (RigStatus::type_name(), size_of::<RigStatus>()),
+                (ControlRequest::type_name(), size_of::<ControlRequest>()),
+                (ControlResponse::type_name(), size_of::<ControlResponse>()),
+                (SimTruth::type_name(), size_of::<SimTruth>()),
+                (DaqStatus::type_name(), size_of::<DaqStatus>()),
+            ]
+        };
+        for (name, size) in cases {
+            let needle = format!("type name `{name}`, {size} bytes");
+            assert!(doc.contains(&needle), "PROTOCOL.md lacks {needle:?}");
+        }
+    }
+
+    #[test]
     fn text_round_trip_truncates_on_char_boundary() {
         let mut buf = [0u8; 5];
         write_text(&mut buf, "abcé!"); // é is 2 bytes: only "abc" + é fits in 5

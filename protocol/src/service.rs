@@ -449,11 +449,10 @@ mod tests {
         assert_eq!(rig.service(CONTROL_SUFFIX), "bench3/control");
     }
 
-    #[test]
-    fn coil_service_admits_one_publisher() {
-        assert_eq!(CoilCommand::SETTINGS.max_publishers, 1);
-        assert!(Event::SETTINGS.history_size > 0);
-    }
+    // Checked at compile time: only one process may drive the coils, and a late `rigctl
+    // events` must see recent history.
+    const _: () = assert!(CoilCommand::SETTINGS.max_publishers == 1);
+    const _: () = assert!(Event::SETTINGS.history_size > 0);
 
     #[test]
     fn second_coil_publisher_is_refused_and_resources_are_removed() {
