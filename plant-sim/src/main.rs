@@ -249,7 +249,9 @@ fn run(a: RunArgs) -> Result<()> {
         "wall_time_s": wall,
         "steps_per_second": core.produced() as f64 / wall.max(1e-9),
     });
-    let summary = core.summary.to_json(header, stats.switches, stats.impacts);
+    let summary = core
+        .summary
+        .finish_json(header, stats.switches, stats.impacts);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {

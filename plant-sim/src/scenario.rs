@@ -149,6 +149,7 @@ impl Default for Scenario {
 }
 
 /// Everything built from a validated scenario.
+#[derive(Debug)]
 pub struct Built {
     pub rig: RigParams,
     pub preset: Preset,

@@ -15,7 +15,10 @@ use crate::summary::SummaryAcc;
 pub struct Produced {
     pub seq: u64,
     pub t_s: f64,
+    /// Raw ADC readings (what a board sends over the serial port).
+    #[allow(dead_code)]
     pub base: Reading,
+    #[allow(dead_code)]
     pub mass: Reading,
     /// What the host sees, m/s² (NaN when a NaN fault is active).
     pub base_mps2: f64,
@@ -172,11 +175,6 @@ impl SimCore {
         let t_apply = t_arrival.max(self.plant.time()) + self.delay;
         self.plant.schedule().at(t_apply, level);
         self.last_level = level;
-    }
-
-    /// The level of the last command taken.
-    pub fn last_level(&self) -> f64 {
-        self.last_level
     }
 
     /// The watchdog's safe coil state, from now (no actuation delay: the board's own driver).

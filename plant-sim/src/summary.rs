@@ -97,7 +97,7 @@ impl SummaryAcc {
     }
 
     /// The summary as JSON, with the counters of the plant.
-    pub fn to_json(&mut self, header: Value, switches: u64, impacts: u64) -> Value {
+    pub fn finish_json(&mut self, header: Value, switches: u64, impacts: u64) -> Value {
         let norm = |v: f64, by: f64| if by > 0.0 { json!(v / by) } else { Value::Null };
         let decay = if self.dt > 0.0 && self.tail.len() > 16 {
             log_decrement(

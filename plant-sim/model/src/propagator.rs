@@ -71,19 +71,10 @@ impl Propagator {
 /// A small most-recently-used cache of propagators, so the regular sample step of each
 /// stiffness state costs one 2×2 product instead of a matrix exponential. Fixed capacity,
 /// no allocation after construction.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct PropagatorCache {
     entries: [Option<Propagator>; 8],
     next: usize,
-}
-
-impl Default for PropagatorCache {
-    fn default() -> Self {
-        Self {
-            entries: [None; 8],
-            next: 0,
-        }
-    }
 }
 
 impl PropagatorCache {

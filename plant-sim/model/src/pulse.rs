@@ -111,7 +111,7 @@ impl Pulse {
                 amplitude_mps2: a,
                 tau_s: tau,
             } => {
-                if t <= 0.0 && !(t == 0.0 && !left) {
+                if t < 0.0 || (t == 0.0 && left) {
                     return BaseMotion::default();
                 }
                 let (disp, vel) = shape_integrals(shape, a, tau, t.min(tau));

@@ -16,22 +16,36 @@ pub struct Calibration {
     /// Accelerometer sensitivity, mV/g (PCB 352C22: 9.36 on the mass, 9.90 on the base).
     pub sensitivity_mv_per_g: f64,
     /// Conditioner gain (the thesis used ×100).
+    #[serde(default = "default_gain")]
     pub gain: f64,
     /// ADC resolution, bits (bipolar, two's complement counts).
+    #[serde(default = "default_bits")]
     pub adc_bits: u32,
     /// ADC reference: full scale is ±`adc_vref_v`, V.
+    #[serde(default = "default_vref")]
     pub adc_vref_v: f64,
     /// Offset at the ADC input to remove, V (the controller also removes a measured offset).
+    #[serde(default)]
     pub offset_v: f64,
+}
+
+fn default_gain() -> f64 {
+    100.0
+}
+fn default_bits() -> u32 {
+    16
+}
+fn default_vref() -> f64 {
+    10.0
 }
 
 impl Calibration {
     pub fn mass_default() -> Self {
         Self {
             sensitivity_mv_per_g: 9.36,
-            gain: 100.0,
-            adc_bits: 16,
-            adc_vref_v: 10.0,
+            gain: default_gain(),
+            adc_bits: default_bits(),
+            adc_vref_v: default_vref(),
             offset_v: 0.0,
         }
     }
@@ -89,7 +103,7 @@ impl Calibration {
         if !(self.adc_vref_v > 0.0 && self.adc_vref_v <= 100.0) {
             return bad("adc_vref_v", self.adc_vref_v, "must be in (0, 100] V");
         }
-        if !(self.offset_v.abs() < self.adc_vref_v) {
+        if self.offset_v.is_nan() || self.offset_v.abs() >= self.adc_vref_v {
             return bad("offset_v", self.offset_v, "must be inside ±adc_vref_v");
         }
         Ok(())

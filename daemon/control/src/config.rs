@@ -1,0 +1,823 @@
+//! rigd's configuration: TOML, defaults from the nylon 12 V preset, every value validated
+//! with an error that names the key, the value and the allowed range.
+
+use rig_model::params::damping_constant;
+use rig_model::sensor::Calibration;
+use rig_model::{Preset, ResidualForm};
+use rig_protocol::{CoilState, Mode};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("{key} = {value} is out of range: {allowed}")]
+    OutOfRange {
+        key: String,
+        value: String,
+        allowed: String,
+    },
+    #[error("{0}")]
+    Parse(String),
+    #[error("unknown parameter {0:?} (see `rigd --print-config` for the keys)")]
+    UnknownKey(String),
+}
+
+fn out_of_range(key: &str, value: impl ToString, allowed: &str) -> ConfigError {
+    ConfigError::OutOfRange {
+        key: key.into(),
+        value: value.to_string(),
+        allowed: allowed.into(),
+    }
+}
+
+/// The rig as the controller models it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RigConfig {
+    /// Preset the values below came from (informative).
+    pub preset: String,
+    pub mass_kg: f64,
+    /// Stiffness with the coils on, `k`, N/m.
+    pub k_on_npm: f64,
+    /// Stiffness with the coils off, `k − Δk`, N/m.
+    pub k_off_npm: f64,
+    /// Damping ratio with the coils on.
+    pub zeta_on: f64,
+    /// Damping ratio with the coils off.
+    pub zeta_off: f64,
+}
+
+impl RigConfig {
+    pub fn from_preset(p: Preset) -> Self {
+        let r = p.params();
+        let (zeta_off, zeta_on) = p.damping_ratios();
+        Self {
+            preset: p.name().into(),
+            mass_kg: r.mass_kg,
+            k_on_npm: r.k_on_npm,
+            k_off_npm: r.k_off_npm,
+            zeta_on,
+            zeta_off,
+        }
+    }
+
+    /// `σ = Δk/k` (3.12).
+    pub fn sigma(&self) -> f64 {
+        1.0 - self.k_off_npm / self.k_on_npm
+    }
+
+    pub fn c_on(&self) -> f64 {
+        damping_constant(self.zeta_on, self.k_on_npm, self.mass_kg)
+    }
+
+    pub fn c_off(&self) -> f64 {
+        damping_constant(self.zeta_off, self.k_off_npm, self.mass_kg)
+    }
+
+    /// `(k, c)` for a coil state.
+    pub fn k_c(&self, on: bool) -> (f64, f64) {
+        if on {
+            (self.k_on_npm, self.c_on())
+        } else {
+            (self.k_off_npm, self.c_off())
+        }
+    }
+
+    /// Mean period `T_m = (T_on + T_off)/2`, s.
+    pub fn mean_period(&self) -> f64 {
+        let t = |k: f64| 2.0 * std::f64::consts::PI * (self.mass_kg / k).sqrt();
+        0.5 * (t(self.k_on_npm) + t(self.k_off_npm))
+    }
+}
+
+impl Default for RigConfig {
+    fn default() -> Self {
+        Self::from_preset(Preset::Nylon12V)
+    }
+}
+
+/// Conditioning of the samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ConditioningConfig {
+    /// Measure the sensor offsets over the first samples while the rig is at rest.
+    pub auto_zero: bool,
+    /// Length of that measurement, s.
+    pub zero_window_s: f64,
+    /// Offsets to remove when auto_zero is off (or before it finished), m/s².
+    pub base_offset_mps2: f64,
+    pub mass_offset_mps2: f64,
+    /// Samples beyond this magnitude are implausible and rejected, m/s².
+    pub max_abs_accel_mps2: f64,
+    /// This many invalid samples (NaN, saturated, implausible) in a row latch a fault.
+    pub max_invalid_run: u32,
+}
+
+impl Default for ConditioningConfig {
+    fn default() -> Self {
+        Self {
+            auto_zero: true,
+            zero_window_s: 0.05,
+            base_offset_mps2: 0.0,
+            mass_offset_mps2: 0.0,
+            max_abs_accel_mps2: 500.0,
+            max_invalid_run: 20,
+        }
+    }
+}
+
+/// How the mass's absolute displacement and velocity are estimated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimatorKind {
+    /// Kalman filter on the rig model with the known piecewise stiffness (default).
+    Observer,
+    /// Two leaky (high-passed) integrators, like the rig's analogue circuit.
+    Integrator,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorConfig {
+    pub kind: EstimatorKind,
+    /// Corner frequency of the leaky integrators (integrator kind, and the base's
+    /// displacement in both kinds), Hz.
+    pub highpass_hz: f64,
+    /// Accelerometer noise assumed by the observer, m/s² rms.
+    pub accel_noise_mps2: f64,
+    /// Unmodelled force per unit mass assumed by the observer, m/s² rms.
+    pub model_noise_mps2: f64,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            kind: EstimatorKind::Observer,
+            highpass_hz: 0.5,
+            accel_noise_mps2: 0.03,
+            model_noise_mps2: 0.3,
+        }
+    }
+}
+
+/// Shock stage (3.3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ShockConfig {
+    /// Base acceleration that marks the onset of a shock, m/s².
+    pub onset_threshold_mps2: f64,
+    /// Extra delay from the detected onset to switching off, `Δt1`, s.
+    pub onset_delay_s: f64,
+    /// Delay from the detected end of the pulse to switching on, `Δt2`, s.
+    pub end_delay_s: f64,
+    /// The pulse has ended when the base's velocity and acceleration are both below this
+    /// fraction of their maxima during the shock.
+    pub end_fraction: f64,
+    /// The shock stage ends after this long whatever the base does, s.
+    pub max_duration_s: f64,
+}
+
+impl Default for ShockConfig {
+    fn default() -> Self {
+        Self {
+            onset_threshold_mps2: 2.0,
+            onset_delay_s: 0.0,
+            end_delay_s: 0.0,
+            end_fraction: 0.1,
+            max_duration_s: 0.25,
+        }
+    }
+}
+
+/// Residual stage (4.3 / 6.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ResidualConfig {
+    /// disp-vel (4.3), accel-vel (6.3), or inverted (E4, for testing the monitor only).
+    pub law: ResidualForm,
+    /// Hysteresis of the switching function, as a fraction of its amplitude scale.
+    pub hysteresis: f64,
+    /// Minimum time between two switches, s.
+    pub min_dwell_s: f64,
+    /// Residual mode: the stage starts when the amplitude exceeds this, m.
+    pub start_amplitude_m: f64,
+    /// The stage ends when the amplitude stays below this for `stop_hold_s`, m (the rig's
+    /// circuit stopped near 0.7 V; below the noise the law would chatter).
+    pub stop_amplitude_m: f64,
+    pub stop_hold_s: f64,
+    /// The stage ends after this long whatever happens, s.
+    pub max_duration_s: f64,
+}
+
+impl Default for ResidualConfig {
+    fn default() -> Self {
+        Self {
+            law: ResidualForm::DispVel,
+            hysteresis: 0.02,
+            min_dwell_s: 0.002,
+            start_amplitude_m: 50e-6,
+            stop_amplitude_m: 10e-6,
+            stop_hold_s: 0.05,
+            max_duration_s: 10.0,
+        }
+    }
+}
+
+/// Delay compensation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Compensation {
+    None,
+    /// Evaluate the law on the state predicted one actuation delay ahead.
+    Predictive,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DelayConfig {
+    /// Command → stiffness delay (transport, driver, coil L/R), s.
+    pub actuation_delay_s: f64,
+    pub compensation: Compensation,
+}
+
+impl Default for DelayConfig {
+    fn default() -> Self {
+        Self {
+            actuation_delay_s: 0.0,
+            compensation: Compensation::None,
+        }
+    }
+}
+
+/// The instability monitor (App. D).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MonitorConfig {
+    /// Growth of the energy over this many consecutive half cycles latches a fault.
+    pub growth_half_cycles: u32,
+    /// A half cycle "grows" when its energy exceeds the previous one by this factor.
+    pub growth_ratio: f64,
+    /// More switches than this per estimated period latch a fault (the law makes 4).
+    pub max_switches_per_period: u32,
+    /// Estimated displacement beyond this latches a fault (rattle space), m.
+    pub max_displacement_m: f64,
+}
+
+impl Default for MonitorConfig {
+    fn default() -> Self {
+        Self {
+            growth_half_cycles: 3,
+            growth_ratio: 1.02,
+            max_switches_per_period: 8,
+            max_displacement_m: 5e-3,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Coil state commanded on faults, timeouts and shutdown: off (de-energised) or on.
+    pub safe_coil: String,
+    /// Coil state while idle, armed and settled: on (the rig's design stiffness) or off.
+    pub idle_coil: String,
+    /// Samples stopping for this long command the safe state, ms (wall clock).
+    pub sample_timeout_ms: u64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            safe_coil: "off".into(),
+            idle_coil: "on".into(),
+            sample_timeout_ms: 50,
+        }
+    }
+}
+
+impl SafetyConfig {
+    pub fn safe(&self) -> CoilState {
+        CoilState::parse(&self.safe_coil).unwrap_or(CoilState::Off)
+    }
+    pub fn idle(&self) -> CoilState {
+        CoilState::parse(&self.idle_coil).unwrap_or(CoilState::On)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// combined (default), shock, residual, passive-on, passive-off.
+    pub mode: String,
+    /// Arm at start (otherwise wait for `rigctl arm`).
+    pub start_armed: bool,
+    /// After a settled shock, arm again once the rig has been quiet this long, s.
+    pub rearm_after_s: f64,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            mode: "combined".into(),
+            start_armed: false,
+            rearm_after_s: 0.5,
+        }
+    }
+}
+
+impl ControlConfig {
+    pub fn mode(&self) -> Mode {
+        Mode::parse(&self.mode).unwrap_or(Mode::Combined)
+    }
+}
+
+/// Real-time options of the control thread.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TimingConfig {
+    /// Expected sample rate, Hz (for buffers and the status; control uses sample time).
+    pub rate_hz: f64,
+    /// How the control thread waits for samples: busy (spin) or event (sleep on a wake-up).
+    pub wait: String,
+    /// CPU to pin the control thread to (-1: no pinning).
+    pub cpu: i32,
+    /// SCHED_FIFO priority of the control thread (0: normal scheduling).
+    pub fifo_priority: i32,
+    /// Lock the process's memory (mlockall) so page faults cannot stall the loop.
+    pub mlockall: bool,
+}
+
+impl Default for TimingConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 10_000.0,
+            wait: "event".into(),
+            cpu: -1,
+            fifo_priority: 0,
+            mlockall: false,
+        }
+    }
+}
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub rig: RigConfig,
+    /// Calibration of the mass channel (used by rig-daq to convert counts).
+    pub calibration_mass: Calibration,
+    /// Calibration of the base channel.
+    pub calibration_base: Calibration,
+    pub conditioning: ConditioningConfig,
+    pub estimator: EstimatorConfig,
+    pub shock: ShockConfig,
+    pub residual: ResidualConfig,
+    pub delay: DelayConfig,
+    pub monitor: MonitorConfig,
+    pub safety: SafetyConfig,
+    pub control: ControlConfig,
+    pub timing: TimingConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            rig: RigConfig::default(),
+            calibration_mass: Calibration::mass_default(),
+            calibration_base: Calibration::base_default(),
+            conditioning: ConditioningConfig::default(),
+            estimator: EstimatorConfig::default(),
+            shock: ShockConfig::default(),
+            residual: ResidualConfig::default(),
+            delay: DelayConfig::default(),
+            monitor: MonitorConfig::default(),
+            safety: SafetyConfig::default(),
+            control: ControlConfig::default(),
+            timing: TimingConfig::default(),
+        }
+    }
+}
+
+impl Config {
+    /// Parses and validates a TOML configuration (missing keys take their defaults).
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let cfg: Config = toml::from_str(text).map_err(|e| ConfigError::Parse(e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("the configuration always serialises")
+    }
+
+    /// Checks every value; the error names the key, the value and the allowed range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let r = &self.rig;
+        range("rig.mass_kg", r.mass_kg, 1e-4, 1e3, "(0.0001, 1000] kg")?;
+        range("rig.k_on_npm", r.k_on_npm, 1e-3, 1e9, "(0.001, 1e9] N/m")?;
+        if !(r.k_off_npm > 0.0 && r.k_off_npm <= r.k_on_npm) {
+            return Err(out_of_range(
+                "rig.k_off_npm",
+                r.k_off_npm,
+                "must be > 0 and <= rig.k_on_npm (σ in [0, 1))",
+            ));
+        }
+        range("rig.zeta_on", r.zeta_on, 0.0, 0.7, "[0, 0.7]")?;
+        range("rig.zeta_off", r.zeta_off, 0.0, 0.7, "[0, 0.7]")?;
+        self.calibration_mass
+            .validate("calibration_mass")
+            .map_err(ConfigError::Parse)?;
+        self.calibration_base
+            .validate("calibration_base")
+            .map_err(ConfigError::Parse)?;
+        let c = &self.conditioning;
+        range(
+            "conditioning.zero_window_s",
+            c.zero_window_s,
+            0.001,
+            10.0,
+            "[0.001, 10] s",
+        )?;
+        range(
+            "conditioning.max_abs_accel_mps2",
+            c.max_abs_accel_mps2,
+            1.0,
+            1e5,
+            "[1, 1e5] m/s²",
+        )?;
+        finite("conditioning.base_offset_mps2", c.base_offset_mps2)?;
+        finite("conditioning.mass_offset_mps2", c.mass_offset_mps2)?;
+        if c.max_invalid_run == 0 || c.max_invalid_run > 100_000 {
+            return Err(out_of_range(
+                "conditioning.max_invalid_run",
+                c.max_invalid_run,
+                "[1, 100000] samples",
+            ));
+        }
+        let e = &self.estimator;
+        range(
+            "estimator.highpass_hz",
+            e.highpass_hz,
+            0.01,
+            5.0,
+            "[0.01, 5] Hz (well below the rig's 12-23 Hz)",
+        )?;
+        range(
+            "estimator.accel_noise_mps2",
+            e.accel_noise_mps2,
+            1e-6,
+            100.0,
+            "[1e-6, 100] m/s²",
+        )?;
+        range(
+            "estimator.model_noise_mps2",
+            e.model_noise_mps2,
+            1e-6,
+            1000.0,
+            "[1e-6, 1000] m/s²",
+        )?;
+        let s = &self.shock;
+        range(
+            "shock.onset_threshold_mps2",
+            s.onset_threshold_mps2,
+            0.01,
+            1e4,
+            "[0.01, 1e4] m/s²",
+        )?;
+        range("shock.onset_delay_s", s.onset_delay_s, 0.0, 1.0, "[0, 1] s")?;
+        range("shock.end_delay_s", s.end_delay_s, 0.0, 1.0, "[0, 1] s")?;
+        range(
+            "shock.end_fraction",
+            s.end_fraction,
+            0.001,
+            0.9,
+            "[0.001, 0.9]",
+        )?;
+        range(
+            "shock.max_duration_s",
+            s.max_duration_s,
+            0.001,
+            10.0,
+            "[0.001, 10] s",
+        )?;
+        let q = &self.residual;
+        range("residual.hysteresis", q.hysteresis, 0.0, 0.5, "[0, 0.5]")?;
+        range(
+            "residual.min_dwell_s",
+            q.min_dwell_s,
+            0.0,
+            0.1,
+            "[0, 0.1] s",
+        )?;
+        range(
+            "residual.start_amplitude_m",
+            q.start_amplitude_m,
+            1e-9,
+            0.1,
+            "[1e-9, 0.1] m",
+        )?;
+        range(
+            "residual.stop_amplitude_m",
+            q.stop_amplitude_m,
+            0.0,
+            0.1,
+            "[0, 0.1] m",
+        )?;
+        if q.stop_amplitude_m >= q.start_amplitude_m {
+            return Err(out_of_range(
+                "residual.stop_amplitude_m",
+                q.stop_amplitude_m,
+                "must be below residual.start_amplitude_m",
+            ));
+        }
+        range(
+            "residual.stop_hold_s",
+            q.stop_hold_s,
+            0.0,
+            10.0,
+            "[0, 10] s",
+        )?;
+        range(
+            "residual.max_duration_s",
+            q.max_duration_s,
+            0.01,
+            3600.0,
+            "[0.01, 3600] s",
+        )?;
+        range(
+            "delay.actuation_delay_s",
+            self.delay.actuation_delay_s,
+            0.0,
+            MAX_DELAY_S,
+            "[0, 0.1] s",
+        )?;
+        let m = &self.monitor;
+        if m.growth_half_cycles == 0 || m.growth_half_cycles > 100 {
+            return Err(out_of_range(
+                "monitor.growth_half_cycles",
+                m.growth_half_cycles,
+                "[1, 100]",
+            ));
+        }
+        range("monitor.growth_ratio", m.growth_ratio, 1.0, 10.0, "[1, 10]")?;
+        if m.max_switches_per_period < 4 || m.max_switches_per_period > 1000 {
+            return Err(out_of_range(
+                "monitor.max_switches_per_period",
+                m.max_switches_per_period,
+                "[4, 1000] (the law itself switches 4 times per period)",
+            ));
+        }
+        range(
+            "monitor.max_displacement_m",
+            m.max_displacement_m,
+            1e-6,
+            1.0,
+            "[1e-6, 1] m",
+        )?;
+        for (key, v) in [
+            ("safety.safe_coil", &self.safety.safe_coil),
+            ("safety.idle_coil", &self.safety.idle_coil),
+        ] {
+            if CoilState::parse(v).is_none() {
+                return Err(out_of_range(key, format!("{v:?}"), "on or off"));
+            }
+        }
+        if self.safety.sample_timeout_ms == 0 || self.safety.sample_timeout_ms > 60_000 {
+            return Err(out_of_range(
+                "safety.sample_timeout_ms",
+                self.safety.sample_timeout_ms,
+                "[1, 60000] ms",
+            ));
+        }
+        if Mode::parse(&self.control.mode).is_none() {
+            return Err(out_of_range(
+                "control.mode",
+                format!("{:?}", self.control.mode),
+                "combined, shock, residual, passive-on or passive-off",
+            ));
+        }
+        range(
+            "control.rearm_after_s",
+            self.control.rearm_after_s,
+            0.0,
+            3600.0,
+            "[0, 3600] s",
+        )?;
+        let t = &self.timing;
+        range(
+            "timing.rate_hz",
+            t.rate_hz,
+            100.0,
+            100_000.0,
+            "[100, 100000] Hz",
+        )?;
+        if !matches!(t.wait.as_str(), "busy" | "event") {
+            return Err(out_of_range(
+                "timing.wait",
+                format!("{:?}", t.wait),
+                "busy or event",
+            ));
+        }
+        if t.cpu < -1 || t.cpu > 1023 {
+            return Err(out_of_range(
+                "timing.cpu",
+                t.cpu,
+                "-1 (no pinning) or a CPU number",
+            ));
+        }
+        if !(0..=99).contains(&t.fifo_priority) {
+            return Err(out_of_range(
+                "timing.fifo_priority",
+                t.fifo_priority,
+                "[0, 99] (0 = normal scheduling)",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Longest actuation delay the controller handles (its delay line and prediction tables).
+pub const MAX_DELAY_S: f64 = 0.1;
+
+fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, "must be finite"))
+    }
+}
+
+fn range(key: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, allowed))
+    }
+}
+
+/// Parameters an operator may change at run time (`rigctl set KEY=VALUE`), with their
+/// current values. Enumerations take their codes: residual.law 0 = disp-vel, 1 = accel-vel,
+/// 2 = inverted; delay.compensation 0 = none, 1 = predictive.
+pub const RUNTIME_KEYS: &[&str] = &[
+    "shock.onset_threshold_mps2",
+    "shock.onset_delay_s",
+    "shock.end_delay_s",
+    "shock.end_fraction",
+    "residual.law",
+    "residual.hysteresis",
+    "residual.min_dwell_s",
+    "residual.start_amplitude_m",
+    "residual.stop_amplitude_m",
+    "delay.actuation_delay_s",
+    "delay.compensation",
+    "monitor.growth_half_cycles",
+    "monitor.growth_ratio",
+    "monitor.max_switches_per_period",
+    "control.rearm_after_s",
+];
+
+impl Config {
+    /// Current value of a run-time parameter.
+    pub fn get(&self, key: &str) -> Result<f64, ConfigError> {
+        Ok(match key {
+            "shock.onset_threshold_mps2" => self.shock.onset_threshold_mps2,
+            "shock.onset_delay_s" => self.shock.onset_delay_s,
+            "shock.end_delay_s" => self.shock.end_delay_s,
+            "shock.end_fraction" => self.shock.end_fraction,
+            "residual.law" => match self.residual.law {
+                ResidualForm::DispVel => 0.0,
+                ResidualForm::AccelVel => 1.0,
+                ResidualForm::Inverted => 2.0,
+            },
+            "residual.hysteresis" => self.residual.hysteresis,
+            "residual.min_dwell_s" => self.residual.min_dwell_s,
+            "residual.start_amplitude_m" => self.residual.start_amplitude_m,
+            "residual.stop_amplitude_m" => self.residual.stop_amplitude_m,
+            "delay.actuation_delay_s" => self.delay.actuation_delay_s,
+            "delay.compensation" => match self.delay.compensation {
+                Compensation::None => 0.0,
+                Compensation::Predictive => 1.0,
+            },
+            "monitor.growth_half_cycles" => self.monitor.growth_half_cycles as f64,
+            "monitor.growth_ratio" => self.monitor.growth_ratio,
+            "monitor.max_switches_per_period" => self.monitor.max_switches_per_period as f64,
+            "control.rearm_after_s" => self.control.rearm_after_s,
+            _ => return Err(ConfigError::UnknownKey(key.into())),
+        })
+    }
+
+    /// A copy with one run-time parameter changed, validated as a whole.
+    pub fn with(&self, key: &str, value: f64) -> Result<Config, ConfigError> {
+        let mut c = self.clone();
+        let int = |v: f64| -> Result<u32, ConfigError> {
+            if v.fract() == 0.0 && (0.0..=1e6).contains(&v) {
+                Ok(v as u32)
+            } else {
+                Err(out_of_range(key, v, "must be a whole number"))
+            }
+        };
+        match key {
+            "shock.onset_threshold_mps2" => c.shock.onset_threshold_mps2 = value,
+            "shock.onset_delay_s" => c.shock.onset_delay_s = value,
+            "shock.end_delay_s" => c.shock.end_delay_s = value,
+            "shock.end_fraction" => c.shock.end_fraction = value,
+            "residual.law" => {
+                c.residual.law = match int(value)? {
+                    0 => ResidualForm::DispVel,
+                    1 => ResidualForm::AccelVel,
+                    2 => ResidualForm::Inverted,
+                    _ => {
+                        return Err(out_of_range(
+                            key,
+                            value,
+                            "0 (disp-vel), 1 (accel-vel) or 2 (inverted)",
+                        ));
+                    }
+                }
+            }
+            "residual.hysteresis" => c.residual.hysteresis = value,
+            "residual.min_dwell_s" => c.residual.min_dwell_s = value,
+            "residual.start_amplitude_m" => c.residual.start_amplitude_m = value,
+            "residual.stop_amplitude_m" => c.residual.stop_amplitude_m = value,
+            "delay.actuation_delay_s" => c.delay.actuation_delay_s = value,
+            "delay.compensation" => {
+                c.delay.compensation = match int(value)? {
+                    0 => Compensation::None,
+                    1 => Compensation::Predictive,
+                    _ => return Err(out_of_range(key, value, "0 (none) or 1 (predictive)")),
+                }
+            }
+            "monitor.growth_half_cycles" => c.monitor.growth_half_cycles = int(value)?,
+            "monitor.growth_ratio" => c.monitor.growth_ratio = value,
+            "monitor.max_switches_per_period" => c.monitor.max_switches_per_period = int(value)?,
+            "control.rearm_after_s" => c.control.rearm_after_s = value,
+            _ => return Err(ConfigError::UnknownKey(key.into())),
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_nylon_12v_and_valid() {
+        let c = Config::default();
+        c.validate().unwrap();
+        assert_eq!(c.rig.preset, "nylon-12v");
+        assert!((c.rig.sigma() - 0.484).abs() < 1e-3);
+        assert_eq!(c.control.mode(), Mode::Combined);
+        // The printed configuration parses back to the same thing.
+        assert_eq!(Config::from_toml(&c.to_toml()).unwrap(), c);
+    }
+
+    #[test]
+    fn bad_values_name_the_key_value_and_range() {
+        let e = Config::from_toml("[residual]\nmin_dwell_s = 5.0\n")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, "residual.min_dwell_s = 5 is out of range: [0, 0.1] s");
+        let e = Config::from_toml("[rig]\nk_off_npm = 2000.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("rig.k_off_npm = 2000"), "{e}");
+        let e = Config::from_toml("[safety]\nsafe_coil = \"maybe\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("safety.safe_coil") && e.contains("on or off"),
+            "{e}"
+        );
+        // Unknown keys are refused by name.
+        let e = Config::from_toml("[residual]\nhysterisis = 0.1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("hysterisis"), "{e}");
+        let e = Config::from_toml("[timing]\nwait = \"sleep\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("timing.wait"), "{e}");
+    }
+
+    #[test]
+    fn runtime_parameters_round_trip_and_validate() {
+        let c = Config::default();
+        for key in RUNTIME_KEYS {
+            let v = c.get(key).unwrap();
+            assert_eq!(c.with(key, v).unwrap(), c, "{key}");
+        }
+        assert_eq!(
+            c.with("residual.law", 1.0).unwrap().residual.law,
+            ResidualForm::AccelVel
+        );
+        assert!(c.with("residual.law", 7.0).is_err());
+        assert!(c.with("residual.min_dwell_s", -1.0).is_err());
+        assert!(matches!(
+            c.with("nope", 1.0),
+            Err(ConfigError::UnknownKey(_))
+        ));
+        // Cross-field checks apply to run-time changes too.
+        assert!(c.with("residual.stop_amplitude_m", 1.0).is_err());
+    }
+}

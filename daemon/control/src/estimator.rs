@@ -1,0 +1,344 @@
+//! Estimation of the mass's motion from the two accelerometers.
+//!
+//! - [`LeakyIntegrator`]: the rig's analogue approach, integration with a high-pass corner so
+//!   offsets and noise cannot make it drift away; it is what the `ẍ·ẋ` form of the law (6.3)
+//!   was designed around (one integration).
+//! - [`Observer`]: a steady-state Kalman filter on the rig model with the known piecewise
+//!   stiffness. In relative coordinates the mass accelerometer measures the spring and damper
+//!   force, `v̈ = −(k z + c ż)/m`, so the relative displacement is observed directly rather
+//!   than integrated twice: no drift, and far less noise than double integration.
+//!
+//! Everything here is allocation-free after construction.
+
+use nalgebra::{Matrix2, RowVector2, Vector2};
+use rig_model::propagator::Propagator;
+
+use crate::config::{Config, EstimatorKind};
+
+/// First-order leaky integrator `y' = x − ω_c y`, discretised with the trapezoidal rule.
+#[derive(Debug, Clone, Copy)]
+pub struct LeakyIntegrator {
+    leak: f64,
+    half_dt: f64,
+    y: f64,
+    x_prev: f64,
+}
+
+impl LeakyIntegrator {
+    pub fn new(corner_hz: f64, dt: f64) -> Self {
+        Self {
+            leak: (-2.0 * std::f64::consts::PI * corner_hz * dt).exp(),
+            half_dt: 0.5 * dt,
+            y: 0.0,
+            x_prev: 0.0,
+        }
+    }
+
+    #[inline]
+    pub fn step(&mut self, x: f64) -> f64 {
+        self.y = self.leak * self.y + self.half_dt * (x + self.x_prev);
+        self.x_prev = x;
+        self.y
+    }
+
+    pub fn value(&self) -> f64 {
+        self.y
+    }
+
+    pub fn reset(&mut self) {
+        self.y = 0.0;
+        self.x_prev = 0.0;
+    }
+}
+
+/// Velocity and displacement from an acceleration, by two leaky integrators.
+#[derive(Debug, Clone, Copy)]
+pub struct DoubleIntegrator {
+    pub vel: LeakyIntegrator,
+    pub disp: LeakyIntegrator,
+}
+
+impl DoubleIntegrator {
+    pub fn new(corner_hz: f64, dt: f64) -> Self {
+        Self {
+            vel: LeakyIntegrator::new(corner_hz, dt),
+            disp: LeakyIntegrator::new(corner_hz, dt),
+        }
+    }
+
+    /// Returns (displacement, velocity).
+    #[inline]
+    pub fn step(&mut self, accel: f64) -> (f64, f64) {
+        let v = self.vel.step(accel);
+        (self.disp.step(v), v)
+    }
+
+    pub fn reset(&mut self) {
+        self.vel.reset();
+        self.disp.reset();
+    }
+}
+
+/// One state of the observer: the section's discretisation and its steady-state gain.
+#[derive(Debug, Clone, Copy)]
+struct ObserverState {
+    prop: Propagator,
+    h: RowVector2<f64>,
+    gain: Vector2<f64>,
+}
+
+/// Steady-state Kalman filter for `[z, ż]` with the base acceleration as input.
+#[derive(Debug, Clone)]
+pub struct Observer {
+    on: ObserverState,
+    off: ObserverState,
+    x: Vector2<f64>,
+    u_prev: f64,
+}
+
+impl Observer {
+    pub fn new(cfg: &Config, dt: f64) -> Self {
+        let r = &cfg.rig;
+        let e = &cfg.estimator;
+        let make = |on: bool| {
+            let (k, c) = r.k_c(on);
+            let m = r.mass_kg;
+            let prop = Propagator::new(k, c, m, dt);
+            let h = RowVector2::new(-k / m, -c / m);
+            // Process noise: base-accelerometer noise entering as the input and an
+            // unmodelled force per unit mass, both as accelerations held over a step.
+            let g = prop.gamma0 + prop.gamma1;
+            let q_acc = e.accel_noise_mps2.powi(2) + e.model_noise_mps2.powi(2);
+            let q = g * g.transpose() * q_acc;
+            let rr = e.accel_noise_mps2.powi(2);
+            let gain = steady_state_gain(&prop.phi, &h, &q, rr);
+            ObserverState { prop, h, gain }
+        };
+        Self {
+            on: make(true),
+            off: make(false),
+            x: Vector2::zeros(),
+            u_prev: 0.0,
+        }
+    }
+
+    /// One sample: base acceleration `u` (the input), mass acceleration `y` (measured),
+    /// coil state acting on the rig. Returns `(z, ż)`.
+    #[inline]
+    pub fn step(&mut self, u: f64, y: f64, coil_on: bool) -> (f64, f64) {
+        let s = if coil_on { &self.on } else { &self.off };
+        let prior = s.prop.step(self.x, self.u_prev, u);
+        let innovation = y - (s.h * prior)[0];
+        self.x = prior + s.gain * innovation;
+        self.u_prev = u;
+        (self.x[0], self.x[1])
+    }
+
+    /// Prediction only (the sample was rejected): the model carries the state on.
+    #[inline]
+    pub fn predict(&mut self, u: f64, coil_on: bool) -> (f64, f64) {
+        let s = if coil_on { &self.on } else { &self.off };
+        self.x = s.prop.step(self.x, self.u_prev, u);
+        self.u_prev = u;
+        (self.x[0], self.x[1])
+    }
+
+    /// The measured acceleration the model expects for the current state.
+    pub fn expected_accel(&self, coil_on: bool) -> f64 {
+        let s = if coil_on { &self.on } else { &self.off };
+        (s.h * self.x)[0]
+    }
+
+    pub fn gain(&self, coil_on: bool) -> Vector2<f64> {
+        if coil_on { self.on.gain } else { self.off.gain }
+    }
+
+    pub fn reset(&mut self) {
+        self.x = Vector2::zeros();
+        self.u_prev = 0.0;
+    }
+}
+
+/// Iterates the Riccati equation to the steady-state Kalman gain.
+fn steady_state_gain(
+    phi: &Matrix2<f64>,
+    h: &RowVector2<f64>,
+    q: &Matrix2<f64>,
+    r: f64,
+) -> Vector2<f64> {
+    let mut p = *q;
+    let mut gain = Vector2::zeros();
+    for _ in 0..20_000 {
+        let prior = phi * p * phi.transpose() + q;
+        let s = (h * prior * h.transpose())[0] + r;
+        let k = prior * h.transpose() / s;
+        let next = (Matrix2::identity() - k * h) * prior;
+        let done = (k - gain).norm() <= 1e-14 * k.norm();
+        p = next;
+        gain = k;
+        if done {
+            break;
+        }
+    }
+    gain
+}
+
+/// What the controller knows of the motion at one sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Estimate {
+    /// Relative displacement `z = v − ξ`, m.
+    pub z: f64,
+    /// Relative velocity `ż`, m/s.
+    pub zd: f64,
+    /// Absolute mass displacement `v`, m.
+    pub v: f64,
+    /// Absolute mass velocity `v̇`, m/s.
+    pub vd: f64,
+    /// Base displacement `ξ`, m.
+    pub xi: f64,
+    /// Base velocity `ξ̇`, m/s.
+    pub xid: f64,
+    /// Conditioned accelerations, m/s².
+    pub base_accel: f64,
+    pub mass_accel: f64,
+}
+
+/// The estimator of the pipeline: the selected mass estimator plus the base integrators.
+#[derive(Debug, Clone)]
+pub struct Estimator {
+    kind: EstimatorKind,
+    observer: Observer,
+    mass: DoubleIntegrator,
+    base: DoubleIntegrator,
+    last: Estimate,
+}
+
+impl Estimator {
+    pub fn new(cfg: &Config, dt: f64) -> Self {
+        let hp = cfg.estimator.highpass_hz;
+        Self {
+            kind: cfg.estimator.kind,
+            observer: Observer::new(cfg, dt),
+            mass: DoubleIntegrator::new(hp, dt),
+            base: DoubleIntegrator::new(hp, dt),
+            last: Estimate::default(),
+        }
+    }
+
+    /// One valid sample (offsets already removed).
+    #[inline]
+    pub fn update(&mut self, base_accel: f64, mass_accel: f64, coil_on: bool) -> Estimate {
+        let (xi, xid) = self.base.step(base_accel);
+        let (z, zd) = self.observer.step(base_accel, mass_accel, coil_on);
+        let (v, vd, z, zd) = match self.kind {
+            EstimatorKind::Observer => (z + xi, zd + xid, z, zd),
+            EstimatorKind::Integrator => {
+                let (v, vd) = self.mass.step(mass_accel);
+                (v, vd, v - xi, vd - xid)
+            }
+        };
+        self.last = Estimate {
+            z,
+            zd,
+            v,
+            vd,
+            xi,
+            xid,
+            base_accel,
+            mass_accel,
+        };
+        self.last
+    }
+
+    /// A rejected sample: the observer predicts, the integrators hold.
+    #[inline]
+    pub fn hold(&mut self, coil_on: bool) -> Estimate {
+        let (z, zd) = self.observer.predict(0.0, coil_on);
+        if self.kind == EstimatorKind::Observer {
+            self.last.z = z;
+            self.last.zd = zd;
+            self.last.v = z + self.last.xi;
+            self.last.vd = zd + self.last.xid;
+        }
+        self.last
+    }
+
+    /// Restarts the base integrators from rest (at a shock onset the base was at rest, so
+    /// the integration error accumulated before cannot bias the pulse's displacement).
+    pub fn reset_base(&mut self) {
+        self.base.reset();
+    }
+
+    pub fn reset(&mut self) {
+        self.observer.reset();
+        self.mass.reset();
+        self.base.reset();
+        self.last = Estimate::default();
+    }
+
+    pub fn last(&self) -> Estimate {
+        self.last
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_model::sensor::Rng;
+
+    fn config() -> Config {
+        Config::default()
+    }
+
+    #[test]
+    fn leaky_integrator_of_a_sine_has_the_expected_gain_and_small_phase_lead() {
+        let dt = 1e-4;
+        let f = 17.75;
+        let w = 2.0 * std::f64::consts::PI * f;
+        let mut li = LeakyIntegrator::new(0.5, dt);
+        let mut max_err: f64 = 0.0;
+        for i in 0..200_000 {
+            let t = i as f64 * dt;
+            let y = li.step((w * t).cos());
+            if t > 15.0 {
+                // ∫cos = sin/ω; a 0.5 Hz corner at 17.75 Hz changes it by < 0.1 %.
+                max_err = max_err.max((y - (w * t).sin() / w).abs() * w);
+            }
+        }
+        assert!(max_err < 0.03, "{max_err}");
+    }
+
+    #[test]
+    fn observer_tracks_a_free_vibration_with_noise() {
+        let cfg = config();
+        let dt = 1e-4;
+        let mut obs = Observer::new(&cfg, dt);
+        let (k, c) = cfg.rig.k_c(true);
+        let m = cfg.rig.mass_kg;
+        let prop = Propagator::new(k, c, m, dt);
+        let mut x = Vector2::new(1e-3, 0.0);
+        let mut rng = Rng::new(7);
+        let noise = 0.03;
+        let mut worst: f64 = 0.0;
+        for i in 0..20_000 {
+            x = prop.step(x, 0.0, 0.0);
+            let accel = -(k * x[0] + c * x[1]) / m + noise * rng.gaussian();
+            let base = noise * rng.gaussian();
+            let (z, _) = obs.step(base, accel, true);
+            if i > 500 {
+                worst = worst.max((z - x[0]).abs());
+            }
+        }
+        // The spring force is measured directly: the error stays within a few µm (the
+        // accelerometer noise is (m/k)·0.03 m/s² ≈ 2.4 µm per sample, filtered).
+        assert!(worst < 5e-6, "worst error {worst}");
+    }
+
+    #[test]
+    fn gains_are_finite_and_differ_by_state() {
+        let obs = Observer::new(&config(), 1e-4);
+        let (a, b) = (obs.gain(true), obs.gain(false));
+        assert!(a.iter().all(|v| v.is_finite()) && b.iter().all(|v| v.is_finite()));
+        assert!((a - b).norm() > 0.0);
+    }
+}

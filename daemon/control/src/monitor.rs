@@ -1,0 +1,185 @@
+//! The instability monitor (App. D): while the residual law acts, the energy
+//! `V = ½ m ż² + ½ k_eff z²` must fall from one half cycle to the next. A switching delay
+//! past the stability limit, or the inverted law (E4), makes it grow; so does chatter, which
+//! shows as too many switches per period.
+
+use rig_protocol::FaultCode;
+
+/// A monitor verdict.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trip {
+    pub code: FaultCode,
+    /// Growth factor over the monitored half cycles, switches per period, or displacement.
+    pub value: f64,
+    /// The threshold that was crossed.
+    pub limit: f64,
+}
+
+const SWITCH_RING: usize = 64;
+
+#[derive(Debug, Clone)]
+pub struct Monitor {
+    pub growth_half_cycles: u32,
+    pub growth_ratio: f64,
+    pub max_switches_per_period: u32,
+    pub max_displacement_m: f64,
+    sign: i8,
+    last_energy: Option<f64>,
+    first_growing: f64,
+    growing: u32,
+    switches: [u64; SWITCH_RING],
+    n_switches: usize,
+    /// Energies at the last half-cycle boundaries (for reports).
+    pub last_half_cycle_energy: f64,
+}
+
+impl Monitor {
+    pub fn new(
+        growth_half_cycles: u32,
+        growth_ratio: f64,
+        max_switches_per_period: u32,
+        max_displacement_m: f64,
+    ) -> Self {
+        Self {
+            growth_half_cycles,
+            growth_ratio,
+            max_switches_per_period,
+            max_displacement_m,
+            sign: 0,
+            last_energy: None,
+            first_growing: 0.0,
+            growing: 0,
+            switches: [0; SWITCH_RING],
+            n_switches: 0,
+            last_half_cycle_energy: 0.0,
+        }
+    }
+
+    /// Forgets the history (a new residual stage starts).
+    pub fn reset(&mut self) {
+        self.sign = 0;
+        self.last_energy = None;
+        self.growing = 0;
+        self.n_switches = 0;
+    }
+
+    /// Always-on check: the mass leaving the rattle space.
+    #[inline]
+    pub fn check_displacement(&self, z: f64) -> Option<Trip> {
+        (z.abs() > self.max_displacement_m).then_some(Trip {
+            code: FaultCode::Amplitude,
+            value: z.abs(),
+            limit: self.max_displacement_m,
+        })
+    }
+
+    /// One sample of the residual stage. `band` is the displacement below which a zero
+    /// crossing is not counted (noise); `energy` is `V` now.
+    #[inline]
+    pub fn half_cycle(&mut self, z: f64, energy: f64, band: f64) -> Option<Trip> {
+        let s = if z > band {
+            1
+        } else if z < -band {
+            -1
+        } else {
+            return None;
+        };
+        if s == self.sign {
+            return None;
+        }
+        let crossing = self.sign != 0;
+        self.sign = s;
+        if !crossing {
+            return None;
+        }
+        // A half cycle ended: compare its energy with the previous one.
+        self.last_half_cycle_energy = energy;
+        if let Some(prev) = self.last_energy {
+            if energy > prev * self.growth_ratio {
+                if self.growing == 0 {
+                    self.first_growing = prev;
+                }
+                self.growing += 1;
+            } else {
+                self.growing = 0;
+            }
+        }
+        self.last_energy = Some(energy);
+        if self.growing >= self.growth_half_cycles {
+            return Some(Trip {
+                code: FaultCode::EnergyGrowth,
+                value: energy / self.first_growing.max(f64::MIN_POSITIVE),
+                limit: self.growth_ratio.powi(self.growth_half_cycles as i32),
+            });
+        }
+        None
+    }
+
+    /// A switch at `t_ns`; `period_ns` is the estimated vibration period.
+    #[inline]
+    pub fn switched(&mut self, t_ns: u64, period_ns: u64) -> Option<Trip> {
+        self.switches[self.n_switches % SWITCH_RING] = t_ns;
+        self.n_switches += 1;
+        let window = period_ns;
+        let n = self.n_switches.min(SWITCH_RING);
+        let recent = (0..n)
+            .filter(|&i| t_ns.saturating_sub(self.switches[i]) < window)
+            .count() as u32;
+        (recent > self.max_switches_per_period).then_some(Trip {
+            code: FaultCode::SwitchRate,
+            value: recent as f64,
+            limit: self.max_switches_per_period as f64,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn growing_energy_trips_after_n_half_cycles() {
+        let mut m = Monitor::new(3, 1.02, 8, 1.0);
+        let mut e = 1.0;
+        let mut trips = 0;
+        for i in 0..10 {
+            let z = if i % 2 == 0 { 1.0 } else { -1.0 };
+            if m.half_cycle(z, e, 0.1).is_some() {
+                trips += 1;
+                // the first crossing only sets the sign; then 3 growing half cycles
+                assert!(i >= 3, "tripped at {i}");
+                break;
+            }
+            e *= 1.1;
+        }
+        assert_eq!(trips, 1);
+    }
+
+    #[test]
+    fn decaying_energy_never_trips_and_noise_band_is_ignored() {
+        let mut m = Monitor::new(3, 1.02, 8, 1.0);
+        let mut e = 1.0;
+        for i in 0..100 {
+            let z = if i % 2 == 0 { 1.0 } else { -1.0 };
+            assert!(m.half_cycle(z, e, 0.1).is_none());
+            assert!(m.half_cycle(0.01 * z, 10.0, 0.1).is_none());
+            e *= 0.7;
+        }
+    }
+
+    #[test]
+    fn switch_rate_and_displacement() {
+        let mut m = Monitor::new(3, 1.02, 8, 1e-3);
+        let period = 56_000_000;
+        // The law's 4 switches per period never trip.
+        for i in 0..40u64 {
+            assert!(m.switched(i * period / 4, period).is_none());
+        }
+        // Chatter does.
+        let t0 = 40 * period;
+        let tripped = (0..20u64).any(|i| m.switched(t0 + i * 1_000_000, period).is_some());
+        assert!(tripped);
+        assert!(m.check_displacement(2e-3).is_some());
+        assert!(m.check_displacement(5e-4).is_none());
+    }
+}

@@ -1,0 +1,1138 @@
+//! The per-sample controller: condition → estimate → stage machine → law → delay handling →
+//! monitor → command → telemetry (DESIGN section 4). Driven by sample time only; allocates
+//! nothing, locks nothing, does no I/O after construction.
+
+use core::fmt::Write;
+
+use nalgebra::{Matrix2, Vector2};
+use rig_model::ResidualForm;
+use rig_model::laws::shock_stage_law;
+use rig_model::propagator::Propagator;
+use rig_protocol::{
+    CoilCommand, CoilState, CommandReason, Event, EventKind, FaultCode, Mode, PROTOCOL_VERSION,
+    RigStatus, Stage, Telemetry, sample_flags, telemetry_flags,
+};
+
+use crate::config::{Compensation, Config, EstimatorKind};
+use crate::estimator::Estimator;
+use crate::monitor::{Monitor, Trip};
+use crate::residual::{DelayLine, LiveDecay, ResidualLaw};
+
+/// One sample as the controller receives it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SampleIn {
+    pub seq: u64,
+    pub t_ns: u64,
+    pub base_accel_mps2: f64,
+    pub mass_accel_mps2: f64,
+    pub flags: u32,
+}
+
+/// Events one sample can raise at most (more are counted as dropped).
+pub const MAX_EVENTS: usize = 8;
+
+/// What one sample produced.
+#[derive(Debug, Clone, Copy)]
+pub struct Outcome {
+    pub command: CoilCommand,
+    pub telemetry: Telemetry,
+    pub events: [Event; MAX_EVENTS],
+    pub n_events: usize,
+    /// The sample repeated one already processed (a lock-step resend): only the command is
+    /// sent again, nothing else happened.
+    pub duplicate: bool,
+}
+
+impl Default for Outcome {
+    fn default() -> Self {
+        Self {
+            command: CoilCommand::default(),
+            telemetry: Telemetry::default(),
+            events: [Event::default(); MAX_EVENTS],
+            n_events: 0,
+            duplicate: false,
+        }
+    }
+}
+
+impl Outcome {
+    pub fn events(&self) -> &[Event] {
+        &self.events[..self.n_events]
+    }
+}
+
+/// An operator command, applied between samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Operator {
+    Arm,
+    Disarm,
+    SetMode(Mode),
+    ResetFault,
+}
+
+/// Why an operator command was refused.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Refusal {
+    /// A shock is being handled (Shock or Residual stage).
+    Busy(Stage),
+    /// A fault is latched: reset it first.
+    Faulted(FaultCode),
+    /// Not possible now (the reason is for people).
+    NotAllowed(&'static str),
+}
+
+impl core::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Refusal::Busy(s) => write!(
+                f,
+                "refused: a shock is being handled (stage {s}); try again when it has settled"
+            ),
+            Refusal::Faulted(c) => write!(f, "refused: fault {c} is latched; `rigctl reset` first"),
+            Refusal::NotAllowed(why) => write!(f, "refused: {why}"),
+        }
+    }
+}
+
+/// Fixed-capacity text writer for event messages (no allocation).
+struct TextBuf<const N: usize> {
+    buf: [u8; N],
+    len: usize,
+}
+
+impl<const N: usize> TextBuf<N> {
+    fn new() -> Self {
+        Self {
+            buf: [0; N],
+            len: 0,
+        }
+    }
+}
+
+impl<const N: usize> Write for TextBuf<N> {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        for &b in s.as_bytes() {
+            if self.len < N {
+                self.buf[self.len] = b;
+                self.len += 1;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Auto-zero of the accelerometer offsets over the first samples at rest.
+#[derive(Debug, Clone, Copy, Default)]
+struct Zeroing {
+    n: u64,
+    sum_base: f64,
+    sum_mass: f64,
+    min_base: f64,
+    max_base: f64,
+    done: bool,
+}
+
+/// The controller.
+pub struct Pipeline {
+    cfg: Box<Config>,
+    dt_ns: u64,
+    dt_checked: bool,
+    est: Estimator,
+    law: ResidualLaw,
+    delay: DelayLine,
+    phi_on: Matrix2<f64>,
+    phi_off: Matrix2<f64>,
+    monitor: Monitor,
+    decay: LiveDecay,
+    stage: Stage,
+    mode: Mode,
+    armed: bool,
+    fault: FaultCode,
+    stage_since_ns: u64,
+    onset_ns: u64,
+    shock_end_ns: Option<u64>,
+    max_xi: f64,
+    max_xid: f64,
+    max_xidd: f64,
+    quiet_since: Option<u64>,
+    base_offset: f64,
+    mass_offset: f64,
+    zero: Zeroing,
+    invalid_run: u32,
+    last_seq: Option<u64>,
+    last_t_ns: u64,
+    last_gap_alarm_ns: Option<u64>,
+    stopped: bool,
+    samples: u64,
+    lost: u64,
+    rejected: u64,
+    switches: u64,
+    events: u64,
+    events_dropped: u64,
+    cmd_seq: u64,
+    coil: CoilState,
+    last_command: CoilCommand,
+    delay_limit_s: f64,
+    zeta_eq_theory: f64,
+    predicted: bool,
+}
+
+const MIN_SHOCK_NS: u64 = 1_000_000;
+/// Largest gap over which the estimator is carried on by prediction; beyond it is reset.
+const MAX_PREDICTED_GAP: u64 = 1000;
+
+impl Pipeline {
+    /// A controller for a validated configuration. The stability limit of the delay for the
+    /// configured σ is computed here (App. D), once.
+    pub fn new(cfg: Config) -> Self {
+        let dt = 1.0 / cfg.timing.rate_hz;
+        let sigma = cfg.rig.sigma();
+        let delay_limit_s = if sigma > 0.0 {
+            rig_model::studies::max_stable_delay_over_tm(sigma) * cfg.rig.mean_period()
+        } else {
+            f64::INFINITY
+        };
+        let idle_on = cfg.safety.idle() == CoilState::On;
+        let mut p = Self {
+            dt_ns: (dt * 1e9).round() as u64,
+            dt_checked: false,
+            est: Estimator::new(&cfg, dt),
+            law: ResidualLaw::new(
+                cfg.residual.law,
+                cfg.residual.hysteresis,
+                cfg.residual.min_dwell_s,
+            ),
+            delay: DelayLine::new(idle_on, 0),
+            phi_on: Matrix2::identity(),
+            phi_off: Matrix2::identity(),
+            monitor: Monitor::new(
+                cfg.monitor.growth_half_cycles,
+                cfg.monitor.growth_ratio,
+                cfg.monitor.max_switches_per_period,
+                cfg.monitor.max_displacement_m,
+            ),
+            decay: LiveDecay::default(),
+            stage: Stage::Idle,
+            mode: cfg.control.mode(),
+            armed: false,
+            fault: FaultCode::None,
+            stage_since_ns: 0,
+            onset_ns: 0,
+            shock_end_ns: None,
+            max_xi: 0.0,
+            max_xid: 0.0,
+            max_xidd: 0.0,
+            quiet_since: None,
+            base_offset: cfg.conditioning.base_offset_mps2,
+            mass_offset: cfg.conditioning.mass_offset_mps2,
+            zero: Zeroing {
+                done: !cfg.conditioning.auto_zero,
+                ..Default::default()
+            },
+            invalid_run: 0,
+            last_seq: None,
+            last_t_ns: 0,
+            last_gap_alarm_ns: None,
+            stopped: false,
+            samples: 0,
+            lost: 0,
+            rejected: 0,
+            switches: 0,
+            events: 0,
+            events_dropped: 0,
+            cmd_seq: 0,
+            coil: cfg.safety.idle(),
+            last_command: CoilCommand::default(),
+            delay_limit_s,
+            zeta_eq_theory: rig_model::theory::zeta_eq(sigma),
+            predicted: false,
+            cfg: Box::new(cfg),
+        };
+        p.rebuild(dt);
+        match p.mode {
+            Mode::PassiveOn | Mode::PassiveOff => {
+                p.stage = Stage::Passive;
+                p.coil = p.passive_coil();
+            }
+            _ => {
+                if p.cfg.control.start_armed {
+                    p.armed = true;
+                    p.stage = Stage::Armed;
+                }
+            }
+        }
+        p
+    }
+
+    /// Rebuilds what depends on the sample period and the run-time parameters.
+    fn rebuild(&mut self, dt: f64) {
+        let c = &self.cfg;
+        let m = c.rig.mass_kg;
+        let (k_on, c_on) = c.rig.k_c(true);
+        let (k_off, c_off) = c.rig.k_c(false);
+        self.phi_on = Propagator::new(k_on, c_on, m, dt).phi;
+        self.phi_off = Propagator::new(k_off, c_off, m, dt).phi;
+        self.law = ResidualLaw::new(
+            c.residual.law,
+            c.residual.hysteresis,
+            c.residual.min_dwell_s,
+        );
+        self.delay
+            .set_delay((c.delay.actuation_delay_s / dt).round() as usize);
+        self.monitor.growth_half_cycles = c.monitor.growth_half_cycles;
+        self.monitor.growth_ratio = c.monitor.growth_ratio;
+        self.monitor.max_switches_per_period = c.monitor.max_switches_per_period;
+        self.monitor.max_displacement_m = c.monitor.max_displacement_m;
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    pub fn stage(&self) -> Stage {
+        self.stage
+    }
+
+    pub fn coil(&self) -> CoilState {
+        self.coil
+    }
+
+    /// Stability limit of the actuation delay for the configured σ (App. D), s.
+    pub fn delay_limit_s(&self) -> f64 {
+        self.delay_limit_s
+    }
+
+    fn passive_coil(&self) -> CoilState {
+        if self.mode == Mode::PassiveOff {
+            CoilState::Off
+        } else {
+            CoilState::On
+        }
+    }
+
+    fn event(
+        &mut self,
+        out: &mut Outcome,
+        kind: EventKind,
+        t_ns: u64,
+        code: FaultCode,
+        values: (f64, f64),
+        text: core::fmt::Arguments<'_>,
+    ) {
+        if out.n_events == MAX_EVENTS {
+            self.events_dropped += 1;
+            return;
+        }
+        let mut tb = TextBuf::<{ rig_protocol::EVENT_TEXT_LEN }>::new();
+        let _ = tb.write_fmt(text);
+        out.events[out.n_events] = Event {
+            seq: self.events,
+            sample_seq: self.last_seq.unwrap_or(0),
+            t_ns,
+            mono_ns: 0,
+            value_a: values.0,
+            value_b: values.1,
+            version: PROTOCOL_VERSION,
+            kind: kind as u32,
+            stage_from: self.stage as u32,
+            stage_to: self.stage as u32,
+            code: code as u32,
+            coil: self.coil as u32,
+            text: tb.buf,
+        };
+        out.n_events += 1;
+        self.events += 1;
+    }
+
+    fn set_stage(&mut self, out: &mut Outcome, to: Stage, t_ns: u64, why: &str) {
+        if to == self.stage {
+            return;
+        }
+        let from = self.stage;
+        self.event(
+            out,
+            EventKind::StageChange,
+            t_ns,
+            FaultCode::None,
+            (0.0, 0.0),
+            format_args!("{from} -> {to}: {why}"),
+        );
+        if out.n_events > 0 {
+            out.events[out.n_events - 1].stage_from = from as u32;
+            out.events[out.n_events - 1].stage_to = to as u32;
+        }
+        self.stage = to;
+        self.stage_since_ns = t_ns;
+    }
+
+    fn latch_fault(&mut self, out: &mut Outcome, t_ns: u64, trip: Trip) {
+        self.fault = trip.code;
+        let safe = self.cfg.safety.safe();
+        self.coil = safe;
+        let why = match trip.code {
+            FaultCode::EnergyGrowth => {
+                "energy grew every half cycle (switching delay past the stability limit, or an inverted law)"
+            }
+            FaultCode::SwitchRate => "too many switches per period (chatter or delay)",
+            FaultCode::InvalidSamples => "too many invalid samples in a row",
+            FaultCode::Amplitude => "displacement left the rattle space",
+            _ => "fault",
+        };
+        self.event(
+            out,
+            EventKind::Fault,
+            t_ns,
+            trip.code,
+            (trip.value, trip.limit),
+            format_args!(
+                "{}: {why}: {:.3} vs limit {:.3}; coils {safe}",
+                trip.code, trip.value, trip.limit
+            ),
+        );
+        self.set_stage(out, Stage::Fault, t_ns, "fault latched");
+    }
+
+    /// Processes one sample into `out`.
+    pub fn process(&mut self, s: &SampleIn, out: &mut Outcome) {
+        out.n_events = 0;
+        out.duplicate = false;
+        // A resend (lock-step) or a late duplicate: answer it again, change nothing.
+        if let Some(last) = self.last_seq
+            && s.seq <= last
+        {
+            out.command = self.last_command;
+            out.command.answers_seq = s.seq;
+            out.command.sample_t_ns = s.t_ns;
+            out.duplicate = true;
+            return;
+        }
+        let t = s.t_ns;
+        let mut flags = 0u32;
+        if self.armed {
+            flags |= telemetry_flags::ARMED;
+        }
+        // Sequence accounting.
+        if let Some(last) = self.last_seq {
+            let gap = s.seq - last - 1;
+            if gap > 0 {
+                self.lost += gap;
+                flags |= telemetry_flags::SEQUENCE_GAP;
+                let acting = self.delay.acting();
+                if gap <= MAX_PREDICTED_GAP {
+                    for _ in 0..gap {
+                        self.est.hold(acting);
+                    }
+                } else {
+                    self.est.reset();
+                }
+                if self
+                    .last_gap_alarm_ns
+                    .is_none_or(|a| t.saturating_sub(a) > 100_000_000)
+                {
+                    self.last_gap_alarm_ns = Some(t);
+                    let total = self.lost;
+                    self.event(
+                        out,
+                        EventKind::Alarm,
+                        t,
+                        FaultCode::SequenceGap,
+                        (gap as f64, total as f64),
+                        format_args!("{gap} samples lost before seq {} ({total} in all)", s.seq),
+                    );
+                }
+                if gap > MAX_PREDICTED_GAP && matches!(self.stage, Stage::Shock | Stage::Residual) {
+                    let to = if self.armed {
+                        Stage::Armed
+                    } else {
+                        Stage::Idle
+                    };
+                    self.set_stage(out, to, t, "estimates lost in a long sample gap");
+                }
+            } else if !self.dt_checked {
+                self.check_rate(out, t - self.last_t_ns);
+            }
+        }
+        self.last_seq = Some(s.seq);
+        self.last_t_ns = t;
+        self.samples += 1;
+        if self.stopped {
+            self.stopped = false;
+            self.est.reset();
+            self.decay.reset();
+            self.monitor.reset();
+            self.event(
+                out,
+                EventKind::SamplesResumed,
+                t,
+                FaultCode::None,
+                (0.0, 0.0),
+                format_args!("samples resumed at seq {}", s.seq),
+            );
+            if matches!(self.stage, Stage::Shock | Stage::Residual) {
+                let to = if self.armed {
+                    Stage::Armed
+                } else {
+                    Stage::Idle
+                };
+                self.set_stage(out, to, t, "samples resumed; estimates restarted");
+            }
+            if self.stage != Stage::Fault {
+                self.coil = self.hold_coil();
+            }
+        }
+
+        // Condition: NaN, saturation and implausible values never reach the law.
+        let valid = s.base_accel_mps2.is_finite()
+            && s.mass_accel_mps2.is_finite()
+            && s.flags & (sample_flags::BASE_SATURATED | sample_flags::MASS_SATURATED) == 0
+            && s.base_accel_mps2.abs() <= self.cfg.conditioning.max_abs_accel_mps2
+            && s.mass_accel_mps2.abs() <= self.cfg.conditioning.max_abs_accel_mps2;
+        let acting = self.delay.acting();
+        let mut reason;
+        let est;
+        if !valid {
+            self.rejected += 1;
+            self.invalid_run += 1;
+            flags |= telemetry_flags::SAMPLE_REJECTED;
+            est = self.est.hold(acting);
+            reason = CommandReason::InvalidSample;
+            if self.invalid_run >= self.cfg.conditioning.max_invalid_run
+                && self.stage != Stage::Fault
+            {
+                let run = self.invalid_run as f64;
+                let max = self.cfg.conditioning.max_invalid_run as f64;
+                self.latch_fault(
+                    out,
+                    t,
+                    Trip {
+                        code: FaultCode::InvalidSamples,
+                        value: run,
+                        limit: max,
+                    },
+                );
+            }
+        } else {
+            self.invalid_run = 0;
+            self.zeroing(out, t, s);
+            let base = s.base_accel_mps2 - self.base_offset;
+            let mass = s.mass_accel_mps2 - self.mass_offset;
+            est = self.est.update(base, mass, acting);
+            reason = self.stages(out, t, &est, acting);
+        }
+
+        // Command.
+        if self.samples > 1 && self.coil as u32 != self.last_command.state {
+            self.switches += 1;
+            let (r, c) = (reason, self.coil);
+            self.event(
+                out,
+                EventKind::Switch,
+                t,
+                FaultCode::None,
+                (est.z, est.zd),
+                format_args!("coils {c} ({r})"),
+            );
+            if self.stage == Stage::Residual {
+                let period = self.period_ns();
+                if let Some(trip) = self.monitor.switched(t, period) {
+                    self.latch_fault(out, t, trip);
+                }
+            }
+        }
+        if self.stage == Stage::Fault {
+            reason = CommandReason::Fault;
+        }
+        let level = if self.coil == CoilState::On { 1.0 } else { 0.0 };
+        self.delay.push(self.coil == CoilState::On);
+        self.cmd_seq += 1;
+        out.command = CoilCommand {
+            seq: self.cmd_seq,
+            answers_seq: s.seq,
+            sample_t_ns: t,
+            publish_mono_ns: 0,
+            level,
+            version: PROTOCOL_VERSION,
+            state: self.coil as u32,
+            reason: reason as u32,
+            stage: self.stage as u32,
+        };
+        self.last_command = out.command;
+
+        // Live decay and telemetry.
+        let (k_act, _) = self.cfg.rig.k_c(acting);
+        let m = self.cfg.rig.mass_kg;
+        let energy = 0.5 * m * est.zd * est.zd + 0.5 * k_act * est.z * est.z;
+        let omega = (k_act / m).sqrt();
+        let amp = (est.z * est.z + (est.zd / omega).powi(2)).sqrt();
+        self.decay.update(
+            t,
+            est.z,
+            est.zd,
+            (0.3 * amp).max(self.cfg.residual.stop_amplitude_m),
+            (0.5 * 2.0 * std::f64::consts::PI / omega * 1e9) as u64,
+        );
+        if self.predicted {
+            flags |= telemetry_flags::PREDICTED;
+        }
+        out.telemetry = Telemetry {
+            seq: s.seq,
+            t_ns: t,
+            base_accel_mps2: est.base_accel,
+            mass_accel_mps2: est.mass_accel,
+            mass_disp_m: est.v,
+            mass_vel_mps: est.vd,
+            base_disp_m: est.xi,
+            base_vel_mps: est.xid,
+            rel_disp_m: est.z,
+            energy_j: energy,
+            decay_ratio: self.decay.ratio,
+            zeta_eq: self.decay.zeta_eq,
+            period_s: self.decay.period_s,
+            coil_level: level,
+            compute_ns: 0,
+            sample_age_ns: 0,
+            switch_count: self.switches,
+            lost_samples: self.lost,
+            rejected_samples: self.rejected,
+            version: PROTOCOL_VERSION,
+            stage: self.stage as u32,
+            coil_state: self.coil as u32,
+            mode: self.mode as u32,
+            flags,
+            fault: self.fault as u32,
+        };
+    }
+
+    fn hold_coil(&self) -> CoilState {
+        match self.stage {
+            Stage::Fault => self.cfg.safety.safe(),
+            Stage::Passive => self.passive_coil(),
+            _ => self.cfg.safety.idle(),
+        }
+    }
+
+    fn period_ns(&self) -> u64 {
+        let t = if self.decay.period_s > 0.0 {
+            self.decay.period_s
+        } else {
+            self.cfg.rig.mean_period()
+        };
+        (t * 1e9) as u64
+    }
+
+    fn check_rate(&mut self, out: &mut Outcome, delta_ns: u64) {
+        self.dt_checked = true;
+        if delta_ns == 0 {
+            return;
+        }
+        let ratio = delta_ns as f64 / self.dt_ns as f64;
+        if (ratio - 1.0).abs() > 0.01 {
+            // The source samples at another rate than configured: rebuild the discretisation
+            // for the real period (control timing is sample time, so this is what counts).
+            let dt = delta_ns as f64 * 1e-9;
+            self.dt_ns = delta_ns;
+            self.est = Estimator::new(&self.cfg, dt);
+            self.rebuild(dt);
+            let (t, configured) = (self.last_t_ns, self.cfg.timing.rate_hz);
+            self.event(
+                out,
+                EventKind::Alarm,
+                t,
+                FaultCode::None,
+                (1.0 / dt, configured),
+                format_args!(
+                    "source samples at {:.1} Hz, configured {configured:.1} Hz: using the source's rate",
+                    1.0 / dt
+                ),
+            );
+        }
+    }
+
+    fn zeroing(&mut self, out: &mut Outcome, t: u64, s: &SampleIn) {
+        if self.zero.done {
+            return;
+        }
+        let z = &mut self.zero;
+        if z.n == 0 {
+            z.min_base = s.base_accel_mps2;
+            z.max_base = s.base_accel_mps2;
+        }
+        z.n += 1;
+        z.sum_base += s.base_accel_mps2;
+        z.sum_mass += s.mass_accel_mps2;
+        z.min_base = z.min_base.min(s.base_accel_mps2);
+        z.max_base = z.max_base.max(s.base_accel_mps2);
+        let window = (self.cfg.conditioning.zero_window_s * 1e9 / self.dt_ns as f64) as u64;
+        let range = z.max_base - z.min_base;
+        if range > 0.5 * self.cfg.shock.onset_threshold_mps2 {
+            // Something moved while zeroing: keep the configured offsets.
+            z.done = true;
+            self.event(
+                out,
+                EventKind::Alarm,
+                t,
+                FaultCode::None,
+                (range, 0.0),
+                format_args!(
+                    "auto-zero abandoned: the base moved ({range:.3} m/s²); configured offsets kept"
+                ),
+            );
+        } else if z.n >= window.max(1) {
+            z.done = true;
+            self.base_offset = z.sum_base / z.n as f64;
+            self.mass_offset = z.sum_mass / z.n as f64;
+            let (b, m) = (self.base_offset, self.mass_offset);
+            self.est.reset();
+            self.event(
+                out,
+                EventKind::Config,
+                t,
+                FaultCode::None,
+                (b, m),
+                format_args!("offsets measured: base {b:.4} m/s², mass {m:.4} m/s²"),
+            );
+        }
+    }
+
+    /// The stage machine for one valid sample; sets `self.coil`, returns the reason.
+    fn stages(
+        &mut self,
+        out: &mut Outcome,
+        t: u64,
+        est: &crate::estimator::Estimate,
+        acting: bool,
+    ) -> CommandReason {
+        self.predicted = false;
+        if matches!(self.stage, Stage::Shock | Stage::Residual)
+            && let Some(trip) = self.monitor.check_displacement(est.z)
+        {
+            self.latch_fault(out, t, trip);
+        }
+        let m = self.cfg.rig.mass_kg;
+        let (k_act, _) = self.cfg.rig.k_c(acting);
+        let omega = (k_act / m).sqrt();
+        let amp = (est.z * est.z + (est.zd / omega).powi(2)).sqrt();
+        match self.stage {
+            Stage::Fault => {
+                self.coil = self.cfg.safety.safe();
+                CommandReason::Fault
+            }
+            Stage::Passive => {
+                self.coil = self.passive_coil();
+                CommandReason::Hold
+            }
+            Stage::Idle => {
+                self.coil = self.cfg.safety.idle();
+                CommandReason::Hold
+            }
+            Stage::Armed => {
+                self.coil = self.cfg.safety.idle();
+                let shock_modes = matches!(self.mode, Mode::Combined | Mode::Shock);
+                if shock_modes
+                    && self.zero.done
+                    && est.base_accel.abs() > self.cfg.shock.onset_threshold_mps2
+                {
+                    self.onset_ns = t;
+                    self.shock_end_ns = None;
+                    self.est.reset_base();
+                    self.max_xi = 0.0;
+                    self.max_xid = 0.0;
+                    self.max_xidd = est.base_accel.abs();
+                    self.decay.reset();
+                    let a = est.base_accel;
+                    self.set_stage(out, Stage::Shock, t, "onset");
+                    if out.n_events > 0 {
+                        out.events[out.n_events - 1].value_a = a;
+                    }
+                    return self.shock(out, t, est);
+                }
+                if self.mode == Mode::Residual
+                    && self.zero.done
+                    && amp > self.cfg.residual.start_amplitude_m
+                {
+                    self.enter_residual(out, t, est, "vibration above the start amplitude");
+                    return self.residual(out, t, est, acting, amp, omega);
+                }
+                CommandReason::Hold
+            }
+            Stage::Shock => self.shock(out, t, est),
+            Stage::Residual => self.residual(out, t, est, acting, amp, omega),
+            Stage::Settled => {
+                self.coil = self.cfg.safety.idle();
+                let quiet = amp < self.cfg.residual.start_amplitude_m;
+                let waited = t.saturating_sub(self.stage_since_ns) as f64 * 1e-9
+                    >= self.cfg.control.rearm_after_s;
+                if self.armed && quiet && waited {
+                    self.set_stage(out, Stage::Armed, t, "re-armed after a quiet settle");
+                }
+                CommandReason::Hold
+            }
+        }
+    }
+
+    fn enter_residual(
+        &mut self,
+        out: &mut Outcome,
+        t: u64,
+        est: &crate::estimator::Estimate,
+        why: &str,
+    ) {
+        self.monitor.reset();
+        self.quiet_since = None;
+        self.law.start(t, est.z, est.zd, est.mass_accel);
+        self.set_stage(out, Stage::Residual, t, why);
+    }
+
+    fn shock(
+        &mut self,
+        out: &mut Outcome,
+        t: u64,
+        est: &crate::estimator::Estimate,
+    ) -> CommandReason {
+        let c = self.cfg.shock;
+        self.max_xi = self.max_xi.max(est.xi.abs());
+        self.max_xid = self.max_xid.max(est.xid.abs());
+        self.max_xidd = self.max_xidd.max(est.base_accel.abs());
+        let since = t - self.onset_ns;
+        if self.shock_end_ns.is_none() {
+            // The base is back at rest when its velocity and acceleration are both small
+            // against their maxima in this shock. (The displacement is not used: integrated
+            // across the acceleration jumps of a pulse it carries an error of the order of
+            // the threshold; velocity and acceleration together already tell the end from
+            // the pulse's own zero crossings, where one of them is at its largest.)
+            let f = c.end_fraction;
+            let at_rest =
+                est.xid.abs() < f * self.max_xid && est.base_accel.abs() < f * self.max_xidd;
+            let too_long = since as f64 * 1e-9 > c.max_duration_s;
+            if (since >= MIN_SHOCK_NS && at_rest) || too_long {
+                self.shock_end_ns = Some(t);
+                let tau = since as f64 * 1e-9;
+                self.event(
+                    out,
+                    EventKind::StageChange,
+                    t,
+                    FaultCode::None,
+                    (tau, 0.0),
+                    format_args!(
+                        "pulse ended after {:.2} ms{}",
+                        tau * 1e3,
+                        if too_long {
+                            " (shock.max_duration_s reached)"
+                        } else {
+                            ""
+                        }
+                    ),
+                );
+            }
+        }
+        let tau = self
+            .shock_end_ns
+            .map_or(f64::INFINITY, |e| (e - self.onset_ns) as f64 * 1e-9);
+        let on = shock_stage_law(since as f64 * 1e-9, tau, c.onset_delay_s, c.end_delay_s);
+        self.coil = if on { CoilState::On } else { CoilState::Off };
+        if let Some(end) = self.shock_end_ns
+            && (t - end) as f64 * 1e-9 >= c.end_delay_s
+        {
+            match self.mode {
+                Mode::Combined => {
+                    self.enter_residual(out, t, est, "pulse over: residual law");
+                    let acting = self.delay.acting();
+                    let (k_act, _) = self.cfg.rig.k_c(acting);
+                    let omega = (k_act / self.cfg.rig.mass_kg).sqrt();
+                    let amp = (est.z * est.z + (est.zd / omega).powi(2)).sqrt();
+                    return self.residual(out, t, est, acting, amp, omega);
+                }
+                _ => {
+                    self.coil = self.cfg.safety.idle();
+                    self.set_stage(out, Stage::Settled, t, "pulse over");
+                }
+            }
+        }
+        CommandReason::ShockStage
+    }
+
+    fn residual(
+        &mut self,
+        out: &mut Outcome,
+        t: u64,
+        est: &crate::estimator::Estimate,
+        acting: bool,
+        amp: f64,
+        omega: f64,
+    ) -> CommandReason {
+        let r = &self.cfg.residual;
+        let m = self.cfg.rig.mass_kg;
+        // In the residual stage the base is at rest, so the law's absolute state is the
+        // relative one, which the observer estimates without drift.
+        let (mut z, mut zd, mut a) = (est.z, est.zd, est.mass_accel);
+        if self.cfg.delay.compensation == Compensation::Predictive && self.delay.delay() > 0 {
+            let x = self
+                .delay
+                .predict(Vector2::new(z, zd), &self.phi_on, &self.phi_off);
+            let (k, c) = self.cfg.rig.k_c(self.law.is_on());
+            z = x[0];
+            zd = x[1];
+            a = -(k * z + c * zd) / m;
+            self.predicted = true;
+        } else if self.cfg.residual.law == ResidualForm::AccelVel
+            && self.cfg.estimator.kind == EstimatorKind::Observer
+        {
+            // The observer's model acceleration: the measured one carries the full sensor
+            // noise, which makes `ẍ·ẋ` chatter at small amplitudes.
+            let (k, c) = self.cfg.rig.k_c(acting);
+            a = -(k * z + c * zd) / m;
+        }
+        let on = self.law.decide(t, z, zd, a, amp, omega);
+        self.coil = if on { CoilState::On } else { CoilState::Off };
+        // Monitor the energy per half cycle.
+        let (k_act, _) = self.cfg.rig.k_c(acting);
+        let energy = 0.5 * m * est.zd * est.zd + 0.5 * k_act * est.z * est.z;
+        let band = (0.1 * amp).max(0.5 * r.stop_amplitude_m);
+        if let Some(trip) = self.monitor.half_cycle(est.z, energy, band) {
+            self.latch_fault(out, t, trip);
+            return CommandReason::Fault;
+        }
+        // End of the stage: amplitude below the threshold for the hold time.
+        if amp < r.stop_amplitude_m {
+            let since = *self.quiet_since.get_or_insert(t);
+            if (t - since) as f64 * 1e-9 >= r.stop_hold_s {
+                self.coil = self.cfg.safety.idle();
+                self.set_stage(
+                    out,
+                    Stage::Settled,
+                    t,
+                    "amplitude below residual.stop_amplitude_m",
+                );
+                return CommandReason::Hold;
+            }
+        } else {
+            self.quiet_since = None;
+        }
+        if (t - self.stage_since_ns) as f64 * 1e-9 > r.max_duration_s {
+            self.coil = self.cfg.safety.idle();
+            self.set_stage(out, Stage::Settled, t, "residual.max_duration_s reached");
+            return CommandReason::Hold;
+        }
+        CommandReason::Law
+    }
+
+    /// An operator command, applied between samples (sample time `t_ns` of the last one).
+    pub fn operator(&mut self, op: Operator, out: &mut Outcome) -> Result<(), Refusal> {
+        out.n_events = 0;
+        let t = self.last_t_ns;
+        let busy = matches!(self.stage, Stage::Shock | Stage::Residual);
+        match op {
+            Operator::Arm => {
+                if self.stage == Stage::Fault {
+                    return Err(Refusal::Faulted(self.fault));
+                }
+                if matches!(self.mode, Mode::PassiveOn | Mode::PassiveOff) {
+                    return Err(Refusal::NotAllowed(
+                        "the mode is passive; choose combined, shock or residual first",
+                    ));
+                }
+                self.armed = true;
+                self.event(
+                    out,
+                    EventKind::Operator,
+                    t,
+                    FaultCode::None,
+                    (0.0, 0.0),
+                    format_args!("armed"),
+                );
+                if matches!(self.stage, Stage::Idle | Stage::Settled) {
+                    self.set_stage(out, Stage::Armed, t, "armed by the operator");
+                }
+            }
+            Operator::Disarm => {
+                self.armed = false;
+                self.event(
+                    out,
+                    EventKind::Operator,
+                    t,
+                    FaultCode::None,
+                    (0.0, 0.0),
+                    format_args!("disarmed"),
+                );
+                if matches!(
+                    self.stage,
+                    Stage::Armed | Stage::Settled | Stage::Shock | Stage::Residual
+                ) {
+                    self.coil = self.cfg.safety.idle();
+                    self.set_stage(out, Stage::Idle, t, "disarmed by the operator");
+                }
+            }
+            Operator::SetMode(mode) => {
+                if self.stage == Stage::Fault {
+                    return Err(Refusal::Faulted(self.fault));
+                }
+                if busy {
+                    return Err(Refusal::Busy(self.stage));
+                }
+                self.mode = mode;
+                self.event(
+                    out,
+                    EventKind::Config,
+                    t,
+                    FaultCode::None,
+                    (mode as u32 as f64, 0.0),
+                    format_args!("mode {mode}"),
+                );
+                match mode {
+                    Mode::PassiveOn | Mode::PassiveOff => {
+                        self.coil = self.passive_coil();
+                        self.set_stage(out, Stage::Passive, t, "passive mode");
+                    }
+                    _ => {
+                        let to = if self.armed {
+                            Stage::Armed
+                        } else {
+                            Stage::Idle
+                        };
+                        self.coil = self.cfg.safety.idle();
+                        self.set_stage(out, to, t, "active mode");
+                    }
+                }
+            }
+            Operator::ResetFault => {
+                if self.stage != Stage::Fault {
+                    return Err(Refusal::NotAllowed("no fault is latched"));
+                }
+                let f = self.fault;
+                self.fault = FaultCode::None;
+                self.armed = false;
+                self.est.reset();
+                self.monitor.reset();
+                self.decay.reset();
+                self.invalid_run = 0;
+                self.event(
+                    out,
+                    EventKind::Operator,
+                    t,
+                    FaultCode::None,
+                    (0.0, 0.0),
+                    format_args!("fault {f} reset by the operator"),
+                );
+                self.coil = self.cfg.safety.idle();
+                let to = if matches!(self.mode, Mode::PassiveOn | Mode::PassiveOff) {
+                    Stage::Passive
+                } else {
+                    Stage::Idle
+                };
+                self.set_stage(out, to, t, "fault reset");
+                if to == Stage::Passive {
+                    self.coil = self.passive_coil();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Swaps in a new configuration (validated by the caller against the same rig) at a
+    /// sample boundary. Refused while a shock is handled; returns the old one, so that it is
+    /// dropped off the control thread.
+    pub fn apply_config(
+        &mut self,
+        new: Box<Config>,
+        out: &mut Outcome,
+    ) -> Result<Box<Config>, (Refusal, Box<Config>)> {
+        out.n_events = 0;
+        if matches!(self.stage, Stage::Shock | Stage::Residual) {
+            return Err((Refusal::Busy(self.stage), new));
+        }
+        let old = core::mem::replace(&mut self.cfg, new);
+        let dt = self.dt_ns as f64 * 1e-9;
+        self.rebuild(dt);
+        let t = self.last_t_ns;
+        self.event(
+            out,
+            EventKind::Config,
+            t,
+            FaultCode::None,
+            (0.0, 0.0),
+            format_args!("parameters changed"),
+        );
+        Ok(old)
+    }
+
+    /// Samples stopped (the caller's wall-clock watchdog): command the safe state once.
+    /// Returns whether a command was produced.
+    pub fn samples_stopped(&mut self, out: &mut Outcome) -> bool {
+        out.n_events = 0;
+        out.duplicate = false;
+        if self.stopped || self.last_seq.is_none() {
+            return false;
+        }
+        self.stopped = true;
+        let safe = self.cfg.safety.safe();
+        self.coil = safe;
+        let t = self.last_t_ns;
+        let ms = self.cfg.safety.sample_timeout_ms;
+        self.event(
+            out,
+            EventKind::SamplesStopped,
+            t,
+            FaultCode::SampleTimeout,
+            (ms as f64, 0.0),
+            format_args!(
+                "no sample for {ms} ms after seq {}: coils {safe}",
+                self.last_seq.unwrap_or(0)
+            ),
+        );
+        out.command = self.safe_command(CommandReason::SampleTimeout);
+        true
+    }
+
+    /// The safe-state command for shutdown (signal, panic) or a timeout.
+    pub fn safe_command(&mut self, reason: CommandReason) -> CoilCommand {
+        let safe = self.cfg.safety.safe();
+        self.cmd_seq += 1;
+        let cmd = CoilCommand {
+            seq: self.cmd_seq,
+            answers_seq: self.last_seq.unwrap_or(0),
+            sample_t_ns: self.last_t_ns,
+            publish_mono_ns: 0,
+            level: if safe == CoilState::On { 1.0 } else { 0.0 },
+            version: PROTOCOL_VERSION,
+            state: safe as u32,
+            reason: reason as u32,
+            stage: self.stage as u32,
+        };
+        self.last_command = cmd;
+        cmd
+    }
+
+    pub fn is_stopped(&self) -> bool {
+        self.stopped
+    }
+
+    /// A snapshot for `<rig>/status` and control responses (the caller adds timing).
+    pub fn status(&self) -> RigStatus {
+        RigStatus {
+            last_seq: self.last_seq.unwrap_or(0),
+            last_t_ns: self.last_t_ns,
+            samples: self.samples,
+            lost_samples: self.lost,
+            rejected_samples: self.rejected,
+            switch_count: self.switches,
+            events: self.events,
+            uptime_s: 0.0,
+            sample_rate_hz: 1e9 / self.dt_ns as f64,
+            sigma: self.cfg.rig.sigma(),
+            zeta_eq_theory: self.zeta_eq_theory,
+            zeta_eq_live: self.decay.zeta_eq,
+            actuation_delay_s: self.cfg.delay.actuation_delay_s,
+            delay_limit_s: self.delay_limit_s,
+            compute_p99_ns: 0,
+            compute_max_ns: 0,
+            version: PROTOCOL_VERSION,
+            stage: self.stage as u32,
+            mode: self.mode as u32,
+            coil_state: self.coil as u32,
+            armed: self.armed as u32,
+            fault: self.fault as u32,
+            samples_flowing: (!self.stopped && self.last_seq.is_some()) as u32,
+            _pad: 0,
+        }
+    }
+}

@@ -1,0 +1,244 @@
+//! The residual stage: the on-off law (4.3 / 6.3) on estimates, with hysteresis, a minimum
+//! dwell time, delay handling by prediction, and the live decay estimate.
+
+use nalgebra::{Matrix2, Vector2};
+use rig_model::ResidualForm;
+use rig_model::laws::residual_switching_function;
+use rig_model::theory::zeta_from_log_decrement;
+
+/// The on-off law with hysteresis and a minimum dwell time.
+///
+/// The switching function is normalised by its amplitude scale (`A²ω` for `v·v̇`, `A²ω³` for
+/// `ẍ·ẋ`, `A` the vibration amplitude), so one hysteresis works at every amplitude: a band
+/// `h` delays a switch by about `h/(2π)` of a period, and keeps noise at the crossings from
+/// chattering the coils.
+#[derive(Debug, Clone, Copy)]
+pub struct ResidualLaw {
+    pub form: ResidualForm,
+    pub hysteresis: f64,
+    pub min_dwell_ns: u64,
+    on: bool,
+    last_switch_ns: Option<u64>,
+}
+
+impl ResidualLaw {
+    pub fn new(form: ResidualForm, hysteresis: f64, min_dwell_s: f64) -> Self {
+        Self {
+            form,
+            hysteresis,
+            min_dwell_ns: (min_dwell_s * 1e9) as u64,
+            on: true,
+            last_switch_ns: None,
+        }
+    }
+
+    /// Starts the stage with the law's own decision for the current state (6.6: at the end
+    /// of the shock the law usually asks for the low stiffness at once).
+    pub fn start(&mut self, t_ns: u64, disp: f64, vel: f64, accel: f64) {
+        self.on = rig_model::laws::residual_law(self.form, disp, vel, accel);
+        self.last_switch_ns = Some(t_ns);
+    }
+
+    pub fn is_on(&self) -> bool {
+        self.on
+    }
+
+    /// The decision at `t_ns` for the state (`disp`, `vel`, `accel`), amplitude `amp` and
+    /// angular frequency `omega`.
+    #[inline]
+    pub fn decide(
+        &mut self,
+        t_ns: u64,
+        disp: f64,
+        vel: f64,
+        accel: f64,
+        amp: f64,
+        omega: f64,
+    ) -> bool {
+        let s = residual_switching_function(self.form, disp, vel, accel);
+        let scale = match self.form {
+            ResidualForm::AccelVel => amp * amp * omega * omega * omega,
+            _ => amp * amp * omega,
+        };
+        let sn = if scale > 0.0 { s / scale } else { s };
+        let want = if self.on {
+            sn >= -self.hysteresis
+        } else {
+            sn > self.hysteresis
+        };
+        if want != self.on {
+            let dwell_ok = self
+                .last_switch_ns
+                .is_none_or(|t| t_ns.saturating_sub(t) >= self.min_dwell_ns);
+            if dwell_ok {
+                self.on = want;
+                self.last_switch_ns = Some(t_ns);
+            }
+        }
+        self.on
+    }
+}
+
+/// Capacity of the delay line: 0.1 s at 100 kHz.
+pub const DELAY_LINE: usize = 16_384;
+
+/// The coil states commanded over the last actuation delay, to know which stiffness acts
+/// now and to predict the state one delay ahead (App. D: switching late returns energy).
+#[derive(Debug, Clone)]
+pub struct DelayLine {
+    states: Box<[bool; DELAY_LINE]>,
+    head: usize,
+    /// Delay in samples.
+    d: usize,
+}
+
+impl DelayLine {
+    pub fn new(initial_on: bool, delay_samples: usize) -> Self {
+        Self {
+            states: Box::new([initial_on; DELAY_LINE]),
+            head: 0,
+            d: delay_samples.min(DELAY_LINE - 1),
+        }
+    }
+
+    pub fn set_delay(&mut self, delay_samples: usize) {
+        self.d = delay_samples.min(DELAY_LINE - 1);
+    }
+
+    pub fn delay(&self) -> usize {
+        self.d
+    }
+
+    /// Records the command of this sample.
+    #[inline]
+    pub fn push(&mut self, on: bool) {
+        self.head = (self.head + 1) % DELAY_LINE;
+        self.states[self.head] = on;
+    }
+
+    /// The command issued `k` samples ago (0 = the last pushed).
+    #[inline]
+    pub fn ago(&self, k: usize) -> bool {
+        self.states[(self.head + DELAY_LINE - (k % DELAY_LINE)) % DELAY_LINE]
+    }
+
+    /// The stiffness acting now: the command issued one delay ago.
+    #[inline]
+    pub fn acting(&self) -> bool {
+        self.ago(self.d)
+    }
+
+    /// Free vibration of `x = [z, ż]` over the next `d` samples with the stiffness that is
+    /// already commanded for each of them (`phi_on`, `phi_off`: one-sample transitions).
+    #[inline]
+    pub fn predict(
+        &self,
+        x: Vector2<f64>,
+        phi_on: &Matrix2<f64>,
+        phi_off: &Matrix2<f64>,
+    ) -> Vector2<f64> {
+        let mut x = x;
+        // Sample n+j is acted on by the command issued at n+j−d, i.e. d−j samples ago.
+        for j in 1..=self.d {
+            let on = self.ago(self.d - j);
+            x = if on { phi_on * x } else { phi_off * x };
+        }
+        x
+    }
+}
+
+/// Live decay estimate from successive positive peaks of the displacement.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LiveDecay {
+    prev_vel: f64,
+    last_peak: Option<(u64, f64)>,
+    pub ratio: f64,
+    pub period_s: f64,
+    pub zeta_eq: f64,
+    pub peaks: u32,
+}
+
+impl LiveDecay {
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    /// Feeds one estimate; `min_amp` rejects noise peaks, `min_gap_ns` rejects peaks closer
+    /// than half a period.
+    #[inline]
+    pub fn update(&mut self, t_ns: u64, disp: f64, vel: f64, min_amp: f64, min_gap_ns: u64) {
+        if self.prev_vel > 0.0 && vel <= 0.0 && disp > min_amp {
+            match self.last_peak {
+                Some((t0, p0)) if t_ns.saturating_sub(t0) >= min_gap_ns => {
+                    self.ratio = disp / p0;
+                    self.period_s = (t_ns - t0) as f64 * 1e-9;
+                    self.zeta_eq = if self.ratio > 0.0 && self.ratio < 1.0 {
+                        zeta_from_log_decrement(-self.ratio.ln())
+                    } else {
+                        0.0
+                    };
+                    self.peaks += 1;
+                    self.last_peak = Some((t_ns, disp));
+                }
+                Some(_) => {}
+                None => {
+                    self.last_peak = Some((t_ns, disp));
+                    self.peaks = 1;
+                }
+            }
+        }
+        self.prev_vel = vel;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hysteresis_and_dwell() {
+        let mut law = ResidualLaw::new(ResidualForm::DispVel, 0.05, 0.001);
+        let (a, w) = (1.0, 1.0);
+        assert!(law.decide(0, 1.0, 0.01, 0.0, a, w)); // v·v̇ = 0.01 > -h: stays on
+        assert!(law.decide(2_000_000, 1.0, -0.01, 0.0, a, w)); // inside the band
+        assert!(!law.decide(3_000_000, 1.0, -0.1, 0.0, a, w)); // past the band: off
+        // Back on only beyond +h, and not before the dwell time.
+        assert!(!law.decide(3_500_000, 1.0, 0.1, 0.0, a, w));
+        assert!(law.decide(4_100_000, 1.0, 0.1, 0.0, a, w));
+    }
+
+    #[test]
+    fn delay_line_reports_the_acting_state_and_predicts() {
+        let mut dl = DelayLine::new(true, 3);
+        for on in [false, false, true, true] {
+            dl.push(on);
+        }
+        // pushed: F F T T (last); 3 samples ago = F
+        assert!(!dl.acting());
+        assert!(dl.ago(0));
+        let phi_on = Matrix2::new(0.0, 1.0, 1.0, 0.0);
+        let phi_off = Matrix2::identity();
+        // next 3 samples acted on by commands 2, 1, 0 ago: F, T, T
+        let x = dl.predict(Vector2::new(1.0, 2.0), &phi_on, &phi_off);
+        assert_eq!(x, Vector2::new(1.0, 2.0)); // identity, swap, swap
+    }
+
+    #[test]
+    fn live_decay_from_peaks() {
+        let mut d = LiveDecay::default();
+        let w = 2.0 * std::f64::consts::PI * 10.0;
+        let zeta: f64 = 0.05;
+        let dt = 1e-4;
+        for i in 0..10_000 {
+            let t = i as f64 * dt;
+            let env = (-zeta * w * t).exp();
+            let wd = w * (1.0 - zeta * zeta).sqrt();
+            let x = env * (wd * t).sin();
+            let v = env * (wd * (wd * t).cos() - zeta * w * (wd * t).sin());
+            d.update((t * 1e9) as u64, x, v, 1e-3, 50_000_000);
+        }
+        assert!(d.peaks > 5);
+        assert!((d.zeta_eq - zeta).abs() < 2e-3, "{}", d.zeta_eq);
+        assert!((d.period_s - 0.1).abs() < 1e-3);
+    }
+}

@@ -1,0 +1,357 @@
+//! The pipeline in closed loop with the exact plant model, in-process and in sample time:
+//! the thesis's results checked on the controller's own code before any IPC is involved.
+
+use rig_analysis::{DecayOptions, DecayPeaks, log_decrement};
+use rig_control::config::{Compensation, Config};
+use rig_control::{Operator, Outcome, Pipeline, SampleIn};
+use rig_model::ResidualForm;
+use rig_model::sensor::{Accelerometer, SensorParams};
+use rig_model::studies::{self, Damping, Model};
+use rig_model::{Plant, Preset, Pulse};
+use rig_protocol::{EventKind, FaultCode, Mode, Stage, sample_flags};
+
+const RATE: f64 = 10_000.0;
+
+struct Run {
+    z: Vec<f64>,
+    z_est: Vec<f64>,
+    max_abs_accel: f64,
+    max_abs_disp: f64,
+    stages: Vec<Stage>,
+    faults: Vec<(u64, FaultCode, String)>,
+    switches: u64,
+    coil: Vec<bool>,
+    onset: f64,
+}
+
+struct Scenario {
+    pulse: Pulse,
+    onset: f64,
+    duration: f64,
+    zeta: Option<f64>,
+    plant_delay: f64,
+    noise: bool,
+    nan_at: Option<(f64, f64)>,
+}
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Self {
+            pulse: Pulse::Impulse { velocity_mps: 0.05 },
+            onset: 0.1,
+            duration: 1.5,
+            zeta: None,
+            plant_delay: 0.0,
+            noise: true,
+            nan_at: None,
+        }
+    }
+}
+
+fn run(cfg: Config, sc: Scenario, control: Option<Mode>) -> Run {
+    let mut rig = Preset::Nylon12V.params();
+    if let Some(z) = sc.zeta {
+        rig.c_on_nspm = rig_model::params::damping_constant(z, rig.k_on_npm, rig.mass_kg);
+        rig.c_off_nspm = rig_model::params::damping_constant(z, rig.k_off_npm, rig.mass_kg);
+    }
+    let mut plant = Plant::new(rig, sc.pulse.clone(), sc.onset, 1.0);
+    let (mut ms, mut bs) = (SensorParams::mass_default(), SensorParams::base_default());
+    if !sc.noise {
+        ms = ms.noiseless();
+        bs = bs.noiseless();
+    }
+    let mut mass = Accelerometer::new(ms, 11);
+    let mut base = Accelerometer::new(bs, 12);
+    let mut pipe = Pipeline::new(cfg);
+    let mut out = Outcome::default();
+    if let Some(mode) = control {
+        pipe.operator(Operator::SetMode(mode), &mut out).unwrap();
+        if !matches!(mode, Mode::PassiveOn | Mode::PassiveOff) {
+            pipe.operator(Operator::Arm, &mut out).unwrap();
+        }
+    }
+    let n = (sc.duration * RATE) as u64;
+    let mut r = Run {
+        z: Vec::new(),
+        z_est: Vec::new(),
+        max_abs_accel: 0.0,
+        max_abs_disp: 0.0,
+        stages: Vec::new(),
+        faults: Vec::new(),
+        switches: 0,
+        coil: Vec::new(),
+        onset: sc.onset,
+    };
+    for i in 0..n {
+        let t = i as f64 / RATE;
+        plant.advance_to(t);
+        let o = plant.observe();
+        let mut m = mass.measure(o.vdd).accel_mps2;
+        if let Some((a, b)) = sc.nan_at
+            && t >= a
+            && t < b
+        {
+            m = f64::NAN;
+        }
+        let s = SampleIn {
+            seq: i,
+            t_ns: (t * 1e9).round() as u64,
+            base_accel_mps2: base.measure(o.base.accel_mps2).accel_mps2,
+            mass_accel_mps2: m,
+            flags: sample_flags::SIMULATED,
+        };
+        pipe.process(&s, &mut out);
+        for e in out.events() {
+            if e.kind == EventKind::Fault as u32 {
+                r.faults.push((
+                    i,
+                    FaultCode::from_u32(e.code).unwrap(),
+                    rig_protocol::read_text(&e.text),
+                ));
+            }
+        }
+        plant.schedule().at(t + sc.plant_delay, out.command.level);
+        r.z.push(o.z);
+        r.z_est.push(out.telemetry.rel_disp_m);
+        r.max_abs_accel = r.max_abs_accel.max(o.vdd.abs());
+        r.max_abs_disp = r.max_abs_disp.max(o.v.abs());
+        let st = Stage::from_u32(out.telemetry.stage).unwrap();
+        if r.stages.last() != Some(&st) {
+            r.stages.push(st);
+        }
+        r.coil.push(out.command.level > 0.5);
+        r.switches = out.telemetry.switch_count;
+    }
+    r
+}
+
+fn zeta_from_truth(r: &Run, from_s: f64) -> f64 {
+    let start = ((from_s) * RATE) as usize;
+    let d = log_decrement(
+        &r.z[start..],
+        1.0 / RATE,
+        &DecayOptions {
+            peaks: DecayPeaks::Positive,
+            min_relative_amplitude: 0.05,
+            ..Default::default()
+        },
+    )
+    .expect("decay");
+    d.zeta
+}
+
+fn residual_config(form: ResidualForm) -> Config {
+    let mut c = Config::default();
+    c.residual.law = form;
+    c
+}
+
+#[test]
+fn residual_law_gives_the_table_6_3_damping_for_both_forms() {
+    for form in [ResidualForm::DispVel, ResidualForm::AccelVel] {
+        let r = run(
+            residual_config(form),
+            Scenario::default(),
+            Some(Mode::Residual),
+        );
+        let zeta = zeta_from_truth(&r, r.onset);
+        eprintln!(
+            "{form:?}: total damping {zeta:.4}, {} switches, stages {:?}, faults {:?}",
+            r.switches, r.stages, r.faults
+        );
+        assert!((0.13..=0.16).contains(&zeta), "{form:?}: ζ_t = {zeta}");
+        assert!(r.faults.is_empty(), "{:?}", r.faults);
+        assert!(r.stages.contains(&Stage::Settled), "{:?}", r.stages);
+        // The observer's displacement error stays within a few µm of a ~0.4 mm motion once it
+        // has caught up with the impulse (a velocity jump of the mass that no accelerometer
+        // sample announces: it takes the filter ~10 ms to converge).
+        let settle = (r.onset * RATE) as usize + 200;
+        let worst =
+            r.z.iter()
+                .zip(&r.z_est)
+                .skip(settle)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+        let at =
+            r.z.iter()
+                .zip(&r.z_est)
+                .enumerate()
+                .skip(settle)
+                .max_by(|a, b| (a.1.0 - a.1.1).abs().total_cmp(&(b.1.0 - b.1.1).abs()))
+                .map(|(i, (a, b))| (i as f64 / RATE, *a, *b));
+        eprintln!(
+            "{form:?}: worst estimator error {:.2} µm at {at:?}",
+            worst * 1e6
+        );
+        assert!(worst < 10e-6, "estimator error {worst}");
+    }
+}
+
+#[test]
+fn passive_rig_decays_with_its_own_damping() {
+    let r = run(
+        Config::default(),
+        Scenario::default(),
+        Some(Mode::PassiveOn),
+    );
+    let zeta = zeta_from_truth(&r, r.onset);
+    assert!((zeta - 0.045).abs() < 0.002, "{zeta}");
+    assert_eq!(r.switches, 0);
+}
+
+fn shock_ratio(tau_hat: f64) -> (f64, f64) {
+    let rig = Preset::Nylon12V.params();
+    let pulse = Pulse::VersedSine {
+        amplitude_m: 0.5e-3,
+        tau_s: tau_hat * rig.period_on(),
+    };
+    let sc = || Scenario {
+        pulse: pulse.clone(),
+        duration: 0.8,
+        ..Default::default()
+    };
+    let passive = run(Config::default(), sc(), Some(Mode::PassiveOn));
+    let switched = run(Config::default(), sc(), Some(Mode::Shock));
+    let measured = 1.0 - switched.max_abs_accel / passive.max_abs_accel;
+    let ideal = studies::shock_point(
+        Model::Simple,
+        0.0,
+        tau_hat,
+        0.0,
+        0.0,
+        0.0,
+        Damping::Preset(Preset::Nylon12V),
+    );
+    (measured, 1.0 - ideal.abs_accel_ratio)
+}
+
+#[test]
+fn shock_stage_reaches_90_percent_of_the_ideal_reduction() {
+    for tau_hat in [0.25, 0.44] {
+        let (measured, ideal) = shock_ratio(tau_hat);
+        eprintln!("τ/T = {tau_hat}: reduction {measured:.4}, ideal {ideal:.4}");
+        assert!(
+            measured >= 0.9 * ideal,
+            "τ/T {tau_hat}: {measured} vs ideal {ideal}"
+        );
+    }
+}
+
+#[test]
+fn combined_strategy_reduces_the_shock_and_damps_the_residual() {
+    let rig = Preset::Nylon12V.params();
+    let pulse = Pulse::VersedSine {
+        amplitude_m: 0.5e-3,
+        tau_s: 0.44 * rig.period_on(),
+    };
+    let sc = || Scenario {
+        pulse: pulse.clone(),
+        duration: 1.5,
+        ..Default::default()
+    };
+    let passive = run(Config::default(), sc(), Some(Mode::PassiveOn));
+    let r = run(Config::default(), sc(), Some(Mode::Combined));
+    let reduction = 1.0 - r.max_abs_accel / passive.max_abs_accel;
+    let tau = 0.44 * rig.period_on();
+    let zeta = zeta_from_truth(&r, r.onset + tau + 0.25 * rig.period_on());
+    eprintln!(
+        "combined: reduction {reduction:.3}, residual ζ {zeta:.4}, stages {:?}",
+        r.stages
+    );
+    assert!(zeta >= 0.13, "{zeta}");
+    let (_, ideal) = shock_ratio(0.44);
+    assert!(reduction >= 0.9 * ideal, "{reduction} vs {ideal}");
+    assert!(r.stages.contains(&Stage::Shock) && r.stages.contains(&Stage::Residual));
+}
+
+fn delay_config(delay: f64, comp: Compensation) -> Config {
+    let mut c = Config::default();
+    c.rig.zeta_on = 0.005;
+    c.rig.zeta_off = 0.005;
+    c.delay.actuation_delay_s = delay;
+    c.delay.compensation = comp;
+    c
+}
+
+#[test]
+fn delay_past_the_limit_latches_a_fault_and_prediction_restores_stability() {
+    let cfg = delay_config(0.0, Compensation::None);
+    let limit = Pipeline::new(cfg.clone()).delay_limit_s();
+    let delay = 1.6 * limit;
+    let t_m = cfg.rig.mean_period();
+    eprintln!(
+        "stability limit {:.2} ms, delay {:.2} ms",
+        limit * 1e3,
+        delay * 1e3
+    );
+    let sc = |d| Scenario {
+        zeta: Some(0.005),
+        plant_delay: d,
+        duration: 2.0,
+        ..Default::default()
+    };
+    // No delay: the reference ζ_eq.
+    let r0 = run(
+        delay_config(0.0, Compensation::None),
+        sc(0.0),
+        Some(Mode::Residual),
+    );
+    let zeta0 = zeta_from_truth(&r0, r0.onset);
+    // Delay, no compensation: unstable, caught within 5 cycles.
+    let r1 = run(
+        delay_config(delay, Compensation::None),
+        sc(delay),
+        Some(Mode::Residual),
+    );
+    let (at, code, text) = r1.faults.first().cloned().expect("a fault");
+    let cycles = (at as f64 / RATE - r1.onset) / t_m;
+    eprintln!("fault {code:?} after {cycles:.2} cycles: {text}");
+    assert_eq!(code, FaultCode::EnergyGrowth);
+    assert!(cycles <= 5.0, "{cycles}");
+    assert!(!*r1.coil.last().unwrap(), "safe state (off) commanded");
+    // Prediction one delay ahead: stable, with at least 80 % of the no-delay damping.
+    let r2 = run(
+        delay_config(delay, Compensation::Predictive),
+        sc(delay),
+        Some(Mode::Residual),
+    );
+    assert!(r2.faults.is_empty(), "{:?}", r2.faults);
+    let zeta2 = zeta_from_truth(&r2, r2.onset);
+    eprintln!("ζ_eq no delay {zeta0:.4}, predictive {zeta2:.4}");
+    assert!(zeta2 >= 0.8 * zeta0, "{zeta2} vs {zeta0}");
+}
+
+#[test]
+fn inverted_law_is_caught() {
+    let cfg = residual_config(ResidualForm::Inverted);
+    let r = run(cfg, Scenario::default(), Some(Mode::Residual));
+    let (_, code, _) = r.faults.first().cloned().expect("a fault");
+    assert_eq!(code, FaultCode::EnergyGrowth);
+}
+
+#[test]
+fn nan_samples_never_reach_the_law_and_a_run_of_them_faults() {
+    // A short NaN burst: held, no fault.
+    let r = run(
+        Config::default(),
+        Scenario {
+            nan_at: Some((0.2, 0.2005)),
+            ..Default::default()
+        },
+        Some(Mode::Residual),
+    );
+    assert!(r.faults.is_empty(), "{:?}", r.faults);
+    // A long one: fault, safe state.
+    let r = run(
+        Config::default(),
+        Scenario {
+            nan_at: Some((0.2, 0.5)),
+            ..Default::default()
+        },
+        Some(Mode::Residual),
+    );
+    assert_eq!(
+        r.faults.first().map(|f| f.1),
+        Some(FaultCode::InvalidSamples)
+    );
+}

@@ -1,0 +1,113 @@
+//! The per-sample path allocates nothing: a counting global allocator watches the pipeline
+//! through a whole shock (onset, shock stage, residual law, switches, events, settle), a
+//! sequence gap, NaN samples and a fault.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use rig_control::config::Config;
+use rig_control::{Operator, Outcome, Pipeline, SampleIn};
+use rig_model::ResidualForm;
+use rig_model::{Plant, Preset, Pulse};
+use rig_protocol::{Mode, Stage};
+
+struct Counting;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicU64 = AtomicU64::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: forwarded to the system allocator with the caller's layout.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: ptr came from alloc with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: forwarded to the system allocator.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn drive(cfg: Config, pulse: Pulse, samples: &mut Vec<SampleIn>) -> (u64, Vec<Stage>) {
+    // Produce the samples first (the plant model may allocate), then count only the pipeline.
+    let rig = Preset::Nylon12V.params();
+    let mut plant = Plant::new(rig, pulse, 0.1, 1.0);
+    let mut pipe = Pipeline::new(cfg);
+    let mut out = Outcome::default();
+    pipe.operator(Operator::Arm, &mut out).unwrap();
+    let mut stages = Vec::with_capacity(64);
+    let mut level = 1.0;
+    samples.clear();
+    // Closed loop needs the commands, so the plant runs inside; its allocations are
+    // excluded by switching the counter around the pipeline call only.
+    let mut allocs = 0;
+    for i in 0..15_000u64 {
+        let t = i as f64 * 1e-4;
+        plant.schedule().at(t, level);
+        plant.advance_to(t);
+        let o = plant.observe();
+        let mut s = SampleIn {
+            seq: i + if i > 9000 { 5 } else { 0 }, // a sequence gap
+            t_ns: (t * 1e9) as u64,
+            base_accel_mps2: o.base.accel_mps2,
+            mass_accel_mps2: o.vdd,
+            flags: 0,
+        };
+        if (12_000..12_100).contains(&i) {
+            s.mass_accel_mps2 = f64::NAN; // a run of NaN: fault
+        }
+        ALLOCS.store(0, Ordering::Relaxed);
+        COUNTING.store(true, Ordering::Relaxed);
+        pipe.process(&s, &mut out);
+        let st = pipe.status();
+        COUNTING.store(false, Ordering::Relaxed);
+        allocs += ALLOCS.load(Ordering::Relaxed);
+        level = out.command.level;
+        let stage = Stage::from_u32(st.stage).unwrap();
+        if stages.last() != Some(&stage) {
+            stages.push(stage);
+        }
+    }
+    (allocs, stages)
+}
+
+#[test]
+fn the_per_sample_path_allocates_nothing() {
+    let rig = Preset::Nylon12V.params();
+    let pulse = Pulse::VersedSine {
+        amplitude_m: 0.5e-3,
+        tau_s: 0.44 * rig.period_on(),
+    };
+    let mut samples = Vec::new();
+    let (allocs, stages) = drive(Config::default(), pulse.clone(), &mut samples);
+    assert!(
+        stages.contains(&Stage::Shock) && stages.contains(&Stage::Residual),
+        "{stages:?}"
+    );
+    assert!(stages.contains(&Stage::Fault), "{stages:?}");
+    assert_eq!(allocs, 0, "allocations in the per-sample path");
+
+    // Predictive delay compensation and the other law form too.
+    let mut cfg = Config::default();
+    cfg.delay.actuation_delay_s = 0.005;
+    cfg.delay.compensation = rig_control::config::Compensation::Predictive;
+    cfg.residual.law = ResidualForm::AccelVel;
+    cfg.control.mode = Mode::Combined.as_str().into();
+    let (allocs, _) = drive(cfg, pulse, &mut samples);
+    assert_eq!(allocs, 0, "allocations with prediction");
+}
