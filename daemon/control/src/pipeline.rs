@@ -178,6 +178,17 @@ pub struct Pipeline {
 }
 
 const MIN_SHOCK_NS: u64 = 1_000_000;
+
+/// The stability limit of the actuation delay for the configured rig (App. D, fig. E2), s:
+/// the largest delay at which the on-off law still removes energy (undamped, worst case).
+pub fn delay_limit_s(cfg: &Config) -> f64 {
+    let sigma = cfg.rig.sigma();
+    if sigma > 0.0 {
+        rig_model::studies::max_stable_delay_over_tm(sigma) * cfg.rig.mean_period()
+    } else {
+        f64::INFINITY
+    }
+}
 /// Largest gap over which the estimator is carried on by prediction; beyond it is reset.
 const MAX_PREDICTED_GAP: u64 = 1000;
 
@@ -187,11 +198,7 @@ impl Pipeline {
     pub fn new(cfg: Config) -> Self {
         let dt = 1.0 / cfg.timing.rate_hz;
         let sigma = cfg.rig.sigma();
-        let delay_limit_s = if sigma > 0.0 {
-            rig_model::studies::max_stable_delay_over_tm(sigma) * cfg.rig.mean_period()
-        } else {
-            f64::INFINITY
-        };
+        let delay_limit_s = delay_limit_s(&cfg);
         let idle_on = cfg.safety.idle() == CoilState::On;
         let mut p = Self {
             dt_ns: (dt * 1e9).round() as u64,

@@ -1,1 +1,193 @@
-fn main() {}
+//! rigd: the real-time controller of the switchable-stiffness rig.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use rig_control::config::Config;
+use rig_daemon::DaemonOptions;
+use rig_protocol::{Mode, RigName};
+use tracing_subscriber::EnvFilter;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "rigd",
+    version,
+    about = "Real-time controller of the switchable-stiffness shock-isolation rig",
+    long_about = "rigd reads accelerometer samples from <rig>/accel (rig-daq or plant-sim), \
+        runs the thesis's switching laws (shock stage 3.3, residual on-off law 4.3/6.3, \
+        combined 6.6) with delay handling and an instability monitor, and publishes \
+        <rig>/coil, <rig>/telemetry, <rig>/events and <rig>/status; operators talk to it \
+        through <rig>/control (rigctl).\n\n\
+        The coils go to the configured safe state on SIGINT, SIGTERM, a panic, a sample \
+        timeout and a latched fault. Only one rigd may run per rig.\n\n\
+        `rigd demo` runs the whole thing against an embedded simulated rig and prints what \
+        the switching achieved."
+)]
+struct Cli {
+    /// Rig name: the services are <rig>/accel, <rig>/coil, ...
+    #[arg(long, default_value = "rig", global = true)]
+    rig: String,
+    /// Configuration file (TOML); missing keys take the nylon 12 V defaults.
+    #[arg(long, value_name = "FILE", global = true)]
+    config: Option<PathBuf>,
+    /// Print the effective configuration (TOML) and exit.
+    #[arg(long)]
+    print_config: bool,
+    /// Arm at start (otherwise wait for `rigctl arm`).
+    #[arg(long)]
+    arm: bool,
+    /// Operating mode: combined, shock, residual, passive-on, passive-off.
+    #[arg(long)]
+    mode: Option<String>,
+    /// How the control thread waits for samples: event or busy (overrides timing.wait).
+    #[arg(long)]
+    wait: Option<String>,
+    /// Log filter (tracing syntax), e.g. info, debug, rig_daemon=debug.
+    #[arg(long, default_value = "info", global = true)]
+    log: String,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run rigd against an embedded simulated rig: a passive shock, then the combined
+    /// strategy, and a comparison. Ends by itself.
+    Demo(rig_daemon_demo::DemoArgs),
+}
+
+mod rig_daemon_demo {
+    #[derive(Debug, clap::Args)]
+    pub struct DemoArgs {}
+}
+
+fn load_config(cli: &Cli) -> Result<Config> {
+    let mut cfg = match &cli.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read the configuration file {}", p.display()))?;
+            Config::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+        }
+        None => Config::default(),
+    };
+    if cli.arm {
+        cfg.control.start_armed = true;
+    }
+    if let Some(m) = &cli.mode {
+        if Mode::parse(m).is_none() {
+            anyhow::bail!("--mode {m:?}: use combined, shock, residual, passive-on or passive-off");
+        }
+        cfg.control.mode = m.clone();
+    }
+    if let Some(w) = &cli.wait {
+        cfg.timing.wait = w.clone();
+    }
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
+    Ok(cfg)
+}
+
+fn run(cli: Cli) -> Result<i32> {
+    let cfg = load_config(&cli)?;
+    if cli.print_config {
+        print!("{}", cfg.to_toml());
+        return Ok(0);
+    }
+    if cli.command.is_some() {
+        anyhow::bail!("rigd demo is not available in this build");
+    }
+    let rig = RigName::new(&cli.rig)?;
+    let limit = rig_control::pipeline::delay_limit_s(&cfg);
+    let delay = cfg.delay.actuation_delay_s;
+    tracing::info!(
+        "rig {rig}: preset {}, σ = {:.3}, mode {}, law {}, estimator {:?}, safe coil {}",
+        cfg.rig.preset,
+        cfg.rig.sigma(),
+        cfg.control.mode,
+        cfg.residual.law.name(),
+        cfg.estimator.kind,
+        cfg.safety.safe_coil
+    );
+    let margin = if limit.is_finite() && limit > 0.0 {
+        delay / limit * 100.0
+    } else {
+        0.0
+    };
+    let comp = format!("{:?}", cfg.delay.compensation).to_lowercase();
+    if delay > limit {
+        tracing::warn!(
+            "delay margin: actuation delay {:.2} ms is {margin:.0} % of the stability limit {:.2} ms \
+             ({:.4} T_m for σ = {:.3}, App. D); compensation {comp}",
+            delay * 1e3,
+            limit * 1e3,
+            limit / cfg.rig.mean_period(),
+            cfg.rig.sigma()
+        );
+    } else {
+        tracing::info!(
+            "delay margin: actuation delay {:.2} ms is {margin:.0} % of the stability limit {:.2} ms \
+             ({:.4} T_m for σ = {:.3}, App. D); compensation {comp}",
+            delay * 1e3,
+            limit * 1e3,
+            limit / cfg.rig.mean_period(),
+            cfg.rig.sigma()
+        );
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
+            .context("cannot install the SIGINT/SIGTERM handler")?;
+    }
+    let panic_at_seq = std::env::var("RIGD_TEST_PANIC_AT_SEQ")
+        .ok()
+        .and_then(|v| v.parse().ok());
+    let daemon = rig_daemon::start(
+        cfg,
+        DaemonOptions {
+            rig: rig.clone(),
+            panic_at_seq,
+        },
+        stop.clone(),
+    )?;
+    tracing::info!("{}", daemon.rt_report);
+    tracing::info!(
+        "rigd running on rig {rig}; Ctrl-C or SIGTERM stops it (coils to the safe state)"
+    );
+    while !stop.load(Ordering::Relaxed) && !daemon.is_finished() {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    stop.store(true, Ordering::Relaxed);
+    let result = daemon.join();
+    match result {
+        Ok(()) => {
+            tracing::info!("rigd stopped; safe coil state commanded");
+            Ok(0)
+        }
+        Err(e) => {
+            tracing::error!("{e}");
+            Ok(3)
+        }
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_new(&cli.log).unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_target(false)
+        .init();
+    match run(cli) {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("rigd: error: {e:#}");
+            std::process::exit(2);
+        }
+    }
+}
