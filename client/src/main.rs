@@ -1,1 +1,267 @@
-fn main() {}
+//! rigctl: the terminal client of the switchable-stiffness rig.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use iceoryx2::prelude::PortFactory;
+use rig_client::ctl::{Ctl, parse_value};
+use rig_client::{analyze, export, monitor, plot, record, status_json, status_text};
+use rig_protocol::{
+    ControlOp, Event, EventKind, Mode, NodeOptions, RigName, Stage, create_node, open_topic,
+    read_text,
+};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "rigctl",
+    version,
+    about = "Terminal client of the switchable-stiffness rig: monitor, operate, record, plot, analyse",
+    long_about = "rigctl talks to rigd over iceoryx2 (<rig>/control, /telemetry, /events, ...).\n\
+        Operator commands answer within a second and say clearly when rigd is not running or \
+        refuses (and why). Recordings are MCAP (PlotJuggler, Foxglove and rerun open them)."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Args, Clone)]
+struct RigArg {
+    /// Rig name (the services are <rig>/...).
+    #[arg(long, default_value = "rig")]
+    rig: String,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Live dashboard of one rig (--plain: one line per interval, for scripts).
+    Monitor {
+        #[command(flatten)]
+        rig: RigArg,
+        #[command(flatten)]
+        opts: monitor::MonitorArgs,
+    },
+    /// rigd's state: stage, mode, coils, counters, damping, delay margin, timing.
+    Status {
+        #[command(flatten)]
+        rig: RigArg,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Arm the controller: the next shock is handled.
+    Arm {
+        #[command(flatten)]
+        rig: RigArg,
+    },
+    /// Disarm: coils to the idle state, shocks are not handled.
+    Disarm {
+        #[command(flatten)]
+        rig: RigArg,
+    },
+    /// Clear a latched fault (coils stay in the safe state until then).
+    Reset {
+        #[command(flatten)]
+        rig: RigArg,
+    },
+    /// Operating mode: combined, shock, residual, passive-on, passive-off.
+    Mode {
+        #[command(flatten)]
+        rig: RigArg,
+        mode: String,
+    },
+    /// Change a parameter at run time: KEY=VALUE (refused while a shock is handled).
+    Set {
+        #[command(flatten)]
+        rig: RigArg,
+        /// e.g. residual.hysteresis=0.03, residual.law=accel-vel, delay.compensation=predictive
+        assignment: String,
+    },
+    /// Read a run-time parameter.
+    Get {
+        #[command(flatten)]
+        rig: RigArg,
+        key: String,
+    },
+    /// Stage changes, switches, alarms and faults, with the recent history.
+    Events {
+        #[command(flatten)]
+        rig: RigArg,
+        /// Keep printing new events until Ctrl-C.
+        #[arg(long)]
+        follow: bool,
+        /// Only faults and alarms.
+        #[arg(long)]
+        alarms: bool,
+    },
+    /// Record samples, telemetry, coil commands, events (and simulator truth) to MCAP.
+    Record {
+        #[command(flatten)]
+        rig: RigArg,
+        #[command(flatten)]
+        opts: record::RecordArgs,
+    },
+    /// Export an MCAP recording to CSV files (one per stream).
+    Export {
+        file: PathBuf,
+        /// Directory for the CSV files.
+        #[arg(long, value_name = "DIR")]
+        csv: PathBuf,
+    },
+    /// Plot a recording: time history with the coil state shaded, phase plane, energy.
+    Plot {
+        file: PathBuf,
+        /// Output image (.png or .svg).
+        #[arg(short, long, value_name = "FILE")]
+        out: PathBuf,
+    },
+    /// Analyse recordings: maximax, residual ζ_eq, SRS of the base pulse; with --on/--off
+    /// broadband recordings, transmissibility, natural frequencies, damping and σ (5.1).
+    Analyze(analyze::AnalyzeArgs),
+}
+
+fn rig_name(r: &RigArg) -> Result<RigName> {
+    Ok(RigName::new(&r.rig)?)
+}
+
+fn print_response(msg: &str) {
+    println!("{msg}");
+}
+
+fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
+    let node = create_node(
+        rig,
+        &NodeOptions {
+            node_name: "rigctl-events".into(),
+        },
+    )?;
+    let svc = open_topic::<Event>(&node)?;
+    let sub = svc
+        .subscriber_builder()
+        .history_request(<Event as rig_protocol::Topic>::SETTINGS.history_size)
+        .buffer_size(1024)
+        .create()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe {rig}/events: {e:?}"))?;
+    if svc.dynamic_config().number_of_publishers() == 0 {
+        bail!(
+            "rigd is not running on rig {:?} (nobody publishes {rig}/events)",
+            rig.as_str()
+        );
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    if follow {
+        let s = stop.clone();
+        ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed))?;
+    }
+    let start = Instant::now();
+    let mut seen = 0;
+    loop {
+        while let Some(e) = sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let e: Event = *e;
+            let kind = EventKind::from_u32(e.kind);
+            if alarms
+                && !matches!(
+                    kind,
+                    Some(EventKind::Fault | EventKind::Alarm | EventKind::SamplesStopped)
+                )
+            {
+                continue;
+            }
+            seen += 1;
+            let stage = Stage::from_u32(e.stage_to).map_or("?", |s| s.as_str());
+            println!(
+                "{:>10.4} s  #{:<6} seq {:<9} {:<16} {:<9} {}",
+                e.t_ns as f64 * 1e-9,
+                e.seq,
+                e.sample_seq,
+                kind.map_or("?", |k| k.as_str()),
+                stage,
+                read_text(&e.text)
+            );
+        }
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
+        if !follow && start.elapsed() > Duration::from_millis(300) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    if !follow && seen == 0 {
+        eprintln!("no events in the recent history of rig {rig}");
+    }
+    Ok(())
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Cmd::Monitor { rig, opts } => monitor::run(&rig_name(&rig)?, &opts),
+        Cmd::Status { rig, json } => {
+            let r = Ctl::connect(&rig_name(&rig)?)?.op(ControlOp::GetStatus)?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&status_json(&rig.rig, &r.status))?
+                );
+            } else {
+                print!("{}", status_text(&rig.rig, &r.status));
+            }
+            Ok(())
+        }
+        Cmd::Arm { rig } => {
+            let r = Ctl::connect(&rig_name(&rig)?)?.op(ControlOp::Arm)?;
+            print_response(&read_text(&r.message));
+            Ok(())
+        }
+        Cmd::Disarm { rig } => {
+            let r = Ctl::connect(&rig_name(&rig)?)?.op(ControlOp::Disarm)?;
+            print_response(&read_text(&r.message));
+            Ok(())
+        }
+        Cmd::Reset { rig } => {
+            let r = Ctl::connect(&rig_name(&rig)?)?.op(ControlOp::ResetFault)?;
+            print_response(&read_text(&r.message));
+            Ok(())
+        }
+        Cmd::Mode { rig, mode } => {
+            let m = Mode::parse(&mode).with_context(|| {
+                format!("mode {mode:?}: use combined, shock, residual, passive-on or passive-off")
+            })?;
+            let r = Ctl::connect(&rig_name(&rig)?)?.set_mode(m)?;
+            print_response(&read_text(&r.message));
+            Ok(())
+        }
+        Cmd::Set { rig, assignment } => {
+            let (key, value) = assignment
+                .split_once('=')
+                .with_context(|| format!("{assignment:?}: write KEY=VALUE"))?;
+            let v = parse_value(key.trim(), value.trim())?;
+            let r = Ctl::connect(&rig_name(&rig)?)?.set(key.trim(), v)?;
+            print_response(&read_text(&r.message));
+            Ok(())
+        }
+        Cmd::Get { rig, key } => {
+            let r = Ctl::connect(&rig_name(&rig)?)?.get(&key)?;
+            println!("{key} = {}", r.value);
+            Ok(())
+        }
+        Cmd::Events {
+            rig,
+            follow,
+            alarms,
+        } => events(&rig_name(&rig)?, follow, alarms),
+        Cmd::Record { rig, opts } => record::run(&rig_name(&rig)?, &opts),
+        Cmd::Export { file, csv } => export::run(&file, &csv),
+        Cmd::Plot { file, out } => plot::run(&file, &out),
+        Cmd::Analyze(a) => analyze::run(&a),
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("rigctl: {e:#}");
+        std::process::exit(1);
+    }
+}

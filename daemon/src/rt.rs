@@ -213,11 +213,20 @@ pub fn run(
     let mut stats = ComputeStats::new();
     let started = Instant::now();
     let mut window = Instant::now();
-    let mut last_status = Instant::now();
+    // The first status goes out at once: rigctl status must never see an empty one.
+    let mut last_status = Instant::now() - Duration::from_secs(1);
     let mut last_sample = Instant::now();
     let mut window_samples = 0u64;
     let mut rate_hz = 0.0;
 
+    let full_status = |pipe: &Pipeline, stats: &ComputeStats, rate_hz: f64| {
+        let mut st = pipe.status();
+        st.uptime_s = started.elapsed().as_secs_f64();
+        st.sample_rate_hz = rate_hz;
+        st.compute_p99_ns = stats.p99_ns;
+        st.compute_max_ns = stats.max_ns;
+        st
+    };
     let send_cmd = |cmd: &CoilCommand| {
         let mut c = *cmd;
         c.publish_mono_ns = mono_ns();
@@ -245,7 +254,7 @@ pub fn run(
                         FromRt::Done {
                             id,
                             result,
-                            status: pipe.status(),
+                            status: full_status(&pipe, &stats, rate_hz),
                         }
                     }
                     ToRt::Config { id, cfg } => match pipe.apply_config(cfg, &mut out) {
@@ -254,14 +263,14 @@ pub fn run(
                             FromRt::Applied {
                                 id,
                                 old,
-                                status: pipe.status(),
+                                status: full_status(&pipe, &stats, rate_hz),
                             }
                         }
                         Err((refusal, returned)) => FromRt::Refused {
                             id,
                             refusal,
                             returned,
-                            status: pipe.status(),
+                            status: full_status(&pipe, &stats, rate_hz),
                         },
                     },
                 };
@@ -324,12 +333,7 @@ pub fn run(
             }
             if last_status.elapsed() >= Duration::from_millis(100) {
                 last_status = Instant::now();
-                let mut st = pipe.status();
-                st.uptime_s = started.elapsed().as_secs_f64();
-                st.sample_rate_hz = rate_hz;
-                st.compute_p99_ns = stats.p99_ns;
-                st.compute_max_ns = stats.max_ns;
-                ch.status.force_push(st);
+                ch.status.force_push(full_status(&pipe, &stats, rate_hz));
             }
         }
     });
@@ -340,9 +344,7 @@ pub fn run(
     shared.safe_state_sent.store(true, Ordering::Relaxed);
     // Give the subscribers a moment: a port dropped right after sending may lose the sample.
     std::thread::sleep(Duration::from_millis(20));
-    let mut st = pipe.status();
-    st.uptime_s = started.elapsed().as_secs_f64();
-    ch.status.force_push(st);
+    ch.status.force_push(full_status(&pipe, &stats, rate_hz));
     if let Err(panic) = result {
         std::panic::resume_unwind(panic);
     }

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam::channel::{Receiver, RecvTimeoutError, Sender};
 use crossbeam::queue::ArrayQueue;
+use iceoryx2::port::update_connections::UpdateConnections;
 use rig_control::config::Config;
 use rig_control::{ConfigError, Operator, Refusal};
 use rig_protocol::{
@@ -115,6 +116,14 @@ pub fn run(
 
     let mut mirror = cfg;
     let mut latest = RigStatus::default();
+    // The control thread publishes its first status right away; answer nobody before it.
+    let t0 = Instant::now();
+    while latest.version == 0 && t0.elapsed() < Duration::from_secs(2) {
+        match ch.status.pop() {
+            Some(s) => latest = s,
+            None => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
     let mut last_status_pub = Instant::now();
     let mut next_id = 1u64;
     let mut reported_drops = 0u64;
@@ -166,6 +175,9 @@ pub fn run(
         if last_status_pub.elapsed() >= Duration::from_millis(100) || finishing {
             last_status_pub = Instant::now();
             let _ = status_pub.send_copy(latest);
+            // A subscriber that connects late gets the event history when the publisher
+            // updates its connections, which otherwise only happens on the next event.
+            let _ = events_pub.update_connections();
         }
         if finishing {
             break;

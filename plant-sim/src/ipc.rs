@@ -181,22 +181,16 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
     let mut stall_total = Duration::ZERO;
 
     while !stop.load(Ordering::Relaxed) {
-        // Real time: commands that came in since the last sample are applied now.
-        if !opt.lockstep && controlled {
-            let (t_now, n) = (core.time(), core.produced());
-            if drain(&coil_sub, &publish_mono, dt, core, n, Some(t_now)).is_some() {
-                last_command_wall = Instant::now();
-                if watchdog_tripped {
-                    watchdog_tripped = false;
-                }
-            } else if !watchdog_tripped
-                && core.produced() > 0
-                && last_command_wall.elapsed() > opt.watchdog
-            {
-                watchdog_tripped = true;
-                core.summary.watchdog_trips += 1;
-                core.safe_state(opt.safe_level);
-            }
+        // Real time: the watchdog puts the coils in the safe state when commands stop.
+        if !opt.lockstep
+            && controlled
+            && !watchdog_tripped
+            && core.produced() > 0
+            && last_command_wall.elapsed() > opt.watchdog
+        {
+            watchdog_tripped = true;
+            core.summary.watchdog_trips += 1;
+            core.safe_state(opt.safe_level);
         }
         let Some(p) = core.next() else { break };
         if p.crash {
@@ -265,16 +259,29 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                 }
             }
         } else if !opt.lockstep {
-            // Pace: the next sample is due at start + (n+1)·dt (+ any stall).
+            // Pace: the next sample is due at start + (n+1)·dt (+ any stall). Commands are
+            // taken while waiting, so their arrival (and the loop latency) is measured when
+            // they come, not when the next sample is made.
+            let produced_at = Instant::now();
             let due = start + stall_total + Duration::from_secs_f64((p.seq + 1) as f64 * dt);
             loop {
+                if controlled {
+                    let arrival = p.t_s + produced_at.elapsed().as_secs_f64();
+                    let n = core.produced();
+                    if drain(&coil_sub, &publish_mono, dt, core, n, Some(arrival)).is_some() {
+                        last_command_wall = Instant::now();
+                        watchdog_tripped = false;
+                    }
+                }
                 let now = Instant::now();
                 if now >= due {
                     break;
                 }
                 let left = due - now;
                 if left > Duration::from_micros(300) {
-                    std::thread::sleep(left - Duration::from_micros(200));
+                    std::thread::sleep(
+                        (left - Duration::from_micros(200)).min(Duration::from_micros(100)),
+                    );
                 } else {
                     std::hint::spin_loop();
                 }

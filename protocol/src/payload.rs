@@ -351,7 +351,7 @@ pub struct Telemetry {
 }
 
 /// Capacity of [`Event::text`], bytes.
-pub const EVENT_TEXT_LEN: usize = 96;
+pub const EVENT_TEXT_LEN: usize = 128;
 
 /// A stage change, switch, alarm or fault: `<rig>/events` (with history), rigd → rigctl.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -665,7 +665,7 @@ mod tests {
 
     #[test]
     fn event_layout() {
-        assert_eq!(size_of::<Event>(), 168);
+        assert_eq!(size_of::<Event>(), 200);
         assert_eq!(align_of::<Event>(), 8);
         assert_eq!(offset_of!(Event, value_a), 32);
         assert_eq!(offset_of!(Event, version), 48);

@@ -35,6 +35,8 @@ pub enum ProtocolError {
     },
     #[error("cannot open service {service:?}: {reason}")]
     Service { service: String, reason: String },
+    #[error("rigd is not running on rig {rig:?} (no {service} service; start `rigd --rig {rig}`)")]
+    NotRunning { rig: String, service: String },
     #[error("cannot create a {port} port on service {service:?}: {reason}")]
     Port {
         service: String,
@@ -369,6 +371,37 @@ pub fn open_control(
         .map_err(|e| ProtocolError::Service {
             service: full,
             reason: format!("{e:?}"),
+        })
+}
+
+/// Opens the `<rig>/control` service only if it exists (a client must not create it):
+/// [`ProtocolError::NotRunning`] when no rigd has created it.
+pub fn open_control_existing(
+    node: &RigNode,
+) -> Result<
+    request_response::PortFactory<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    ProtocolError,
+> {
+    use iceoryx2::service::builder::request_response::RequestResponseOpenError;
+    let full = node.rig.service(CONTROL_SUFFIX);
+    node.node
+        .service_builder(&service_name(&full)?)
+        .request_response::<ControlRequest, ControlResponse>()
+        .max_servers(1)
+        .max_clients(8)
+        .max_nodes(16)
+        .max_active_requests_per_client(CONTROL_MAX_ACTIVE_REQUESTS)
+        .max_response_buffer_size(4)
+        .open()
+        .map_err(|e| match e {
+            RequestResponseOpenError::DoesNotExist => ProtocolError::NotRunning {
+                rig: node.rig.to_string(),
+                service: full.clone(),
+            },
+            e => ProtocolError::Service {
+                service: full.clone(),
+                reason: format!("{e:?}"),
+            },
         })
 }
 

@@ -1,1 +1,368 @@
-//! placeholder
+//! Harness of the end-to-end tests: builds and finds the real binaries, gives every test its
+//! own rig name (hence its own iceoryx2 prefix), stops every process it started (also when
+//! the test fails) and removes the rig's shared memory afterwards.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// The directory holding the binaries of the profile these tests were built with.
+fn bin_dir() -> &'static PathBuf {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        if let Ok(d) = std::env::var("RIG_BIN_DIR") {
+            return PathBuf::from(d);
+        }
+        // target/<profile>/deps/<test-binary> → target/<profile>
+        let exe = std::env::current_exe().expect("test executable path");
+        let profile_dir = exe
+            .parent()
+            .and_then(Path::parent)
+            .expect("target/<profile>/deps")
+            .to_path_buf();
+        let profile = profile_dir
+            .file_name()
+            .and_then(|p| p.to_str())
+            .unwrap_or("debug")
+            .to_owned();
+        let target_dir = profile_dir.parent().expect("target dir").to_path_buf();
+        // Make sure the binaries exist and are current: cargo only builds a package's own
+        // binaries for its integration tests, and these come from three other packages.
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args([
+            "build",
+            "--bins",
+            "-p",
+            "rig-daemon",
+            "-p",
+            "plant-sim",
+            "-p",
+            "rig-client",
+        ])
+        .arg("--target-dir")
+        .arg(&target_dir)
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+        if profile == "release" {
+            cmd.arg("--release");
+        } else if profile != "debug" {
+            cmd.args(["--profile", &profile]);
+        }
+        let out = cmd.output().expect("run cargo build for the binaries");
+        assert!(
+            out.status.success(),
+            "building the binaries failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        profile_dir
+    })
+}
+
+/// Path of one of the project's binaries (rigd, rig-daq, plant-sim, rigctl).
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(p.exists(), "binary {} not found", p.display());
+    p
+}
+
+/// A process started by a test. Killed when dropped.
+pub struct Proc {
+    pub name: String,
+    child: Option<Child>,
+    pub stdout: PathBuf,
+    pub stderr: PathBuf,
+    status: Option<ExitStatus>,
+}
+
+impl Proc {
+    pub fn pid(&self) -> i32 {
+        self.child.as_ref().map_or(0, |c| c.id() as i32)
+    }
+
+    pub fn signal(&self, sig: i32) {
+        if let Some(c) = &self.child {
+            // SAFETY: kill on our own child's pid.
+            unsafe {
+                libc::kill(c.id() as i32, sig);
+            }
+        }
+    }
+
+    /// Waits for the process to end, at most `timeout`.
+    pub fn wait(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        if let Some(s) = self.status {
+            return Some(s);
+        }
+        let start = Instant::now();
+        let child = self.child.as_mut()?;
+        loop {
+            if let Ok(Some(s)) = child.try_wait() {
+                self.status = Some(s);
+                return Some(s);
+            }
+            if start.elapsed() > timeout {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    pub fn is_running(&mut self) -> bool {
+        match self.child.as_mut() {
+            Some(c) => matches!(c.try_wait(), Ok(None)),
+            None => false,
+        }
+    }
+
+    pub fn stdout_text(&self) -> String {
+        std::fs::read_to_string(&self.stdout).unwrap_or_default()
+    }
+
+    pub fn stderr_text(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+
+    /// The process's stdout as JSON (plant-sim --json, rigctl --json).
+    pub fn json(&self) -> serde_json::Value {
+        let text = self.stdout_text();
+        serde_json::from_str(&text).unwrap_or_else(|e| {
+            panic!(
+                "{}: stdout is not JSON ({e}):\n{text}\n--- stderr ---\n{}",
+                self.name,
+                self.stderr_text()
+            )
+        })
+    }
+
+    fn stop(&mut self) {
+        if self.status.is_some() {
+            return;
+        }
+        if let Some(child) = self.child.as_mut() {
+            if matches!(child.try_wait(), Ok(None)) {
+                // SAFETY: signal to our own child.
+                unsafe {
+                    libc::kill(child.id() as i32, libc::SIGTERM);
+                }
+                let start = Instant::now();
+                while start.elapsed() < Duration::from_secs(3) {
+                    if let Ok(Some(_)) = child.try_wait() {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                let _ = child.kill();
+            }
+            self.status = child.wait().ok();
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// One rig of one test: a unique name, a scratch directory, the processes.
+pub struct Rig {
+    pub name: String,
+    pub prefix: String,
+    pub dir: PathBuf,
+    procs: Vec<Proc>,
+}
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+impl Rig {
+    /// A rig named after the test, unique across processes and calls.
+    pub fn new(test: &str) -> Self {
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let short: String = test
+            .chars()
+            .filter(|c| c.is_ascii_alphanumeric())
+            .take(18)
+            .collect();
+        let name = format!("e{}_{}_{n}", std::process::id(), short);
+        let prefix = format!("rig_{name}_");
+        let dir = std::env::temp_dir().join(format!("rig-e2e-{name}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("scratch dir");
+        Self {
+            name,
+            prefix,
+            dir,
+            procs: Vec::new(),
+        }
+    }
+
+    pub fn path(&self, file: &str) -> PathBuf {
+        self.dir.join(file)
+    }
+
+    /// Writes a file in the scratch directory and returns its path.
+    pub fn write(&self, file: &str, text: &str) -> PathBuf {
+        let p = self.path(file);
+        std::fs::write(&p, text).expect("write scratch file");
+        p
+    }
+
+    /// Starts `binary` with `--rig <name>` appended after `args`' subcommand position
+    /// (the caller includes `--rig`; see [`Rig::rig_args`]). Returns its index.
+    pub fn spawn(
+        &mut self,
+        label: &str,
+        binary: &str,
+        args: &[&str],
+        env: &[(&str, &str)],
+    ) -> usize {
+        let i = self.procs.len();
+        let stdout = self.path(&format!("{i}-{label}.out"));
+        let stderr = self.path(&format!("{i}-{label}.err"));
+        let mut cmd = Command::new(bin(binary));
+        cmd.args(args)
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&stdout).expect("stdout file"))
+            .stderr(std::fs::File::create(&stderr).expect("stderr file"));
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {binary}: {e}"));
+        self.procs.push(Proc {
+            name: label.into(),
+            child: Some(child),
+            stdout,
+            stderr,
+            status: None,
+        });
+        i
+    }
+
+    pub fn proc(&mut self, i: usize) -> &mut Proc {
+        &mut self.procs[i]
+    }
+
+    /// Starts rigd on this rig; waits until its control server answers.
+    pub fn rigd(&mut self, extra: &[&str]) -> usize {
+        let name = self.name.clone();
+        let mut args = vec!["--rig", name.as_str(), "--wait", "event"];
+        args.extend_from_slice(extra);
+        let i = self.spawn("rigd", "rigd", &args, &[]);
+        self.wait_for_rigd(i);
+        i
+    }
+
+    /// Waits until rigd's control service answers (or the process died).
+    pub fn wait_for_rigd(&mut self, i: usize) {
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(20) {
+            if !self.procs[i].is_running() {
+                panic!("rigd exited at start:\n{}", self.procs[i].stderr_text());
+            }
+            let out = self.rigctl(&["status"]);
+            if out.status.success() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        panic!(
+            "rigd did not answer within 20 s:\n{}",
+            self.procs[i].stderr_text()
+        );
+    }
+
+    /// Starts plant-sim `run` on this rig.
+    pub fn plant(&mut self, extra: &[&str]) -> usize {
+        let name = self.name.clone();
+        let mut args = vec!["run", "--rig", name.as_str()];
+        args.extend_from_slice(extra);
+        self.spawn("plant-sim", "plant-sim", &args, &[])
+    }
+
+    /// Runs rigctl on this rig to completion (at most 30 s).
+    pub fn rigctl(&self, args: &[&str]) -> Output {
+        let mut cmd = Command::new(bin("rigctl"));
+        // rigctl COMMAND --rig NAME ARGS...
+        let (first, rest) = args.split_first().expect("a rigctl command");
+        cmd.arg(first).args(["--rig", &self.name]).args(rest);
+        run_with_timeout(cmd, Duration::from_secs(30))
+    }
+
+    /// Waits for process `i` to exit; panics with its logs after `timeout`.
+    pub fn wait(&mut self, i: usize, timeout: Duration) -> ExitStatus {
+        match self.procs[i].wait(timeout) {
+            Some(s) => s,
+            None => {
+                let p = &self.procs[i];
+                panic!(
+                    "{} still running after {timeout:?}\n--- stderr ---\n{}",
+                    p.name,
+                    p.stderr_text()
+                )
+            }
+        }
+    }
+
+    /// All the processes' logs, for failure messages.
+    pub fn logs(&self) -> String {
+        let mut s = String::new();
+        for p in &self.procs {
+            s.push_str(&format!("--- {} stderr ---\n{}\n", p.name, p.stderr_text()));
+        }
+        s
+    }
+}
+
+impl Drop for Rig {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("rig {} logs:\n{}", self.name, self.logs());
+        }
+        for p in &mut self.procs {
+            p.stop();
+        }
+        let _ = rig_protocol::remove_prefix_resources(&self.prefix);
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+/// Runs a command to completion with a timeout (then kills it).
+pub fn run_with_timeout(mut cmd: Command, timeout: Duration) -> Output {
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = cmd.spawn().expect("spawn");
+    let start = Instant::now();
+    loop {
+        match child.try_wait() {
+            Ok(Some(_)) => break,
+            Ok(None) if start.elapsed() > timeout => {
+                let _ = child.kill();
+                break;
+            }
+            _ => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+    child.wait_with_output().expect("output")
+}
+
+/// Runs a binary of the project to completion and returns its output.
+pub fn run_bin(binary: &str, args: &[&str]) -> Output {
+    let mut cmd = Command::new(bin(binary));
+    cmd.args(args);
+    run_with_timeout(cmd, Duration::from_secs(120))
+}
+
+/// Text of an output's stdout and stderr.
+pub fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}

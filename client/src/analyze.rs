@@ -1,0 +1,327 @@
+//! `rigctl analyze`: the numbers a lab reports from recordings.
+//!
+//! - one recording: maximax absolute and relative displacement and absolute acceleration,
+//!   the residual ζ_eq from the peaks (4.11, 4.13), and the SRS of the base pulse (Smallwood
+//!   ramp-invariant filter, as ISO 18431-4);
+//! - `--on FILE --off FILE`, recordings of broadband excitation with the coils held on and
+//!   off: transmissibility (Welch H1, Hann, 50 % overlap), natural frequencies, half-power
+//!   damping (5.2) and σ from (5.1): the identification of chapter 5.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use rig_analysis::{
+    DecayOptions, DecayPeaks, SrsOptions, WelchOptions, log_decrement, log_frequencies, maximax,
+    shock_response_spectrum, sigma_from_frequencies, transmissibility,
+};
+use rig_protocol::{AccelSample, SimTruth, Stage, Telemetry};
+use serde_json::{Value, json};
+
+use crate::mcapfmt::Recording;
+
+#[derive(Debug, clap::Args, Clone)]
+pub struct AnalyzeArgs {
+    /// A recording (rigctl record) of a shock and its residual vibration.
+    pub file: Option<PathBuf>,
+    /// Broadband recording with the coils held on (chapter-5 identification).
+    #[arg(long, requires = "off")]
+    pub on: Option<PathBuf>,
+    /// Broadband recording with the coils held off.
+    #[arg(long, requires = "on")]
+    pub off: Option<PathBuf>,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Damping ratio of the SRS oscillators.
+    #[arg(long, default_value_t = 0.05)]
+    pub srs_zeta: f64,
+    /// SRS frequency range, Hz.
+    #[arg(long, default_value_t = 2.0)]
+    pub srs_fmin: f64,
+    #[arg(long, default_value_t = 500.0)]
+    pub srs_fmax: f64,
+    /// Welch segment length for the transmissibility, s (frequency resolution 1/T).
+    #[arg(long, default_value_t = 4.0)]
+    pub segment: f64,
+}
+
+fn dt_of(t_ns: &[u64]) -> Result<f64> {
+    if t_ns.len() < 3 {
+        bail!("too few samples");
+    }
+    let d = (t_ns[t_ns.len() - 1] - t_ns[0]) as f64 * 1e-9 / (t_ns.len() - 1) as f64;
+    if d <= 0.0 {
+        bail!("sample times do not increase");
+    }
+    Ok(d)
+}
+
+/// The analysis of one shock recording, as JSON.
+pub fn shock(path: &std::path::Path, a: &AnalyzeArgs) -> Result<Value> {
+    let rec = Recording::load(path)?;
+    let accel: Vec<AccelSample> = rec.decoded();
+    let tel: Vec<Telemetry> = rec.decoded();
+    let truth: Vec<SimTruth> = rec.decoded();
+    if accel.is_empty() && tel.is_empty() {
+        bail!(
+            "{}: no samples or telemetry in this recording",
+            path.display()
+        );
+    }
+    let base: Vec<f64> = if !accel.is_empty() {
+        accel.iter().map(|s| s.base_accel_mps2).collect()
+    } else {
+        tel.iter().map(|t| t.base_accel_mps2).collect()
+    };
+    let times: Vec<u64> = if !accel.is_empty() {
+        accel.iter().map(|s| s.t_ns).collect()
+    } else {
+        tel.iter().map(|t| t.t_ns).collect()
+    };
+    let dt = dt_of(&times)?;
+    let mass: Vec<f64> = accel.iter().map(|s| s.mass_accel_mps2).collect();
+
+    // Where the shock stage ended, from the controller's own stages (else from the base).
+    let shock_start = tel.iter().position(|t| t.stage == Stage::Shock as u32);
+    let shock_end = shock_start.and_then(|s| {
+        tel[s..]
+            .iter()
+            .position(|t| t.stage != Stage::Shock as u32)
+            .map(|e| s + e)
+    });
+    let peak_base = maximax(&base);
+    let onset_idx = base
+        .iter()
+        .position(|v| v.abs() > 0.2 * peak_base)
+        .unwrap_or(0);
+    let t_onset = times[onset_idx];
+    let t_end = shock_end.map(|e| tel[e].t_ns);
+
+    // Residual decay from the relative displacement after the pulse (truth if simulated,
+    // the controller's estimate otherwise).
+    let (disp, disp_t, source): (Vec<f64>, Vec<u64>, &str) = if !truth.is_empty() {
+        (
+            truth.iter().map(|x| x.disp_m - x.base_disp_m).collect(),
+            truth.iter().map(|x| x.t_ns).collect(),
+            "simulator truth",
+        )
+    } else {
+        (
+            tel.iter().map(|t| t.rel_disp_m).collect(),
+            tel.iter().map(|t| t.t_ns).collect(),
+            "controller estimate",
+        )
+    };
+    let residual = if disp.len() > 100 {
+        let start_t = t_end.unwrap_or(t_onset);
+        let i0 = disp_t.iter().position(|&t| t >= start_t).unwrap_or(0);
+        let d_dt = dt_of(&disp_t).unwrap_or(dt);
+        match log_decrement(
+            &disp[i0..],
+            d_dt,
+            &DecayOptions {
+                peaks: DecayPeaks::Positive,
+                min_relative_amplitude: 0.05,
+                ..Default::default()
+            },
+        ) {
+            Ok(d) => json!({
+                "source": source,
+                "zeta_eq": d.zeta,
+                "zeta_eq_fit": d.zeta_fit,
+                "decay_ratio_per_cycle": 1.0 / d.mean_decay_ratio,
+                "peaks_used": d.n_peaks,
+                "natural_frequency_hz": d.natural_frequency,
+            }),
+            Err(e) => json!({"source": source, "error": e.to_string()}),
+        }
+    } else {
+        Value::Null
+    };
+
+    let freqs = log_frequencies(a.srs_fmin, a.srs_fmax.min(0.1 / dt), 12.0)?;
+    let srs = shock_response_spectrum(
+        &base,
+        dt,
+        &freqs,
+        &SrsOptions {
+            zeta: a.srs_zeta,
+            ..Default::default()
+        },
+    )?;
+    let peak = srs
+        .iter()
+        .copied()
+        .fold(None::<rig_analysis::SrsPoint>, |m, p| match m {
+            Some(q) if q.maximax >= p.maximax => Some(q),
+            _ => Some(p),
+        });
+    let mut out = json!({
+        "file": path.display().to_string(),
+        "rig": rec.rig,
+        "samples": base.len(),
+        "sample_rate_hz": 1.0 / dt,
+        "pulse": {
+            "peak_base_accel_mps2": peak_base,
+            "onset_s": (t_onset - times[0]) as f64 * 1e-9,
+            "shock_stage_s": match (shock_start, shock_end) { (Some(s), Some(e)) => json!((tel[e].t_ns - tel[s].t_ns) as f64 * 1e-9), _ => Value::Null },
+        },
+        "maximax": {
+            "measured_abs_accel_mps2": if mass.is_empty() { Value::Null } else { json!(maximax(&mass)) },
+            "estimated_abs_disp_m": if tel.is_empty() { Value::Null } else { json!(tel.iter().map(|t| t.mass_disp_m.abs()).fold(0.0, f64::max)) },
+            "estimated_rel_disp_m": if tel.is_empty() { Value::Null } else { json!(tel.iter().map(|t| t.rel_disp_m.abs()).fold(0.0, f64::max)) },
+        },
+        "residual": residual,
+        "srs": {
+            "zeta": a.srs_zeta,
+            "peak": peak.map(|p| json!({"frequency_hz": p.frequency, "maximax_mps2": p.maximax})),
+            "points": srs.iter().map(|p| json!([p.frequency, p.primary, p.residual, p.maximax])).collect::<Vec<_>>(),
+            "columns": ["frequency_hz", "primary_mps2", "residual_mps2", "maximax_mps2"],
+        },
+        "recording": rec.metadata,
+    });
+    if !truth.is_empty() {
+        out["maximax"]["true_abs_accel_mps2"] =
+            json!(truth.iter().map(|x| x.accel_mps2.abs()).fold(0.0, f64::max));
+        out["maximax"]["true_abs_disp_m"] =
+            json!(truth.iter().map(|x| x.disp_m.abs()).fold(0.0, f64::max));
+        out["maximax"]["true_rel_disp_m"] = json!(
+            truth
+                .iter()
+                .map(|x| (x.disp_m - x.base_disp_m).abs())
+                .fold(0.0, f64::max)
+        );
+    }
+    Ok(out)
+}
+
+fn identify(path: &std::path::Path, segment_s: f64) -> Result<Value> {
+    let rec = Recording::load(path)?;
+    let accel: Vec<AccelSample> = rec.decoded();
+    if accel.len() < 1000 {
+        bail!("{}: too few samples for a transmissibility", path.display());
+    }
+    let t: Vec<u64> = accel.iter().map(|s| s.t_ns).collect();
+    let dt = dt_of(&t)?;
+    let base: Vec<f64> = accel.iter().map(|s| s.base_accel_mps2).collect();
+    let mass: Vec<f64> = accel.iter().map(|s| s.mass_accel_mps2).collect();
+    let nperseg = ((segment_s / dt) as usize).min(base.len());
+    let tr = transmissibility(
+        &base,
+        &mass,
+        dt,
+        &WelchOptions {
+            nperseg,
+            noverlap: None,
+        },
+    )
+    .with_context(|| format!("{}: transmissibility", path.display()))?;
+    // The rig's modes lie between 5 and 100 Hz (Table 5.1); DC and the noise floor above
+    // are excluded from the peak search.
+    let hp = tr.half_power(Some((5.0, 100.0)))?;
+    let coh = tr.coherence[hp.peak_index];
+    Ok(json!({
+        "file": path.display().to_string(),
+        "natural_frequency_hz": hp.f_peak,
+        "peak_transmissibility": hp.peak_magnitude,
+        "f1_hz": hp.f1,
+        "f2_hz": hp.f2,
+        "zeta_half_power": hp.zeta,
+        "coherence_at_peak": coh,
+        "resolution_hz": 1.0 / (nperseg as f64 * dt),
+        "segments_overlap": 0.5,
+    }))
+}
+
+pub fn run(a: &AnalyzeArgs) -> Result<()> {
+    let out = match (&a.file, &a.on, &a.off) {
+        (_, Some(on), Some(off)) => {
+            let on_id = identify(on, a.segment)?;
+            let off_id = identify(off, a.segment)?;
+            let f_on = on_id["natural_frequency_hz"].as_f64().unwrap_or(f64::NAN);
+            let f_off = off_id["natural_frequency_hz"].as_f64().unwrap_or(f64::NAN);
+            let mut v = json!({"coils_on": on_id, "coils_off": off_id, "sigma": sigma_from_frequencies(f_off, f_on)});
+            if let Some(f) = &a.file {
+                v["shock"] = shock(f, a)?;
+            }
+            v
+        }
+        (Some(f), None, None) => shock(f, a)?,
+        _ => bail!("give a recording, or --on FILE --off FILE (see rigctl analyze --help)"),
+    };
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        print_text(&out);
+    }
+    Ok(())
+}
+
+fn print_text(v: &Value) {
+    let f = |v: &Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.6}"));
+    if let Some(on) = v.get("coils_on") {
+        let off = &v["coils_off"];
+        println!("identification (chapter 5):");
+        println!(
+            "  coils on : f = {} Hz, ζ = {} (half power), coherence {}",
+            f(&on["natural_frequency_hz"]),
+            f(&on["zeta_half_power"]),
+            f(&on["coherence_at_peak"])
+        );
+        println!(
+            "  coils off: f = {} Hz, ζ = {} (half power), coherence {}",
+            f(&off["natural_frequency_hz"]),
+            f(&off["zeta_half_power"]),
+            f(&off["coherence_at_peak"])
+        );
+        println!("  σ = 1 − (f_off/f_on)² = {}  (5.1)", f(&v["sigma"]));
+    }
+    let s = if v.get("maximax").is_some() {
+        v
+    } else if let Some(s) = v.get("shock") {
+        s
+    } else {
+        return;
+    };
+    let m = &s["maximax"];
+    println!(
+        "{}: {} samples at {} Hz",
+        s["file"].as_str().unwrap_or(""),
+        s["samples"],
+        f(&s["sample_rate_hz"])
+    );
+    println!(
+        "  base pulse: peak {} m/s², shock stage {} s",
+        f(&s["pulse"]["peak_base_accel_mps2"]),
+        f(&s["pulse"]["shock_stage_s"])
+    );
+    println!(
+        "  maximax: abs accel {} m/s² (measured), abs disp {} m, rel disp {} m (estimated)",
+        f(&m["measured_abs_accel_mps2"]),
+        f(&m["estimated_abs_disp_m"]),
+        f(&m["estimated_rel_disp_m"])
+    );
+    if m.get("true_abs_accel_mps2").is_some() {
+        println!(
+            "  maximax (simulator truth): abs accel {} m/s², abs disp {} m, rel disp {} m",
+            f(&m["true_abs_accel_mps2"]),
+            f(&m["true_abs_disp_m"]),
+            f(&m["true_rel_disp_m"])
+        );
+    }
+    let r = &s["residual"];
+    println!(
+        "  residual ({}): ζ_eq = {}, decay per cycle {}, {} peaks",
+        r["source"].as_str().unwrap_or("-"),
+        f(&r["zeta_eq"]),
+        f(&r["decay_ratio_per_cycle"]),
+        r["peaks_used"]
+    );
+    let p = &s["srs"]["peak"];
+    println!(
+        "  SRS (ζ = {}): peak {} m/s² at {} Hz",
+        f(&s["srs"]["zeta"]),
+        f(&p["maximax_mps2"]),
+        f(&p["frequency_hz"])
+    );
+}

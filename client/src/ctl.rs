@@ -1,0 +1,152 @@
+//! The operator side of `<rig>/control`: one request, one answer within a second, and clear
+//! words when rigd is not running, not answering, or refuses.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::PortFactory;
+
+use anyhow::{Result, anyhow, bail};
+use rig_protocol::{
+    ControlError, ControlOp, ControlRequest, ControlResponse, Mode, NodeOptions, ProtocolError,
+    RigName, RigNode, create_node, open_control_existing, read_text, write_text,
+};
+
+/// How long an operator command may take before rigctl gives up.
+pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(1);
+
+pub struct Ctl {
+    _node: RigNode,
+    client: iceoryx2::port::client::Client<
+        iceoryx2::service::ipc::Service,
+        ControlRequest,
+        (),
+        ControlResponse,
+        (),
+    >,
+    next_id: u64,
+}
+
+/// A refusal or failure reported by rigd.
+#[derive(Debug)]
+pub struct Refused {
+    pub code: ControlError,
+    pub message: String,
+    pub response: ControlResponse,
+}
+
+impl std::fmt::Display for Refused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "rigd refused ({}): {}", self.code, self.message)
+    }
+}
+
+impl std::error::Error for Refused {}
+
+impl Ctl {
+    pub fn connect(rig: &RigName) -> Result<Self> {
+        let node = create_node(
+            rig,
+            &NodeOptions {
+                node_name: "rigctl".into(),
+            },
+        )?;
+        let service = match open_control_existing(&node) {
+            Ok(s) => s,
+            Err(e @ ProtocolError::NotRunning { .. }) => bail!("{e}"),
+            Err(e) => bail!("{e}"),
+        };
+        if service.dynamic_config().number_of_servers() == 0 {
+            bail!(
+                "rigd is not running on rig {:?} (its control service has no server; start \
+                 `rigd --rig {}`)",
+                rig.as_str(),
+                rig.as_str()
+            );
+        }
+        let client = service
+            .client_builder()
+            .create()
+            .map_err(|e| anyhow!("cannot create a control client: {e:?}"))?;
+        Ok(Self {
+            _node: node,
+            client,
+            next_id: (std::process::id() as u64) << 32,
+        })
+    }
+
+    /// Sends a request and waits for its answer.
+    pub fn request(&mut self, mut req: ControlRequest) -> Result<ControlResponse> {
+        self.next_id += 1;
+        req.request_id = self.next_id;
+        let pending = self
+            .client
+            .send_copy(req)
+            .map_err(|e| anyhow!("cannot send the request: {e:?}"))?;
+        let start = Instant::now();
+        loop {
+            if let Some(resp) = pending
+                .receive()
+                .map_err(|e| anyhow!("cannot receive the answer: {e:?}"))?
+            {
+                let r = *resp;
+                if r.error != ControlError::Ok as u32 {
+                    let code = ControlError::from_u32(r.error).unwrap_or(ControlError::NotAllowed);
+                    return Err(Refused {
+                        code,
+                        message: read_text(&r.message),
+                        response: r,
+                    }
+                    .into());
+                }
+                return Ok(r);
+            }
+            if start.elapsed() > ANSWER_TIMEOUT {
+                bail!("rigd did not answer within {ANSWER_TIMEOUT:?} (is it stuck or overloaded?)");
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    pub fn op(&mut self, op: ControlOp) -> Result<ControlResponse> {
+        self.request(ControlRequest::new(0, op))
+    }
+
+    pub fn set_mode(&mut self, mode: Mode) -> Result<ControlResponse> {
+        let mut r = ControlRequest::new(0, ControlOp::SetMode);
+        r.mode = mode as u32;
+        self.request(r)
+    }
+
+    pub fn set(&mut self, key: &str, value: f64) -> Result<ControlResponse> {
+        let mut r = ControlRequest::new(0, ControlOp::SetParam);
+        write_text(&mut r.key, key);
+        r.value = value;
+        self.request(r)
+    }
+
+    pub fn get(&mut self, key: &str) -> Result<ControlResponse> {
+        let mut r = ControlRequest::new(0, ControlOp::GetParam);
+        write_text(&mut r.key, key);
+        self.request(r)
+    }
+}
+
+/// Names accepted for enumerated parameters, turned into their codes.
+pub fn parse_value(key: &str, value: &str) -> Result<f64> {
+    let named = match (key, value) {
+        ("residual.law", "disp-vel") => Some(0.0),
+        ("residual.law", "accel-vel") => Some(1.0),
+        ("residual.law", "inverted") => Some(2.0),
+        ("delay.compensation", "none") => Some(0.0),
+        ("delay.compensation", "predictive") => Some(1.0),
+        _ => None,
+    };
+    if let Some(v) = named {
+        return Ok(v);
+    }
+    value
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .ok_or_else(|| anyhow!("{key}={value}: the value must be a number"))
+}

@@ -1,0 +1,85 @@
+//! rigctl as a library: the control client, the live monitor, recording to MCAP, export,
+//! plots and analysis of recordings.
+
+pub mod analyze;
+pub mod ctl;
+pub mod export;
+pub mod mcapfmt;
+pub mod monitor;
+pub mod plot;
+pub mod record;
+
+use rig_protocol::{CoilState, FaultCode, Mode, RigStatus, Stage};
+use serde_json::{Value, json};
+
+fn name<T: Copy>(v: Option<T>, f: fn(T) -> &'static str) -> &'static str {
+    v.map_or("?", f)
+}
+
+/// rigd's status as readable lines.
+pub fn status_text(rig: &str, s: &RigStatus) -> String {
+    let stage = name(Stage::from_u32(s.stage), Stage::as_str);
+    let mode = name(Mode::from_u32(s.mode), Mode::as_str);
+    let coil = name(CoilState::from_u32(s.coil_state), CoilState::as_str);
+    let fault = name(FaultCode::from_u32(s.fault), FaultCode::as_str);
+    let margin = if s.delay_limit_s > 0.0 && s.delay_limit_s.is_finite() {
+        format!("{:.0} % of", 100.0 * s.actuation_delay_s / s.delay_limit_s)
+    } else {
+        "no limit for".into()
+    };
+    format!(
+        "rig {rig}: stage {stage}, mode {mode}, armed {}, coils {coil}, fault {fault}\n\
+         samples {} ({:.1} Hz){}, lost {}, rejected {}, switches {}, events {}\n\
+         σ {:.3}, ζ_eq theory {:.3}, live {:.3}\n\
+         actuation delay {:.2} ms ({margin} the stability limit {:.2} ms)\n\
+         compute p99 {:.2} µs, max {:.2} µs, uptime {:.1} s\n",
+        if s.armed != 0 { "yes" } else { "no" },
+        s.samples,
+        s.sample_rate_hz,
+        if s.samples_flowing != 0 {
+            ""
+        } else {
+            ", NOT FLOWING"
+        },
+        s.lost_samples,
+        s.rejected_samples,
+        s.switch_count,
+        s.events,
+        s.sigma,
+        s.zeta_eq_theory,
+        s.zeta_eq_live,
+        s.actuation_delay_s * 1e3,
+        s.delay_limit_s * 1e3,
+        s.compute_p99_ns as f64 / 1e3,
+        s.compute_max_ns as f64 / 1e3,
+        s.uptime_s
+    )
+}
+
+/// rigd's status as JSON.
+pub fn status_json(rig: &str, s: &RigStatus) -> Value {
+    json!({
+        "rig": rig,
+        "stage": name(Stage::from_u32(s.stage), Stage::as_str),
+        "mode": name(Mode::from_u32(s.mode), Mode::as_str),
+        "armed": s.armed != 0,
+        "coil": name(CoilState::from_u32(s.coil_state), CoilState::as_str),
+        "fault": name(FaultCode::from_u32(s.fault), FaultCode::as_str),
+        "samples_flowing": s.samples_flowing != 0,
+        "last_seq": s.last_seq,
+        "samples": s.samples,
+        "lost_samples": s.lost_samples,
+        "rejected_samples": s.rejected_samples,
+        "switch_count": s.switch_count,
+        "events": s.events,
+        "sample_rate_hz": s.sample_rate_hz,
+        "sigma": s.sigma,
+        "zeta_eq_theory": s.zeta_eq_theory,
+        "zeta_eq_live": s.zeta_eq_live,
+        "actuation_delay_s": s.actuation_delay_s,
+        "delay_limit_s": s.delay_limit_s,
+        "compute_p99_ns": s.compute_p99_ns,
+        "compute_max_ns": s.compute_max_ns,
+        "uptime_s": s.uptime_s,
+    })
+}

@@ -1,0 +1,371 @@
+//! How the rig's payloads are stored in MCAP.
+//!
+//! Every message is the payload's own bytes behind the 4-byte CDR encapsulation header
+//! (little-endian): the `#[repr(C)]` layouts have every field aligned to its size and no
+//! padding, which is exactly ROS 2 CDR. So the channels declare a `ros2msg` schema with
+//! `cdr` encoding, and PlotJuggler, Foxglove and rerun decode them without any plugin, while
+//! rigctl reads them back with a single copy.
+
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result, bail};
+use rig_protocol::{
+    AccelSample, CoilCommand, DaqStatus, Event, RigStatus, SimTruth, Telemetry, Topic,
+};
+
+/// A field of a stored payload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ty {
+    U64,
+    F64,
+    U32,
+    /// UTF-8 text, NUL-padded, of this many bytes.
+    Text(usize),
+}
+
+impl Ty {
+    pub fn size(self) -> usize {
+        match self {
+            Ty::U64 | Ty::F64 => 8,
+            Ty::U32 => 4,
+            Ty::Text(n) => n,
+        }
+    }
+
+    fn ros2(self) -> String {
+        match self {
+            Ty::U64 => "uint64".into(),
+            Ty::F64 => "float64".into(),
+            Ty::U32 => "uint32".into(),
+            Ty::Text(n) => format!("uint8[{n}]"),
+        }
+    }
+}
+
+/// One recorded stream: its topic suffix, schema name and fields in layout order.
+#[derive(Debug, Clone, Copy)]
+pub struct Stream {
+    pub suffix: &'static str,
+    pub schema: &'static str,
+    pub fields: &'static [(&'static str, Ty)],
+    pub size: usize,
+}
+
+macro_rules! f {
+    ($($name:ident : $ty:expr),* $(,)?) => { &[$((stringify!($name), $ty)),*] };
+}
+
+use Ty::*;
+
+pub const ACCEL: Stream = Stream {
+    suffix: AccelSample::SUFFIX,
+    schema: "rig_msgs/msg/AccelSample",
+    fields: f!(seq: U64, t_ns: U64, publish_mono_ns: U64, base_accel_mps2: F64, mass_accel_mps2: F64, version: U32, flags: U32),
+    size: size_of::<AccelSample>(),
+};
+
+pub const COIL: Stream = Stream {
+    suffix: CoilCommand::SUFFIX,
+    schema: "rig_msgs/msg/CoilCommand",
+    fields: f!(seq: U64, answers_seq: U64, sample_t_ns: U64, publish_mono_ns: U64, level: F64, version: U32, state: U32, reason: U32, stage: U32),
+    size: size_of::<CoilCommand>(),
+};
+
+pub const TELEMETRY: Stream = Stream {
+    suffix: Telemetry::SUFFIX,
+    schema: "rig_msgs/msg/Telemetry",
+    fields: f!(seq: U64, t_ns: U64, base_accel_mps2: F64, mass_accel_mps2: F64, mass_disp_m: F64,
+        mass_vel_mps: F64, base_disp_m: F64, base_vel_mps: F64, rel_disp_m: F64, energy_j: F64,
+        decay_ratio: F64, zeta_eq: F64, period_s: F64, coil_level: F64, compute_ns: U64,
+        sample_age_ns: U64, switch_count: U64, lost_samples: U64, rejected_samples: U64,
+        version: U32, stage: U32, coil_state: U32, mode: U32, flags: U32, fault: U32),
+    size: size_of::<Telemetry>(),
+};
+
+pub const EVENTS: Stream = Stream {
+    suffix: Event::SUFFIX,
+    schema: "rig_msgs/msg/Event",
+    fields: f!(seq: U64, sample_seq: U64, t_ns: U64, mono_ns: U64, value_a: F64, value_b: F64,
+        version: U32, kind: U32, stage_from: U32, stage_to: U32, code: U32, coil: U32,
+        text: Text(rig_protocol::EVENT_TEXT_LEN)),
+    size: size_of::<Event>(),
+};
+
+pub const STATUS: Stream = Stream {
+    suffix: RigStatus::SUFFIX,
+    schema: "rig_msgs/msg/RigStatus",
+    fields: f!(last_seq: U64, last_t_ns: U64, samples: U64, lost_samples: U64, rejected_samples: U64,
+        switch_count: U64, events: U64, uptime_s: F64, sample_rate_hz: F64, sigma: F64,
+        zeta_eq_theory: F64, zeta_eq_live: F64, actuation_delay_s: F64, delay_limit_s: F64,
+        compute_p99_ns: U64, compute_max_ns: U64, version: U32, stage: U32, mode: U32,
+        coil_state: U32, armed: U32, fault: U32, samples_flowing: U32, _pad: U32),
+    size: size_of::<RigStatus>(),
+};
+
+pub const TRUTH: Stream = Stream {
+    suffix: SimTruth::SUFFIX,
+    schema: "rig_msgs/msg/SimTruth",
+    fields: f!(seq: U64, t_ns: U64, disp_m: F64, vel_mps: F64, accel_mps2: F64, base_disp_m: F64,
+        base_vel_mps: F64, base_accel_mps2: F64, k_eff_npm: F64, coil_current_a: F64,
+        secondary_disp_m: F64, secondary_vel_mps: F64, energy_j: F64, version: U32,
+        coil_applied: U32, attached: U32, flags: U32),
+    size: size_of::<SimTruth>(),
+};
+
+pub const DAQ: Stream = Stream {
+    suffix: DaqStatus::SUFFIX,
+    schema: "rig_msgs/msg/DaqStatus",
+    fields: f!(seq: U64, mono_ns: U64, frames_ok: U64, crc_errors: U64, framing_errors: U64,
+        seq_gaps: U64, bytes_read: U64, connects: U64, commands_written: U64, board_rate_hz: F64,
+        version: U32, connected: U32, format: U32, board_protocol: U32),
+    size: size_of::<DaqStatus>(),
+};
+
+pub const STREAMS: [Stream; 7] = [ACCEL, COIL, TELEMETRY, EVENTS, STATUS, TRUTH, DAQ];
+
+/// The CDR encapsulation header: plain CDR, little-endian.
+pub const CDR_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+
+impl Stream {
+    /// The `ros2msg` schema text.
+    pub fn schema_text(&self) -> String {
+        self.fields
+            .iter()
+            .map(|(n, t)| format!("{} {n}\n", t.ros2()))
+            .collect()
+    }
+
+    /// The stream of a recorded topic `/<rig>/<suffix>`.
+    pub fn of_topic(topic: &str) -> Option<Stream> {
+        let suffix = topic.rsplit('/').next()?;
+        STREAMS.iter().copied().find(|s| s.suffix == suffix)
+    }
+
+    /// Byte offset of a field.
+    pub fn offset(&self, name: &str) -> Option<(usize, Ty)> {
+        let mut off = 0;
+        for (n, t) in self.fields {
+            if *n == name {
+                return Some((off, *t));
+            }
+            off += t.size();
+        }
+        None
+    }
+
+    /// A numeric field of one message (CDR header included in `data`).
+    pub fn get(&self, data: &[u8], name: &str) -> Option<f64> {
+        let (off, ty) = self.offset(name)?;
+        let b = data.get(4 + off..4 + off + ty.size())?;
+        Some(match ty {
+            Ty::U64 => u64::from_le_bytes(b.try_into().ok()?) as f64,
+            Ty::F64 => f64::from_le_bytes(b.try_into().ok()?),
+            Ty::U32 => u32::from_le_bytes(b.try_into().ok()?) as f64,
+            Ty::Text(_) => return None,
+        })
+    }
+
+    /// The fields of one message as CSV cells.
+    pub fn csv_row(&self, data: &[u8]) -> Result<String> {
+        if data.len() != 4 + self.size {
+            bail!(
+                "{}: message of {} bytes, expected {}",
+                self.schema,
+                data.len(),
+                4 + self.size
+            );
+        }
+        let mut cells = Vec::with_capacity(self.fields.len());
+        let mut off = 4;
+        for (_, t) in self.fields {
+            let b = &data[off..off + t.size()];
+            cells.push(match t {
+                Ty::U64 => u64::from_le_bytes(b.try_into()?).to_string(),
+                Ty::F64 => format!("{:e}", f64::from_le_bytes(b.try_into()?)),
+                Ty::U32 => u32::from_le_bytes(b.try_into()?).to_string(),
+                Ty::Text(_) => {
+                    let end = b.iter().position(|&c| c == 0).unwrap_or(b.len());
+                    let s = String::from_utf8_lossy(&b[..end]).replace('"', "\"\"");
+                    format!("\"{s}\"")
+                }
+            });
+            off += t.size();
+        }
+        Ok(cells.join(","))
+    }
+
+    pub fn csv_header(&self) -> String {
+        self.fields
+            .iter()
+            .map(|(n, _)| *n)
+            .collect::<Vec<_>>()
+            .join(",")
+    }
+}
+
+fn bytes_of<T: Topic>(value: &T) -> &[u8] {
+    // SAFETY: every payload is #[repr(C)] with explicit padding fields, so all of its
+    // size_of::<T>() bytes are initialised.
+    unsafe { std::slice::from_raw_parts(value as *const T as *const u8, size_of::<T>()) }
+}
+
+/// A payload's bytes with the CDR header, ready to store.
+pub fn encode<T: Topic>(value: &T, out: &mut Vec<u8>) {
+    out.clear();
+    out.extend_from_slice(&CDR_HEADER);
+    out.extend_from_slice(bytes_of(value));
+}
+
+/// The same into a fixed buffer; returns the length (None if it does not fit).
+pub fn encode_into<T: Topic>(value: &T, out: &mut [u8]) -> Option<usize> {
+    let n = 4 + size_of::<T>();
+    if out.len() < n {
+        return None;
+    }
+    out[..4].copy_from_slice(&CDR_HEADER);
+    out[4..n].copy_from_slice(bytes_of(value));
+    Some(n)
+}
+
+/// A payload read back from stored bytes (CDR header included).
+pub fn decode<T: Topic>(data: &[u8]) -> Option<T> {
+    if data.len() != 4 + size_of::<T>() || data[..4] != CDR_HEADER {
+        return None;
+    }
+    // SAFETY: the payloads consist of integers, floats and byte arrays, for which every bit
+    // pattern is valid; the length was checked; read_unaligned copes with any alignment.
+    Some(unsafe { std::ptr::read_unaligned(data[4..].as_ptr() as *const T) })
+}
+
+/// All messages of a recording, grouped by stream suffix, in file order.
+pub struct Recording {
+    pub rig: String,
+    pub messages: BTreeMap<&'static str, Vec<Vec<u8>>>,
+    pub metadata: BTreeMap<String, String>,
+}
+
+impl Recording {
+    pub fn load(path: &std::path::Path) -> Result<Self> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut messages: BTreeMap<&'static str, Vec<Vec<u8>>> = BTreeMap::new();
+        let mut rig = String::new();
+        for m in mcap::MessageStream::new(&bytes)
+            .with_context(|| format!("{} is not an MCAP file", path.display()))?
+        {
+            let m = m.with_context(|| format!("{}: damaged message", path.display()))?;
+            if let Some(s) = Stream::of_topic(&m.channel.topic) {
+                if rig.is_empty() {
+                    rig = m
+                        .channel
+                        .topic
+                        .trim_start_matches('/')
+                        .split('/')
+                        .next()
+                        .unwrap_or_default()
+                        .to_string();
+                }
+                messages
+                    .entry(s.suffix)
+                    .or_default()
+                    .push(m.data.into_owned());
+            }
+        }
+        let mut metadata = BTreeMap::new();
+        if let Ok(summary) = mcap::Summary::read(&bytes)
+            && let Some(summary) = summary
+        {
+            for idx in &summary.metadata_indexes {
+                if let Ok(md) = mcap::read::metadata(&bytes, idx) {
+                    metadata.extend(md.metadata);
+                }
+            }
+        }
+        Ok(Self {
+            rig,
+            messages,
+            metadata,
+        })
+    }
+
+    /// The payloads of one stream.
+    pub fn decoded<T: Topic>(&self) -> Vec<T> {
+        self.messages
+            .get(T::SUFFIX)
+            .map(|v| v.iter().filter_map(|d| decode::<T>(d)).collect())
+            .unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stream_layouts_match_the_payloads() {
+        for s in STREAMS {
+            let total: usize = s.fields.iter().map(|f| f.1.size()).sum();
+            assert_eq!(total, s.size, "{}", s.schema);
+        }
+        assert_eq!(
+            TELEMETRY.offset("rel_disp_m").unwrap().0,
+            core::mem::offset_of!(Telemetry, rel_disp_m)
+        );
+        assert_eq!(
+            TELEMETRY.offset("fault").unwrap().0,
+            core::mem::offset_of!(Telemetry, fault)
+        );
+        assert_eq!(
+            EVENTS.offset("text").unwrap().0,
+            core::mem::offset_of!(Event, text)
+        );
+        assert_eq!(
+            TRUTH.offset("flags").unwrap().0,
+            core::mem::offset_of!(SimTruth, flags)
+        );
+        assert_eq!(
+            STATUS.offset("samples_flowing").unwrap().0,
+            core::mem::offset_of!(RigStatus, samples_flowing)
+        );
+        assert_eq!(
+            COIL.offset("stage").unwrap().0,
+            core::mem::offset_of!(CoilCommand, stage)
+        );
+        assert_eq!(
+            DAQ.offset("board_protocol").unwrap().0,
+            core::mem::offset_of!(DaqStatus, board_protocol)
+        );
+    }
+
+    #[test]
+    fn encode_decode_and_field_access() {
+        let t = Telemetry {
+            seq: 42,
+            rel_disp_m: -1.5e-4,
+            stage: 3,
+            ..Default::default()
+        };
+        let mut buf = Vec::new();
+        encode(&t, &mut buf);
+        assert_eq!(decode::<Telemetry>(&buf), Some(t));
+        assert_eq!(TELEMETRY.get(&buf, "seq"), Some(42.0));
+        assert_eq!(TELEMETRY.get(&buf, "rel_disp_m"), Some(-1.5e-4));
+        assert_eq!(TELEMETRY.get(&buf, "stage"), Some(3.0));
+        let row = TELEMETRY.csv_row(&buf).unwrap();
+        assert_eq!(row.split(',').count(), TELEMETRY.fields.len());
+        assert!(
+            TELEMETRY
+                .schema_text()
+                .starts_with("uint64 seq\nuint64 t_ns\nfloat64 base_accel_mps2\n")
+        );
+        let mut e = Event::default();
+        rig_protocol::write_text(&mut e.text, "a \"quoted\" text");
+        encode(&e, &mut buf);
+        assert!(
+            EVENTS
+                .csv_row(&buf)
+                .unwrap()
+                .ends_with("\"a \"\"quoted\"\" text\"")
+        );
+    }
+}

@@ -1,0 +1,510 @@
+//! `rigctl monitor`: a live dashboard of one rig, or one line per interval with `--plain`.
+//!
+//! It keeps up with 10 kHz telemetry by reducing it on its side to min/max envelopes per
+//! screen column (peaks are never lost, samples are not drawn one by one) and only ever
+//! subscribes: a slow terminal loses its own oldest telemetry, never rigd's time.
+
+use std::collections::VecDeque;
+use std::io::IsTerminal;
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, anyhow};
+use iceoryx2::prelude::PortFactory;
+use rig_protocol::{
+    CoilState, Event, EventKind, FaultCode, Mode, NodeOptions, RigName, RigStatus, Stage,
+    Telemetry, Topic, create_node, mono_ns, open_topic, read_text,
+};
+
+#[derive(Debug, clap::Args, Clone)]
+pub struct MonitorArgs {
+    /// One text line per interval instead of the dashboard (automatic when stdout is not a
+    /// terminal).
+    #[arg(long)]
+    pub plain: bool,
+    /// Interval of the plain lines, s.
+    #[arg(long, default_value_t = 1.0)]
+    pub interval: f64,
+    /// Stop after this many seconds (default: until q or Ctrl-C).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Width of the charts' time window, s.
+    #[arg(long, default_value_t = 2.0)]
+    pub window: f64,
+}
+
+/// Min/max envelope of one channel over equal time buckets.
+#[derive(Debug, Clone)]
+pub struct Envelope {
+    bucket_ns: u64,
+    buckets: VecDeque<(u64, f64, f64)>,
+    capacity: usize,
+}
+
+impl Envelope {
+    pub fn new(window_s: f64, columns: usize) -> Self {
+        Self {
+            bucket_ns: ((window_s / columns as f64) * 1e9).max(1.0) as u64,
+            buckets: VecDeque::with_capacity(columns + 1),
+            capacity: columns,
+        }
+    }
+
+    pub fn push(&mut self, t_ns: u64, v: f64) {
+        if !v.is_finite() {
+            return;
+        }
+        let b = t_ns / self.bucket_ns;
+        match self.buckets.back_mut() {
+            Some(last) if last.0 == b => {
+                last.1 = last.1.min(v);
+                last.2 = last.2.max(v);
+            }
+            _ => {
+                self.buckets.push_back((b, v, v));
+                while self.buckets.len() > self.capacity {
+                    self.buckets.pop_front();
+                }
+            }
+        }
+    }
+
+    /// Points to draw: each bucket's min and max, at its time (s).
+    pub fn points(&self) -> Vec<(f64, f64)> {
+        let mut p = Vec::with_capacity(self.buckets.len() * 2);
+        for &(b, lo, hi) in &self.buckets {
+            let t = (b * self.bucket_ns) as f64 * 1e-9;
+            p.push((t, lo));
+            p.push((t, hi));
+        }
+        p
+    }
+
+    pub fn bounds(&self) -> (f64, f64) {
+        let lo = self
+            .buckets
+            .iter()
+            .map(|b| b.1)
+            .fold(f64::INFINITY, f64::min);
+        let hi = self
+            .buckets
+            .iter()
+            .map(|b| b.2)
+            .fold(f64::NEG_INFINITY, f64::max);
+        if lo.is_finite() {
+            (lo, hi)
+        } else {
+            (-1.0, 1.0)
+        }
+    }
+
+    pub fn time_bounds(&self) -> (f64, f64) {
+        match (self.buckets.front(), self.buckets.back()) {
+            (Some(a), Some(b)) => (
+                (a.0 * self.bucket_ns) as f64 * 1e-9,
+                ((b.0 + 1) * self.bucket_ns) as f64 * 1e-9,
+            ),
+            _ => (0.0, 1.0),
+        }
+    }
+}
+
+/// What the monitor knows.
+struct State {
+    base: Envelope,
+    mass: Envelope,
+    disp: Envelope,
+    energy: Envelope,
+    last: Option<Telemetry>,
+    status: Option<RigStatus>,
+    events: VecDeque<String>,
+    received: u64,
+    window_received: u64,
+    skipped: u64,
+    last_seq: Option<u64>,
+    last_lost: u64,
+    ages: Vec<u64>,
+    rate: f64,
+    age_p99_us: f64,
+}
+
+impl State {
+    fn new(window: f64, columns: usize) -> Self {
+        Self {
+            base: Envelope::new(window, columns),
+            mass: Envelope::new(window, columns),
+            disp: Envelope::new(window, columns),
+            energy: Envelope::new(window, columns),
+            last: None,
+            status: None,
+            events: VecDeque::new(),
+            received: 0,
+            window_received: 0,
+            skipped: 0,
+            last_seq: None,
+            last_lost: 0,
+            ages: Vec::with_capacity(20_000),
+            rate: 0.0,
+            age_p99_us: 0.0,
+        }
+    }
+
+    fn telemetry(&mut self, t: &Telemetry) {
+        if let Some(last) = self.last_seq
+            && t.seq > last + 1
+        {
+            // Gaps rigd counted as lost samples are upstream; the rest is this monitor's.
+            let upstream = t.lost_samples.saturating_sub(self.last_lost);
+            self.skipped += (t.seq - last - 1).saturating_sub(upstream);
+        }
+        self.last_seq = Some(t.seq);
+        self.last_lost = t.lost_samples;
+        self.received += 1;
+        self.window_received += 1;
+        self.base.push(t.t_ns, t.base_accel_mps2);
+        self.mass.push(t.t_ns, t.mass_accel_mps2);
+        self.disp.push(t.t_ns, t.mass_disp_m * 1e3);
+        self.energy.push(t.t_ns, t.energy_j * 1e3);
+        if self.ages.len() < self.ages.capacity() {
+            self.ages.push(t.sample_age_ns);
+        }
+        self.last = Some(*t);
+    }
+
+    fn roll(&mut self, elapsed: f64) {
+        self.rate = self.window_received as f64 / elapsed.max(1e-9);
+        self.window_received = 0;
+        self.ages.sort_unstable();
+        self.age_p99_us = self
+            .ages
+            .get((self.ages.len() as f64 * 0.99) as usize)
+            .or(self.ages.last())
+            .map_or(0.0, |v| *v as f64 / 1e3);
+        self.ages.clear();
+    }
+
+    fn event(&mut self, e: &Event) {
+        let kind = EventKind::from_u32(e.kind);
+        if matches!(kind, Some(EventKind::Switch)) {
+            return;
+        }
+        self.events.push_front(format!(
+            "{:>9.3} s  {:<15} {}",
+            e.t_ns as f64 * 1e-9,
+            kind.map_or("?", |k| k.as_str()),
+            read_text(&e.text)
+        ));
+        self.events.truncate(50);
+    }
+
+    fn plain_line(&self) -> String {
+        let (stage, mode, coil, fault, switches, zeta, lost, p99) = match (&self.status, &self.last)
+        {
+            (Some(s), _) => (
+                Stage::from_u32(s.stage).map_or("?", |v| v.as_str()),
+                Mode::from_u32(s.mode).map_or("?", |v| v.as_str()),
+                CoilState::from_u32(s.coil_state).map_or("?", |v| v.as_str()),
+                FaultCode::from_u32(s.fault).map_or("?", |v| v.as_str()),
+                s.switch_count,
+                s.zeta_eq_live,
+                s.lost_samples,
+                s.compute_p99_ns,
+            ),
+            _ => ("?", "?", "?", "?", 0, 0.0, 0, 0),
+        };
+        let (disp, energy) = self
+            .last
+            .map_or((0.0, 0.0), |t| (t.mass_disp_m, t.energy_j));
+        format!(
+            "t={:.3}s stage={stage} mode={mode} coil={coil} fault={fault} rate={:.0}Hz lost={lost} \
+             skipped={} switches={switches} zeta_eq={zeta:.3} disp_mm={:.4} energy_mJ={:.4} \
+             compute_p99_us={:.2} age_p99_us={:.1}",
+            self.last.map_or(0.0, |t| t.t_ns as f64 * 1e-9),
+            self.rate,
+            self.skipped,
+            disp * 1e3,
+            energy * 1e3,
+            p99 as f64 / 1e3,
+            self.age_p99_us
+        )
+    }
+}
+
+pub fn run(rig: &RigName, a: &MonitorArgs) -> Result<()> {
+    if !(a.interval > 0.0 && a.window > 0.0) {
+        return Err(anyhow!("--interval and --window must be > 0"));
+    }
+    let node = create_node(
+        rig,
+        &NodeOptions {
+            node_name: "rigctl-monitor".into(),
+        },
+    )?;
+    let tele_svc = open_topic::<Telemetry>(&node)?;
+    let tele = tele_svc
+        .subscriber_builder()
+        .buffer_size(<Telemetry as Topic>::SETTINGS.subscriber_max_buffer_size)
+        .create()
+        .map_err(|e| anyhow!("cannot subscribe {rig}/telemetry: {e:?}"))?;
+    let status = open_topic::<RigStatus>(&node)?
+        .subscriber_builder()
+        .history_request(1)
+        .create()
+        .map_err(|e| anyhow!("cannot subscribe {rig}/status: {e:?}"))?;
+    let events = open_topic::<Event>(&node)?
+        .subscriber_builder()
+        .history_request(<Event as Topic>::SETTINGS.history_size)
+        .buffer_size(1024)
+        .create()
+        .map_err(|e| anyhow!("cannot subscribe {rig}/events: {e:?}"))?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        let _ = ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed));
+    }
+    let plain = a.plain || !std::io::stdout().is_terminal();
+    let mut st = State::new(a.window, 240);
+    let started = Instant::now();
+    let mut window = Instant::now();
+    let mut poll = |st: &mut State| -> Result<()> {
+        while let Some(t) = tele.receive().map_err(|e| anyhow!("{e:?}"))? {
+            st.telemetry(&t);
+        }
+        while let Some(s) = status.receive().map_err(|e| anyhow!("{e:?}"))? {
+            st.status = Some(*s);
+        }
+        while let Some(e) = events.receive().map_err(|e| anyhow!("{e:?}"))? {
+            st.event(&e);
+        }
+        Ok(())
+    };
+    let done = |started: &Instant| {
+        stop.load(std::sync::atomic::Ordering::Relaxed)
+            || a.duration
+                .is_some_and(|d| started.elapsed().as_secs_f64() >= d)
+    };
+    if plain {
+        if tele_svc.dynamic_config().number_of_publishers() == 0 {
+            eprintln!("rigctl: nobody publishes {rig}/telemetry yet (is rigd running?); waiting");
+        }
+        while !done(&started) {
+            poll(&mut st)?;
+            if window.elapsed().as_secs_f64() >= a.interval {
+                st.roll(window.elapsed().as_secs_f64());
+                window = Instant::now();
+                println!("{}", st.plain_line());
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        return Ok(());
+    }
+    tui(rig, a, &mut st, &mut poll, &done, &started)
+}
+
+fn tui(
+    rig: &RigName,
+    a: &MonitorArgs,
+    st: &mut State,
+    poll: &mut dyn FnMut(&mut State) -> Result<()>,
+    done: &dyn Fn(&Instant) -> bool,
+    started: &Instant,
+) -> Result<()> {
+    use ratatui::crossterm::event::{self, Event as TermEvent, KeyCode};
+    let mut terminal = ratatui::init();
+    let mut window = Instant::now();
+    let mut note =
+        String::from("q quit · a arm · d disarm · r reset fault · c combined · o passive-on");
+    let result = (|| -> Result<()> {
+        while !done(started) {
+            poll(st)?;
+            if window.elapsed() >= Duration::from_secs(1) {
+                st.roll(window.elapsed().as_secs_f64());
+                window = Instant::now();
+            }
+            terminal.draw(|f| draw(f, rig, a, st, &note))?;
+            if event::poll(Duration::from_millis(40))?
+                && let TermEvent::Key(k) = event::read()?
+            {
+                let op = match k.code {
+                    KeyCode::Char('q') | KeyCode::Esc => break,
+                    KeyCode::Char('a') => Some(("arm", rig_protocol::ControlOp::Arm, None)),
+                    KeyCode::Char('d') => Some(("disarm", rig_protocol::ControlOp::Disarm, None)),
+                    KeyCode::Char('r') => {
+                        Some(("reset", rig_protocol::ControlOp::ResetFault, None))
+                    }
+                    KeyCode::Char('c') => Some((
+                        "mode combined",
+                        rig_protocol::ControlOp::SetMode,
+                        Some(Mode::Combined),
+                    )),
+                    KeyCode::Char('o') => Some((
+                        "mode passive-on",
+                        rig_protocol::ControlOp::SetMode,
+                        Some(Mode::PassiveOn),
+                    )),
+                    _ => None,
+                };
+                if let Some((what, op, mode)) = op {
+                    note = match crate::ctl::Ctl::connect(rig).and_then(|mut c| match mode {
+                        Some(m) => c.set_mode(m),
+                        None => c.op(op),
+                    }) {
+                        Ok(r) => format!("{what}: {}", read_text(&r.message)),
+                        Err(e) => format!("{what}: {e:#}"),
+                    };
+                }
+            }
+        }
+        Ok(())
+    })();
+    ratatui::restore();
+    result
+}
+
+fn draw(f: &mut ratatui::Frame, rig: &RigName, a: &MonitorArgs, st: &State, note: &str) {
+    use ratatui::layout::{Constraint, Layout};
+    use ratatui::style::{Color, Style};
+    use ratatui::symbols::Marker;
+    use ratatui::text::Line;
+    use ratatui::widgets::{Axis, Block, Chart, Dataset, GraphType, List, Paragraph};
+
+    let area = f.area();
+    let rows = Layout::vertical([
+        Constraint::Length(4),
+        Constraint::Percentage(24),
+        Constraint::Percentage(24),
+        Constraint::Percentage(24),
+        Constraint::Min(6),
+    ])
+    .split(area);
+
+    let s = st.status.unwrap_or_default();
+    let stage = Stage::from_u32(s.stage).map_or("?", |v| v.as_str());
+    let coil = CoilState::from_u32(s.coil_state).map_or("?", |v| v.as_str());
+    let fault = FaultCode::from_u32(s.fault).unwrap_or(FaultCode::None);
+    let fault_style = if fault == FaultCode::None {
+        Style::default()
+    } else {
+        Style::default().fg(Color::Red)
+    };
+    let header = vec![
+        Line::from(format!(
+            "stage {stage:<9} mode {:<11} armed {:<3} coils {coil:<3}  switches {:<6} ζ_eq live {:.3} (theory {:.3})  decay/cycle {:.3}",
+            Mode::from_u32(s.mode).map_or("?", |v| v.as_str()),
+            if s.armed != 0 { "yes" } else { "no" },
+            s.switch_count,
+            s.zeta_eq_live,
+            s.zeta_eq_theory,
+            st.last.map_or(0.0, |t| t.decay_ratio),
+        )),
+        Line::from(format!(
+            "rate {:>7.0} Hz  lost {}  rejected {}  monitor skipped {}  compute p99 {:.2} µs max {:.2} µs  sample age p99 {:.1} µs  delay {:.2}/{:.2} ms",
+            st.rate,
+            s.lost_samples,
+            s.rejected_samples,
+            st.skipped,
+            s.compute_p99_ns as f64 / 1e3,
+            s.compute_max_ns as f64 / 1e3,
+            st.age_p99_us,
+            s.actuation_delay_s * 1e3,
+            s.delay_limit_s * 1e3,
+        )),
+        Line::styled(format!("fault {}   {note}", fault.as_str()), fault_style),
+    ];
+    f.render_widget(
+        Paragraph::new(header).block(Block::bordered().title(format!(" rig {} ", rig.as_str()))),
+        rows[0],
+    );
+
+    let chart =
+        |f: &mut ratatui::Frame, env: &Envelope, title: &str, unit: &str, color: Color, area| {
+            let pts = env.points();
+            let (t0, t1) = env.time_bounds();
+            let (lo, hi) = env.bounds();
+            let pad = ((hi - lo) * 0.1).max(1e-9);
+            let ds = Dataset::default()
+                .marker(Marker::Braille)
+                .graph_type(GraphType::Line)
+                .style(Style::default().fg(color))
+                .data(&pts);
+            let c = Chart::new(vec![ds])
+                .block(Block::bordered().title(format!(" {title} [{unit}], last {} s ", a.window)))
+                .x_axis(
+                    Axis::default()
+                        .bounds([t0, t1])
+                        .labels([format!("{t0:.1}"), format!("{t1:.1}")]),
+                )
+                .y_axis(
+                    Axis::default()
+                        .bounds([lo - pad, hi + pad])
+                        .labels([format!("{lo:.3}"), format!("{hi:.3}")]),
+                );
+            f.render_widget(c, area);
+        };
+    chart(
+        f,
+        &st.base,
+        "base acceleration",
+        "m/s²",
+        Color::Cyan,
+        rows[1],
+    );
+    chart(
+        f,
+        &st.mass,
+        "mass acceleration",
+        "m/s²",
+        Color::Yellow,
+        rows[2],
+    );
+    chart(
+        f,
+        &st.disp,
+        "estimated displacement",
+        "mm",
+        Color::Green,
+        rows[3],
+    );
+
+    let bottom =
+        Layout::horizontal([Constraint::Percentage(35), Constraint::Percentage(65)]).split(rows[4]);
+    chart(f, &st.energy, "energy V", "mJ", Color::Magenta, bottom[0]);
+    let items: Vec<String> = st
+        .events
+        .iter()
+        .take(bottom[1].height as usize)
+        .cloned()
+        .collect();
+    f.render_widget(
+        List::new(items).block(Block::bordered().title(" events, alarms, faults ")),
+        bottom[1],
+    );
+    let _ = mono_ns;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn envelope_keeps_extremes_of_every_bucket() {
+        let mut e = Envelope::new(1.0, 10); // 100 ms buckets
+        for i in 0..10_000u64 {
+            let t = i * 100_000; // 10 kHz, 1 s
+            let v = if i == 1234 {
+                99.0
+            } else {
+                (i as f64 * 0.01).sin()
+            };
+            e.push(t, v);
+        }
+        let pts = e.points();
+        assert_eq!(pts.len(), 20);
+        assert!(
+            pts.iter().any(|p| p.1 == 99.0),
+            "the spike survives decimation"
+        );
+        // Older buckets fall out of the window.
+        e.push(5_000_000_000, 0.0);
+        assert_eq!(e.points().len() / 2, 10);
+    }
+}

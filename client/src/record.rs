@@ -1,0 +1,340 @@
+//! `rigctl record`: samples, telemetry, coil commands, events, status and simulator truth to
+//! MCAP. A reader thread drains the iceoryx2 subscribers into a bounded queue; the writer
+//! (this thread) compresses and writes. Nothing is dropped silently: every stream's sequence
+//! numbers are checked, and the gaps are printed and written into the file's metadata.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use crossbeam::channel::{RecvTimeoutError, bounded};
+use rig_protocol::{
+    AccelSample, CoilCommand, DaqStatus, Event, NodeOptions, RigName, RigStatus, SimTruth,
+    Telemetry, Topic, create_node, mono_ns, open_topic, service::RECORDER_BUFFER,
+};
+use serde_json::json;
+
+use crate::mcapfmt::{self, Stream};
+
+#[derive(Debug, clap::Args, Clone)]
+pub struct RecordArgs {
+    /// Output file (.mcap).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+    /// Stop after this many seconds (default: until Ctrl-C).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// Print the summary as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+const fn max(a: usize, b: usize) -> usize {
+    if a > b { a } else { b }
+}
+
+/// The largest recorded message: CDR header and the largest payload.
+const MAX_MSG: usize = 4 + max(
+    max(size_of::<Event>(), size_of::<Telemetry>()),
+    max(
+        max(size_of::<RigStatus>(), size_of::<SimTruth>()),
+        size_of::<DaqStatus>(),
+    ),
+);
+
+/// One message on its way from the reader to the writer: fixed size, no allocation.
+#[derive(Clone, Copy)]
+struct Msg {
+    stream: usize,
+    log_time: u64,
+    publish_time: u64,
+    len: usize,
+    data: [u8; MAX_MSG],
+}
+
+impl Msg {
+    fn of<T: Topic>(stream: usize, v: &T, log_time: u64) -> Self {
+        let mut data = [0u8; MAX_MSG];
+        let len = mcapfmt::encode_into(v, &mut data).expect("every recorded payload fits");
+        Self {
+            stream,
+            log_time,
+            publish_time: mono_ns(),
+            len,
+            data,
+        }
+    }
+}
+
+/// Per-stream counters of the reader.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct StreamCount {
+    pub messages: u64,
+    pub gaps: u64,
+    last_seq: Option<u64>,
+    last_lost: u64,
+}
+
+impl StreamCount {
+    fn seq(&mut self, seq: u64) {
+        self.messages += 1;
+        if let Some(last) = self.last_seq
+            && seq > last + 1
+        {
+            self.gaps += seq - last - 1;
+        }
+        self.last_seq = Some(self.last_seq.map_or(seq, |l| l.max(seq)));
+    }
+
+    /// Telemetry: a jump in seq that rigd itself counted as lost samples is not the
+    /// recorder's loss.
+    fn telemetry(&mut self, seq: u64, lost: u64) {
+        self.messages += 1;
+        if let Some(last) = self.last_seq
+            && seq > last + 1
+        {
+            let upstream = lost.saturating_sub(self.last_lost);
+            self.gaps += (seq - last - 1).saturating_sub(upstream);
+        }
+        self.last_seq = Some(seq);
+        self.last_lost = lost;
+    }
+}
+
+const NAMES: [&str; 7] = [
+    "accel",
+    "coil",
+    "telemetry",
+    "events",
+    "status",
+    "truth",
+    "daq_status",
+];
+
+fn reader(
+    rig: RigName,
+    tx: crossbeam::channel::Sender<Msg>,
+    stop: Arc<AtomicBool>,
+    ready: crossbeam::channel::Sender<Result<(), String>>,
+) -> [StreamCount; 7] {
+    let mut counts = [StreamCount::default(); 7];
+    let setup = || -> Result<_, String> {
+        let node = create_node(
+            &rig,
+            &NodeOptions {
+                node_name: "rigctl-record".into(),
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        macro_rules! sub {
+            ($t:ty, $hist:expr) => {{
+                let svc = open_topic::<$t>(&node).map_err(|e| e.to_string())?;
+                svc.subscriber_builder()
+                    .buffer_size(
+                        <$t as Topic>::SETTINGS
+                            .subscriber_max_buffer_size
+                            .min(RECORDER_BUFFER),
+                    )
+                    .history_request($hist)
+                    .create()
+                    .map_err(|e| format!("cannot subscribe {}: {e:?}", <$t as Topic>::SUFFIX))?
+            }};
+        }
+        let accel = sub!(AccelSample, 0);
+        let coil = sub!(CoilCommand, 0);
+        let tele = sub!(Telemetry, 0);
+        let events = sub!(Event, <Event as Topic>::SETTINGS.history_size);
+        let status = sub!(RigStatus, 1);
+        let truth = sub!(SimTruth, 0);
+        let daq = sub!(DaqStatus, 1);
+        Ok((node, accel, coil, tele, events, status, truth, daq))
+    };
+    let (_node, accel, coil, tele, events, status, truth, daq) = match setup() {
+        Ok(p) => p,
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return counts;
+        }
+    };
+    let _ = ready.send(Ok(()));
+    loop {
+        let mut n = 0;
+        while let Ok(Some(s)) = accel.receive() {
+            counts[0].seq(s.seq);
+            let _ = tx.send(Msg::of(0, &*s, s.t_ns));
+            n += 1;
+        }
+        while let Ok(Some(s)) = coil.receive() {
+            counts[1].messages += 1;
+            let _ = tx.send(Msg::of(1, &*s, s.sample_t_ns));
+            n += 1;
+        }
+        while let Ok(Some(s)) = tele.receive() {
+            counts[2].telemetry(s.seq, s.lost_samples);
+            let _ = tx.send(Msg::of(2, &*s, s.t_ns));
+            n += 1;
+        }
+        while let Ok(Some(s)) = events.receive() {
+            counts[3].seq(s.seq);
+            let _ = tx.send(Msg::of(3, &*s, s.t_ns));
+            n += 1;
+        }
+        while let Ok(Some(s)) = status.receive() {
+            counts[4].messages += 1;
+            let _ = tx.send(Msg::of(4, &*s, s.last_t_ns));
+            n += 1;
+        }
+        while let Ok(Some(s)) = truth.receive() {
+            counts[5].seq(s.seq);
+            let _ = tx.send(Msg::of(5, &*s, s.t_ns));
+            n += 1;
+        }
+        while let Ok(Some(s)) = daq.receive() {
+            counts[6].messages += 1;
+            let _ = tx.send(Msg::of(6, &*s, s.mono_ns));
+            n += 1;
+        }
+        if stop.load(Ordering::Relaxed) && n == 0 {
+            break;
+        }
+        if n == 0 {
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+    counts
+}
+
+pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
+    let file =
+        File::create(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let opts = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_level(1)
+        .chunk_size(Some(4 << 20))
+        .library(format!("rigctl {}", env!("CARGO_PKG_VERSION")));
+    let mut w = opts
+        .create(BufWriter::with_capacity(1 << 20, file))
+        .map_err(|e| anyhow!("cannot start the MCAP file: {e}"))?;
+    let streams: [Stream; 7] = [
+        mcapfmt::ACCEL,
+        mcapfmt::COIL,
+        mcapfmt::TELEMETRY,
+        mcapfmt::EVENTS,
+        mcapfmt::STATUS,
+        mcapfmt::TRUTH,
+        mcapfmt::DAQ,
+    ];
+    let mut channels = [0u16; 7];
+    for (i, s) in streams.iter().enumerate() {
+        let schema = w.add_schema(s.schema, "ros2msg", s.schema_text().as_bytes())?;
+        channels[i] = w.add_channel(
+            schema,
+            &format!("/{}/{}", rig.as_str(), s.suffix),
+            "cdr",
+            &BTreeMap::new(),
+        )?;
+    }
+
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
+    }
+    let (tx, rx) = bounded::<Msg>(1 << 18);
+    let (rtx, rrx) = bounded(1);
+    let rstop = stop.clone();
+    let rrig = rig.clone();
+    let reader = std::thread::Builder::new()
+        .name("record-reader".into())
+        .spawn(move || reader(rrig, tx, rstop, rtx))?;
+    match rrx.recv_timeout(Duration::from_secs(10)) {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => return Err(anyhow!(e)),
+        Err(_) => return Err(anyhow!("the recorder did not start within 10 s")),
+    }
+    eprintln!(
+        "rigctl: recording rig {} to {}{}",
+        rig.as_str(),
+        a.out.display(),
+        a.duration
+            .map_or(" until Ctrl-C".into(), |d| format!(" for {d} s"))
+    );
+    let started = Instant::now();
+    let mut sequence = [0u32; 7];
+    let mut written = 0u64;
+    loop {
+        if let Some(d) = a.duration
+            && started.elapsed().as_secs_f64() >= d
+        {
+            stop.store(true, Ordering::Relaxed);
+        }
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(m) => {
+                let header = mcap::records::MessageHeader {
+                    channel_id: channels[m.stream],
+                    sequence: sequence[m.stream],
+                    log_time: m.log_time,
+                    publish_time: m.publish_time,
+                };
+                sequence[m.stream] = sequence[m.stream].wrapping_add(1);
+                w.write_to_known_channel(&header, &m.data[..m.len])?;
+                written += 1;
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    let counts = reader
+        .join()
+        .map_err(|_| anyhow!("the recorder thread panicked"))?;
+    let elapsed = started.elapsed().as_secs_f64();
+    let mut md = BTreeMap::new();
+    md.insert("rig".to_string(), rig.as_str().to_string());
+    md.insert("duration_s".to_string(), format!("{elapsed:.3}"));
+    let mut total_gaps = 0;
+    for (i, c) in counts.iter().enumerate() {
+        md.insert(format!("{}_messages", NAMES[i]), c.messages.to_string());
+        md.insert(format!("{}_gaps", NAMES[i]), c.gaps.to_string());
+        if i != 0 {
+            total_gaps += c.gaps;
+        }
+    }
+    md.insert("recorder_gaps".to_string(), total_gaps.to_string());
+    w.write_metadata(&mcap::records::Metadata {
+        name: "rigctl.recording".into(),
+        metadata: md,
+    })?;
+    w.finish()?;
+    let summary = json!({
+        "file": a.out.display().to_string(),
+        "rig": rig.as_str(),
+        "duration_s": elapsed,
+        "messages_written": written,
+        "streams": NAMES.iter().zip(counts.iter()).map(|(n, c)| (n.to_string(), json!({"messages": c.messages, "gaps": c.gaps}))).collect::<serde_json::Map<_, _>>(),
+        "recorder_gaps": total_gaps,
+        "accel_sequence_gaps": counts[0].gaps,
+    });
+    eprintln!(
+        "rigctl: {} messages in {elapsed:.1} s: accel {} (gaps {}), telemetry {} (gaps {}), \
+         coil {}, events {} (gaps {}), truth {} (gaps {}); recorder gaps in all: {total_gaps}",
+        written,
+        counts[0].messages,
+        counts[0].gaps,
+        counts[2].messages,
+        counts[2].gaps,
+        counts[1].messages,
+        counts[3].messages,
+        counts[3].gaps,
+        counts[5].messages,
+        counts[5].gaps,
+    );
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    }
+    Ok(())
+}
