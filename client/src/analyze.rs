@@ -112,8 +112,14 @@ pub fn shock(path: &std::path::Path, a: &AnalyzeArgs) -> Result<Value> {
             "controller estimate",
         )
     };
+    // The residual phase starts once the base is quiet: after the controller's shock stage,
+    // and after the last base acceleration above 10 % of its peak, plus 10 ms.
+    let last_loud = base
+        .iter()
+        .rposition(|v| v.abs() >= 0.1 * peak_base)
+        .map_or(t_onset, |i| times[i]);
     let residual = if disp.len() > 100 {
-        let start_t = t_end.unwrap_or(t_onset);
+        let start_t = t_end.unwrap_or(t_onset).max(last_loud) + 10_000_000;
         let i0 = disp_t.iter().position(|&t| t >= start_t).unwrap_or(0);
         let d_dt = dt_of(&disp_t).unwrap_or(dt);
         match log_decrement(

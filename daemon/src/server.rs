@@ -170,7 +170,10 @@ pub fn run(
             reported_drops = drops;
         }
         while let Some(s) = ch.status.pop() {
-            latest = s;
+            // A snapshot taken before the answer to an operator request is older than it.
+            if s.uptime_s >= latest.uptime_s {
+                latest = s;
+            }
         }
         if last_status_pub.elapsed() >= Duration::from_millis(100) || finishing {
             last_status_pub = Instant::now();

@@ -26,6 +26,8 @@ pub enum WaitMode {
 pub struct IpcOptions {
     pub rig: RigName,
     pub lockstep: bool,
+    /// Real time: multiple of real time to pace at.
+    pub speed: f64,
     /// `None`: a controller drives the coils. `Some(level)`: passive, coils held.
     pub passive_level: Option<f64>,
     pub wait: WaitMode,
@@ -263,10 +265,11 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
             // taken while waiting, so their arrival (and the loop latency) is measured when
             // they come, not when the next sample is made.
             let produced_at = Instant::now();
-            let due = start + stall_total + Duration::from_secs_f64((p.seq + 1) as f64 * dt);
+            let due =
+                start + stall_total + Duration::from_secs_f64((p.seq + 1) as f64 * dt / opt.speed);
             loop {
                 if controlled {
-                    let arrival = p.t_s + produced_at.elapsed().as_secs_f64();
+                    let arrival = p.t_s + produced_at.elapsed().as_secs_f64() * opt.speed;
                     let n = core.produced();
                     if drain(&coil_sub, &publish_mono, dt, core, n, Some(arrival)).is_some() {
                         last_command_wall = Instant::now();

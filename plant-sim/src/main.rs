@@ -66,7 +66,8 @@ struct RunArgs {
     /// Override the preset's damping ratio (both coil states), e.g. 0.005 for the delay study.
     #[arg(long)]
     zeta: Option<f64>,
-    /// versed-sine, half-sine, rectangular, impulse, decaying-sine, shaker, csv:FILE, none.
+    /// versed-sine, half-sine, rectangular, impulse, decaying-sine, shaker, random
+    /// (broadband 0-200 Hz for identification), csv:FILE, none.
     #[arg(long)]
     pulse: Option<String>,
     /// Pulse duration over the coils-on natural period, τ/T.
@@ -76,7 +77,8 @@ struct RunArgs {
     #[arg(long)]
     tau: Option<f64>,
     /// versed-sine: peak base displacement ξc (m, default 0.0005); impulse: mass velocity
-    /// (m/s, default 0.05); csv: scale factor; others: peak base acceleration (m/s²).
+    /// (m/s, default 0.05); random: rms base acceleration (m/s², default 2); csv: scale
+    /// factor; others: peak base acceleration (m/s²).
     #[arg(long)]
     amplitude: Option<f64>,
     /// Pulse onset, s (default 0.2: the controller sees the rig at rest first).
@@ -91,6 +93,10 @@ struct RunArgs {
     /// Lock-step: wait for the command answering sample n before producing n+1.
     #[arg(long)]
     lockstep: bool,
+    /// Real time only: pace at this multiple of real time (e.g. 4 runs a 40 s scenario in
+    /// 10 s wall time; the sample clock is unchanged).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
     /// Run passive with the coils held on or off (no controller).
     #[arg(long, value_name = "on|off")]
     coil: Option<String>,
@@ -219,9 +225,13 @@ fn run(a: RunArgs) -> Result<()> {
         ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
             .context("cannot install the SIGINT/SIGTERM handler")?;
     }
+    if !(a.speed > 0.0 && a.speed <= 1000.0) {
+        anyhow::bail!("--speed {}: must be in (0, 1000]", a.speed);
+    }
     let opts = ipc::IpcOptions {
         rig: rig.clone(),
         lockstep: a.lockstep,
+        speed: a.speed,
         passive_level,
         wait,
         resend_after: Duration::from_millis(200),

@@ -94,14 +94,14 @@ pub struct Scenario {
     /// Actuation (transport + driver) delay before a command reaches the coil, s.
     pub actuation_delay_s: f64,
     /// Pulse: versed-sine, half-sine, rectangular, impulse, decaying-sine, shaker,
-    /// csv:FILE or none.
+    /// random (broadband, 0-200 Hz, for identification), csv:FILE or none.
     pub pulse: String,
     /// Pulse duration τ, s (or give tau_hat).
     pub tau_s: Option<f64>,
     /// Pulse duration over the coils-on natural period, τ/T.
     pub tau_hat: Option<f64>,
     /// versed-sine: peak base displacement ξc, m. impulse: initial mass velocity, m/s.
-    /// Others: peak base acceleration, m/s².
+    /// random: rms base acceleration, m/s². Others: peak base acceleration, m/s².
     pub amplitude: Option<f64>,
     /// When the pulse starts, s.
     pub onset_s: f64,
@@ -264,6 +264,12 @@ impl Scenario {
                 tau_s,
                 pulse::SHAKER_ZETA,
             ),
+            "random" => pulse::broadband(
+                check_amp(amp.unwrap_or(2.0), "m/s² rms", 1000.0)?,
+                self.duration_s - self.onset_s,
+                200.0,
+                self.seed,
+            ),
             "shaker" => pulse::shaker_pulse(
                 check_amp(amp.unwrap_or(15.0), "m/s²", 1000.0)?,
                 tau_s,
@@ -276,7 +282,7 @@ impl Scenario {
             }
             p => bail!(
                 "pulse = {p:?} is not valid: use versed-sine, half-sine, rectangular, impulse, \
-                 decaying-sine, shaker, csv:FILE or none"
+                 decaying-sine, shaker, random, csv:FILE or none"
             ),
         };
         let mut mass_sensor = SensorParams::mass_default();

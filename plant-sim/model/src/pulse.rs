@@ -399,6 +399,40 @@ pub fn shaker_pulse(amplitude_mps2: f64, tau_s: f64, zeta_s: f64) -> Pulse {
     tabulate(resp, tau_s, amplitude_mps2)
 }
 
+/// Broadband base acceleration for identification (chapter 5): white Gaussian noise through
+/// a second-order Butterworth low-pass at `cutoff_hz` (the thesis analysed 0-200 Hz), scaled
+/// to `rms_mps2`, lasting `duration_s`. Reproducible from `seed`.
+pub fn broadband(rms_mps2: f64, duration_s: f64, cutoff_hz: f64, seed: u64) -> Pulse {
+    let dt = 1.0 / (20.0 * cutoff_hz);
+    let n = (duration_s / dt).ceil() as usize + 1;
+    let mut rng = crate::sensor::Rng::new(seed);
+    // Bilinear-transform Butterworth low-pass, Q = 1/√2.
+    let k = (PI * cutoff_hz * dt).tan();
+    let q = std::f64::consts::FRAC_1_SQRT_2;
+    let norm = 1.0 / (1.0 + k / q + k * k);
+    let (b0, b1, b2) = (k * k * norm, 2.0 * k * k * norm, k * k * norm);
+    let (a1, a2) = (2.0 * (k * k - 1.0) * norm, (1.0 - k / q + k * k) * norm);
+    let (mut x1, mut x2, mut y1, mut y2) = (0.0, 0.0, 0.0, 0.0);
+    let mut accel: Vec<f64> = (0..n)
+        .map(|_| {
+            let x = rng.gaussian();
+            let y = b0 * x + b1 * x1 + b2 * x2 - a1 * y1 - a2 * y2;
+            x2 = x1;
+            x1 = x;
+            y2 = y1;
+            y1 = y;
+            y
+        })
+        .collect();
+    let rms = (accel.iter().map(|a| a * a).sum::<f64>() / n as f64).sqrt();
+    if rms > 0.0 {
+        for a in &mut accel {
+            *a *= rms_mps2 / rms;
+        }
+    }
+    Pulse::Tabulated(Tabulated::from_accel(dt, accel, duration_s, true))
+}
+
 /// Second-impulse amplitude ratio of the shaker pulse for a shaker damping ζ_s (6.1).
 pub fn shaker_second_impulse_ratio(zeta_s: f64) -> f64 {
     (-zeta_s * PI / (1.0 - zeta_s * zeta_s).sqrt()).exp()
