@@ -12,7 +12,7 @@ use anyhow::{Result, anyhow};
 use iceoryx2::prelude::PortFactory;
 use rig_protocol::{
     CoilState, Event, EventKind, FaultCode, Mode, NodeOptions, RigName, RigStatus, Stage,
-    Telemetry, Topic, create_node, mono_ns, open_topic, read_text,
+    Telemetry, Topic, create_node, open_topic, read_text,
 };
 
 #[derive(Debug, clap::Args, Clone)]
@@ -230,6 +230,21 @@ impl State {
 }
 
 pub fn run(rig: &RigName, a: &MonitorArgs) -> Result<()> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        let _ = ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed));
+    }
+    run_with_stop(rig, a, stop.clone(), stop)
+}
+
+/// The monitor until `done` or `stop` is set (or its duration passes, or q is pressed).
+pub fn run_with_stop(
+    rig: &RigName,
+    a: &MonitorArgs,
+    done: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Result<()> {
     if !(a.interval > 0.0 && a.window > 0.0) {
         return Err(anyhow!("--interval and --window must be > 0"));
     }
@@ -256,11 +271,6 @@ pub fn run(rig: &RigName, a: &MonitorArgs) -> Result<()> {
         .buffer_size(1024)
         .create()
         .map_err(|e| anyhow!("cannot subscribe {rig}/events: {e:?}"))?;
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        let _ = ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed));
-    }
     let plain = a.plain || !std::io::stdout().is_terminal();
     let mut st = State::new(a.window, 240);
     let started = Instant::now();
@@ -277,8 +287,10 @@ pub fn run(rig: &RigName, a: &MonitorArgs) -> Result<()> {
         }
         Ok(())
     };
+    let finished = done;
     let done = |started: &Instant| {
         stop.load(std::sync::atomic::Ordering::Relaxed)
+            || finished.load(std::sync::atomic::Ordering::Relaxed)
             || a.duration
                 .is_some_and(|d| started.elapsed().as_secs_f64() >= d)
     };
@@ -478,7 +490,6 @@ fn draw(f: &mut ratatui::Frame, rig: &RigName, a: &MonitorArgs, st: &State, note
         List::new(items).block(Block::bordered().title(" events, alarms, faults ")),
         bottom[1],
     );
-    let _ = mono_ns;
 }
 
 #[cfg(test)]

@@ -28,6 +28,8 @@ pub struct IpcOptions {
     pub lockstep: bool,
     /// Real time: multiple of real time to pace at.
     pub speed: f64,
+    /// Lock-step: also pace at `speed` × real time (deterministic and watchable).
+    pub speed_paced_lockstep: bool,
     /// `None`: a controller drives the coils. `Some(level)`: passive, coils held.
     pub passive_level: Option<f64>,
     pub wait: WaitMode,
@@ -258,6 +260,16 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                     WaitMode::Event => {
                         let _ = coil_listener.timed_wait(|_| {}, Duration::from_millis(5));
                     }
+                }
+            }
+            if opt.speed_paced_lockstep {
+                // Lock-step, but no faster than `speed` × real time (to watch it).
+                let due = start
+                    + stall_total
+                    + Duration::from_secs_f64((p.seq + 1) as f64 * dt / opt.speed);
+                let now = Instant::now();
+                if due > now {
+                    std::thread::sleep(due - now);
                 }
             }
         } else if !opt.lockstep {

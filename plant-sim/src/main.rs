@@ -3,11 +3,7 @@
 //! `plant-sim sweep …` runs the model studies that reproduce the thesis's figures;
 //! `plant-sim run …` is the simulator process that stands in for the DAQ board.
 
-mod ipc;
-mod scenario;
-mod sim;
-mod summary;
-mod sweep;
+use plant_sim::{ipc, sim, sweep};
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -19,7 +15,7 @@ use clap::{Args, Parser, Subcommand};
 use rig_protocol::RigName;
 use serde_json::json;
 
-use crate::scenario::{Fault, Scenario};
+use plant_sim::scenario::{Fault, Scenario};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -93,8 +89,9 @@ struct RunArgs {
     /// Lock-step: wait for the command answering sample n before producing n+1.
     #[arg(long)]
     lockstep: bool,
-    /// Real time only: pace at this multiple of real time (e.g. 4 runs a 40 s scenario in
-    /// 10 s wall time; the sample clock is unchanged).
+    /// Pace at this multiple of real time (e.g. 4 runs a 40 s scenario in 10 s wall time;
+    /// the sample clock is unchanged). With --lockstep, any value other than 1 also paces
+    /// the lock-step (deterministic, and slow enough to watch).
     #[arg(long, default_value_t = 1.0)]
     speed: f64,
     /// Run passive with the coils held on or off (no controller).
@@ -232,6 +229,7 @@ fn run(a: RunArgs) -> Result<()> {
         rig: rig.clone(),
         lockstep: a.lockstep,
         speed: a.speed,
+        speed_paced_lockstep: a.lockstep && a.speed != 1.0,
         passive_level,
         wait,
         resend_after: Duration::from_millis(200),

@@ -16,9 +16,7 @@ pub struct Produced {
     pub seq: u64,
     pub t_s: f64,
     /// Raw ADC readings (what a board sends over the serial port).
-    #[allow(dead_code)]
     pub base: Reading,
-    #[allow(dead_code)]
     pub mass: Reading,
     /// What the host sees, m/s² (NaN when a NaN fault is active).
     pub base_mps2: f64,

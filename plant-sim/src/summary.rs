@@ -17,6 +17,10 @@ pub struct SummaryAcc {
     max_abs_disp: f64,
     max_rel_disp: f64,
     max_abs_accel: f64,
+    /// The same while the pulse acts, `onset ≤ t ≤ onset + τ` (Table 6.1's measure).
+    pulse_abs_disp: f64,
+    pulse_rel_disp: f64,
+    pulse_abs_accel: f64,
     /// Relative displacement from the end of the pulse on, for the decay.
     tail: Vec<f64>,
     tail_start_s: f64,
@@ -49,6 +53,9 @@ impl SummaryAcc {
             max_abs_disp: 0.0,
             max_rel_disp: 0.0,
             max_abs_accel: 0.0,
+            pulse_abs_disp: 0.0,
+            pulse_rel_disp: 0.0,
+            pulse_abs_accel: 0.0,
             tail: Vec::with_capacity(capacity),
             tail_start_s,
             dt: 0.0,
@@ -78,6 +85,11 @@ impl SummaryAcc {
         self.max_abs_disp = self.max_abs_disp.max(o.v.abs());
         self.max_rel_disp = self.max_rel_disp.max(o.z.abs());
         self.max_abs_accel = self.max_abs_accel.max(o.vdd.abs());
+        if t >= self.onset_s && t <= self.onset_s + self.tau_s {
+            self.pulse_abs_disp = self.pulse_abs_disp.max(o.v.abs());
+            self.pulse_rel_disp = self.pulse_rel_disp.max(o.z.abs());
+            self.pulse_abs_accel = self.pulse_abs_accel.max(o.vdd.abs());
+        }
         if t >= self.tail_start_s {
             self.tail.push(o.z);
         }
@@ -155,6 +167,11 @@ impl SummaryAcc {
                 "abs_accel_norm": norm(self.max_abs_accel, self.peak_base_accel),
                 "peak_base_disp_m": self.peak_base_disp,
                 "peak_base_accel_mps2": self.peak_base_accel,
+            },
+            "during_pulse": {
+                "abs_disp_m": self.pulse_abs_disp,
+                "rel_disp_m": self.pulse_rel_disp,
+                "abs_accel_mps2": self.pulse_abs_accel,
             },
             "residual": residual,
             "latency_us": {

@@ -46,9 +46,10 @@ struct Cli {
     /// How the control thread waits for samples: event or busy (overrides timing.wait).
     #[arg(long)]
     wait: Option<String>,
-    /// Log filter (tracing syntax), e.g. info, debug, rig_daemon=debug.
-    #[arg(long, default_value = "info", global = true)]
-    log: String,
+    /// Log filter (tracing syntax), e.g. info, debug, rig_daemon=debug (default: info; warn
+    /// for `rigd demo`).
+    #[arg(long, global = true)]
+    log: Option<String>,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -57,12 +58,7 @@ struct Cli {
 enum Command {
     /// Run rigd against an embedded simulated rig: a passive shock, then the combined
     /// strategy, and a comparison. Ends by itself.
-    Demo(rig_daemon_demo::DemoArgs),
-}
-
-mod rig_daemon_demo {
-    #[derive(Debug, clap::Args)]
-    pub struct DemoArgs {}
+    Demo(rig_daemon::demo::DemoArgs),
 }
 
 fn load_config(cli: &Cli) -> Result<Config> {
@@ -97,8 +93,9 @@ fn run(cli: Cli) -> Result<i32> {
         print!("{}", cfg.to_toml());
         return Ok(0);
     }
-    if cli.command.is_some() {
-        anyhow::bail!("rigd demo is not available in this build");
+    if let Some(Command::Demo(a)) = &cli.command {
+        rig_daemon::demo::run(a)?;
+        return Ok(0);
     }
     let rig = RigName::new(&cli.rig)?;
     let limit = rig_control::pipeline::delay_limit_s(&cfg);
@@ -177,8 +174,14 @@ fn run(cli: Cli) -> Result<i32> {
 
 fn main() {
     let cli = Cli::parse();
+    let default = if cli.command.is_some() {
+        "warn"
+    } else {
+        "info"
+    };
+    let filter = cli.log.clone().unwrap_or_else(|| default.into());
     tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_new(&cli.log).unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_env_filter(EnvFilter::try_new(&filter).unwrap_or_else(|_| EnvFilter::new(default)))
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_target(false)

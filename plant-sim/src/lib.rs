@@ -1,0 +1,9 @@
+//! plant-sim as a library: the simulator process's parts (scenario, sample source, iceoryx2
+//! transport, summary) and the model-study sweeps, so that `rigd demo` can embed the
+//! simulated rig and tests can drive it.
+
+pub mod ipc;
+pub mod scenario;
+pub mod sim;
+pub mod summary;
+pub mod sweep;
