@@ -196,7 +196,7 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
             core.summary.watchdog_trips += 1;
             core.safe_state(opt.safe_level);
         }
-        let Some(p) = core.next() else { break };
+        let Some(p) = core.next_sample() else { break };
         if p.crash {
             // As if the process died: no summary, no goodbye.
             // SAFETY: _exit ends the process immediately, which is the point.

@@ -96,7 +96,7 @@ impl SimCore {
     }
 
     /// Produces the next sample, or `None` when the run is over.
-    pub fn next(&mut self) -> Option<Produced> {
+    pub fn next_sample(&mut self) -> Option<Produced> {
         if self.n >= self.n_total {
             return None;
         }
