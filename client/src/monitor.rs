@@ -162,7 +162,8 @@ impl State {
         self.window_received += 1;
         self.base.push(t.t_ns, t.base_accel_mps2);
         self.mass.push(t.t_ns, t.mass_accel_mps2);
-        self.disp.push(t.t_ns, t.mass_disp_m * 1e3);
+        // Relative to the base: drift-free (the absolute estimate carries the base integral).
+        self.disp.push(t.t_ns, t.rel_disp_m * 1e3);
         self.energy.push(t.t_ns, t.energy_j * 1e3);
         if self.ages.len() < self.ages.capacity() {
             self.ages.push(t.sample_age_ns);
@@ -471,7 +472,7 @@ fn draw(f: &mut ratatui::Frame, rig: &RigName, a: &MonitorArgs, st: &State, note
     chart(
         f,
         &st.disp,
-        "estimated displacement",
+        "estimated displacement v − ξ",
         "mm",
         Color::Green,
         rows[3],

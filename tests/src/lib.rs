@@ -2,7 +2,7 @@
 //! own rig name (hence its own iceoryx2 prefix), stops every process it started (also when
 //! the test fails) and removes the rig's shared memory afterwards.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -15,13 +15,12 @@ fn bin_dir() -> &'static PathBuf {
         if let Ok(d) = std::env::var("RIG_BIN_DIR") {
             return PathBuf::from(d);
         }
-        // target/<profile>/deps/<test-binary> → target/<profile>
+        // target/<profile>/deps/<test-binary> (tests) or target/<profile>/<binary> → target/<profile>
         let exe = std::env::current_exe().expect("test executable path");
-        let profile_dir = exe
-            .parent()
-            .and_then(Path::parent)
-            .expect("target/<profile>/deps")
-            .to_path_buf();
+        let mut profile_dir = exe.parent().expect("executable directory").to_path_buf();
+        if profile_dir.file_name().is_some_and(|n| n == "deps") {
+            profile_dir.pop();
+        }
         let profile = profile_dir
             .file_name()
             .and_then(|p| p.to_str())
@@ -249,7 +248,12 @@ impl Rig {
     /// Starts rigd on this rig; waits until its control server answers.
     pub fn rigd(&mut self, extra: &[&str]) -> usize {
         let name = self.name.clone();
-        let mut args = vec!["--rig", name.as_str(), "--wait", "event"];
+        // Event wake-up unless the test asks otherwise: busy-polling processes of parallel
+        // tests would starve each other on a small machine.
+        let mut args = vec!["--rig", name.as_str()];
+        if !extra.contains(&"--wait") {
+            args.extend_from_slice(&["--wait", "event"]);
+        }
         args.extend_from_slice(extra);
         let i = self.spawn("rigd", "rigd", &args, &[]);
         self.wait_for_rigd(i);

@@ -68,7 +68,7 @@ pub trait Watch {
     fn crossed(&mut self, index: usize, obs: &Observation, schedule: &mut Schedule);
     /// Called at every section end (with the state just before any coil change due there)
     /// and after coil changes were applied, e.g. to track maxima that sit on a switch.
-    fn sample(&mut self, _obs: &Observation) {}
+    fn sample(&mut self, _obs: &Observation, _schedule: &mut Schedule) {}
 }
 
 /// No guards.
@@ -440,9 +440,11 @@ impl Plant {
     }
 
     fn apply_due_commands_watched(&mut self, watch: &mut dyn Watch) {
-        watch.sample(&self.observe());
+        let o = self.observe();
+        watch.sample(&o, &mut self.schedule);
         if self.apply_due_commands() {
-            watch.sample(&self.observe());
+            let o = self.observe();
+            watch.sample(&o, &mut self.schedule);
         }
     }
 

@@ -46,6 +46,8 @@ pub struct Recorder {
     /// Extrema of `v` of either sign (time, value).
     pub extrema: Vec<(f64, f64)>,
     pub law_switches: u64,
+    /// Decisions put right by the safety net (0 in a healthy run).
+    pub resyncs: u64,
 }
 
 impl Recorder {
@@ -60,6 +62,7 @@ impl Recorder {
             positive_peaks: Vec::new(),
             extrema: Vec::new(),
             law_switches: 0,
+            resyncs: 0,
         }
     }
 
@@ -94,10 +97,19 @@ impl Watch for Recorder {
         self.track(o);
         match index {
             0 => {
-                if let Some((_, delay)) = self.law {
-                    self.law_on = !self.law_on;
-                    self.law_switches += 1;
-                    schedule.at(o.t + delay, if self.law_on { 1.0 } else { 0.0 });
+                if let Some((form, delay)) = self.law {
+                    // The side the switching function crosses to, from its derivative: a
+                    // toggle would turn into the inverted law after one missed crossing.
+                    let rising = match form {
+                        ResidualForm::DispVel => o.vd * o.vd + o.v * o.vdd,
+                        ResidualForm::AccelVel => -(jerk(o) * o.vd + o.vdd * o.vdd),
+                        ResidualForm::Inverted => -(o.vd * o.vd + o.v * o.vdd),
+                    } > 0.0;
+                    if rising != self.law_on {
+                        self.law_on = rising;
+                        self.law_switches += 1;
+                        schedule.at(o.t + delay, if self.law_on { 1.0 } else { 0.0 });
+                    }
                 }
             }
             1 => {
@@ -110,8 +122,26 @@ impl Watch for Recorder {
         }
     }
 
-    fn sample(&mut self, o: &Observation) {
+    fn sample(&mut self, o: &Observation, schedule: &mut Schedule) {
         self.track(o);
+        // Safety net: should the law's decision ever disagree clearly with its switching
+        // function (a crossing lost between two samples), it is put right here.
+        if let Some((form, delay)) = self.law
+            && o.t >= self.law_from
+        {
+            let g = residual_switching_function(form, o.v, o.vd, o.vdd);
+            let scale = match form {
+                ResidualForm::AccelVel => (o.vdd * o.vd).abs() + (o.vd * o.vd * o.k_eff / o.m_eff),
+                _ => (o.v * o.vd).abs() + o.vd * o.vd * (o.m_eff / o.k_eff).sqrt(),
+            };
+            let want = g >= 0.0;
+            if want != self.law_on && g.abs() > 1e-3 * scale {
+                self.law_on = want;
+                self.law_switches += 1;
+                self.resyncs += 1;
+                schedule.at(o.t + delay, if want { 1.0 } else { 0.0 });
+            }
+        }
     }
 }
 
@@ -635,5 +665,21 @@ mod delay_tests {
         // As σ increases, smaller delays are permitted (App. D).
         let (a, b) = (max_stable_delay_over_tm(0.2), max_stable_delay_over_tm(0.8));
         assert!(a > limit && limit > b, "{a} {limit} {b}");
+    }
+}
+
+#[cfg(test)]
+mod regression_tests {
+    use super::*;
+
+    #[test]
+    fn heavy_damping_in_the_off_state_never_inverts_the_law() {
+        // ζ_off = ζ/√(1−σ) = 0.5 here: once, a lost crossing turned the ideal law into its
+        // inverse (E4) and the amplitude grew ×5 per cycle.
+        for sigma in [0.94, 0.96, 0.9600000000000001, 0.98] {
+            let pt = residual_point(Model::Simple, sigma, 0.1, 0.0);
+            assert!(pt.decay_ratio_per_cycle < 0.02, "σ={sigma}: {pt:?}");
+            assert!(pt.zeta_eq > pt.zeta_eq_theory * 0.9, "σ={sigma}: {pt:?}");
+        }
     }
 }
