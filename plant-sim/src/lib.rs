@@ -2,6 +2,7 @@
 //! transport, summary) and the model-study sweeps, so that `rigd demo` can embed the
 //! simulated rig and tests can drive it.
 
+pub mod board;
 pub mod ipc;
 pub mod scenario;
 pub mod sim;

@@ -137,6 +137,28 @@ struct RunArgs {
     /// Print a JSON summary on stdout when the run ends.
     #[arg(long)]
     json: bool,
+    /// Act as the DAQ board on a pseudo-terminal instead of publishing over iceoryx2: the
+    /// first line of stdout is the port's path (/dev/pts/N) for rig-daq --port.
+    #[arg(long)]
+    serial: bool,
+    /// Serial wire format: binary (COBS + CRC-16, default) or ascii.
+    #[arg(long, default_value = "binary")]
+    serial_format: String,
+    /// Keep this symlink pointing at the current port (it changes when the port reopens).
+    #[arg(long, value_name = "PATH")]
+    link: Option<PathBuf>,
+    /// Serial fault: share of the bytes sent that get one bit flipped (e.g. 0.01).
+    #[arg(long, default_value_t = 0.0)]
+    serial_corrupt: f64,
+    /// Serial fault: share of the frames not sent.
+    #[arg(long, default_value_t = 0.0)]
+    serial_drop: f64,
+    /// Serial fault: the board sends nothing during T+D (simulation time), repeatable.
+    #[arg(long, value_name = "T+D")]
+    serial_stall: Vec<plant_sim::board::Window>,
+    /// Serial fault: the port closes at T and reopens after D seconds, repeatable.
+    #[arg(long, value_name = "T+D")]
+    serial_reopen: Vec<plant_sim::board::Window>,
     /// Print the effective scenario as TOML and exit.
     #[arg(long)]
     print_scenario: bool,
@@ -240,7 +262,27 @@ fn run(a: RunArgs) -> Result<()> {
         quiet: false,
     };
     let started = std::time::Instant::now();
-    ipc::run(&mut core, &opts, stop)?;
+    let mut serial_summary = serde_json::Value::Null;
+    if a.serial {
+        let format: rig_protocol::wire::Format = a.serial_format.parse().map_err(|_| {
+            anyhow::anyhow!("--serial-format {:?}: use binary or ascii", a.serial_format)
+        })?;
+        let bopt = plant_sim::board::BoardOptions {
+            format,
+            link: a.link.clone(),
+            watchdog_ms: a.watchdog_ms.min(u16::MAX as u64) as u16,
+            safe_level,
+            corrupt: a.serial_corrupt,
+            drop: a.serial_drop,
+            stalls: a.serial_stall.clone(),
+            reopens: a.serial_reopen.clone(),
+            seed: sc.seed,
+            speed: a.speed,
+        };
+        serial_summary = plant_sim::board::run(&mut core, &bopt, stop, sc.rate_hz)?;
+    } else {
+        ipc::run(&mut core, &opts, stop)?;
+    }
     let wall = started.elapsed().as_secs_f64();
     let stats = core.plant().stats();
     let header = json!({
@@ -257,9 +299,12 @@ fn run(a: RunArgs) -> Result<()> {
         "wall_time_s": wall,
         "steps_per_second": core.produced() as f64 / wall.max(1e-9),
     });
-    let summary = core
+    let mut summary = core
         .summary
         .finish_json(header, stats.switches, stats.impacts);
+    if a.serial {
+        summary["serial"] = serial_summary;
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {

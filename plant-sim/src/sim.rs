@@ -77,6 +77,11 @@ impl SimCore {
         }
     }
 
+    /// Calibration of the mass channel (its ADC is the board's).
+    pub fn mass_calibration(&self) -> rig_model::sensor::Calibration {
+        self.mass.params.calibration
+    }
+
     pub fn dt(&self) -> f64 {
         self.dt
     }

@@ -1,0 +1,100 @@
+//! rig-daq: the DAQ board on a serial port, bridged to the rig's iceoryx2 services.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use rig_control::config::Config;
+use rig_daemon::daq::{DaqOptions, check_config, run};
+use rig_protocol::RigName;
+use tracing_subscriber::EnvFilter;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "rig-daq",
+    version,
+    about = "Bridge between the rig's DAQ board (serial/USB) and rigd",
+    long_about = "rig-daq reads the DAQ board on a serial port (the wire format of \
+        protocol/PROTOCOL.md part 2), converts the ADC counts to m/s² with the rig's \
+        calibration and publishes <rig>/accel; it writes rigd's <rig>/coil commands and a \
+        heartbeat to the board, counts CRC/framing errors and sequence gaps \
+        (<rig>/daq_status), and reconnects when the board comes back."
+)]
+struct Cli {
+    /// Rig name (the services are <rig>/accel, <rig>/coil, ...).
+    #[arg(long, default_value = "rig")]
+    rig: String,
+    /// Serial port of the board, e.g. /dev/ttyACM0 (or plant-sim's /dev/pts/N).
+    #[arg(long)]
+    port: String,
+    /// Baud rate (ignored by USB CDC boards and pseudo-terminals).
+    #[arg(long, default_value_t = 3_000_000)]
+    baud: u32,
+    /// rigd's configuration file: rig-daq uses its [calibration_mass], [calibration_base]
+    /// and safety.safe_coil.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Wire format: binary (default) or ascii.
+    #[arg(long, default_value = "binary")]
+    format: String,
+    /// ASCII only: refuse lines without a *HH checksum.
+    #[arg(long)]
+    require_checksum: bool,
+    /// Print the counters as JSON on exit.
+    #[arg(long)]
+    json: bool,
+    /// Log filter (tracing syntax).
+    #[arg(long, default_value = "info")]
+    log: String,
+}
+
+fn main_result(cli: Cli) -> Result<()> {
+    let cfg = match &cli.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read the configuration file {}", p.display()))?;
+            Config::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+        }
+        None => Config::default(),
+    };
+    check_config(&cfg)?;
+    let format = cli
+        .format
+        .parse()
+        .map_err(|_| anyhow::anyhow!("--format {:?}: use binary or ascii", cli.format))?;
+    let opt = DaqOptions {
+        rig: RigName::new(&cli.rig)?,
+        port: cli.port.clone(),
+        baud: cli.baud,
+        format,
+        checksum_required: cli.require_checksum,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+            .context("cannot install the SIGINT/SIGTERM handler")?;
+    }
+    let summary = run(&opt, &cfg, stop)?;
+    if cli.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    }
+    tracing::info!("rig-daq stopped");
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_new(&cli.log).unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_target(false)
+        .init();
+    if let Err(e) = main_result(cli) {
+        eprintln!("rig-daq: error: {e:#}");
+        std::process::exit(2);
+    }
+}

@@ -1,0 +1,387 @@
+//! plant-sim as the DAQ board: the board's side of the serial protocol on a pseudo-terminal.
+//!
+//! The simulated rig streams Hello and Sample frames at the sample rate (raw ADC counts from
+//! the sensor model), applies CoilCommand frames to the coils, answers HelloRequest, and runs
+//! the board's watchdog: when neither commands nor heartbeats arrive for its watchdog time,
+//! the coils go to the safe state. Faults: corrupted bytes, dropped frames, stalls, and the
+//! port closing and reopening (a cable pulled and plugged back).
+
+use std::ffi::CStr;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use rig_model::sensor::Rng;
+use rig_protocol::wire::{
+    self, Decoder, FirmwareName, Format, Hello, Message, StreamDecoder, status,
+};
+use serde_json::{Value, json};
+
+use crate::sim::SimCore;
+
+/// A pseudo-terminal: the master is the board's end; the slave path is the port the host
+/// opens. The board keeps a slave descriptor of its own, set to raw mode, so that the line
+/// discipline never echoes or translates the binary stream, whoever opens the port.
+pub struct Pty {
+    master: OwnedFd,
+    _slave: OwnedFd,
+    pub path: String,
+}
+
+fn errno(what: &str) -> anyhow::Error {
+    anyhow::anyhow!("{what}: {}", std::io::Error::last_os_error())
+}
+
+impl Pty {
+    pub fn open() -> Result<Self> {
+        // SAFETY: plain libc calls on descriptors this function owns; ptsname_r writes into
+        // a buffer of the size given.
+        unsafe {
+            let m = libc::posix_openpt(libc::O_RDWR | libc::O_NOCTTY | libc::O_NONBLOCK);
+            if m < 0 {
+                return Err(errno("posix_openpt"));
+            }
+            let master = OwnedFd::from_raw_fd(m);
+            if libc::grantpt(m) != 0 || libc::unlockpt(m) != 0 {
+                return Err(errno("grantpt/unlockpt"));
+            }
+            let mut buf = [0 as libc::c_char; 128];
+            if libc::ptsname_r(m, buf.as_mut_ptr(), buf.len()) != 0 {
+                return Err(errno("ptsname_r"));
+            }
+            let path = CStr::from_ptr(buf.as_ptr()).to_string_lossy().into_owned();
+            let cpath = std::ffi::CString::new(path.clone())?;
+            let s = libc::open(
+                cpath.as_ptr(),
+                libc::O_RDWR | libc::O_NOCTTY | libc::O_NONBLOCK,
+            );
+            if s < 0 {
+                return Err(errno("open the pty slave"));
+            }
+            let slave = OwnedFd::from_raw_fd(s);
+            let mut t: libc::termios = std::mem::zeroed();
+            if libc::tcgetattr(s, &mut t) != 0 {
+                return Err(errno("tcgetattr"));
+            }
+            libc::cfmakeraw(&mut t);
+            if libc::tcsetattr(s, libc::TCSANOW, &t) != 0 {
+                return Err(errno("tcsetattr"));
+            }
+            Ok(Self {
+                master,
+                _slave: slave,
+                path,
+            })
+        }
+    }
+
+    /// Writes what fits; returns the bytes written (0 when the host is not draining).
+    fn write(&self, bytes: &[u8]) -> usize {
+        // SAFETY: write from a valid buffer to our descriptor.
+        let n = unsafe { libc::write(self.master.as_raw_fd(), bytes.as_ptr().cast(), bytes.len()) };
+        n.max(0) as usize
+    }
+
+    /// Reads what is there (non-blocking).
+    fn read(&self, buf: &mut [u8]) -> usize {
+        // SAFETY: read into a valid buffer from our descriptor.
+        let n = unsafe { libc::read(self.master.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
+        n.max(0) as usize
+    }
+}
+
+/// A fault window on the serial side.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    pub at_s: f64,
+    pub duration_s: f64,
+}
+
+impl std::str::FromStr for Window {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let (a, d) = s
+            .split_once('+')
+            .ok_or_else(|| format!("{s:?}: write T+DURATION (s), e.g. 1.0+0.5"))?;
+        let num = |t: &str| {
+            t.parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite() && *v >= 0.0)
+                .ok_or_else(|| format!("{s:?}: {t:?} is not a time >= 0"))
+        };
+        Ok(Window {
+            at_s: num(a)?,
+            duration_s: num(d)?,
+        })
+    }
+}
+
+pub struct BoardOptions {
+    pub format: Format,
+    /// A symlink kept pointing at the current pty (it changes when the port is reopened).
+    pub link: Option<PathBuf>,
+    pub watchdog_ms: u16,
+    pub safe_level: f64,
+    /// Probability that a byte sent is corrupted (one random bit flipped).
+    pub corrupt: f64,
+    /// Probability that a frame is not sent.
+    pub drop: f64,
+    /// The board sends nothing during these windows (simulation time).
+    pub stalls: Vec<Window>,
+    /// The port closes at `at_s` (simulation time) and reopens after `duration_s` (wall).
+    pub reopens: Vec<Window>,
+    pub seed: u64,
+    pub speed: f64,
+}
+
+#[derive(Debug, Default)]
+struct Counters {
+    frames_sent: u64,
+    bytes_sent: u64,
+    overruns: u64,
+    corrupted_bytes: u64,
+    dropped_frames: u64,
+    stalled_frames: u64,
+    hellos_sent: u64,
+    heartbeats: u64,
+    watchdog_trips: u64,
+    watchdog_after_last_command_ms: Vec<f64>,
+    reopen_to_first_command_ms: Vec<f64>,
+    reopens: u64,
+}
+
+fn update_link(link: &Option<PathBuf>, path: &str) -> Result<()> {
+    if let Some(l) = link {
+        let tmp = l.with_extension("tmp-link");
+        let _ = std::fs::remove_file(&tmp);
+        std::os::unix::fs::symlink(path, &tmp)
+            .with_context(|| format!("cannot create the link {}", tmp.display()))?;
+        std::fs::rename(&tmp, l)
+            .with_context(|| format!("cannot update the link {}", l.display()))?;
+    }
+    Ok(())
+}
+
+const RING: usize = 1 << 16;
+
+/// Runs the board until the scenario ends or `stop` is set. Prints the port path on the
+/// first line of stdout (and again after every reopen).
+pub fn run(
+    core: &mut SimCore,
+    opt: &BoardOptions,
+    stop: Arc<AtomicBool>,
+    rate_hz: f64,
+) -> Result<Value> {
+    if !(0.0..=1.0).contains(&opt.corrupt) || !(0.0..=1.0).contains(&opt.drop) {
+        bail!("--serial-corrupt and --serial-drop are probabilities in [0, 1]");
+    }
+    let mut pty = Pty::open().context("cannot open a pseudo-terminal")?;
+    println!("{}", pty.path);
+    update_link(&opt.link, &pty.path)?;
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+
+    let firmware = FirmwareName::truncated("plant-sim board 1");
+    let cal = core.mass_calibration();
+    let mut hello = Hello::new(
+        firmware,
+        cal.adc_bits as u8,
+        cal.adc_vref_v as f32,
+        rate_hz.round() as u32,
+    );
+    hello.watchdog_ms = opt.watchdog_ms;
+    let mut decoder = Decoder::new(opt.format);
+    let mut rng = Rng::new(opt.seed ^ 0xB0A2D);
+    let mut c = Counters::default();
+    let mut buf = [0u8; wire::MAX_ENCODED_LEN];
+    let mut rx = [0u8; 4096];
+    let mut publish_mono = vec![0u64; RING];
+    let dt = core.dt();
+    let start = Instant::now();
+    let mut paused = Duration::ZERO;
+    let mut fed_at = Instant::now();
+    let mut last_command_at: Option<Instant> = None;
+    let mut tripped = false;
+    let mut awaiting_first_after_reopen: Option<Instant> = None;
+    let mut reopened = vec![false; opt.reopens.len()];
+
+    let mut send =
+        |pty: &Pty, msg: &Message, c: &mut Counters, rng: &mut Rng, allow_faults: bool| {
+            let Ok(n) = opt.format.encode(msg, &mut buf) else {
+                return;
+            };
+            if allow_faults && opt.drop > 0.0 && rng.uniform() < opt.drop {
+                c.dropped_frames += 1;
+                return;
+            }
+            let mut frame = buf;
+            if allow_faults && opt.corrupt > 0.0 {
+                for b in frame[..n].iter_mut() {
+                    if rng.uniform() < opt.corrupt {
+                        *b ^= 1 << (rng.next_u64() % 8);
+                        c.corrupted_bytes += 1;
+                    }
+                }
+            }
+            let w = pty.write(&frame[..n]);
+            if w < n {
+                // The host is not reading fast enough (or not there): the rest is lost, as on a
+                // UART with nobody listening.
+                c.overruns += 1;
+            }
+            c.bytes_sent += w as u64;
+            c.frames_sent += 1;
+        };
+    send(&pty, &Message::Hello(hello), &mut c, &mut rng, false);
+    c.hellos_sent += 1;
+
+    while !stop.load(Ordering::Relaxed) {
+        let Some(p) = core.next_sample() else { break };
+        // Port closed and reopened later: the cable pulled and plugged back in.
+        for (i, w) in opt.reopens.iter().enumerate() {
+            if !reopened[i] && p.t_s >= w.at_s {
+                reopened[i] = true;
+                // Closing the old pty hangs the host's end up; the new one is offered (path
+                // printed, link moved) only after the outage.
+                let old = std::mem::replace(
+                    &mut pty,
+                    Pty::open().context("cannot reopen a pseudo-terminal")?,
+                );
+                drop(old);
+                let t0 = Instant::now();
+                std::thread::sleep(Duration::from_secs_f64(w.duration_s));
+                paused += t0.elapsed();
+                println!("{}", pty.path);
+                let _ = std::io::stdout().flush();
+                update_link(&opt.link, &pty.path)?;
+                decoder = Decoder::new(opt.format);
+                c.reopens += 1;
+                awaiting_first_after_reopen = Some(Instant::now());
+                send(&pty, &Message::Hello(hello), &mut c, &mut rng, false);
+                c.hellos_sent += 1;
+            }
+        }
+        let stalled = opt
+            .stalls
+            .iter()
+            .any(|w| p.t_s >= w.at_s && p.t_s < w.at_s + w.duration_s);
+        let mut st = 0u16;
+        if p.base.saturated {
+            st |= status::BASE_SATURATED;
+        }
+        if p.mass.saturated {
+            st |= status::MASS_SATURATED;
+        }
+        if p.truth.coil_on() {
+            st |= status::COIL_ON;
+        }
+        if tripped {
+            st |= status::WATCHDOG;
+        }
+        st |= status::SIMULATED;
+        let sample = wire::Sample {
+            seq: p.seq as u32,
+            t_us: (p.t_s * 1e6).round() as u64 as u32,
+            base: p.base.counts,
+            mass: p.mass.counts,
+            status: st,
+        };
+        if stalled || !p.send {
+            c.stalled_frames += 1;
+        } else {
+            publish_mono[(p.seq as usize) % RING] = rig_protocol::mono_ns();
+            send(&pty, &Message::Sample(sample), &mut c, &mut rng, true);
+        }
+
+        // Until the next sample is due: take the host's messages, run the watchdog.
+        let produced_at = Instant::now();
+        let due = start + paused + Duration::from_secs_f64((p.seq + 1) as f64 * dt / opt.speed);
+        loop {
+            let n = pty.read(&mut rx);
+            if n > 0 {
+                let mut hello_wanted = false;
+                let arrival = p.t_s + produced_at.elapsed().as_secs_f64() * opt.speed;
+                decoder.push(&rx[..n], |m| match m {
+                    Message::CoilCommand(cmd) => {
+                        let now = rig_protocol::mono_ns();
+                        let pub_ns = publish_mono[(cmd.answers as usize) % RING];
+                        if pub_ns > 0 && now >= pub_ns {
+                            core.summary.latency(now - pub_ns);
+                        }
+                        core.summary.commands_received += 1;
+                        core.command(cmd.effective_level() as f64 / u16::MAX as f64, arrival);
+                        fed_at = Instant::now();
+                        last_command_at = Some(fed_at);
+                        tripped = false;
+                        if let Some(t) = awaiting_first_after_reopen.take() {
+                            c.reopen_to_first_command_ms
+                                .push(t.elapsed().as_secs_f64() * 1e3);
+                        }
+                    }
+                    Message::Heartbeat(_) => {
+                        fed_at = Instant::now();
+                        c.heartbeats += 1;
+                    }
+                    Message::HelloRequest => hello_wanted = true,
+                    _ => {}
+                });
+                if hello_wanted {
+                    send(&pty, &Message::Hello(hello), &mut c, &mut rng, false);
+                    c.hellos_sent += 1;
+                }
+            }
+            if opt.watchdog_ms > 0
+                && !tripped
+                && fed_at.elapsed() > Duration::from_millis(opt.watchdog_ms as u64)
+                && core.produced() > 1
+            {
+                tripped = true;
+                c.watchdog_trips += 1;
+                core.safe_state(opt.safe_level);
+                core.summary.watchdog_trips += 1;
+                if let Some(t) = last_command_at {
+                    c.watchdog_after_last_command_ms
+                        .push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+            let now = Instant::now();
+            if now >= due {
+                break;
+            }
+            let left = due - now;
+            if left > Duration::from_micros(300) {
+                std::thread::sleep(
+                    (left - Duration::from_micros(200)).min(Duration::from_micros(100)),
+                );
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+    }
+    if stop.load(Ordering::Relaxed) && core.produced() < core.total() {
+        core.summary.interrupted = true;
+    }
+    let s = decoder.stats();
+    Ok(json!({
+        "port": pty.path,
+        "format": opt.format.to_string(),
+        "frames_sent": c.frames_sent,
+        "bytes_sent": c.bytes_sent,
+        "overruns": c.overruns,
+        "corrupted_bytes": c.corrupted_bytes,
+        "dropped_frames": c.dropped_frames,
+        "stalled_frames": c.stalled_frames,
+        "hellos_sent": c.hellos_sent,
+        "heartbeats_received": c.heartbeats,
+        "host_frames_ok": s.frames_ok,
+        "host_crc_errors": s.crc_errors,
+        "host_framing_errors": s.framing_errors,
+        "reopens": c.reopens,
+        "reopen_to_first_command_ms": c.reopen_to_first_command_ms,
+        "watchdog_trips": c.watchdog_trips,
+        "watchdog_after_last_command_ms": c.watchdog_after_last_command_ms,
+    }))
+}

@@ -1,0 +1,218 @@
+//! The hardware path through a real tty: plant-sim as the DAQ board on a pseudo-terminal →
+//! rig-daq → rigd → rig-daq → the board. Real time (the board paces itself), so the tests
+//! of this file run one at a time.
+
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use rig_tests::{Rig, run_bin, text};
+
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// Starts the board, waits for its port (the first line of stdout), returns its index.
+fn board(rig: &mut Rig, extra: &[&str]) -> usize {
+    let link = rig.path("board.tty");
+    let mut args = vec!["--serial", "--link", link.to_str().unwrap(), "--json"];
+    args.extend_from_slice(extra);
+    let i = rig.plant(&args);
+    let start = Instant::now();
+    while !rig.proc(i).stdout_text().starts_with("/dev/pts/") || !link.exists() {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "no pty: {}",
+            rig.logs()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    i
+}
+
+fn daq(rig: &mut Rig) -> usize {
+    let name = rig.name.clone();
+    let link = rig.path("board.tty");
+    rig.spawn(
+        "rig-daq",
+        "rig-daq",
+        &["--rig", &name, "--port", link.to_str().unwrap(), "--json"],
+        &[],
+    )
+}
+
+/// The board's JSON summary (after the port lines).
+fn board_json(rig: &mut Rig, i: usize) -> serde_json::Value {
+    let st = rig.wait(i, Duration::from_secs(60));
+    assert!(st.success(), "board failed: {}", rig.logs());
+    let out = rig.proc(i).stdout_text();
+    let json: String = out
+        .lines()
+        .skip_while(|l| l.starts_with("/dev/"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    serde_json::from_str(&json).unwrap_or_else(|e| panic!("board JSON: {e}\n{out}"))
+}
+
+fn stop_daq(rig: &mut Rig, i: usize) -> serde_json::Value {
+    rig.proc(i).signal(libc::SIGINT);
+    assert!(
+        rig.wait(i, Duration::from_secs(10)).success(),
+        "{}",
+        rig.logs()
+    );
+    rig.proc(i).json()
+}
+
+#[test]
+fn the_closed_loop_over_serial_reaches_the_damping_band() {
+    let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut rig = Rig::new("serial_loop");
+    rig.rigd(&["--arm", "--mode", "residual"]);
+    let b = board(
+        &mut rig,
+        &["--pulse", "impulse", "--onset", "0.8", "--duration", "2.5"],
+    );
+    let d = daq(&mut rig);
+    let j = board_json(&mut rig, b);
+    let dq = stop_daq(&mut rig, d);
+    let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
+    let l = &j["latency_us"];
+    eprintln!(
+        "serial: ζ_t {zeta:.4}; loop latency p50 {} p99 {} p99.9 {} max {} µs; rig-daq {dq}",
+        l["p50"], l["p99"], l["p99_9"], l["max"]
+    );
+    assert!(
+        (0.13..=0.16).contains(&zeta),
+        "ζ_t = {zeta}\n{}",
+        rig.logs()
+    );
+    assert_eq!(dq["crc_errors"], 0);
+    assert!(dq["samples"].as_u64().unwrap() > 15_000);
+}
+
+#[test]
+fn one_percent_corrupted_bytes_are_counted_and_the_loop_keeps_working() {
+    let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut rig = Rig::new("serial_corrupt");
+    rig.rigd(&["--arm", "--mode", "residual"]);
+    let b = board(
+        &mut rig,
+        &[
+            "--pulse",
+            "impulse",
+            "--onset",
+            "0.8",
+            "--duration",
+            "2.5",
+            "--serial-corrupt",
+            "0.01",
+        ],
+    );
+    let d = daq(&mut rig);
+    let j = board_json(&mut rig, b);
+    let dq = stop_daq(&mut rig, d);
+    let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
+    let errors = dq["crc_errors"].as_u64().unwrap() + dq["framing_errors"].as_u64().unwrap();
+    eprintln!(
+        "1 % corrupt bytes: ζ_t {zeta:.4}; {} bytes corrupted, rig-daq {dq}",
+        j["serial"]["corrupted_bytes"]
+    );
+    assert!(j["serial"]["corrupted_bytes"].as_u64().unwrap() > 1000);
+    assert!(errors > 500, "errors counted: {dq}");
+    assert!(dq["seq_gaps"].as_u64().unwrap() > 0);
+    // Still controlling: most samples answered, and the vibration still damped by the law.
+    assert!(
+        j["commands_received"].as_u64().unwrap() as f64
+            > 0.6 * j["samples_sent"].as_u64().unwrap() as f64,
+        "{j:#}"
+    );
+    assert!(zeta > 0.10, "ζ_t = {zeta}");
+    let ev = text(&rig.rigctl(&["events"])).0;
+    assert!(ev.contains("samples lost"), "{ev}");
+}
+
+#[test]
+fn the_port_closing_and_reopening_is_survived() {
+    let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut rig = Rig::new("serial_reopen");
+    rig.rigd(&["--arm", "--mode", "combined"]);
+    let b = board(
+        &mut rig,
+        &[
+            "--pulse",
+            "none",
+            "--duration",
+            "3",
+            "--serial-reopen",
+            "1.0+0.5",
+        ],
+    );
+    let d = daq(&mut rig);
+    let j = board_json(&mut rig, b);
+    let dq = stop_daq(&mut rig, d);
+    let back = j["serial"]["reopen_to_first_command_ms"][0]
+        .as_f64()
+        .expect("commands after the reopen");
+    eprintln!("reopen: first command {back:.1} ms after the port came back; rig-daq {dq}");
+    assert!(back < 1000.0, "{back} ms");
+    assert_eq!(dq["connects"], 2);
+    assert!(
+        rig.proc(d).stderr_text().contains("board lost")
+            && rig.proc(d).stderr_text().contains("board back")
+    );
+    // The loop resumed: commands kept coming until the end.
+    assert!(j["commands_received"].as_u64().unwrap() > 15_000, "{j:#}");
+}
+
+#[test]
+fn killing_rig_daq_puts_the_coils_in_the_safe_state_within_the_watchdog_time() {
+    let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut rig = Rig::new("serial_kill");
+    rig.rigd(&["--mode", "passive-on"]);
+    let b = board(
+        &mut rig,
+        &[
+            "--pulse",
+            "none",
+            "--duration",
+            "3",
+            "--watchdog-ms",
+            "100",
+            "--safe-coil",
+            "off",
+        ],
+    );
+    let d = daq(&mut rig);
+    std::thread::sleep(Duration::from_millis(1200));
+    rig.proc(d).signal(libc::SIGKILL);
+    let j = board_json(&mut rig, b);
+    let trips = j["serial"]["watchdog_after_last_command_ms"]
+        .as_array()
+        .unwrap();
+    let after = trips
+        .last()
+        .and_then(|v| v.as_f64())
+        .expect("a watchdog trip after the kill");
+    eprintln!("watchdog: safe state {after:.1} ms after the last command (watchdog 100 ms)");
+    assert!((100.0..160.0).contains(&after), "{after} ms");
+    assert_eq!(j["final_coil"], "off");
+}
+
+#[test]
+fn a_missing_or_forbidden_port_is_a_clear_error() {
+    let out = run_bin(
+        "rig-daq",
+        &["--rig", "nodev", "--port", "/dev/does-not-exist"],
+    );
+    let (_, err) = text(&out);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        err.contains("cannot open serial port /dev/does-not-exist")
+            && err.contains("no such device"),
+        "{err}"
+    );
+    let out = run_bin("rig-daq", &["--rig", "nodev", "--port", "/dev/null"]);
+    let (_, err) = text(&out);
+    assert!(
+        !out.status.success() && err.contains("cannot open serial port /dev/null"),
+        "{err}"
+    );
+}
