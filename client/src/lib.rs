@@ -31,7 +31,7 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         "rig {rig}: stage {stage}, mode {mode}, armed {}, coils {coil}, fault {fault}\n\
          samples {} ({:.1} Hz){}, lost {}, rejected {}, switches {}, events {}\n\
          σ {:.3}, ζ_eq theory {:.3}, live {:.3}\n\
-         actuation delay {:.2} ms ({margin} the stability limit {:.2} ms)\n\
+         actuation delay {:.2} ms ({margin} the stability limit {:.2} ms), measured {:.2} ms\n\
          compute p99 {:.2} µs, max {:.2} µs, uptime {:.1} s\n",
         if s.armed != 0 { "yes" } else { "no" },
         s.samples,
@@ -50,6 +50,7 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         s.zeta_eq_live,
         s.actuation_delay_s * 1e3,
         s.delay_limit_s * 1e3,
+        s.measured_delay_s * 1e3,
         s.compute_p99_ns as f64 / 1e3,
         s.compute_max_ns as f64 / 1e3,
         s.uptime_s
@@ -78,6 +79,7 @@ pub fn status_json(rig: &str, s: &RigStatus) -> Value {
         "zeta_eq_live": s.zeta_eq_live,
         "actuation_delay_s": s.actuation_delay_s,
         "delay_limit_s": s.delay_limit_s,
+        "measured_delay_s": s.measured_delay_s,
         "compute_p99_ns": s.compute_p99_ns,
         "compute_max_ns": s.compute_max_ns,
         "uptime_s": s.uptime_s,

@@ -96,7 +96,7 @@ pub const STATUS: Stream = Stream {
     schema: "rig_msgs/msg/RigStatus",
     fields: f!(last_seq: U64, last_t_ns: U64, samples: U64, lost_samples: U64, rejected_samples: U64,
         switch_count: U64, events: U64, uptime_s: F64, sample_rate_hz: F64, sigma: F64,
-        zeta_eq_theory: F64, zeta_eq_live: F64, actuation_delay_s: F64, delay_limit_s: F64,
+        zeta_eq_theory: F64, zeta_eq_live: F64, actuation_delay_s: F64, delay_limit_s: F64, measured_delay_s: F64,
         compute_p99_ns: U64, compute_max_ns: U64, version: U32, stage: U32, mode: U32,
         coil_state: U32, armed: U32, fault: U32, samples_flowing: U32, _pad: U32),
     size: size_of::<RigStatus>(),

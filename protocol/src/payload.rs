@@ -439,6 +439,9 @@ pub struct RigStatus {
     pub actuation_delay_s: f64,
     /// Stability limit of the delay for `σ` (App. D, fig. E2), s.
     pub delay_limit_s: f64,
+    /// Actuation delay measured from the source's coil read-back (median of the recent
+    /// switches), s; 0 until measured.
+    pub measured_delay_s: f64,
     /// p99 of the pipeline compute time over the last second, ns.
     pub compute_p99_ns: u64,
     /// Maximum pipeline compute time since start, ns.
@@ -677,19 +680,20 @@ mod tests {
 
     #[test]
     fn status_and_control_layout() {
-        assert_eq!(size_of::<RigStatus>(), 160);
+        assert_eq!(size_of::<RigStatus>(), 168);
         assert_eq!(offset_of!(RigStatus, uptime_s), 56);
-        assert_eq!(offset_of!(RigStatus, compute_p99_ns), 112);
-        assert_eq!(offset_of!(RigStatus, version), 128);
-        assert_eq!(offset_of!(RigStatus, samples_flowing), 152);
+        assert_eq!(offset_of!(RigStatus, measured_delay_s), 112);
+        assert_eq!(offset_of!(RigStatus, compute_p99_ns), 120);
+        assert_eq!(offset_of!(RigStatus, version), 136);
+        assert_eq!(offset_of!(RigStatus, samples_flowing), 160);
         assert_eq!(size_of::<ControlRequest>(), 80);
         assert_eq!(offset_of!(ControlRequest, op), 20);
         assert_eq!(offset_of!(ControlRequest, key), 32);
-        assert_eq!(size_of::<ControlResponse>(), 344);
+        assert_eq!(size_of::<ControlResponse>(), 352);
         assert_eq!(offset_of!(ControlResponse, status), 16);
-        assert_eq!(offset_of!(ControlResponse, version), 176);
-        assert_eq!(offset_of!(ControlResponse, error), 180);
-        assert_eq!(offset_of!(ControlResponse, message), 184);
+        assert_eq!(offset_of!(ControlResponse, version), 184);
+        assert_eq!(offset_of!(ControlResponse, error), 188);
+        assert_eq!(offset_of!(ControlResponse, message), 192);
     }
 
     #[test]

@@ -28,14 +28,21 @@ fn board(rig: &mut Rig, extra: &[&str]) -> usize {
 }
 
 fn daq(rig: &mut Rig) -> usize {
+    daq_with(rig, &[])
+}
+
+fn daq_with(rig: &mut Rig, extra: &[&str]) -> usize {
     let name = rig.name.clone();
     let link = rig.path("board.tty");
-    rig.spawn(
-        "rig-daq",
-        "rig-daq",
-        &["--rig", &name, "--port", link.to_str().unwrap(), "--json"],
-        &[],
-    )
+    let mut args = vec![
+        "--rig",
+        name.as_str(),
+        "--port",
+        link.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    rig.spawn("rig-daq", "rig-daq", &args, &[])
 }
 
 /// The board's JSON summary (after the port lines).
@@ -86,6 +93,37 @@ fn the_closed_loop_over_serial_reaches_the_damping_band() {
     );
     assert_eq!(dq["crc_errors"], 0);
     assert!(dq["samples"].as_u64().unwrap() > 15_000);
+}
+
+#[test]
+fn the_ascii_format_closes_the_loop_too() {
+    let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut rig = Rig::new("serial_ascii");
+    rig.rigd(&["--arm", "--mode", "residual"]);
+    let b = board(
+        &mut rig,
+        &[
+            "--pulse",
+            "impulse",
+            "--onset",
+            "0.8",
+            "--duration",
+            "2.5",
+            "--serial-format",
+            "ascii",
+        ],
+    );
+    let d = daq_with(&mut rig, &["--format", "ascii"]);
+    let j = board_json(&mut rig, b);
+    let dq = stop_daq(&mut rig, d);
+    let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
+    eprintln!("ascii: ζ_t {zeta:.4}; rig-daq {dq}");
+    assert_eq!(dq["format"], "ascii");
+    assert!(
+        (0.13..=0.16).contains(&zeta),
+        "ζ_t = {zeta}\n{}",
+        rig.logs()
+    );
 }
 
 #[test]

@@ -237,6 +237,9 @@ pub struct DelayConfig {
     /// Command → stiffness delay (transport, driver, coil L/R), s.
     pub actuation_delay_s: f64,
     pub compensation: Compensation,
+    /// Use the delay measured from the source's coil read-back (once two switches have
+    /// been seen) instead of `actuation_delay_s`.
+    pub use_measured: bool,
 }
 
 impl Default for DelayConfig {
@@ -244,6 +247,7 @@ impl Default for DelayConfig {
         Self {
             actuation_delay_s: 0.0,
             compensation: Compensation::None,
+            use_measured: false,
         }
     }
 }

@@ -175,7 +175,17 @@ pub struct Pipeline {
     delay_limit_s: f64,
     zeta_eq_theory: f64,
     predicted: bool,
+    /// The source reports the coil state (it set COIL_ON at least once).
+    readback_seen: bool,
+    /// The last switch commanded and not yet seen in the read-back: (time, state).
+    pending_switch: Option<(u64, bool)>,
+    delays: [f64; DELAY_SAMPLES],
+    n_delays: usize,
+    measured_delay_s: f64,
 }
+
+/// Switches over which the measured actuation delay is a median.
+const DELAY_SAMPLES: usize = 16;
 
 const MIN_SHOCK_NS: u64 = 1_000_000;
 
@@ -253,6 +263,11 @@ impl Pipeline {
             delay_limit_s,
             zeta_eq_theory: rig_model::theory::zeta_eq(sigma),
             predicted: false,
+            readback_seen: false,
+            pending_switch: None,
+            delays: [0.0; DELAY_SAMPLES],
+            n_delays: 0,
+            measured_delay_s: 0.0,
             cfg: Box::new(cfg),
         };
         p.rebuild(dt);
@@ -494,6 +509,7 @@ impl Pipeline {
             && s.flags & (sample_flags::BASE_SATURATED | sample_flags::MASS_SATURATED) == 0
             && s.base_accel_mps2.abs() <= self.cfg.conditioning.max_abs_accel_mps2
             && s.mass_accel_mps2.abs() <= self.cfg.conditioning.max_abs_accel_mps2;
+        self.measure_delay(s);
         let acting = self.delay.acting();
         let mut reason;
         let est;
@@ -530,6 +546,7 @@ impl Pipeline {
         // Command.
         if self.samples > 1 && self.coil as u32 != self.last_command.state {
             self.switches += 1;
+            self.pending_switch = Some((t, self.coil == CoilState::On));
             let (r, c) = (reason, self.coil);
             self.event(
                 out,
@@ -608,6 +625,43 @@ impl Pipeline {
             flags,
             fault: self.fault as u32,
         };
+    }
+
+    /// The actuation delay from the source's read-back of the coil (COIL_ON): the time from
+    /// a switch command to the first sample that shows it.
+    fn measure_delay(&mut self, s: &SampleIn) {
+        let on = s.flags & sample_flags::COIL_ON != 0;
+        self.readback_seen |= on;
+        let Some((t0, want)) = self.pending_switch else {
+            return;
+        };
+        if !self.readback_seen || on != want {
+            return;
+        }
+        self.pending_switch = None;
+        let d = s.t_ns.saturating_sub(t0) as f64 * 1e-9;
+        self.delays[self.n_delays % DELAY_SAMPLES] = d;
+        self.n_delays += 1;
+        let n = self.n_delays.min(DELAY_SAMPLES);
+        let mut sorted = self.delays;
+        sorted[..n].sort_unstable_by(f64::total_cmp);
+        self.measured_delay_s = sorted[n / 2];
+    }
+
+    /// The delay used for the stiffness acting now and for prediction: the measured one,
+    /// when configured so and available, taken at a stage boundary only (changing it in the
+    /// middle of the residual law would jolt the prediction).
+    fn adopt_measured_delay(&mut self) {
+        if self.cfg.delay.use_measured && self.n_delays >= 1 {
+            let dt = self.dt_ns as f64 * 1e-9;
+            self.delay
+                .set_delay((self.measured_delay_s / dt).round() as usize);
+        }
+    }
+
+    /// The actuation delay measured from the coil read-back, s (0 until measured).
+    pub fn measured_delay_s(&self) -> f64 {
+        self.measured_delay_s
     }
 
     fn hold_coil(&self) -> CoilState {
@@ -784,6 +838,7 @@ impl Pipeline {
         est: &crate::estimator::Estimate,
         why: &str,
     ) {
+        self.adopt_measured_delay();
         self.monitor.reset();
         self.quiet_since = None;
         self.law.start(t, est.z, est.zd, est.mass_accel);
@@ -1130,6 +1185,7 @@ impl Pipeline {
             zeta_eq_live: self.decay.zeta_eq,
             actuation_delay_s: self.cfg.delay.actuation_delay_s,
             delay_limit_s: self.delay_limit_s,
+            measured_delay_s: self.measured_delay_s,
             compute_p99_ns: 0,
             compute_max_ns: 0,
             version: PROTOCOL_VERSION,

@@ -98,7 +98,12 @@ fn run(cfg: Config, sc: Scenario, control: Option<Mode>) -> Run {
             t_ns: (t * 1e9).round() as u64,
             base_accel_mps2: base.measure(o.base.accel_mps2).accel_mps2,
             mass_accel_mps2: m,
-            flags: sample_flags::SIMULATED,
+            flags: sample_flags::SIMULATED
+                | if o.coil_on() {
+                    sample_flags::COIL_ON
+                } else {
+                    0
+                },
         };
         pipe.process(&s, &mut out);
         for e in out.events() {
@@ -319,6 +324,50 @@ fn delay_past_the_limit_latches_a_fault_and_prediction_restores_stability() {
     let zeta2 = zeta_from_truth(&r2, r2.onset);
     eprintln!("ζ_eq no delay {zeta0:.4}, predictive {zeta2:.4}");
     assert!(zeta2 >= 0.8 * zeta0, "{zeta2} vs {zeta0}");
+}
+
+#[test]
+fn the_actuation_delay_is_measured_from_the_coil_read_back_and_used() {
+    // Combined strategy: the shock stage's switches measure the delay before the residual
+    // law needs it. Configured delay 0; the plant's is 12 ms, past the 7.4 ms limit.
+    let rig = Preset::Nylon12V.params();
+    let pulse = Pulse::VersedSine {
+        amplitude_m: 0.5e-3,
+        tau_s: 0.44 * rig.period_on(),
+    };
+    let sc = |delay| Scenario {
+        pulse: pulse.clone(),
+        zeta: Some(0.005),
+        plant_delay: delay,
+        duration: 2.0,
+        ..Default::default()
+    };
+    let mut cfg = delay_config(0.0, Compensation::Predictive);
+    cfg.delay.use_measured = true;
+    let r = run(cfg, sc(0.012), Some(Mode::Combined));
+    assert!(r.faults.is_empty(), "{:?}", r.faults);
+    let r0 = run(
+        delay_config(0.0, Compensation::None),
+        sc(0.0),
+        Some(Mode::Combined),
+    );
+    let from = r.onset + 0.44 * rig.period_on() + 0.25 * rig.period_on();
+    let (zeta, zeta0) = (
+        zeta_from_truth(&r, from + 0.012),
+        zeta_from_truth(&r0, from),
+    );
+    eprintln!("measured-delay prediction: residual ζ_eq {zeta:.4} vs no delay {zeta0:.4}");
+    assert!(zeta >= 0.8 * zeta0, "{zeta} vs {zeta0}");
+    // Without the measurement the same plant goes unstable.
+    let r1 = run(
+        delay_config(0.0, Compensation::Predictive),
+        sc(0.012),
+        Some(Mode::Combined),
+    );
+    assert!(
+        !r1.faults.is_empty(),
+        "expected a fault without the measured delay"
+    );
 }
 
 #[test]
