@@ -347,17 +347,8 @@ pub fn run(
                         .push(t.elapsed().as_secs_f64() * 1e3);
                 }
             }
-            let now = Instant::now();
-            if now >= due {
+            if !crate::sim::pace_towards(due) {
                 break;
-            }
-            let left = due - now;
-            if left > Duration::from_micros(300) {
-                std::thread::sleep(
-                    (left - Duration::from_micros(200)).min(Duration::from_micros(100)),
-                );
-            } else {
-                std::hint::spin_loop();
             }
         }
     }

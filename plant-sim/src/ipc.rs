@@ -288,17 +288,8 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                         watchdog_tripped = false;
                     }
                 }
-                let now = Instant::now();
-                if now >= due {
+                if !crate::sim::pace_towards(due) {
                     break;
-                }
-                let left = due - now;
-                if left > Duration::from_micros(300) {
-                    std::thread::sleep(
-                        (left - Duration::from_micros(200)).min(Duration::from_micros(100)),
-                    );
-                } else {
-                    std::hint::spin_loop();
                 }
             }
         }

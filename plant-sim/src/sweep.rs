@@ -241,6 +241,29 @@ fn series_by(rows: &[Vec<f64>], key: usize, x: usize, y: usize, label: &str) -> 
         .collect()
 }
 
+/// A panel of simulated curves (column `sim`) with the theory's (column `theory`) dashed,
+/// one pair per value of column `key`, against column `x`.
+fn sim_vs_theory(
+    title: &str,
+    y_label: &str,
+    rows: &[Vec<f64>],
+    cols: (usize, usize, usize, usize),
+    labels: (&str, &str),
+) -> Panel {
+    let (key, x, sim, theory) = cols;
+    let mut p = Panel::new(title, "σ", y_label);
+    p.series = series_by(rows, key, x, sim, labels.0);
+    p.series.extend(
+        series_by(rows, key, x, theory, labels.1)
+            .into_iter()
+            .map(|s| Series {
+                style: rig_plot::Style::Dashed,
+                ..s
+            }),
+    );
+    p
+}
+
 pub fn run(sweep: Sweep) -> Result<()> {
     match sweep {
         Sweep::Srs(a) => {
@@ -365,19 +388,12 @@ pub fn run(sweep: Sweep) -> Result<()> {
                 "sigma,zeta,decay_ratio_per_cycle,zeta_eq,zeta_eq_theory",
                 &rows,
             )?;
-            let mut p = Panel::new(
+            let p = sim_vs_theory(
                 "equivalent damping of the on-off law (figs 4.11, 4.13)",
-                "σ",
                 "ζ_eq",
-            );
-            p.series = series_by(&rows, 1, 0, 3, "simulated, ζ");
-            p.series.extend(
-                series_by(&rows, 1, 0, 4, "theory, ζ")
-                    .into_iter()
-                    .map(|s| Series {
-                        style: rig_plot::Style::Dashed,
-                        ..s
-                    }),
+                &rows,
+                (1, 0, 3, 4),
+                ("simulated, ζ", "theory, ζ"),
             );
             plot(&a.plot.plot, vec![p])
         }
@@ -405,19 +421,12 @@ pub fn run(sweep: Sweep) -> Result<()> {
                 "omega,sigma,mu,energy_dissipated_pct,energy_dissipated_pct_theory",
                 &rows,
             )?;
-            let mut p = Panel::new(
+            let p = sim_vs_theory(
                 "energy dissipated at the first impact (fig. 4.19)",
-                "σ",
                 "% of the energy",
-            );
-            p.series = series_by(&rows, 0, 1, 3, "simulated, Ω");
-            p.series.extend(
-                series_by(&rows, 0, 1, 4, "(4.38), Ω")
-                    .into_iter()
-                    .map(|s| Series {
-                        style: rig_plot::Style::Dashed,
-                        ..s
-                    }),
+                &rows,
+                (0, 1, 3, 4),
+                ("simulated, Ω", "(4.38), Ω"),
             );
             plot(&a.plot.plot, vec![p])
         }

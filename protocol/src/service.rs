@@ -351,22 +351,38 @@ pub fn open_wakeup<T: Topic>(
         })
 }
 
-/// Opens (or creates) the `<rig>/control` request-response service.
-pub fn open_control(
+/// The `<rig>/control` service with its settings, ready to open or create.
+fn control_builder(
     node: &RigNode,
+    full: &str,
 ) -> Result<
-    request_response::PortFactory<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    iceoryx2::service::builder::request_response::Builder<
+        ControlRequest,
+        (),
+        ControlResponse,
+        (),
+        ipc::Service,
+    >,
     ProtocolError,
 > {
-    let full = node.rig.service(CONTROL_SUFFIX);
-    node.node
-        .service_builder(&service_name(&full)?)
+    Ok(node
+        .node
+        .service_builder(&service_name(full)?)
         .request_response::<ControlRequest, ControlResponse>()
         .max_servers(1)
         .max_clients(8)
         .max_nodes(16)
         .max_active_requests_per_client(CONTROL_MAX_ACTIVE_REQUESTS)
-        .max_response_buffer_size(4)
+        .max_response_buffer_size(4))
+}
+
+type ControlService =
+    request_response::PortFactory<ipc::Service, ControlRequest, (), ControlResponse, ()>;
+
+/// Opens (or creates) the `<rig>/control` request-response service.
+pub fn open_control(node: &RigNode) -> Result<ControlService, ProtocolError> {
+    let full = node.rig.service(CONTROL_SUFFIX);
+    control_builder(node, &full)?
         .open_or_create()
         .map_err(|e| ProtocolError::Service {
             service: full,
@@ -376,33 +392,19 @@ pub fn open_control(
 
 /// Opens the `<rig>/control` service only if it exists (a client must not create it):
 /// [`ProtocolError::NotRunning`] when no rigd has created it.
-pub fn open_control_existing(
-    node: &RigNode,
-) -> Result<
-    request_response::PortFactory<ipc::Service, ControlRequest, (), ControlResponse, ()>,
-    ProtocolError,
-> {
+pub fn open_control_existing(node: &RigNode) -> Result<ControlService, ProtocolError> {
     use iceoryx2::service::builder::request_response::RequestResponseOpenError;
     let full = node.rig.service(CONTROL_SUFFIX);
-    node.node
-        .service_builder(&service_name(&full)?)
-        .request_response::<ControlRequest, ControlResponse>()
-        .max_servers(1)
-        .max_clients(8)
-        .max_nodes(16)
-        .max_active_requests_per_client(CONTROL_MAX_ACTIVE_REQUESTS)
-        .max_response_buffer_size(4)
-        .open()
-        .map_err(|e| match e {
-            RequestResponseOpenError::DoesNotExist => ProtocolError::NotRunning {
-                rig: node.rig.to_string(),
-                service: full.clone(),
-            },
-            e => ProtocolError::Service {
-                service: full.clone(),
-                reason: format!("{e:?}"),
-            },
-        })
+    control_builder(node, &full)?.open().map_err(|e| match e {
+        RequestResponseOpenError::DoesNotExist => ProtocolError::NotRunning {
+            rig: node.rig.to_string(),
+            service: full.clone(),
+        },
+        e => ProtocolError::Service {
+            service: full.clone(),
+            reason: format!("{e:?}"),
+        },
+    })
 }
 
 /// Waits until `f` returns true or `timeout` passes, polling every millisecond.

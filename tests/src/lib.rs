@@ -287,6 +287,33 @@ impl Rig {
         self.spawn("plant-sim", "plant-sim", &args, &[])
     }
 
+    /// Starts `rigctl record` into `file` (extra arguments after it, e.g. `--duration`),
+    /// returns once it is subscribed.
+    pub fn start_recorder(&mut self, file: &str, extra: &[&str]) -> usize {
+        let name = self.name.clone();
+        let out = self.path(file);
+        let mut args = vec![
+            "record",
+            "--rig",
+            name.as_str(),
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let i = self.spawn("record", "rigctl", &args, &[]);
+        let start = Instant::now();
+        while !self.procs[i].stderr_text().contains("recording rig") {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "recorder did not start: {}",
+                self.logs()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        i
+    }
+
     /// Runs rigctl on this rig to completion (at most 30 s).
     pub fn rigctl(&self, args: &[&str]) -> Output {
         let mut cmd = Command::new(bin("rigctl"));

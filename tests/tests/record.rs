@@ -4,41 +4,11 @@
 //! real time and must not share the two cores with each other.
 
 use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rig_tests::{Rig, run_bin, text};
 
 static SERIAL: Mutex<()> = Mutex::new(());
-
-fn start_recorder(rig: &mut Rig, file: &str, duration: &str) -> usize {
-    let name = rig.name.clone();
-    let out = rig.path(file);
-    let i = rig.spawn(
-        "record",
-        "rigctl",
-        &[
-            "record",
-            "--rig",
-            &name,
-            "--out",
-            out.to_str().unwrap(),
-            "--duration",
-            duration,
-            "--json",
-        ],
-        &[],
-    );
-    let start = Instant::now();
-    while !rig.proc(i).stderr_text().contains("recording rig") {
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "recorder did not start: {}",
-            rig.logs()
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    i
-}
 
 #[test]
 fn sixty_seconds_of_10_khz_telemetry_lose_nothing_and_analyze_matches_the_plant() {
@@ -47,7 +17,7 @@ fn sixty_seconds_of_10_khz_telemetry_lose_nothing_and_analyze_matches_the_plant(
     // Passive (coils held on): real-time control on a loaded 2-core machine is not what is
     // tested here; recording and analysis are, with rigd publishing its telemetry.
     rig.rigd(&["--mode", "passive-on"]);
-    let rec = start_recorder(&mut rig, "run.mcap", "61");
+    let rec = rig.start_recorder("run.mcap", &["--duration", "61"]);
     let p = rig.plant(&[
         "--pulse",
         "shaker",
@@ -200,8 +170,8 @@ fn broadband_recordings_identify_the_rig_like_chapter_5() {
     // 4x real time: 19 Welch averages of 8 s segments.
     let mut on = Rig::new("ident_on");
     let mut off = Rig::new("ident_off");
-    let r_on = start_recorder(&mut on, "on.mcap", "30");
-    let r_off = start_recorder(&mut off, "off.mcap", "30");
+    let r_on = on.start_recorder("on.mcap", &["--duration", "30"]);
+    let r_off = off.start_recorder("off.mcap", &["--duration", "30"]);
     let args = |coil: &'static str| {
         vec![
             "--coil",

@@ -1,7 +1,7 @@
 //! rigd in closed loop with plant-sim (lock-step, nylon 12 V preset): the thesis's results
 //! through the real processes and iceoryx2, and the daemon's safety behaviour.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rig_client::mcapfmt::Recording;
 use rig_protocol::{CoilCommand, CommandReason, SimTruth, Telemetry};
@@ -14,35 +14,6 @@ fn plant_json(rig: &mut Rig, args: &[&str]) -> serde_json::Value {
     let st = rig.wait(p, Duration::from_secs(120));
     assert!(st.success(), "plant-sim failed: {}", rig.logs());
     rig.proc(p).json()
-}
-
-/// Starts `rigctl record`, returns once it is subscribed.
-fn start_recorder(rig: &mut Rig, file: &str) -> usize {
-    let name = rig.name.clone();
-    let out = rig.path(file);
-    let i = rig.spawn(
-        "record",
-        "rigctl",
-        &[
-            "record",
-            "--rig",
-            &name,
-            "--out",
-            out.to_str().unwrap(),
-            "--json",
-        ],
-        &[],
-    );
-    let start = Instant::now();
-    while !rig.proc(i).stderr_text().contains("recording rig") {
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "recorder did not start: {}",
-            rig.logs()
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    i
 }
 
 fn stop_recorder(rig: &mut Rig, i: usize) -> serde_json::Value {
@@ -90,7 +61,7 @@ fn residual_law_gives_the_measured_total_damping_for_both_forms() {
             "--mode",
             "residual",
         ]);
-        let rec = start_recorder(&mut rig, "run.mcap");
+        let rec = rig.start_recorder("run.mcap", &[]);
         let j = plant_json(
             &mut rig,
             &[
@@ -331,7 +302,7 @@ fn the_inverted_law_is_caught() {
 fn samples_stopping_commands_the_safe_state_within_the_timeout() {
     let mut rig = Rig::new("stall");
     rig.rigd(&["--arm", "--mode", "residual"]);
-    let rec = start_recorder(&mut rig, "stall.mcap");
+    let rec = rig.start_recorder("stall.mcap", &[]);
     // Real time: the plant stops publishing for 1 s at t = 0.5 s, then carries on.
     let j = plant_json(
         &mut rig,
