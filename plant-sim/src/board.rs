@@ -347,7 +347,9 @@ pub fn run(
                         .push(t.elapsed().as_secs_f64() * 1e3);
                 }
             }
-            if !crate::sim::pace_towards(due) {
+            // A board's samples come with USB-like jitter anyway: sleeping instead of spinning
+            // leaves the cores to rig-daq and rigd.
+            if !crate::sim::pace_towards(due, Duration::ZERO) {
                 break;
             }
         }

@@ -288,7 +288,7 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                         watchdog_tripped = false;
                     }
                 }
-                if !crate::sim::pace_towards(due) {
+                if !crate::sim::pace_towards(due, Duration::from_micros(300)) {
                     break;
                 }
             }

@@ -196,17 +196,21 @@ impl SimCore {
 }
 
 /// One step of waiting for `due` while the caller polls for commands between steps: false
-/// once `due` has come. Sleeps in slices of at most 100 µs while more than 300 µs remain
-/// (so commands are still taken within ~0.1 ms), spins for the rest.
-pub fn pace_towards(due: std::time::Instant) -> bool {
+/// once `due` has come. Sleeps in slices of at most 100 µs while more than `spin` remains
+/// (so commands are still taken within ~0.1 ms), spins for the rest (`spin` = 0: never
+/// spins, at the price of the sleeps' overshoot, ~50-60 µs here).
+pub fn pace_towards(due: std::time::Instant, spin: std::time::Duration) -> bool {
     use std::time::{Duration, Instant};
     let now = Instant::now();
     if now >= due {
         return false;
     }
     let left = due - now;
-    if left > Duration::from_micros(300) {
-        std::thread::sleep((left - Duration::from_micros(200)).min(Duration::from_micros(100)));
+    if left > spin {
+        std::thread::sleep(
+            left.saturating_sub(spin.min(Duration::from_micros(200)))
+                .min(Duration::from_micros(100)),
+        );
     } else {
         std::hint::spin_loop();
     }

@@ -58,6 +58,28 @@ fn board_json(rig: &mut Rig, i: usize) -> serde_json::Value {
     serde_json::from_str(&json).unwrap_or_else(|e| panic!("board JSON: {e}\n{out}"))
 }
 
+/// Runs a real-time closed-loop check up to three times. The serial path paces itself in
+/// real time, so a machine that cannot keep up (another job eating the two cores) delays
+/// commands by milliseconds, which is the App. D instability the controller is built to
+/// catch, not a wrong result. A run counts as inconclusive, and is repeated, only when its
+/// own latency figures show the machine was not keeping real time (p99.9 over 2 ms).
+fn with_retries(name: &str, mut attempt: impl FnMut(&str) -> (bool, f64, String)) {
+    let mut log = String::new();
+    for i in 0..3 {
+        let (ok, p99_9_us, report) = attempt(&format!("{name}{i}"));
+        if ok {
+            return;
+        }
+        log.push_str(&format!("attempt {i}: {report}\n"));
+        assert!(
+            p99_9_us > 2000.0,
+            "failed with a machine that kept real time:\n{log}"
+        );
+        eprintln!("inconclusive (latency p99.9 {p99_9_us:.0} µs), repeating: {report}");
+    }
+    panic!("three inconclusive runs:\n{log}");
+}
+
 fn stop_daq(rig: &mut Rig, i: usize) -> serde_json::Value {
     rig.proc(i).signal(libc::SIGINT);
     assert!(
@@ -71,100 +93,110 @@ fn stop_daq(rig: &mut Rig, i: usize) -> serde_json::Value {
 #[test]
 fn the_closed_loop_over_serial_reaches_the_damping_band() {
     let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let mut rig = Rig::new("serial_loop");
-    rig.rigd(&["--arm", "--mode", "residual"]);
-    let b = board(
-        &mut rig,
-        &["--pulse", "impulse", "--onset", "0.8", "--duration", "2.5"],
-    );
-    let d = daq(&mut rig);
-    let j = board_json(&mut rig, b);
-    let dq = stop_daq(&mut rig, d);
-    let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
-    let l = &j["latency_us"];
-    eprintln!(
-        "serial: ζ_t {zeta:.4}; loop latency p50 {} p99 {} p99.9 {} max {} µs; rig-daq {dq}",
-        l["p50"], l["p99"], l["p99_9"], l["max"]
-    );
-    assert!(
-        (0.13..=0.16).contains(&zeta),
-        "ζ_t = {zeta}\n{}",
-        rig.logs()
-    );
-    assert_eq!(dq["crc_errors"], 0);
-    assert!(dq["samples"].as_u64().unwrap() > 15_000);
+    with_retries("serial_loop", |name| {
+        let mut rig = Rig::new(name);
+        rig.rigd(&["--arm", "--mode", "residual"]);
+        let b = board(
+            &mut rig,
+            &["--pulse", "impulse", "--onset", "0.8", "--duration", "2.5"],
+        );
+        let d = daq(&mut rig);
+        let j = board_json(&mut rig, b);
+        let dq = stop_daq(&mut rig, d);
+        let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
+        let l = &j["latency_us"];
+        let report = format!(
+            "ζ_t {zeta:.4}; loop latency p50 {} p99 {} p99.9 {} max {} µs; rig-daq {dq}",
+            l["p50"], l["p99"], l["p99_9"], l["max"]
+        );
+        eprintln!("serial: {report}");
+        assert_eq!(dq["crc_errors"], 0);
+        assert!(dq["samples"].as_u64().unwrap() > 15_000);
+        (
+            (0.13..=0.16).contains(&zeta),
+            l["p99_9"].as_f64().unwrap_or(0.0),
+            report,
+        )
+    });
 }
 
 #[test]
 fn the_ascii_format_closes_the_loop_too() {
     let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let mut rig = Rig::new("serial_ascii");
-    rig.rigd(&["--arm", "--mode", "residual"]);
-    let b = board(
-        &mut rig,
-        &[
-            "--pulse",
-            "impulse",
-            "--onset",
-            "0.8",
-            "--duration",
-            "2.5",
-            "--serial-format",
-            "ascii",
-        ],
-    );
-    let d = daq_with(&mut rig, &["--format", "ascii"]);
-    let j = board_json(&mut rig, b);
-    let dq = stop_daq(&mut rig, d);
-    let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
-    eprintln!("ascii: ζ_t {zeta:.4}; rig-daq {dq}");
-    assert_eq!(dq["format"], "ascii");
-    assert!(
-        (0.13..=0.16).contains(&zeta),
-        "ζ_t = {zeta}\n{}",
-        rig.logs()
-    );
+    with_retries("serial_ascii", |name| {
+        let mut rig = Rig::new(name);
+        rig.rigd(&["--arm", "--mode", "residual"]);
+        let b = board(
+            &mut rig,
+            &[
+                "--pulse",
+                "impulse",
+                "--onset",
+                "0.8",
+                "--duration",
+                "2.5",
+                "--serial-format",
+                "ascii",
+            ],
+        );
+        let d = daq_with(&mut rig, &["--format", "ascii"]);
+        let j = board_json(&mut rig, b);
+        let dq = stop_daq(&mut rig, d);
+        let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
+        let report = format!("ζ_t {zeta:.4}; latency {}; rig-daq {dq}", j["latency_us"]);
+        eprintln!("ascii: {report}");
+        assert_eq!(dq["format"], "ascii");
+        (
+            (0.13..=0.16).contains(&zeta),
+            j["latency_us"]["p99_9"].as_f64().unwrap_or(0.0),
+            report,
+        )
+    });
 }
 
 #[test]
 fn one_percent_corrupted_bytes_are_counted_and_the_loop_keeps_working() {
     let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let mut rig = Rig::new("serial_corrupt");
-    rig.rigd(&["--arm", "--mode", "residual"]);
-    let b = board(
-        &mut rig,
-        &[
-            "--pulse",
-            "impulse",
-            "--onset",
-            "0.8",
-            "--duration",
-            "2.5",
-            "--serial-corrupt",
-            "0.01",
-        ],
-    );
-    let d = daq(&mut rig);
-    let j = board_json(&mut rig, b);
-    let dq = stop_daq(&mut rig, d);
-    let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
-    let errors = dq["crc_errors"].as_u64().unwrap() + dq["framing_errors"].as_u64().unwrap();
-    eprintln!(
-        "1 % corrupt bytes: ζ_t {zeta:.4}; {} bytes corrupted, rig-daq {dq}",
-        j["serial"]["corrupted_bytes"]
-    );
-    assert!(j["serial"]["corrupted_bytes"].as_u64().unwrap() > 1000);
-    assert!(errors > 500, "errors counted: {dq}");
-    assert!(dq["seq_gaps"].as_u64().unwrap() > 0);
-    // Still controlling: most samples answered, and the vibration still damped by the law.
-    assert!(
-        j["commands_received"].as_u64().unwrap() as f64
-            > 0.6 * j["samples_sent"].as_u64().unwrap() as f64,
-        "{j:#}"
-    );
-    assert!(zeta > 0.10, "ζ_t = {zeta}");
-    let ev = text(&rig.rigctl(&["events"])).0;
-    assert!(ev.contains("samples lost"), "{ev}");
+    with_retries("serial_corrupt", |name| {
+        let mut rig = Rig::new(name);
+        rig.rigd(&["--arm", "--mode", "residual"]);
+        let b = board(
+            &mut rig,
+            &[
+                "--pulse",
+                "impulse",
+                "--onset",
+                "0.8",
+                "--duration",
+                "2.5",
+                "--serial-corrupt",
+                "0.01",
+            ],
+        );
+        let d = daq(&mut rig);
+        let j = board_json(&mut rig, b);
+        let dq = stop_daq(&mut rig, d);
+        let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
+        let errors = dq["crc_errors"].as_u64().unwrap() + dq["framing_errors"].as_u64().unwrap();
+        let report = format!(
+            "ζ_t {zeta:.4}; {} bytes corrupted, rig-daq {dq}",
+            j["serial"]["corrupted_bytes"]
+        );
+        eprintln!("1 % corrupt bytes: {report}");
+        assert!(j["serial"]["corrupted_bytes"].as_u64().unwrap() > 1000);
+        assert!(errors > 500, "errors counted: {dq}");
+        assert!(dq["seq_gaps"].as_u64().unwrap() > 0);
+        let ev = text(&rig.rigctl(&["events"])).0;
+        assert!(ev.contains("samples lost"), "{ev}");
+        // Still controlling: most samples answered, and the vibration still damped by the law.
+        let answered = j["commands_received"].as_u64().unwrap() as f64
+            > 0.6 * j["samples_sent"].as_u64().unwrap() as f64;
+        (
+            answered && zeta > 0.10,
+            j["latency_us"]["p99_9"].as_f64().unwrap_or(0.0),
+            report,
+        )
+    });
 }
 
 #[test]
