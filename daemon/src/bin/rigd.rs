@@ -115,24 +115,18 @@ fn run(cli: Cli) -> Result<i32> {
         0.0
     };
     let comp = format!("{:?}", cfg.delay.compensation).to_lowercase();
+    let margin_line = format!(
+        "delay margin: actuation delay {:.2} ms is {margin:.0} % of the stability limit {:.2} ms \
+         ({:.4} T_m for σ = {:.3}, App. D); compensation {comp}",
+        delay * 1e3,
+        limit * 1e3,
+        limit / cfg.rig.mean_period(),
+        cfg.rig.sigma()
+    );
     if delay > limit {
-        tracing::warn!(
-            "delay margin: actuation delay {:.2} ms is {margin:.0} % of the stability limit {:.2} ms \
-             ({:.4} T_m for σ = {:.3}, App. D); compensation {comp}",
-            delay * 1e3,
-            limit * 1e3,
-            limit / cfg.rig.mean_period(),
-            cfg.rig.sigma()
-        );
+        tracing::warn!("{margin_line}");
     } else {
-        tracing::info!(
-            "delay margin: actuation delay {:.2} ms is {margin:.0} % of the stability limit {:.2} ms \
-             ({:.4} T_m for σ = {:.3}, App. D); compensation {comp}",
-            delay * 1e3,
-            limit * 1e3,
-            limit / cfg.rig.mean_period(),
-            cfg.rig.sigma()
-        );
+        tracing::info!("{margin_line}");
     }
     let stop = Arc::new(AtomicBool::new(false));
     {
