@@ -23,7 +23,7 @@ use rig_protocol::wire::{
 };
 use rig_protocol::{
     AccelSample, CoilCommand, CoilState, DaqStatus, NodeOptions, PROTOCOL_VERSION, RigName,
-    create_node, mono_ns, open_topic, open_wakeup, sample_flags,
+    create_node, create_source_publisher, mono_ns, open_topic, open_wakeup, sample_flags,
 };
 use serde_json::{Value, json};
 
@@ -82,6 +82,16 @@ fn calibration(hello: &Hello, cfg: &Calibration) -> Calibration {
 
 /// Runs until `stop`. The port must open the first time (a wrong path is an error at once);
 /// later losses are survived.
+/// The board command that holds the coil in the configured safe state.
+fn safe_command(safe: CoilState) -> Message {
+    Message::CoilCommand(wire::CoilCommand {
+        seq: 0,
+        answers: 0,
+        on: safe == CoilState::On,
+        level: if safe == CoilState::On { u16::MAX } else { 0 },
+    })
+}
+
 pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Value> {
     let first = open(opt).map_err(|e| anyhow!(describe_open_error(&opt.port, &e)))?;
     let _ = serialport::SerialPort::clear(&first, serialport::ClearBuffer::Input);
@@ -92,17 +102,7 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
             node_name: "rig-daq".into(),
         },
     )?;
-    let accel_pub = open_topic::<AccelSample>(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| {
-            anyhow!(
-                "cannot publish {}/accel ({e:?}): another sample source (plant-sim or rig-daq) \
-                 already runs for rig {:?}",
-                opt.rig,
-                opt.rig.as_str()
-            )
-        })?;
+    let accel_pub = create_source_publisher(&node)?;
     let accel_notifier = open_wakeup::<AccelSample>(&node)?
         .notifier_builder()
         .create()
@@ -319,13 +319,7 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
         // Host → board: the safe state first after a reconnect, then rigd's commands.
         if lost.is_none() && send_safe_on_connect && hello.is_some() {
             send_safe_on_connect = false;
-            let cmd = wire::CoilCommand {
-                seq: 0,
-                answers: 0,
-                on: safe == CoilState::On,
-                level: if safe == CoilState::On { u16::MAX } else { 0 },
-            };
-            if let Err(e) = write_msg(p, &Message::CoilCommand(cmd), &mut frame) {
+            if let Err(e) = write_msg(p, &safe_command(safe), &mut frame) {
                 lost = Some(e.to_string());
             }
         }
@@ -404,13 +398,7 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
     }
     // Leaving: the board gets the safe state, if it is still there.
     if let Some(p) = port.as_mut() {
-        let cmd = wire::CoilCommand {
-            seq: 0,
-            answers: 0,
-            on: safe == CoilState::On,
-            level: if safe == CoilState::On { u16::MAX } else { 0 },
-        };
-        let _ = write_msg(p, &Message::CoilCommand(cmd), &mut frame);
+        let _ = write_msg(p, &safe_command(safe), &mut frame);
         let _ = p.flush();
     }
     let s = decoder.stats();

@@ -9,7 +9,7 @@ use anyhow::{Result, bail};
 use iceoryx2::prelude::*;
 use rig_protocol::{
     AccelSample, CoilCommand, CommandReason, NodeOptions, PROTOCOL_VERSION, RigName, SimTruth,
-    create_node, mono_ns, open_topic, open_wakeup,
+    create_node, create_source_publisher, mono_ns, open_topic, open_wakeup,
 };
 
 use crate::sim::SimCore;
@@ -124,15 +124,7 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
             node_name: "plant-sim".into(),
         },
     )?;
-    let accel = open_topic::<AccelSample>(&node)?;
-    let accel_pub = accel.publisher_builder().create().map_err(|e| {
-        anyhow::anyhow!(
-            "cannot publish {}/accel: {e:?}. Another source (plant-sim or rig-daq) is already \
-             running for rig {:?}; a rig has exactly one sample source",
-            opt.rig,
-            opt.rig.as_str()
-        )
-    })?;
+    let accel_pub = create_source_publisher(&node)?;
     let accel_notifier = open_wakeup::<AccelSample>(&node)?
         .notifier_builder()
         .create()

@@ -37,10 +37,13 @@ pub enum ProtocolError {
     Service { service: String, reason: String },
     #[error("rigd is not running on rig {rig:?} (no {service} service; start `rigd --rig {rig}`)")]
     NotRunning { rig: String, service: String },
-    #[error("cannot create a {port} port on service {service:?}: {reason}")]
-    Port {
+    #[error(
+        "cannot publish {service}: {reason}. Another sample source (plant-sim or rig-daq) is \
+         already running for rig {rig:?}; a rig has exactly one sample source"
+    )]
+    SourceTaken {
+        rig: String,
         service: String,
-        port: &'static str,
         reason: String,
     },
 }
@@ -328,6 +331,21 @@ pub fn open_topic<T: Topic>(
         .open_or_create()
         .map_err(|e| ProtocolError::Service {
             service: full,
+            reason: format!("{e:?}"),
+        })
+}
+
+/// The publisher of `<rig>/accel`. `max_publishers` is 1, so a second sample source fails
+/// here with [`ProtocolError::SourceTaken`]: two sources would interleave their samples.
+pub fn create_source_publisher(
+    node: &RigNode,
+) -> Result<iceoryx2::port::publisher::Publisher<ipc::Service, AccelSample, ()>, ProtocolError> {
+    open_topic::<AccelSample>(node)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| ProtocolError::SourceTaken {
+            rig: node.rig.to_string(),
+            service: node.rig.service(AccelSample::SUFFIX),
             reason: format!("{e:?}"),
         })
 }

@@ -80,6 +80,25 @@ fn with_retries(name: &str, mut attempt: impl FnMut(&str) -> (bool, f64, String)
     panic!("three inconclusive runs:\n{log}");
 }
 
+/// One residual-law run over the tty: an impulse at 0.8 s on a 2.5 s board run, with the
+/// extra board and rig-daq flags of the test. Returns the rig (still up), the board's summary
+/// and rig-daq's.
+fn impulse_loop(
+    name: &str,
+    board_extra: &[&str],
+    daq_extra: &[&str],
+) -> (Rig, serde_json::Value, serde_json::Value) {
+    let mut rig = Rig::new(name);
+    rig.rigd(&["--arm", "--mode", "residual"]);
+    let mut args = vec!["--pulse", "impulse", "--onset", "0.8", "--duration", "2.5"];
+    args.extend_from_slice(board_extra);
+    let b = board(&mut rig, &args);
+    let d = daq_with(&mut rig, daq_extra);
+    let j = board_json(&mut rig, b);
+    let dq = stop_daq(&mut rig, d);
+    (rig, j, dq)
+}
+
 fn stop_daq(rig: &mut Rig, i: usize) -> serde_json::Value {
     rig.proc(i).signal(libc::SIGINT);
     assert!(
@@ -94,15 +113,7 @@ fn stop_daq(rig: &mut Rig, i: usize) -> serde_json::Value {
 fn the_closed_loop_over_serial_reaches_the_damping_band() {
     let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     with_retries("serial_loop", |name| {
-        let mut rig = Rig::new(name);
-        rig.rigd(&["--arm", "--mode", "residual"]);
-        let b = board(
-            &mut rig,
-            &["--pulse", "impulse", "--onset", "0.8", "--duration", "2.5"],
-        );
-        let d = daq(&mut rig);
-        let j = board_json(&mut rig, b);
-        let dq = stop_daq(&mut rig, d);
+        let (_rig, j, dq) = impulse_loop(name, &[], &[]);
         let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
         let l = &j["latency_us"];
         let report = format!(
@@ -124,24 +135,8 @@ fn the_closed_loop_over_serial_reaches_the_damping_band() {
 fn the_ascii_format_closes_the_loop_too() {
     let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     with_retries("serial_ascii", |name| {
-        let mut rig = Rig::new(name);
-        rig.rigd(&["--arm", "--mode", "residual"]);
-        let b = board(
-            &mut rig,
-            &[
-                "--pulse",
-                "impulse",
-                "--onset",
-                "0.8",
-                "--duration",
-                "2.5",
-                "--serial-format",
-                "ascii",
-            ],
-        );
-        let d = daq_with(&mut rig, &["--format", "ascii"]);
-        let j = board_json(&mut rig, b);
-        let dq = stop_daq(&mut rig, d);
+        let (_rig, j, dq) =
+            impulse_loop(name, &["--serial-format", "ascii"], &["--format", "ascii"]);
         let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
         let report = format!("ζ_t {zeta:.4}; latency {}; rig-daq {dq}", j["latency_us"]);
         eprintln!("ascii: {report}");
@@ -158,24 +153,7 @@ fn the_ascii_format_closes_the_loop_too() {
 fn one_percent_corrupted_bytes_are_counted_and_the_loop_keeps_working() {
     let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     with_retries("serial_corrupt", |name| {
-        let mut rig = Rig::new(name);
-        rig.rigd(&["--arm", "--mode", "residual"]);
-        let b = board(
-            &mut rig,
-            &[
-                "--pulse",
-                "impulse",
-                "--onset",
-                "0.8",
-                "--duration",
-                "2.5",
-                "--serial-corrupt",
-                "0.01",
-            ],
-        );
-        let d = daq(&mut rig);
-        let j = board_json(&mut rig, b);
-        let dq = stop_daq(&mut rig, d);
+        let (rig, j, dq) = impulse_loop(name, &["--serial-corrupt", "0.01"], &[]);
         let zeta = j["residual"]["zeta_eq"].as_f64().unwrap();
         let errors = dq["crc_errors"].as_u64().unwrap() + dq["framing_errors"].as_u64().unwrap();
         let report = format!(
