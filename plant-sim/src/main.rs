@@ -62,7 +62,9 @@ struct RunArgs {
     /// Override the preset's damping ratio (both coil states), e.g. 0.005 for the delay study.
     #[arg(long)]
     zeta: Option<f64>,
-    /// versed-sine, half-sine, rectangular, impulse, decaying-sine, shaker, random
+    /// versed-sine, half-sine, rectangular, impulse (a 1 ms tap on the mass that the mass
+    /// accelerometer records; alias hammer; --tau sets the contact time), ideal-impulse (an
+    /// initial velocity, eq. 2.7), decaying-sine, shaker, random
     /// (broadband 0-200 Hz for identification), csv:FILE, none.
     #[arg(long)]
     pulse: Option<String>,
@@ -72,7 +74,7 @@ struct RunArgs {
     /// Pulse duration τ, s.
     #[arg(long)]
     tau: Option<f64>,
-    /// versed-sine: peak base displacement ξc (m, default 0.0005); impulse: mass velocity
+    /// versed-sine: peak base displacement ξc (m, default 0.0005); impulse: velocity given to the mass
     /// (m/s, default 0.05); random: rms base acceleration (m/s², default 2); csv: scale
     /// factor; others: peak base acceleration (m/s²).
     #[arg(long)]

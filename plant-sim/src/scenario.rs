@@ -77,6 +77,10 @@ impl std::str::FromStr for Fault {
     }
 }
 
+/// Contact time of the simulated tap on the mass (`impulse`, `hammer`), s: a steel-tipped
+/// hammer on a small mass, short against the rig's 50-80 ms periods.
+pub const HAMMER_WIDTH_S: f64 = 0.001;
+
 /// The whole scenario, as in a TOML file. Every field has a default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -93,14 +97,16 @@ pub struct Scenario {
     pub coil_model: String,
     /// Actuation (transport + driver) delay before a command reaches the coil, s.
     pub actuation_delay_s: f64,
-    /// Pulse: versed-sine, half-sine, rectangular, impulse, decaying-sine, shaker,
+    /// Pulse: versed-sine, half-sine, rectangular, impulse (a 1 ms tap on the mass, alias
+    /// hammer; `tau_s` sets its contact time), ideal-impulse (the mass starts with a velocity
+    /// no sample shows, eq. 2.7), decaying-sine, shaker,
     /// random (broadband, 0-200 Hz, for identification), csv:FILE or none.
     pub pulse: String,
     /// Pulse duration τ, s (or give tau_hat).
     pub tau_s: Option<f64>,
     /// Pulse duration over the coils-on natural period, τ/T.
     pub tau_hat: Option<f64>,
-    /// versed-sine: peak base displacement ξc, m. impulse: initial mass velocity, m/s.
+    /// versed-sine: peak base displacement ξc, m. impulse: velocity given to the mass, m/s.
     /// random: rms base acceleration, m/s². Others: peak base acceleration, m/s².
     pub amplitude: Option<f64>,
     /// When the pulse starts, s.
@@ -232,8 +238,10 @@ impl Scenario {
             // Default: the thesis's shortest shaker pulse, τ/T = 0.44.
             (None, None) => 0.44 * t_on,
         };
-        let needs_tau =
-            !matches!(self.pulse.as_str(), "impulse" | "none") && !self.pulse.starts_with("csv:");
+        let needs_tau = !matches!(
+            self.pulse.as_str(),
+            "impulse" | "hammer" | "ideal-impulse" | "none"
+        ) && !self.pulse.starts_with("csv:");
         if needs_tau && !(tau_s > 0.0 && tau_s <= 10.0) {
             bail!("pulse duration τ = {tau_s} s is out of range: (0, 10]");
         }
@@ -256,7 +264,15 @@ impl Scenario {
                 amplitude_mps2: check_amp(amp.unwrap_or(10.0), "m/s²", 1000.0)?,
                 tau_s,
             },
-            "impulse" => Pulse::Impulse {
+            "impulse" | "hammer" => Pulse::Hammer {
+                velocity_mps: check_amp(amp.unwrap_or(0.05), "m/s", 10.0)?,
+                width_s: match self.tau_s {
+                    Some(w) if w > 0.0 && w <= 0.02 => w,
+                    Some(w) => bail!("tap duration τ = {w} s is out of range: (0, 0.02]"),
+                    None => HAMMER_WIDTH_S,
+                },
+            },
+            "ideal-impulse" => Pulse::Impulse {
                 velocity_mps: check_amp(amp.unwrap_or(0.05), "m/s", 10.0)?,
             },
             "decaying-sine" => pulse::decaying_sine(
@@ -281,8 +297,8 @@ impl Scenario {
                 load_csv(&path, scale)?
             }
             p => bail!(
-                "pulse = {p:?} is not valid: use versed-sine, half-sine, rectangular, impulse, \
-                 decaying-sine, shaker, random, csv:FILE or none"
+                "pulse = {p:?} is not valid: use versed-sine, half-sine, rectangular, impulse \
+                 (hammer), ideal-impulse, decaying-sine, shaker, random, csv:FILE or none"
             ),
         };
         let mut mass_sensor = SensorParams::mass_default();

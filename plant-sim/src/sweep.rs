@@ -70,6 +70,11 @@ pub enum Sweep {
     /// Largest switching delay before the on-off law goes unstable (App. D, fig. E2).
     /// Columns: sigma,max_stable_delay_over_tm
     DelayStability(DelayArgs),
+    /// The real controller pipeline (rig-control) in closed loop with the exact plant, over
+    /// a grid of plant actuation delay, sensor noise, estimator, law and preset: the
+    /// robustness envelope. Columns: preset,model,estimator,law,noise_g_rms,delay_over_limit,
+    /// delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s
+    ClosedLoop(ClosedLoopArgs),
 }
 
 #[derive(Debug, Args)]
@@ -158,6 +163,50 @@ pub struct DelayArgs {
     /// σ: LIST.
     #[arg(long, value_name = "LIST")]
     pub sigma: List,
+    #[command(flatten)]
+    pub plot: PlotArg,
+}
+
+#[derive(Debug, Args)]
+pub struct ClosedLoopArgs {
+    /// Rig presets of Table 5.1 (plant and, unless --config fixes it, the model): LIST of
+    /// names, comma separated.
+    #[arg(long, default_value = "nylon-12v")]
+    pub preset: String,
+    /// Plant actuation delay over the App. D limit of its preset: LIST (unknown to rigd).
+    #[arg(long, value_name = "LIST", default_value = "0:1.5:0.075")]
+    pub delay: List,
+    /// Sensor noise, g rms: LIST.
+    #[arg(long, value_name = "LIST", default_value = "0.003")]
+    pub noise: List,
+    /// Estimators: observer, integrator (comma separated).
+    #[arg(long, default_value = "observer,integrator")]
+    pub estimator: String,
+    /// Laws: disp-vel, accel-vel (comma separated).
+    #[arg(long, default_value = "disp-vel,accel-vel")]
+    pub law: String,
+    /// Plant pulse (as `plant-sim run --pulse`).
+    #[arg(long, default_value = "impulse")]
+    pub pulse: String,
+    /// Controller mode: combined, residual, shock.
+    #[arg(long, default_value = "residual")]
+    pub mode: String,
+    /// rigd configuration (TOML) the cases start from; default: rigd's defaults.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// The controller's rig model for every plant preset (model-mismatch study): a preset
+    /// name, or `config` for the --config file's [rig]. Default: each plant's own preset.
+    #[arg(long, value_name = "PRESET|config")]
+    pub model: Option<String>,
+    /// Plant damping ratio override (both states), e.g. 0.005 for the delay study.
+    #[arg(long)]
+    pub zeta: Option<f64>,
+    /// Length of each run, s.
+    #[arg(long, default_value_t = 1.5)]
+    pub duration: f64,
+    /// Noise seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
     #[command(flatten)]
     pub plot: PlotArg,
 }
@@ -430,6 +479,7 @@ pub fn run(sweep: Sweep) -> Result<()> {
             );
             plot(&a.plot.plot, vec![p])
         }
+        Sweep::ClosedLoop(a) => closed_loop(a),
         Sweep::DelayStability(a) => {
             check_sigma(&a.sigma.0)?;
             check_positive("--sigma", &a.sigma.0)?;
@@ -453,6 +503,198 @@ pub fn run(sweep: Sweep) -> Result<()> {
             )
         }
     }
+}
+
+fn split_names(s: &str) -> Vec<String> {
+    s.split(',')
+        .map(|t| t.trim().to_owned())
+        .filter(|t| !t.is_empty())
+        .collect()
+}
+
+fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
+    use crate::closed_loop::{Case, Start, SweepBase, run_case};
+    use rig_control::config::{Config, EstimatorKind};
+    use rig_model::ResidualForm;
+    let mut config = match &a.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read {}", p.display()))?;
+            Config::from_toml(&text).with_context(|| format!("configuration {}", p.display()))?
+        }
+        None => Config::default(),
+    };
+    let fixed_model = match a.model.as_deref() {
+        None => false,
+        Some("config") => true,
+        Some(name) => {
+            config.rig = rig_control::config::RigConfig::from_preset(Preset::parse(name)?);
+            true
+        }
+    };
+    let mode = rig_protocol::Mode::parse(&a.mode)
+        .with_context(|| format!("--mode {:?}: use combined, residual or shock", a.mode))?;
+    let mut presets = Vec::new();
+    for p in split_names(&a.preset) {
+        Preset::parse(&p)?;
+        presets.push(p);
+    }
+    let mut estimators = Vec::new();
+    for e in split_names(&a.estimator) {
+        estimators.push(match e.as_str() {
+            "observer" => EstimatorKind::Observer,
+            "integrator" => EstimatorKind::Integrator,
+            _ => bail!("--estimator {e:?}: use observer or integrator"),
+        });
+    }
+    let mut laws = Vec::new();
+    for l in split_names(&a.law) {
+        match ResidualForm::parse(&l) {
+            Some(f @ (ResidualForm::DispVel | ResidualForm::AccelVel)) => laws.push(f),
+            _ => bail!("--law {l:?}: use disp-vel or accel-vel"),
+        }
+    }
+    if let Some(d) = a.delay.0.iter().find(|d| !(0.0..=5.0).contains(*d)) {
+        bail!("--delay {d}: a fraction of the stability limit in [0, 5]");
+    }
+    if let Some(n) = a.noise.0.iter().find(|n| !(0.0..=1.0).contains(*n)) {
+        bail!("--noise {n}: g rms in [0, 1]");
+    }
+    if !(a.duration > 0.3 && a.duration <= 60.0) {
+        bail!("--duration {}: in (0.3, 60] s", a.duration);
+    }
+    let base = SweepBase {
+        scenario: crate::scenario::Scenario {
+            pulse: a.pulse.clone(),
+            duration_s: a.duration,
+            onset_s: 0.2,
+            zeta: a.zeta,
+            seed: a.seed,
+            ..Default::default()
+        },
+        config,
+        fixed_model,
+        start: Start {
+            mode: Some(mode),
+            arm: true,
+        },
+    };
+    // Check the scenario once, so a bad pulse is one error, not one per case.
+    base.scenario.build()?;
+    let mut cases = Vec::new();
+    for p in &presets {
+        for &e in &estimators {
+            for &l in &laws {
+                for &n in &a.noise.0 {
+                    for &d in &a.delay.0 {
+                        cases.push(Case {
+                            preset: p.clone(),
+                            estimator: e,
+                            law: l,
+                            noise_g_rms: n,
+                            delay_over_limit: d,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    let rows = par_map(&cases, |c| run_case(&base, c));
+    let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    writeln!(
+        out,
+        "preset,model,estimator,law,noise_g_rms,delay_over_limit,delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s"
+    )?;
+    let est_name = |e: EstimatorKind| match e {
+        EstimatorKind::Observer => "observer",
+        EstimatorKind::Integrator => "integrator",
+    };
+    for r in &rows {
+        let (fault, ft) = match &r.result.fault {
+            Some((t, c, _)) => (c.to_string(), format!("{t:.4}")),
+            None => ("none".into(), String::new()),
+        };
+        writeln!(
+            out,
+            "{},{},{},{},{},{:.4},{:.6},{:.6},{},{},{},{},{},{:.6}",
+            r.case.preset,
+            r.model,
+            est_name(r.case.estimator),
+            r.case.law.name(),
+            r.case.noise_g_rms,
+            r.case.delay_over_limit,
+            r.delay_s,
+            r.delay_limit_s,
+            r.result.zeta.map_or(String::new(), |z| format!("{z:.4}")),
+            r.result.switches,
+            r.result.end_stage,
+            fault,
+            ft,
+            r.result.measured_delay_s,
+        )?;
+    }
+    out.flush()?;
+    if a.plot.plot.is_some() {
+        let mut p = Panel::new(
+            "closed loop: residual ζ against the unknown actuation delay",
+            "plant delay / App. D limit",
+            "residual ζ (true motion)",
+        );
+        let mut keys: Vec<String> = Vec::new();
+        for r in &rows {
+            let k = format!(
+                "{} {} {} {} g",
+                r.case.preset,
+                est_name(r.case.estimator),
+                r.case.law.name(),
+                r.case.noise_g_rms
+            );
+            if !keys.contains(&k) {
+                keys.push(k);
+            }
+        }
+        for k in &keys {
+            let pts: Vec<(f64, f64)> = rows
+                .iter()
+                .filter(|r| {
+                    &format!(
+                        "{} {} {} {} g",
+                        r.case.preset,
+                        est_name(r.case.estimator),
+                        r.case.law.name(),
+                        r.case.noise_g_rms
+                    ) == k
+                })
+                .map(|r| {
+                    // A faulted run ends passive: plot ζ 0 so that the fault shows.
+                    let z = if r.result.fault.is_some() {
+                        0.0
+                    } else {
+                        r.result.zeta.unwrap_or(0.0)
+                    };
+                    (r.case.delay_over_limit, z)
+                })
+                .collect();
+            p = p.with(Series::line(k.clone(), pts));
+        }
+        // The no-delay theory: passive ζ + ζ_eq (4.13) for the first preset, and the limit.
+        let pr = Preset::parse(&presets[0])?;
+        let (zoff, zon) = pr.damping_ratios();
+        let theory = 0.5 * (zoff + zon) + rig_model::theory::zeta_eq(pr.params().sigma());
+        let xmax = a.delay.0.iter().cloned().fold(1.0, f64::max);
+        p = p.with(Series::dashed(
+            format!("theory, no delay ({theory:.3})"),
+            vec![(0.0, theory), (xmax, theory)],
+        ));
+        p = p.with(Series::dashed(
+            "App. D limit".to_string(),
+            vec![(1.0, 0.0), (1.0, theory * 1.2)],
+        ));
+        plot(&a.plot.plot, vec![p])?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -82,6 +82,11 @@ impl RigConfig {
         }
     }
 
+    /// Natural frequency with the coils on, Hz.
+    pub fn f_on_hz(&self) -> f64 {
+        (self.k_on_npm / self.mass_kg).sqrt() / (2.0 * std::f64::consts::PI)
+    }
+
     /// Mean period `T_m = (T_on + T_off)/2`, s.
     pub fn mean_period(&self) -> f64 {
         let t = |k: f64| 2.0 * std::f64::consts::PI * (self.mass_kg / k).sqrt();
@@ -146,6 +151,9 @@ pub struct EstimatorConfig {
     pub accel_noise_mps2: f64,
     /// Unmodelled force per unit mass assumed by the observer, m/s² rms.
     pub model_noise_mps2: f64,
+    /// Measure the sensors' noise during the auto-zero window and retune the observer, the
+    /// hysteresis and the start/stop amplitudes to it (else `accel_noise_mps2` is used).
+    pub adapt_noise: bool,
 }
 
 impl Default for EstimatorConfig {
@@ -155,6 +163,7 @@ impl Default for EstimatorConfig {
             highpass_hz: 0.5,
             accel_noise_mps2: 0.03,
             model_noise_mps2: 0.3,
+            adapt_noise: true,
         }
     }
 }
@@ -206,6 +215,13 @@ pub struct ResidualConfig {
     pub stop_hold_s: f64,
     /// The stage ends after this long whatever happens, s.
     pub max_duration_s: f64,
+    /// The stop amplitude is at least this many standard deviations of the amplitude
+    /// estimate's noise, and the start amplitude at least twice the stop amplitude: below
+    /// that the law would switch on noise.
+    pub noise_stop_factor: f64,
+    /// The hysteresis at amplitude `A` is at least this many times the estimate's relative
+    /// noise `σ_A/A`, so that noise at the crossings cannot chatter the coils.
+    pub noise_hysteresis_factor: f64,
 }
 
 impl Default for ResidualConfig {
@@ -213,11 +229,13 @@ impl Default for ResidualConfig {
         Self {
             law: ResidualForm::DispVel,
             hysteresis: 0.02,
-            min_dwell_s: 0.002,
+            min_dwell_s: 0.005,
             start_amplitude_m: 50e-6,
             stop_amplitude_m: 10e-6,
             stop_hold_s: 0.05,
             max_duration_s: 10.0,
+            noise_stop_factor: 4.0,
+            noise_hysteresis_factor: 1.0,
         }
     }
 }
@@ -237,17 +255,21 @@ pub struct DelayConfig {
     /// Command → stiffness delay (transport, driver, coil L/R), s.
     pub actuation_delay_s: f64,
     pub compensation: Compensation,
-    /// Use the delay measured from the source's coil read-back (once two switches have
-    /// been seen) instead of `actuation_delay_s`.
+    /// Use the delay measured from the source's coil read-back (COIL_ON) instead of
+    /// `actuation_delay_s`, once the measurement is stable (three switches agreeing).
     pub use_measured: bool,
+    /// When the source reports the coil state (COIL_ON), the estimator models the stiffness
+    /// that the read-back shows, not the one commanded a configured delay ago.
+    pub use_readback: bool,
 }
 
 impl Default for DelayConfig {
     fn default() -> Self {
         Self {
             actuation_delay_s: 0.0,
-            compensation: Compensation::None,
-            use_measured: false,
+            compensation: Compensation::Predictive,
+            use_measured: true,
+            use_readback: true,
         }
     }
 }
@@ -546,6 +568,20 @@ impl Config {
             0.01,
             3600.0,
             "[0.01, 3600] s",
+        )?;
+        range(
+            "residual.noise_stop_factor",
+            q.noise_stop_factor,
+            0.0,
+            20.0,
+            "[0, 20] (0: no noise floor)",
+        )?;
+        range(
+            "residual.noise_hysteresis_factor",
+            q.noise_hysteresis_factor,
+            0.0,
+            20.0,
+            "[0, 20] (0: fixed hysteresis)",
         )?;
         range(
             "delay.actuation_delay_s",

@@ -51,6 +51,68 @@ impl LeakyIntegrator {
     }
 }
 
+/// First-order high-pass `y' = x' − ω_c y` (the AC coupling in front of an analogue
+/// integrator), discretised with the same pole as [`LeakyIntegrator`].
+#[derive(Debug, Clone, Copy)]
+pub struct HighPass {
+    pole: f64,
+    y: f64,
+    x_prev: f64,
+}
+
+impl HighPass {
+    pub fn new(corner_hz: f64, dt: f64) -> Self {
+        Self {
+            pole: (-2.0 * std::f64::consts::PI * corner_hz * dt).exp(),
+            y: 0.0,
+            x_prev: 0.0,
+        }
+    }
+
+    #[inline]
+    pub fn step(&mut self, x: f64) -> f64 {
+        self.y = self.pole * (self.y + x - self.x_prev);
+        self.x_prev = x;
+        self.y
+    }
+
+    pub fn reset(&mut self) {
+        self.y = 0.0;
+        self.x_prev = 0.0;
+    }
+}
+
+/// First-order low-pass `y' = ω_c (x − y)`, discretised with an exact pole.
+#[derive(Debug, Clone, Copy)]
+pub struct LowPass {
+    pole: f64,
+    y: f64,
+}
+
+impl LowPass {
+    pub fn new(corner_hz: f64, dt: f64) -> Self {
+        Self {
+            pole: (-2.0 * std::f64::consts::PI * corner_hz * dt).exp(),
+            y: 0.0,
+        }
+    }
+
+    #[inline]
+    pub fn step(&mut self, x: f64) -> f64 {
+        self.y = self.pole * self.y + (1.0 - self.pole) * x;
+        self.y
+    }
+
+    /// Output variance over input variance for white noise: `(1 − p)/(1 + p)`.
+    pub fn noise_share(&self) -> f64 {
+        (1.0 - self.pole) / (1.0 + self.pole)
+    }
+
+    pub fn reset(&mut self) {
+        self.y = 0.0;
+    }
+}
+
 /// Velocity and displacement from an acceleration, by two leaky integrators.
 #[derive(Debug, Clone, Copy)]
 pub struct DoubleIntegrator {
@@ -79,12 +141,32 @@ impl DoubleIntegrator {
     }
 }
 
-/// One state of the observer: the section's discretisation and its steady-state gain.
+/// One state of the observer: the section's discretisation, its steady-state gain and the
+/// posterior covariance the gain leaves.
 #[derive(Debug, Clone, Copy)]
 struct ObserverState {
     prop: Propagator,
     h: RowVector2<f64>,
     gain: Vector2<f64>,
+    posterior: Matrix2<f64>,
+}
+
+/// Sensor noise the estimator is tuned for, m/s² rms per sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Noise {
+    pub base_mps2: f64,
+    pub mass_mps2: f64,
+}
+
+impl Noise {
+    /// The configured assumption (`estimator.accel_noise_mps2` on both channels).
+    pub fn configured(cfg: &Config) -> Self {
+        let a = cfg.estimator.accel_noise_mps2;
+        Self {
+            base_mps2: a,
+            mass_mps2: a,
+        }
+    }
 }
 
 /// Steady-state Kalman filter for `[z, ż]` with the base acceleration as input.
@@ -98,6 +180,11 @@ pub struct Observer {
 
 impl Observer {
     pub fn new(cfg: &Config, dt: f64) -> Self {
+        Self::with_noise(cfg, dt, Noise::configured(cfg))
+    }
+
+    /// An observer tuned for the given sensor noise.
+    pub fn with_noise(cfg: &Config, dt: f64, noise: Noise) -> Self {
         let r = &cfg.rig;
         let e = &cfg.estimator;
         let make = |on: bool| {
@@ -108,11 +195,16 @@ impl Observer {
             // Process noise: base-accelerometer noise entering as the input and an
             // unmodelled force per unit mass, both as accelerations held over a step.
             let g = prop.gamma0 + prop.gamma1;
-            let q_acc = e.accel_noise_mps2.powi(2) + e.model_noise_mps2.powi(2);
+            let q_acc = noise.base_mps2.powi(2) + e.model_noise_mps2.powi(2);
             let q = g * g.transpose() * q_acc;
-            let rr = e.accel_noise_mps2.powi(2);
-            let gain = steady_state_gain(&prop.phi, &h, &q, rr);
-            ObserverState { prop, h, gain }
+            let rr = noise.mass_mps2.powi(2).max(1e-12);
+            let (gain, posterior) = steady_state_gain(&prop.phi, &h, &q, rr);
+            ObserverState {
+                prop,
+                h,
+                gain,
+                posterior,
+            }
         };
         Self {
             on: make(true),
@@ -153,19 +245,30 @@ impl Observer {
         if coil_on { self.on.gain } else { self.off.gain }
     }
 
+    /// Standard deviations of the estimate `(z, ż)` the filter leaves at rest (its
+    /// steady-state posterior covariance, the worse of the two states).
+    pub fn estimate_std(&self) -> (f64, f64) {
+        let p = |s: &ObserverState, i: usize| s.posterior[(i, i)].max(0.0).sqrt();
+        (
+            p(&self.on, 0).max(p(&self.off, 0)),
+            p(&self.on, 1).max(p(&self.off, 1)),
+        )
+    }
+
     pub fn reset(&mut self) {
         self.x = Vector2::zeros();
         self.u_prev = 0.0;
     }
 }
 
-/// Iterates the Riccati equation to the steady-state Kalman gain.
+/// Iterates the Riccati equation to the steady-state Kalman gain; returns it with the
+/// posterior covariance.
 fn steady_state_gain(
     phi: &Matrix2<f64>,
     h: &RowVector2<f64>,
     q: &Matrix2<f64>,
     r: f64,
-) -> Vector2<f64> {
+) -> (Vector2<f64>, Matrix2<f64>) {
     let mut p = *q;
     let mut gain = Vector2::zeros();
     for _ in 0..20_000 {
@@ -180,7 +283,7 @@ fn steady_state_gain(
             break;
         }
     }
-    gain
+    (gain, p)
 }
 
 /// What the controller knows of the motion at one sample.
@@ -188,6 +291,10 @@ fn steady_state_gain(
 pub struct Estimate {
     /// Relative displacement `z = v − ξ`, m.
     pub z: f64,
+    /// The same as the motion's own integral, for the rattle-space check: the integrator
+    /// kind's `z` reads a force on the mass (a tap) as spring travel, its double integral
+    /// does not.
+    pub z_travel: f64,
     /// Relative velocity `ż`, m/s.
     pub zd: f64,
     /// Absolute mass displacement `v`, m.
@@ -210,18 +317,82 @@ pub struct Estimator {
     observer: Observer,
     mass: DoubleIntegrator,
     base: DoubleIntegrator,
+    /// Integrator kind: the relative velocity from the relative acceleration, AC-coupled
+    /// and integrated once (the rig's circuit, App. F), so that an offset left by the
+    /// auto-zero decays instead of integrating into a velocity.
+    rel_hp: HighPass,
+    rel_vel: LeakyIntegrator,
+    /// Integrator kind: the mass acceleration low-passed at ten times the rig's frequency
+    /// (the circuit's own bandwidth; 4-5° of lag at the rig, against a quarter of the
+    /// white noise).
+    accel_lp: LowPass,
+    accel_lp_noise_share: f64,
+    /// (k, c) of each coil state and the mass, for the spring-force displacement.
+    k_c_on: (f64, f64),
+    k_c_off: (f64, f64),
+    mass_kg: f64,
     last: Estimate,
+    noise: Noise,
+    dt: f64,
+    highpass_hz: f64,
 }
 
 impl Estimator {
     pub fn new(cfg: &Config, dt: f64) -> Self {
+        Self::with_noise(cfg, dt, Noise::configured(cfg))
+    }
+
+    /// An estimator tuned for the given (measured) sensor noise.
+    pub fn with_noise(cfg: &Config, dt: f64, noise: Noise) -> Self {
         let hp = cfg.estimator.highpass_hz;
         Self {
             kind: cfg.estimator.kind,
-            observer: Observer::new(cfg, dt),
+            observer: Observer::with_noise(cfg, dt, noise),
             mass: DoubleIntegrator::new(hp, dt),
             base: DoubleIntegrator::new(hp, dt),
+            rel_hp: HighPass::new(hp, dt),
+            rel_vel: LeakyIntegrator::new(hp, dt),
+            accel_lp: LowPass::new(10.0 * cfg.rig.f_on_hz(), dt),
+            accel_lp_noise_share: LowPass::new(10.0 * cfg.rig.f_on_hz(), dt).noise_share(),
+            k_c_on: cfg.rig.k_c(true),
+            k_c_off: cfg.rig.k_c(false),
+            mass_kg: cfg.rig.mass_kg,
             last: Estimate::default(),
+            noise,
+            dt,
+            highpass_hz: hp,
+        }
+    }
+
+    pub fn kind(&self) -> EstimatorKind {
+        self.kind
+    }
+
+    /// Vibration amplitude of an estimate at angular frequency `omega`, m.
+    #[inline]
+    pub fn amplitude(&self, e: &Estimate, omega: f64) -> f64 {
+        (e.z * e.z + e.zd * e.zd / (omega * omega)).sqrt()
+    }
+
+    /// Standard deviation of [`Estimator::amplitude`] at rest for the tuned sensor noise,
+    /// at angular frequency `omega`, m.
+    pub fn amplitude_noise(&self, omega: f64) -> f64 {
+        let w2 = omega * omega;
+        match self.kind {
+            EstimatorKind::Observer => {
+                let (sz, szd) = self.observer.estimate_std();
+                (sz * sz + szd * szd / w2).sqrt()
+            }
+            EstimatorKind::Integrator => {
+                // Displacement: the mass channel's white noise through the spring force,
+                // (m/k)·σ; velocity: the leaky integral of both channels' noise, variance
+                // σ²·dt/(2 ω_c) (a first-order low-pass of white noise).
+                let s2 = self.noise.base_mps2.powi(2) + self.noise.mass_mps2.powi(2);
+                let wc = 2.0 * std::f64::consts::PI * self.highpass_hz;
+                let var_v = s2 * self.dt / (2.0 * wc);
+                let var_z = (self.noise.mass_mps2 / w2).powi(2) * self.accel_lp_noise_share;
+                (var_z + var_v / w2).sqrt()
+            }
         }
     }
 
@@ -230,15 +401,27 @@ impl Estimator {
     pub fn update(&mut self, base_accel: f64, mass_accel: f64, coil_on: bool) -> Estimate {
         let (xi, xid) = self.base.step(base_accel);
         let (z, zd) = self.observer.step(base_accel, mass_accel, coil_on);
+        let (v, vd) = self.mass.step(mass_accel);
+        let zd_int = self.rel_vel.step(self.rel_hp.step(mass_accel - base_accel));
         let (v, vd, z, zd) = match self.kind {
             EstimatorKind::Observer => (z + xi, zd + xid, z, zd),
             EstimatorKind::Integrator => {
-                let (v, vd) = self.mass.step(mass_accel);
-                (v, vd, v - xi, vd - xid)
+                // The displacement from the spring force the mass accelerometer measures,
+                // m·v̈ = −(k z + c ż): no second integration, hence no drift (the circuit
+                // of 6.3 used the acceleration itself in place of the displacement).
+                let (k, c) = if coil_on { self.k_c_on } else { self.k_c_off };
+                let a = self.accel_lp.step(mass_accel);
+                let z = -(self.mass_kg * a + c * zd_int) / k;
+                (v, vd, z, zd_int)
             }
+        };
+        let z_travel = match self.kind {
+            EstimatorKind::Observer => z,
+            EstimatorKind::Integrator => v - xi,
         };
         self.last = Estimate {
             z,
+            z_travel,
             zd,
             v,
             vd,
@@ -256,6 +439,7 @@ impl Estimator {
         let (z, zd) = self.observer.predict(0.0, coil_on);
         if self.kind == EstimatorKind::Observer {
             self.last.z = z;
+            self.last.z_travel = z;
             self.last.zd = zd;
             self.last.v = z + self.last.xi;
             self.last.vd = zd + self.last.xid;
@@ -263,16 +447,20 @@ impl Estimator {
         self.last
     }
 
-    /// Restarts the base integrators from rest (at a shock onset the base was at rest, so
-    /// the integration error accumulated before cannot bias the pulse's displacement).
-    pub fn reset_base(&mut self) {
+    /// Restarts the integrators from rest (at a shock onset the rig was at rest, so the
+    /// integration error accumulated before cannot bias the pulse's displacement). Both
+    /// channels together: `z = v − ξ` needs the same history in both.
+    pub fn reset_integrators(&mut self) {
         self.base.reset();
+        self.mass.reset();
+        self.rel_hp.reset();
+        self.rel_vel.reset();
+        self.accel_lp.reset();
     }
 
     pub fn reset(&mut self) {
         self.observer.reset();
-        self.mass.reset();
-        self.base.reset();
+        self.reset_integrators();
         self.last = Estimate::default();
     }
 

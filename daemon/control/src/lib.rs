@@ -11,4 +11,4 @@ pub mod monitor;
 pub mod pipeline;
 pub mod residual;
 
-pub use pipeline::{Operator, Outcome, Pipeline, Refusal, SampleIn};
+pub use pipeline::{Operator, Outcome, Pipeline, Refusal, SampleIn, delay_limit_s};

@@ -76,7 +76,13 @@ impl Monitor {
     /// One sample of the residual stage. `band` is the displacement below which a zero
     /// crossing is not counted (noise); `energy` is `V` now.
     #[inline]
-    pub fn half_cycle(&mut self, z: f64, energy: f64, band: f64) -> Option<Trip> {
+    pub fn half_cycle(
+        &mut self,
+        z: f64,
+        energy: f64,
+        band: f64,
+        significant: bool,
+    ) -> Option<Trip> {
         let s = if z > band {
             1
         } else if z < -band {
@@ -92,9 +98,12 @@ impl Monitor {
         if !crossing {
             return None;
         }
-        // A half cycle ended: compare its energy with the previous one.
+        // A half cycle ended: compare its energy with the previous one (not when the motion
+        // is down at the noise, where the comparison says nothing of the physics).
         self.last_half_cycle_energy = energy;
-        if let Some(prev) = self.last_energy {
+        if !significant {
+            self.growing = 0;
+        } else if let Some(prev) = self.last_energy {
             if energy > prev * self.growth_ratio {
                 if self.growing == 0 {
                     self.first_growing = prev;
@@ -115,16 +124,21 @@ impl Monitor {
         None
     }
 
+    /// Switches recorded within the last `period_ns` before `t_ns`.
+    #[inline]
+    pub fn recent_switches(&self, t_ns: u64, period_ns: u64) -> u32 {
+        let n = self.n_switches.min(SWITCH_RING);
+        (0..n)
+            .filter(|&i| t_ns.saturating_sub(self.switches[i]) < period_ns)
+            .count() as u32
+    }
+
     /// A switch at `t_ns`; `period_ns` is the estimated vibration period.
     #[inline]
     pub fn switched(&mut self, t_ns: u64, period_ns: u64) -> Option<Trip> {
         self.switches[self.n_switches % SWITCH_RING] = t_ns;
         self.n_switches += 1;
-        let window = period_ns;
-        let n = self.n_switches.min(SWITCH_RING);
-        let recent = (0..n)
-            .filter(|&i| t_ns.saturating_sub(self.switches[i]) < window)
-            .count() as u32;
+        let recent = self.recent_switches(t_ns, period_ns);
         (recent > self.max_switches_per_period).then_some(Trip {
             code: FaultCode::SwitchRate,
             value: recent as f64,
@@ -144,7 +158,7 @@ mod tests {
         let mut trips = 0;
         for i in 0..10 {
             let z = if i % 2 == 0 { 1.0 } else { -1.0 };
-            if m.half_cycle(z, e, 0.1).is_some() {
+            if m.half_cycle(z, e, 0.1, true).is_some() {
                 trips += 1;
                 // the first crossing only sets the sign; then 3 growing half cycles
                 assert!(i >= 3, "tripped at {i}");
@@ -161,9 +175,20 @@ mod tests {
         let mut e = 1.0;
         for i in 0..100 {
             let z = if i % 2 == 0 { 1.0 } else { -1.0 };
-            assert!(m.half_cycle(z, e, 0.1).is_none());
-            assert!(m.half_cycle(0.01 * z, 10.0, 0.1).is_none());
+            assert!(m.half_cycle(z, e, 0.1, true).is_none());
+            assert!(m.half_cycle(0.01 * z, 10.0, 0.1, true).is_none());
             e *= 0.7;
+        }
+    }
+
+    #[test]
+    fn growth_at_the_noise_floor_is_not_counted() {
+        let mut m = Monitor::new(3, 1.02, 8, 1.0);
+        let mut e = 1.0;
+        for i in 0..20 {
+            let z = if i % 2 == 0 { 1.0 } else { -1.0 };
+            assert!(m.half_cycle(z, e, 0.1, false).is_none());
+            e *= 1.5;
         }
     }
 

@@ -14,7 +14,7 @@ use rig_protocol::{
 };
 
 use crate::config::{Compensation, Config, EstimatorKind};
-use crate::estimator::Estimator;
+use crate::estimator::{Estimator, Noise};
 use crate::monitor::{Monitor, Trip};
 use crate::residual::{DelayLine, LiveDecay, ResidualLaw};
 
@@ -127,9 +127,50 @@ struct Zeroing {
     n: u64,
     sum_base: f64,
     sum_mass: f64,
+    sum_sq_base: f64,
+    sum_sq_mass: f64,
+    /// Σ|Δ| of successive base samples: the white noise's share only (σ = mean|Δ|·√π/2),
+    /// whatever slow motion there is.
+    sum_abs_diff_base: f64,
+    prev_base: f64,
     min_base: f64,
     max_base: f64,
     done: bool,
+}
+
+/// Thresholds in force: the configured ones, raised to the measured noise (auto-zero).
+#[derive(Debug, Clone, Copy)]
+struct Thresholds {
+    /// Standard deviation of the amplitude estimate at rest, m.
+    amp_noise_m: f64,
+    start_amplitude_m: f64,
+    stop_amplitude_m: f64,
+    onset_threshold_mps2: f64,
+}
+
+impl Thresholds {
+    fn configured(cfg: &Config) -> Self {
+        Self {
+            amp_noise_m: 0.0,
+            start_amplitude_m: cfg.residual.start_amplitude_m,
+            stop_amplitude_m: cfg.residual.stop_amplitude_m,
+            onset_threshold_mps2: cfg.shock.onset_threshold_mps2,
+        }
+    }
+
+    /// Raised to the noise: the stop amplitude to `noise_stop_factor` σ_A, the start
+    /// amplitude to twice the stop amplitude, the shock onset to 6 σ of the base channel
+    /// (a false onset once in 10⁹ samples).
+    fn for_noise(cfg: &Config, amp_noise_m: f64, base_noise_mps2: f64) -> Self {
+        let r = &cfg.residual;
+        let stop = r.stop_amplitude_m.max(r.noise_stop_factor * amp_noise_m);
+        Self {
+            amp_noise_m,
+            start_amplitude_m: r.start_amplitude_m.max(2.0 * stop),
+            stop_amplitude_m: stop,
+            onset_threshold_mps2: cfg.shock.onset_threshold_mps2.max(6.0 * base_noise_mps2),
+        }
+    }
 }
 
 /// The controller.
@@ -182,12 +223,21 @@ pub struct Pipeline {
     delays: [f64; DELAY_SAMPLES],
     n_delays: usize,
     measured_delay_s: f64,
+    /// The measured delay in use (adopted once stable), s; None while the configured one is.
+    adopted_delay_s: Option<f64>,
+    /// Sensor noise measured during the auto-zero window.
+    noise: Option<Noise>,
+    thresholds: Thresholds,
 }
 
 /// Switches over which the measured actuation delay is a median.
 const DELAY_SAMPLES: usize = 16;
 
 const MIN_SHOCK_NS: u64 = 1_000_000;
+
+/// Below this many stop amplitudes, chatter is the noise's and the law settles; above it,
+/// it is the monitor's switch-rate fault.
+const NOISE_SETTLE_AMPLITUDES: f64 = 4.0;
 
 /// The stability limit of the actuation delay for the configured rig (App. D, fig. E2), s:
 /// the largest delay at which the on-off law still removes energy (undamped, worst case).
@@ -268,6 +318,9 @@ impl Pipeline {
             delays: [0.0; DELAY_SAMPLES],
             n_delays: 0,
             measured_delay_s: 0.0,
+            adopted_delay_s: None,
+            noise: None,
+            thresholds: Thresholds::configured(&cfg),
             cfg: Box::new(cfg),
         };
         p.rebuild(dt);
@@ -299,8 +352,20 @@ impl Pipeline {
             c.residual.hysteresis,
             c.residual.min_dwell_s,
         );
-        self.delay
-            .set_delay((c.delay.actuation_delay_s / dt).round() as usize);
+        let d = match self.adopted_delay_s {
+            Some(m) if c.delay.use_measured => m,
+            _ => c.delay.actuation_delay_s,
+        };
+        self.delay.set_delay((d / dt).round() as usize);
+        self.thresholds = match self.noise {
+            Some(n) if c.estimator.adapt_noise => {
+                // The softer state's ω: the larger amplitude noise of the two.
+                let w = (c.rig.k_off_npm / c.rig.mass_kg).sqrt();
+                Thresholds::for_noise(c, self.est.amplitude_noise(w), n.base_mps2)
+            }
+            _ => Thresholds::configured(c),
+        };
+        self.law.noise_band_m = c.residual.noise_hysteresis_factor * self.thresholds.amp_noise_m;
         self.monitor.growth_half_cycles = c.monitor.growth_half_cycles;
         self.monitor.growth_ratio = c.monitor.growth_ratio;
         self.monitor.max_switches_per_period = c.monitor.max_switches_per_period;
@@ -509,8 +574,8 @@ impl Pipeline {
             && s.flags & (sample_flags::BASE_SATURATED | sample_flags::MASS_SATURATED) == 0
             && s.base_accel_mps2.abs() <= self.cfg.conditioning.max_abs_accel_mps2
             && s.mass_accel_mps2.abs() <= self.cfg.conditioning.max_abs_accel_mps2;
-        self.measure_delay(s);
-        let acting = self.delay.acting();
+        self.measure_delay(s, out);
+        let acting = self.acting(s);
         let mut reason;
         let est;
         if !valid {
@@ -587,12 +652,12 @@ impl Pipeline {
         let m = self.cfg.rig.mass_kg;
         let energy = 0.5 * m * est.zd * est.zd + 0.5 * k_act * est.z * est.z;
         let omega = (k_act / m).sqrt();
-        let amp = (est.z * est.z + (est.zd / omega).powi(2)).sqrt();
+        let amp = self.est.amplitude(&est, omega);
         self.decay.update(
             t,
             est.z,
             est.zd,
-            (0.3 * amp).max(self.cfg.residual.stop_amplitude_m),
+            (0.3 * amp).max(self.thresholds.stop_amplitude_m),
             (0.5 * 2.0 * std::f64::consts::PI / omega * 1e9) as u64,
         );
         if self.predicted {
@@ -629,7 +694,7 @@ impl Pipeline {
 
     /// The actuation delay from the source's read-back of the coil (COIL_ON): the time from
     /// a switch command to the first sample that shows it.
-    fn measure_delay(&mut self, s: &SampleIn) {
+    fn measure_delay(&mut self, s: &SampleIn, out: &mut Outcome) {
         let on = s.flags & sample_flags::COIL_ON != 0;
         self.readback_seen |= on;
         let Some((t0, want)) = self.pending_switch else {
@@ -646,17 +711,81 @@ impl Pipeline {
         let mut sorted = self.delays;
         sorted[..n].sort_unstable_by(f64::total_cmp);
         self.measured_delay_s = sorted[n / 2];
+        self.adopt_measured_delay(s.t_ns, out);
     }
 
-    /// The delay used for the stiffness acting now and for prediction: the measured one,
-    /// when configured so and available, taken at a stage boundary only (changing it in the
-    /// middle of the residual law would jolt the prediction).
-    fn adopt_measured_delay(&mut self) {
-        if self.cfg.delay.use_measured && self.n_delays >= 1 {
-            let dt = self.dt_ns as f64 * 1e-9;
-            self.delay
-                .set_delay((self.measured_delay_s / dt).round() as usize);
+    /// Adopts the measured delay for prediction (and, without a read-back, for the
+    /// stiffness acting now) once it is stable: the last three measurements within two
+    /// samples and 10 % of their median. Adopted at once, also in the middle of the residual
+    /// law: an unknown delay is what makes the law unstable (App. D), and a prediction
+    /// horizon that grows by a few samples is a small change of the switching instant.
+    fn adopt_measured_delay(&mut self, t: u64, out: &mut Outcome) {
+        if !self.cfg.delay.use_measured || self.n_delays < 3 {
+            return;
         }
+        let dt = self.dt_ns as f64 * 1e-9;
+        let last3 = [1, 2, 3].map(|k| self.delays[(self.n_delays - k) % DELAY_SAMPLES]);
+        let mut sorted = last3;
+        sorted.sort_unstable_by(f64::total_cmp);
+        let median = sorted[1];
+        let tol = 2.0 * dt + 0.1 * median;
+        if sorted[2] - sorted[0] > tol {
+            return;
+        }
+        let current = self
+            .adopted_delay_s
+            .unwrap_or(self.cfg.delay.actuation_delay_s);
+        if self.adopted_delay_s.is_some() && (median - current).abs() < 1.5 * dt {
+            return;
+        }
+        self.adopted_delay_s = Some(median);
+        self.delay.set_delay((median / dt).round() as usize);
+        let limit = self.delay_limit_s;
+        self.event(
+            out,
+            EventKind::Config,
+            t,
+            FaultCode::None,
+            (median, limit),
+            format_args!(
+                "actuation delay measured from the coil read-back: {:.2} ms ({:.0} % of the {:.2} ms stability limit); in use",
+                median * 1e3,
+                100.0 * median / limit,
+                limit * 1e3
+            ),
+        );
+    }
+
+    /// The stiffness acting on the rig now: the source's read-back when it has one (and
+    /// `delay.use_readback`), else the command issued one actuation delay ago. An observer
+    /// that models the commanded stiffness while the old one still acts reads the spring
+    /// force with the wrong `k` and jumps its displacement by `1/(1 − σ)`; with any
+    /// unconfigured delay that jump made the law chatter.
+    #[inline]
+    fn acting(&self, s: &SampleIn) -> bool {
+        if self.readback_seen && self.cfg.delay.use_readback {
+            s.flags & sample_flags::COIL_ON != 0
+        } else {
+            self.delay.acting()
+        }
+    }
+
+    /// The actuation delay in use for prediction, s.
+    pub fn delay_in_use_s(&self) -> f64 {
+        self.delay.delay() as f64 * self.dt_ns as f64 * 1e-9
+    }
+
+    /// Sensor noise measured at rest (auto-zero), m/s² rms: (base, mass).
+    pub fn measured_noise(&self) -> Option<(f64, f64)> {
+        self.noise.map(|n| (n.base_mps2, n.mass_mps2))
+    }
+
+    /// Start and stop amplitudes in force (raised to the measured noise), m.
+    pub fn amplitudes_in_force(&self) -> (f64, f64) {
+        (
+            self.thresholds.start_amplitude_m,
+            self.thresholds.stop_amplitude_m,
+        )
     }
 
     /// The actuation delay measured from the coil read-back, s (0 until measured).
@@ -692,7 +821,8 @@ impl Pipeline {
             // for the real period (control timing is sample time, so this is what counts).
             let dt = delta_ns as f64 * 1e-9;
             self.dt_ns = delta_ns;
-            self.est = Estimator::new(&self.cfg, dt);
+            let noise = self.noise.unwrap_or(Noise::configured(&self.cfg));
+            self.est = Estimator::with_noise(&self.cfg, dt, noise);
             self.rebuild(dt);
             let (t, configured) = (self.last_t_ns, self.cfg.timing.rate_hz);
             self.event(
@@ -721,11 +851,25 @@ impl Pipeline {
         z.n += 1;
         z.sum_base += s.base_accel_mps2;
         z.sum_mass += s.mass_accel_mps2;
+        z.sum_sq_base += s.base_accel_mps2 * s.base_accel_mps2;
+        z.sum_sq_mass += s.mass_accel_mps2 * s.mass_accel_mps2;
         z.min_base = z.min_base.min(s.base_accel_mps2);
         z.max_base = z.max_base.max(s.base_accel_mps2);
+        if z.n > 1 {
+            z.sum_abs_diff_base += (s.base_accel_mps2 - z.prev_base).abs();
+        }
+        z.prev_base = s.base_accel_mps2;
         let window = (self.cfg.conditioning.zero_window_s * 1e9 / self.dt_ns as f64) as u64;
-        let range = z.max_base - z.min_base;
-        if range > 0.5 * self.cfg.shock.onset_threshold_mps2 {
+        if z.n < window.max(2) {
+            return;
+        }
+        let n = z.n as f64;
+        let mean = z.sum_base / n;
+        let excursion = (z.max_base - mean).max(mean - z.min_base);
+        let white = z.sum_abs_diff_base / (n - 1.0) * core::f64::consts::PI.sqrt() / 2.0;
+        // The base moved (a shock while zeroing) when it left its mean by half the onset
+        // threshold and by far more than its noise could (6 σ: once in 10⁶ windows).
+        if excursion > 0.5 * self.cfg.shock.onset_threshold_mps2 && excursion > 6.0 * white {
             // Something moved while zeroing: keep the configured offsets.
             z.done = true;
             self.event(
@@ -733,24 +877,50 @@ impl Pipeline {
                 EventKind::Alarm,
                 t,
                 FaultCode::None,
-                (range, 0.0),
+                (excursion, white),
                 format_args!(
-                    "auto-zero abandoned: the base moved ({range:.3} m/s²); configured offsets kept"
+                    "auto-zero abandoned: the base moved ({excursion:.3} m/s²); configured offsets kept"
                 ),
             );
-        } else if z.n >= window.max(1) {
+        } else {
             z.done = true;
-            self.base_offset = z.sum_base / z.n as f64;
-            self.mass_offset = z.sum_mass / z.n as f64;
+            self.base_offset = z.sum_base / n;
+            self.mass_offset = z.sum_mass / n;
+            let std = |sq: f64, mean: f64| (sq / n - mean * mean).max(0.0).sqrt();
+            let noise = Noise {
+                base_mps2: std(z.sum_sq_base, self.base_offset),
+                mass_mps2: std(z.sum_sq_mass, self.mass_offset),
+            };
             let (b, m) = (self.base_offset, self.mass_offset);
-            self.est.reset();
+            if self.cfg.estimator.adapt_noise {
+                // The observer is retuned to the noise it really gets (one Riccati solution,
+                // once, while the rig is still at rest).
+                let floor = 1e-3 * self.cfg.estimator.accel_noise_mps2;
+                let tuned = Noise {
+                    base_mps2: noise.base_mps2.max(floor),
+                    mass_mps2: noise.mass_mps2.max(floor),
+                };
+                self.noise = Some(tuned);
+                let dt = self.dt_ns as f64 * 1e-9;
+                self.est = Estimator::with_noise(&self.cfg, dt, tuned);
+                self.rebuild(dt);
+            } else {
+                self.est.reset();
+            }
+            let (start, stop) = self.amplitudes_in_force();
             self.event(
                 out,
                 EventKind::Config,
                 t,
                 FaultCode::None,
                 (b, m),
-                format_args!("offsets measured: base {b:.4} m/s², mass {m:.4} m/s²"),
+                format_args!(
+                    "offsets base {b:.4}, mass {m:.4} m/s²; noise {:.4}/{:.4} m/s² rms; start/stop {:.0}/{:.0} um",
+                    noise.base_mps2,
+                    noise.mass_mps2,
+                    start * 1e6,
+                    stop * 1e6
+                ),
             );
         }
     }
@@ -765,14 +935,15 @@ impl Pipeline {
     ) -> CommandReason {
         self.predicted = false;
         if matches!(self.stage, Stage::Shock | Stage::Residual)
-            && let Some(trip) = self.monitor.check_displacement(est.z)
+            && let Some(trip) = self.monitor.check_displacement(est.z_travel)
         {
             self.latch_fault(out, t, trip);
         }
         let m = self.cfg.rig.mass_kg;
         let (k_act, _) = self.cfg.rig.k_c(acting);
         let omega = (k_act / m).sqrt();
-        let amp = (est.z * est.z + (est.zd / omega).powi(2)).sqrt();
+        let amp = self.est.amplitude(est, omega);
+        let th = self.thresholds;
         match self.stage {
             Stage::Fault => {
                 self.coil = self.cfg.safety.safe();
@@ -789,13 +960,10 @@ impl Pipeline {
             Stage::Armed => {
                 self.coil = self.cfg.safety.idle();
                 let shock_modes = matches!(self.mode, Mode::Combined | Mode::Shock);
-                if shock_modes
-                    && self.zero.done
-                    && est.base_accel.abs() > self.cfg.shock.onset_threshold_mps2
-                {
+                if shock_modes && self.zero.done && est.base_accel.abs() > th.onset_threshold_mps2 {
                     self.onset_ns = t;
                     self.shock_end_ns = None;
-                    self.est.reset_base();
+                    self.est.reset_integrators();
                     self.max_xi = 0.0;
                     self.max_xid = 0.0;
                     self.max_xidd = est.base_accel.abs();
@@ -805,22 +973,24 @@ impl Pipeline {
                     if out.n_events > 0 {
                         out.events[out.n_events - 1].value_a = a;
                     }
-                    return self.shock(out, t, est);
+                    return self.shock(out, t, est, acting);
                 }
-                if self.mode == Mode::Residual
+                // Any vibration above the start amplitude engages the law in combined mode
+                // too (a tap on the mass, a knock through the frame): no base shock needed.
+                if matches!(self.mode, Mode::Residual | Mode::Combined)
                     && self.zero.done
-                    && amp > self.cfg.residual.start_amplitude_m
+                    && amp > th.start_amplitude_m
                 {
                     self.enter_residual(out, t, est, "vibration above the start amplitude");
                     return self.residual(out, t, est, acting, amp, omega);
                 }
                 CommandReason::Hold
             }
-            Stage::Shock => self.shock(out, t, est),
+            Stage::Shock => self.shock(out, t, est, acting),
             Stage::Residual => self.residual(out, t, est, acting, amp, omega),
             Stage::Settled => {
                 self.coil = self.cfg.safety.idle();
-                let quiet = amp < self.cfg.residual.start_amplitude_m;
+                let quiet = amp < th.start_amplitude_m;
                 let waited = t.saturating_sub(self.stage_since_ns) as f64 * 1e-9
                     >= self.cfg.control.rearm_after_s;
                 if self.armed && quiet && waited {
@@ -838,7 +1008,6 @@ impl Pipeline {
         est: &crate::estimator::Estimate,
         why: &str,
     ) {
-        self.adopt_measured_delay();
         self.monitor.reset();
         self.quiet_since = None;
         self.law.start(t, est.z, est.zd, est.mass_accel);
@@ -850,6 +1019,7 @@ impl Pipeline {
         out: &mut Outcome,
         t: u64,
         est: &crate::estimator::Estimate,
+        acting: bool,
     ) -> CommandReason {
         let c = self.cfg.shock;
         self.max_xi = self.max_xi.max(est.xi.abs());
@@ -898,10 +1068,9 @@ impl Pipeline {
             match self.mode {
                 Mode::Combined => {
                     self.enter_residual(out, t, est, "pulse over: residual law");
-                    let acting = self.delay.acting();
                     let (k_act, _) = self.cfg.rig.k_c(acting);
                     let omega = (k_act / self.cfg.rig.mass_kg).sqrt();
-                    let amp = (est.z * est.z + (est.zd / omega).powi(2)).sqrt();
+                    let amp = self.est.amplitude(est, omega);
                     return self.residual(out, t, est, acting, amp, omega);
                 }
                 _ => {
@@ -944,18 +1113,38 @@ impl Pipeline {
             let (k, c) = self.cfg.rig.k_c(acting);
             a = -(k * z + c * zd) / m;
         }
+        let was_on = self.law.is_on();
         let on = self.law.decide(t, z, zd, a, amp, omega);
+        let stop = self.thresholds.stop_amplitude_m;
+        if on != was_on && amp < NOISE_SETTLE_AMPLITUDES * stop {
+            // Switching faster than the law does, down near the noise: the law stops here
+            // (settles) instead of letting the monitor call it a fault.
+            let recent = self.monitor.recent_switches(t, self.period_ns());
+            if recent + 2 >= self.cfg.monitor.max_switches_per_period {
+                self.coil = self.cfg.safety.idle();
+                self.set_stage(
+                    out,
+                    Stage::Settled,
+                    t,
+                    "switching on noise near the stop amplitude: settled",
+                );
+                return CommandReason::Hold;
+            }
+        }
         self.coil = if on { CoilState::On } else { CoilState::Off };
         // Monitor the energy per half cycle.
         let (k_act, _) = self.cfg.rig.k_c(acting);
         let energy = 0.5 * m * est.zd * est.zd + 0.5 * k_act * est.z * est.z;
-        let band = (0.1 * amp).max(0.5 * r.stop_amplitude_m);
-        if let Some(trip) = self.monitor.half_cycle(est.z, energy, band) {
+        let band = (0.1 * amp).max(0.5 * stop);
+        // Energy growth counts only where the motion is well above the estimate's noise:
+        // near the stop amplitude noise alone makes half cycles "grow".
+        let significant = amp > 2.0 * stop;
+        if let Some(trip) = self.monitor.half_cycle(est.z, energy, band, significant) {
             self.latch_fault(out, t, trip);
             return CommandReason::Fault;
         }
         // End of the stage: amplitude below the threshold for the hold time.
-        if amp < r.stop_amplitude_m {
+        if amp < stop {
             let since = *self.quiet_since.get_or_insert(t);
             if (t - since) as f64 * 1e-9 >= r.stop_hold_s {
                 self.coil = self.cfg.safety.idle();

@@ -17,6 +17,9 @@ pub struct ResidualLaw {
     pub form: ResidualForm,
     pub hysteresis: f64,
     pub min_dwell_ns: u64,
+    /// Noise band of the amplitude estimate, m: at amplitude `A` the hysteresis is at least
+    /// `noise_band / A` (the estimate's relative noise, scaled by the configured factor).
+    pub noise_band_m: f64,
     on: bool,
     last_switch_ns: Option<u64>,
 }
@@ -27,6 +30,7 @@ impl ResidualLaw {
             form,
             hysteresis,
             min_dwell_ns: (min_dwell_s * 1e9) as u64,
+            noise_band_m: 0.0,
             on: true,
             last_switch_ns: None,
         }
@@ -61,11 +65,12 @@ impl ResidualLaw {
             _ => amp * amp * omega,
         };
         let sn = if scale > 0.0 { s / scale } else { s };
-        let want = if self.on {
-            sn >= -self.hysteresis
+        let h = if amp > 0.0 {
+            self.hysteresis.max(self.noise_band_m / amp)
         } else {
-            sn > self.hysteresis
+            self.hysteresis
         };
+        let want = if self.on { sn >= -h } else { sn > h };
         if want != self.on {
             let dwell_ok = self
                 .last_switch_ns
@@ -205,6 +210,19 @@ mod tests {
         // Back on only beyond +h, and not before the dwell time.
         assert!(!law.decide(3_500_000, 1.0, 0.1, 0.0, a, w));
         assert!(law.decide(4_100_000, 1.0, 0.1, 0.0, a, w));
+    }
+
+    #[test]
+    fn noise_band_widens_the_hysteresis_at_small_amplitudes_only() {
+        let mut law = ResidualLaw::new(ResidualForm::DispVel, 0.02, 0.0);
+        law.noise_band_m = 1e-6;
+        // A = 100 µm: band 1e-6/1e-4 = 0.01 < 0.02, the configured hysteresis rules.
+        assert!(!law.decide(0, 1e-4, -0.03e-4, 0.0, 1e-4, 1.0));
+        // A = 10 µm: band 0.1; −0.05 of the scale stays inside it (no switch on noise).
+        let mut law = ResidualLaw::new(ResidualForm::DispVel, 0.02, 0.0);
+        law.noise_band_m = 1e-6;
+        assert!(law.decide(0, 1e-5, -0.05e-5, 0.0, 1e-5, 1.0));
+        assert!(!law.decide(1, 1e-5, -0.2e-5, 0.0, 1e-5, 1.0));
     }
 
     #[test]

@@ -359,11 +359,9 @@ fn the_actuation_delay_is_measured_from_the_coil_read_back_and_used() {
     eprintln!("measured-delay prediction: residual ζ_eq {zeta:.4} vs no delay {zeta0:.4}");
     assert!(zeta >= 0.8 * zeta0, "{zeta} vs {zeta0}");
     // Without the measurement the same plant goes unstable.
-    let r1 = run(
-        delay_config(0.0, Compensation::Predictive),
-        sc(0.012),
-        Some(Mode::Combined),
-    );
+    let mut blind = delay_config(0.0, Compensation::Predictive);
+    blind.delay.use_measured = false;
+    let r1 = run(blind, sc(0.012), Some(Mode::Combined));
     assert!(
         !r1.faults.is_empty(),
         "expected a fault without the measured delay"

@@ -284,6 +284,11 @@ impl Plant {
         self.observe_at(self.t, self.mech, self.frac, false)
     }
 
+    /// External force on the (primary) mass over its mass in section `m`, m/s².
+    fn force_accel(&self, t: f64, m: f64) -> f64 {
+        self.pulse.mass_force_per_kg(t - self.onset_s) * self.p.mass_kg / m
+    }
+
     fn observe_at(&self, t: f64, mech: Mech, frac: f64, left: bool) -> Observation {
         let base = self.base_at(t, left);
         let ((k, c, m), sec) = sections(&self.p, mech, frac);
@@ -291,7 +296,7 @@ impl Plant {
             Mech::Attached(x) => (x, x),
             Mech::Detached(a, b) => (a, b),
         };
-        let vdd = -(k * x[0] + c * x[1]) / m;
+        let vdd = -(k * x[0] + c * x[1]) / m + self.force_accel(t, m);
         let mut energy = 0.5 * m * (x[1] + base.vel_mps).powi(2) + 0.5 * k * x[0] * x[0];
         if let Some((k2, _, m2)) = sec {
             energy += 0.5 * m2 * (x2[1] + base.vel_mps).powi(2) + 0.5 * k2 * x2[0] * x2[0];
@@ -321,13 +326,16 @@ impl Plant {
         let u0 = self.base_at(t0, false).accel_mps2;
         let u1 = self.base_at(t0 + h, true).accel_mps2;
         let ((k, c, m), sec) = sections(&self.p, mech, frac);
+        // A force on the mass enters the relative coordinates like a base acceleration of
+        // the opposite sign: m z̈ = −k z − c ż − m ξ̈ + F.
+        let (f0, f1) = (self.force_accel(t0, m), self.force_accel(t0 + h, m));
         let prop = self.cache.get(k, c, m, h);
         match mech {
-            Mech::Attached(x) => Mech::Attached(prop.step(x, u0, u1)),
+            Mech::Attached(x) => Mech::Attached(prop.step(x, u0 - f0, u1 - f1)),
             Mech::Detached(a, b) => {
                 let (k2, c2, m2) = sec.expect("detached has a secondary");
                 let p2 = self.cache.get(k2, c2, m2, h);
-                Mech::Detached(prop.step(a, u0, u1), p2.step(b, u0, u1))
+                Mech::Detached(prop.step(a, u0 - f0, u1 - f1), p2.step(b, u0, u1))
             }
         }
     }
@@ -337,13 +345,14 @@ impl Plant {
         let u0 = self.base_at(t0, false).accel_mps2;
         let u1 = self.base_at(t0 + h, true).accel_mps2;
         let ((k, c, m), sec) = sections(&self.p, mech, frac);
+        let (f0, f1) = (self.force_accel(t0, m), self.force_accel(t0 + h, m));
         let prop = Propagator::new(k, c, m, h);
         match mech {
-            Mech::Attached(x) => Mech::Attached(prop.step(x, u0, u1)),
+            Mech::Attached(x) => Mech::Attached(prop.step(x, u0 - f0, u1 - f1)),
             Mech::Detached(a, b) => {
                 let (k2, c2, m2) = sec.expect("detached has a secondary");
                 Mech::Detached(
-                    prop.step(a, u0, u1),
+                    prop.step(a, u0 - f0, u1 - f1),
                     Propagator::new(k2, c2, m2, h).step(b, u0, u1),
                 )
             }
@@ -474,6 +483,13 @@ impl Plant {
                 let tb = bp + self.onset_s;
                 if tb > self.t + tol && tb < t_next {
                     t_next = tb;
+                }
+            }
+            // A force pulse is held linearly over a section: resolve it finely.
+            if let Pulse::Hammer { width_s, .. } = self.pulse {
+                let since = self.t - self.onset_s;
+                if since > -tol && since < width_s {
+                    t_next = t_next.min(self.t + width_s / 64.0);
                 }
             }
             let tau_l = self.p.coil.time_constant_s();
@@ -712,6 +728,32 @@ mod tests {
         plant.advance_to(0.75);
         let o = plant.observe();
         assert!((o.v - 1.0 / (2.0 * PI)).abs() < 1e-9, "{}", o.v);
+    }
+
+    #[test]
+    fn hammer_tap_is_recorded_by_the_mass_and_gives_its_velocity() {
+        let p = RigParams::normalised(0.5, 0.0); // ω = 2π
+        let w = 0.005;
+        let pulse = Pulse::Hammer {
+            velocity_mps: 1.0,
+            width_s: w,
+        };
+        let mut plant = Plant::new(p, pulse, 0.5, 1.0);
+        // The accelerometer sees the force: at mid-contact v̈ = πΔv/(2w) less the spring's
+        // tiny share.
+        plant.advance_to(0.5 + 0.5 * w);
+        let o = plant.observe();
+        let peak = PI / (2.0 * w);
+        assert!((o.vdd - peak).abs() < 1e-3 * peak, "{} vs {peak}", o.vdd);
+        assert_eq!(o.base.accel_mps2, 0.0);
+        // After the contact the free vibration is the impulse's, from the pulse's centroid,
+        // scaled by the half-sine's spectrum at ω: cos(ωw/2)/(1 − (ωw/π)²).
+        let wn = 2.0 * PI;
+        let factor = (wn * w / 2.0).cos() / (1.0 - (wn * w / PI).powi(2));
+        plant.advance_to(0.5 + 0.5 * w + 0.25);
+        let o = plant.observe();
+        let want = factor / wn;
+        assert!((o.v - want).abs() < 1e-6 * want, "{} vs {want}", o.v);
     }
 
     #[test]

@@ -67,6 +67,10 @@ pub enum Pulse {
     /// The mass starts with this absolute velocity; the base stays at rest (an impulse
     /// `I = m v̇₀`, 2.7).
     Impulse { velocity_mps: f64 },
+    /// A tap on the mass: a half-sine force `F(t) = m·(π Δv/2w)·sin(πt/w)` over `w` (a
+    /// hammer's contact, about 1 ms), giving the mass the velocity `Δv`; the base stays at
+    /// rest. Unlike [`Pulse::Impulse`], the mass accelerometer records the tap.
+    Hammer { velocity_mps: f64, width_s: f64 },
     /// Tabulated base acceleration, linear between samples, integrated exactly.
     Tabulated(Tabulated),
 }
@@ -92,7 +96,7 @@ impl Pulse {
             }
         };
         match *self {
-            Pulse::None | Pulse::Impulse { .. } => BaseMotion::default(),
+            Pulse::None | Pulse::Impulse { .. } | Pulse::Hammer { .. } => BaseMotion::default(),
             Pulse::VersedSine { amplitude_m, tau_s } => {
                 if inside(tau_s) {
                     let w = 2.0 * PI / tau_s;
@@ -147,11 +151,26 @@ impl Pulse {
         }
     }
 
+    /// External force on the mass per unit (total) mass at time `t` since onset, m/s²
+    /// (non-zero only for [`Pulse::Hammer`]).
+    pub fn mass_force_per_kg(&self, t: f64) -> f64 {
+        match *self {
+            Pulse::Hammer {
+                velocity_mps,
+                width_s,
+            } if (0.0..=width_s).contains(&t) => {
+                PI * velocity_mps / (2.0 * width_s) * (PI * t / width_s).sin()
+            }
+            _ => 0.0,
+        }
+    }
+
     /// Duration `τ` over which the pulse acts, s (0 for an impulse or no pulse). For the
     /// shaker pulses this is the effective duration, half the shaker period (6.2.2).
     pub fn duration(&self) -> f64 {
         match *self {
             Pulse::None | Pulse::Impulse { .. } => 0.0,
+            Pulse::Hammer { width_s, .. } => width_s,
             Pulse::VersedSine { tau_s, .. } | Pulse::Acceleration { tau_s, .. } => tau_s,
             Pulse::Tabulated(ref t) => t.effective_duration_s,
         }
@@ -161,6 +180,7 @@ impl Pulse {
     pub fn breakpoints(&self) -> [f64; 2] {
         match *self {
             Pulse::None | Pulse::Impulse { .. } => [0.0, 0.0],
+            Pulse::Hammer { width_s, .. } => [0.0, width_s],
             Pulse::VersedSine { tau_s, .. } | Pulse::Acceleration { tau_s, .. } => [0.0, tau_s],
             Pulse::Tabulated(ref t) => [0.0, t.end_s()],
         }
