@@ -31,7 +31,7 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         "rig {rig}: stage {stage}, mode {mode}, armed {}, coils {coil}, fault {fault}\n\
          samples {} ({:.1} Hz){}, lost {}, rejected {}, switches {}, events {}\n\
          σ {:.3}, ζ_eq theory {:.3}, live {:.3}\n\
-         actuation delay {:.2} ms ({margin} the stability limit {:.2} ms), measured {:.2} ms\n\
+         actuation delay in use {:.2} ms ({margin} the stability limit {:.2} ms), measured from the coil read-back {:.2} ms\n\
          compute p99 {:.2} µs, max {:.2} µs, uptime {:.1} s\n",
         if s.armed != 0 { "yes" } else { "no" },
         s.samples,

@@ -171,8 +171,10 @@ pub fn run_case(base: &SweepBase, case: &Case) -> anyhow::Result<Row> {
         .map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
     let cfg_model_name = cfg.rig.preset.clone();
     // The limit of the plant as it really is (its own preset), not of the model.
-    let mut plant_cfg = Config::default();
-    plant_cfg.rig = rig_control::config::RigConfig::from_preset(preset);
+    let mut plant_cfg = Config {
+        rig: rig_control::config::RigConfig::from_preset(preset),
+        ..Default::default()
+    };
     if let Some(z) = sc.zeta {
         plant_cfg.rig.zeta_on = z;
         plant_cfg.rig.zeta_off = z;

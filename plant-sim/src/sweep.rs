@@ -74,7 +74,7 @@ pub enum Sweep {
     /// a grid of plant actuation delay, sensor noise, estimator, law and preset: the
     /// robustness envelope. Columns: preset,model,estimator,law,noise_g_rms,delay_over_limit,
     /// delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s
-    ClosedLoop(ClosedLoopArgs),
+    ClosedLoop(Box<ClosedLoopArgs>),
 }
 
 #[derive(Debug, Args)]
@@ -479,7 +479,7 @@ pub fn run(sweep: Sweep) -> Result<()> {
             );
             plot(&a.plot.plot, vec![p])
         }
-        Sweep::ClosedLoop(a) => closed_loop(a),
+        Sweep::ClosedLoop(a) => closed_loop(*a),
         Sweep::DelayStability(a) => {
             check_sigma(&a.sigma.0)?;
             check_positive("--sigma", &a.sigma.0)?;

@@ -249,6 +249,11 @@ pub fn delay_limit_s(cfg: &Config) -> f64 {
         f64::INFINITY
     }
 }
+/// A sample this many sequence numbers behind the last one, with its own sample time, is a
+/// duplicate (lock-step resend, late delivery); further back, or with another time, the
+/// source started a new session.
+const DUPLICATE_WINDOW: u64 = 1024;
+
 /// Largest gap over which the estimator is carried on by prediction; beyond it is reset.
 const MAX_PREDICTED_GAP: u64 = 1000;
 
@@ -483,15 +488,25 @@ impl Pipeline {
     pub fn process(&mut self, s: &SampleIn, out: &mut Outcome) {
         out.n_events = 0;
         out.duplicate = false;
-        // A resend (lock-step) or a late duplicate: answer it again, change nothing.
         if let Some(last) = self.last_seq
             && s.seq <= last
         {
-            out.command = self.last_command;
-            out.command.answers_seq = s.seq;
-            out.command.sample_t_ns = s.t_ns;
-            out.duplicate = true;
-            return;
+            // A resend (lock-step) or a late duplicate repeats a recent sample with its own
+            // sample time: answer it again, change nothing. A sequence number that went back
+            // with another time is a source that started again (a new plant-sim, a board
+            // reset or power-cycled): a new session.
+            let behind = last - s.seq;
+            let expected_t = self
+                .last_t_ns
+                .saturating_sub(behind.saturating_mul(self.dt_ns));
+            if behind <= DUPLICATE_WINDOW && s.t_ns.abs_diff(expected_t) <= self.dt_ns / 2 {
+                out.command = self.last_command;
+                out.command.answers_seq = s.seq;
+                out.command.sample_t_ns = s.t_ns;
+                out.duplicate = true;
+                return;
+            }
+            self.new_session(out, s, last);
         }
         let t = s.t_ns;
         let mut flags = 0u32;
@@ -690,6 +705,47 @@ impl Pipeline {
             flags,
             fault: self.fault as u32,
         };
+    }
+
+    /// The source started again: conditioning (auto-zero, noise) and estimation restart,
+    /// a shock or residual stage in progress is abandoned, counters go on.
+    fn new_session(&mut self, out: &mut Outcome, s: &SampleIn, last: u64) {
+        let (from_t, to_t) = (self.last_t_ns as f64 * 1e-9, s.t_ns as f64 * 1e-9);
+        self.event(
+            out,
+            EventKind::Alarm,
+            s.t_ns,
+            FaultCode::None,
+            (s.seq as f64, last as f64),
+            format_args!(
+                "source restarted: seq {} at {to_t:.3} s after seq {last} at {from_t:.3} s; new session",
+                s.seq
+            ),
+        );
+        self.last_seq = None;
+        self.last_gap_alarm_ns = None;
+        self.dt_checked = false;
+        self.stopped = false;
+        self.pending_switch = None;
+        self.est.reset();
+        self.decay.reset();
+        self.monitor.reset();
+        self.invalid_run = 0;
+        self.zero = Zeroing {
+            done: !self.cfg.conditioning.auto_zero,
+            ..Default::default()
+        };
+        if matches!(self.stage, Stage::Shock | Stage::Residual) {
+            let to = if self.armed {
+                Stage::Armed
+            } else {
+                Stage::Idle
+            };
+            self.set_stage(out, to, s.t_ns, "source restarted; estimates restarted");
+        }
+        if self.stage != Stage::Fault {
+            self.coil = self.hold_coil();
+        }
     }
 
     /// The actuation delay from the source's read-back of the coil (COIL_ON): the time from
@@ -915,7 +971,7 @@ impl Pipeline {
                 FaultCode::None,
                 (b, m),
                 format_args!(
-                    "offsets base {b:.4}, mass {m:.4} m/s²; noise {:.4}/{:.4} m/s² rms; start/stop {:.0}/{:.0} um",
+                    "offsets measured: base {b:.4}, mass {m:.4} m/s²; noise {:.4}/{:.4} m/s² rms; start/stop {:.0}/{:.0} um",
                     noise.base_mps2,
                     noise.mass_mps2,
                     start * 1e6,
@@ -1372,7 +1428,11 @@ impl Pipeline {
             sigma: self.cfg.rig.sigma(),
             zeta_eq_theory: self.zeta_eq_theory,
             zeta_eq_live: self.decay.zeta_eq,
-            actuation_delay_s: self.cfg.delay.actuation_delay_s,
+            // The delay in use: the measured one once adopted, else the configured one.
+            actuation_delay_s: self
+                .adopted_delay_s
+                .filter(|_| self.cfg.delay.use_measured)
+                .unwrap_or(self.cfg.delay.actuation_delay_s),
             delay_limit_s: self.delay_limit_s,
             measured_delay_s: self.measured_delay_s,
             compute_p99_ns: 0,

@@ -402,3 +402,58 @@ fn nan_samples_never_reach_the_law_and_a_run_of_them_faults() {
         Some(FaultCode::InvalidSamples)
     );
 }
+
+#[test]
+fn a_source_that_starts_again_is_a_new_session_and_duplicates_are_still_answered() {
+    let mut pipe = Pipeline::new(Config::default());
+    let mut out = Outcome::default();
+    let sample = |seq: u64, t_ns: u64| SampleIn {
+        seq,
+        t_ns,
+        base_accel_mps2: 0.01,
+        mass_accel_mps2: -0.02,
+        flags: sample_flags::COIL_ON,
+    };
+    let texts = |o: &Outcome| -> Vec<String> {
+        o.events()
+            .iter()
+            .map(|e| rig_protocol::read_text(&e.text))
+            .collect()
+    };
+    let mut zeroed = 0;
+    for i in 0..2000u64 {
+        pipe.process(&sample(i, i * 100_000), &mut out);
+        zeroed += texts(&out)
+            .iter()
+            .filter(|t| t.contains("offsets measured"))
+            .count();
+    }
+    assert_eq!(zeroed, 1);
+    // A lock-step resend of a recent sample: answered, nothing else.
+    pipe.process(&sample(1990, 1990 * 100_000), &mut out);
+    assert!(out.duplicate && out.n_events == 0);
+    assert_eq!(out.command.answers_seq, 1990);
+    // The source starts again from 0: a new session, conditioning again.
+    pipe.process(&sample(0, 0), &mut out);
+    assert!(!out.duplicate);
+    assert!(
+        texts(&out)
+            .iter()
+            .any(|t| t.starts_with("source restarted")),
+        "{:?}",
+        texts(&out)
+    );
+    for i in 1..1000u64 {
+        pipe.process(&sample(i, i * 100_000), &mut out);
+        assert!(
+            !out.duplicate,
+            "seq {i} of the new session taken for a duplicate"
+        );
+        zeroed += texts(&out)
+            .iter()
+            .filter(|t| t.contains("offsets measured"))
+            .count();
+    }
+    assert_eq!(zeroed, 2, "auto-zero again in the new session");
+    assert_eq!(pipe.status().last_seq, 999);
+}

@@ -117,11 +117,16 @@ fn run(cli: Cli) -> Result<i32> {
     let comp = format!("{:?}", cfg.delay.compensation).to_lowercase();
     let margin_line = format!(
         "delay margin: actuation delay {:.2} ms is {margin:.0} % of the stability limit {:.2} ms \
-         ({:.4} T_m for σ = {:.3}, App. D); compensation {comp}",
+         ({:.4} T_m for σ = {:.3}, App. D); compensation {comp}{}",
         delay * 1e3,
         limit * 1e3,
         limit / cfg.rig.mean_period(),
-        cfg.rig.sigma()
+        cfg.rig.sigma(),
+        if cfg.delay.use_measured {
+            "; the delay measured from the coil read-back replaces it once stable"
+        } else {
+            ""
+        }
     );
     if delay > limit {
         tracing::warn!("{margin_line}");

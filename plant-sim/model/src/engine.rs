@@ -489,7 +489,7 @@ impl Plant {
             if let Pulse::Hammer { width_s, .. } = self.pulse {
                 let since = self.t - self.onset_s;
                 if since > -tol && since < width_s {
-                    t_next = t_next.min(self.t + width_s / 64.0);
+                    t_next = t_next.min(self.t + width_s / 256.0);
                 }
             }
             let tau_l = self.p.coil.time_constant_s();
@@ -753,7 +753,8 @@ mod tests {
         plant.advance_to(0.5 + 0.5 * w + 0.25);
         let o = plant.observe();
         let want = factor / wn;
-        assert!((o.v - want).abs() < 1e-6 * want, "{} vs {want}", o.v);
+        // The force is held linearly over sections of w/256: 1.3e-5 relative (trapezoid).
+        assert!((o.v - want).abs() < 3e-5 * want, "{} vs {want}", o.v);
     }
 
     #[test]
