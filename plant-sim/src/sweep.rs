@@ -169,7 +169,7 @@ pub struct DelayArgs {
 
 #[derive(Debug, Args)]
 pub struct ClosedLoopArgs {
-    /// Rig presets of Table 5.1 (plant and, unless --config fixes it, the model): LIST of
+    /// Rig presets of Table 5.1 (the plant and, unless --model fixes it, the model): LIST of
     /// names, comma separated.
     #[arg(long, default_value = "nylon-12v")]
     pub preset: String,
