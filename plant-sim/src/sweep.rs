@@ -642,7 +642,8 @@ fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
             "plant delay / App. D limit",
             "residual ζ (true motion)",
         );
-        let mut keys: Vec<String> = Vec::new();
+        // One series per configuration, in the order the rows come.
+        let mut series: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
         for r in &rows {
             let k = format!(
                 "{} {} {} {} g",
@@ -651,33 +652,20 @@ fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
                 r.case.law.name(),
                 r.case.noise_g_rms
             );
-            if !keys.contains(&k) {
-                keys.push(k);
+            // A faulted run ends passive: plot ζ 0 so that the fault shows.
+            let z = if r.result.fault.is_some() {
+                0.0
+            } else {
+                r.result.zeta.unwrap_or(0.0)
+            };
+            let point = (r.case.delay_over_limit, z);
+            match series.iter_mut().find(|(name, _)| *name == k) {
+                Some((_, pts)) => pts.push(point),
+                None => series.push((k, vec![point])),
             }
         }
-        for k in &keys {
-            let pts: Vec<(f64, f64)> = rows
-                .iter()
-                .filter(|r| {
-                    &format!(
-                        "{} {} {} {} g",
-                        r.case.preset,
-                        est_name(r.case.estimator),
-                        r.case.law.name(),
-                        r.case.noise_g_rms
-                    ) == k
-                })
-                .map(|r| {
-                    // A faulted run ends passive: plot ζ 0 so that the fault shows.
-                    let z = if r.result.fault.is_some() {
-                        0.0
-                    } else {
-                        r.result.zeta.unwrap_or(0.0)
-                    };
-                    (r.case.delay_over_limit, z)
-                })
-                .collect();
-            p = p.with(Series::line(k.clone(), pts));
+        for (k, pts) in series {
+            p = p.with(Series::line(k, pts));
         }
         // The no-delay theory: passive ζ + ζ_eq (4.13) for the first preset, and the limit.
         let pr = Preset::parse(&presets[0])?;

@@ -15,6 +15,11 @@ use rig_model::propagator::Propagator;
 
 use crate::config::{Config, EstimatorKind};
 
+/// The discrete pole `e^(−ω_c·dt)` of a first-order section with corner `corner_hz`.
+fn pole(corner_hz: f64, dt: f64) -> f64 {
+    (-2.0 * std::f64::consts::PI * corner_hz * dt).exp()
+}
+
 /// First-order leaky integrator `y' = x − ω_c y`, discretised with the trapezoidal rule.
 #[derive(Debug, Clone, Copy)]
 pub struct LeakyIntegrator {
@@ -27,7 +32,7 @@ pub struct LeakyIntegrator {
 impl LeakyIntegrator {
     pub fn new(corner_hz: f64, dt: f64) -> Self {
         Self {
-            leak: (-2.0 * std::f64::consts::PI * corner_hz * dt).exp(),
+            leak: pole(corner_hz, dt),
             half_dt: 0.5 * dt,
             y: 0.0,
             x_prev: 0.0,
@@ -63,7 +68,7 @@ pub struct HighPass {
 impl HighPass {
     pub fn new(corner_hz: f64, dt: f64) -> Self {
         Self {
-            pole: (-2.0 * std::f64::consts::PI * corner_hz * dt).exp(),
+            pole: pole(corner_hz, dt),
             y: 0.0,
             x_prev: 0.0,
         }
@@ -92,7 +97,7 @@ pub struct LowPass {
 impl LowPass {
     pub fn new(corner_hz: f64, dt: f64) -> Self {
         Self {
-            pole: (-2.0 * std::f64::consts::PI * corner_hz * dt).exp(),
+            pole: pole(corner_hz, dt),
             y: 0.0,
         }
     }
@@ -310,6 +315,14 @@ pub struct Estimate {
     pub mass_accel: f64,
 }
 
+impl Estimate {
+    /// Vibration amplitude `√(z² + (ż/ω)²)` at angular frequency `omega`, m.
+    #[inline]
+    pub fn amplitude(&self, omega: f64) -> f64 {
+        (self.z * self.z + self.zd * self.zd / (omega * omega)).sqrt()
+    }
+}
+
 /// The estimator of the pipeline: the selected mass estimator plus the base integrators.
 #[derive(Debug, Clone)]
 pub struct Estimator {
@@ -326,7 +339,6 @@ pub struct Estimator {
     /// (the circuit's own bandwidth; 4-5° of lag at the rig, against a quarter of the
     /// white noise).
     accel_lp: LowPass,
-    accel_lp_noise_share: f64,
     /// (k, c) of each coil state and the mass, for the spring-force displacement.
     k_c_on: (f64, f64),
     k_c_off: (f64, f64),
@@ -353,7 +365,6 @@ impl Estimator {
             rel_hp: HighPass::new(hp, dt),
             rel_vel: LeakyIntegrator::new(hp, dt),
             accel_lp: LowPass::new(10.0 * cfg.rig.f_on_hz(), dt),
-            accel_lp_noise_share: LowPass::new(10.0 * cfg.rig.f_on_hz(), dt).noise_share(),
             k_c_on: cfg.rig.k_c(true),
             k_c_off: cfg.rig.k_c(false),
             mass_kg: cfg.rig.mass_kg,
@@ -364,17 +375,7 @@ impl Estimator {
         }
     }
 
-    pub fn kind(&self) -> EstimatorKind {
-        self.kind
-    }
-
-    /// Vibration amplitude of an estimate at angular frequency `omega`, m.
-    #[inline]
-    pub fn amplitude(&self, e: &Estimate, omega: f64) -> f64 {
-        (e.z * e.z + e.zd * e.zd / (omega * omega)).sqrt()
-    }
-
-    /// Standard deviation of [`Estimator::amplitude`] at rest for the tuned sensor noise,
+    /// Standard deviation of [`Estimate::amplitude`] at rest for the tuned sensor noise,
     /// at angular frequency `omega`, m.
     pub fn amplitude_noise(&self, omega: f64) -> f64 {
         let w2 = omega * omega;
@@ -390,7 +391,7 @@ impl Estimator {
                 let s2 = self.noise.base_mps2.powi(2) + self.noise.mass_mps2.powi(2);
                 let wc = 2.0 * std::f64::consts::PI * self.highpass_hz;
                 let var_v = s2 * self.dt / (2.0 * wc);
-                let var_z = (self.noise.mass_mps2 / w2).powi(2) * self.accel_lp_noise_share;
+                let var_z = (self.noise.mass_mps2 / w2).powi(2) * self.accel_lp.noise_share();
                 (var_z + var_v / w2).sqrt()
             }
         }
@@ -401,23 +402,19 @@ impl Estimator {
     pub fn update(&mut self, base_accel: f64, mass_accel: f64, coil_on: bool) -> Estimate {
         let (xi, xid) = self.base.step(base_accel);
         let (z, zd) = self.observer.step(base_accel, mass_accel, coil_on);
-        let (v, vd) = self.mass.step(mass_accel);
-        let zd_int = self.rel_vel.step(self.rel_hp.step(mass_accel - base_accel));
-        let (v, vd, z, zd) = match self.kind {
-            EstimatorKind::Observer => (z + xi, zd + xid, z, zd),
+        let (v, vd, z, zd, z_travel) = match self.kind {
+            EstimatorKind::Observer => (z + xi, zd + xid, z, zd, z),
             EstimatorKind::Integrator => {
+                let (v, vd) = self.mass.step(mass_accel);
+                let zd = self.rel_vel.step(self.rel_hp.step(mass_accel - base_accel));
                 // The displacement from the spring force the mass accelerometer measures,
                 // m·v̈ = −(k z + c ż): no second integration, hence no drift (the circuit
                 // of 6.3 used the acceleration itself in place of the displacement).
                 let (k, c) = if coil_on { self.k_c_on } else { self.k_c_off };
                 let a = self.accel_lp.step(mass_accel);
-                let z = -(self.mass_kg * a + c * zd_int) / k;
-                (v, vd, z, zd_int)
+                let z = -(self.mass_kg * a + c * zd) / k;
+                (v, vd, z, zd, v - xi)
             }
-        };
-        let z_travel = match self.kind {
-            EstimatorKind::Observer => z,
-            EstimatorKind::Integrator => v - xi,
         };
         self.last = Estimate {
             z,

@@ -357,11 +357,9 @@ impl Pipeline {
             c.residual.hysteresis,
             c.residual.min_dwell_s,
         );
-        let d = match self.adopted_delay_s {
-            Some(m) if c.delay.use_measured => m,
-            _ => c.delay.actuation_delay_s,
-        };
-        self.delay.set_delay((d / dt).round() as usize);
+        self.delay
+            .set_delay((self.delay_source_s() / dt).round() as usize);
+        let c = &self.cfg;
         self.thresholds = match self.noise {
             Some(n) if c.estimator.adapt_noise => {
                 // The softer state's ω: the larger amplitude noise of the two.
@@ -542,13 +540,8 @@ impl Pipeline {
                         format_args!("{gap} samples lost before seq {} ({total} in all)", s.seq),
                     );
                 }
-                if gap > MAX_PREDICTED_GAP && matches!(self.stage, Stage::Shock | Stage::Residual) {
-                    let to = if self.armed {
-                        Stage::Armed
-                    } else {
-                        Stage::Idle
-                    };
-                    self.set_stage(out, to, t, "estimates lost in a long sample gap");
+                if gap > MAX_PREDICTED_GAP {
+                    self.abandon_stage(out, t, "estimates lost in a long sample gap");
                 }
             } else if !self.dt_checked {
                 self.check_rate(out, t - self.last_t_ns);
@@ -559,9 +552,6 @@ impl Pipeline {
         self.samples += 1;
         if self.stopped {
             self.stopped = false;
-            self.est.reset();
-            self.decay.reset();
-            self.monitor.reset();
             self.event(
                 out,
                 EventKind::SamplesResumed,
@@ -570,17 +560,7 @@ impl Pipeline {
                 (0.0, 0.0),
                 format_args!("samples resumed at seq {}", s.seq),
             );
-            if matches!(self.stage, Stage::Shock | Stage::Residual) {
-                let to = if self.armed {
-                    Stage::Armed
-                } else {
-                    Stage::Idle
-                };
-                self.set_stage(out, to, t, "samples resumed; estimates restarted");
-            }
-            if self.stage != Stage::Fault {
-                self.coil = self.hold_coil();
-            }
+            self.restart_estimation(out, t, "samples resumed; estimates restarted");
         }
 
         // Condition: NaN, saturation and implausible values never reach the law.
@@ -667,7 +647,7 @@ impl Pipeline {
         let m = self.cfg.rig.mass_kg;
         let energy = 0.5 * m * est.zd * est.zd + 0.5 * k_act * est.z * est.z;
         let omega = (k_act / m).sqrt();
-        let amp = self.est.amplitude(&est, omega);
+        let amp = est.amplitude(omega);
         self.decay.update(
             t,
             est.z,
@@ -727,22 +707,38 @@ impl Pipeline {
         self.dt_checked = false;
         self.stopped = false;
         self.pending_switch = None;
-        self.est.reset();
-        self.decay.reset();
-        self.monitor.reset();
         self.invalid_run = 0;
         self.zero = Zeroing {
             done: !self.cfg.conditioning.auto_zero,
             ..Default::default()
         };
-        if matches!(self.stage, Stage::Shock | Stage::Residual) {
-            let to = if self.armed {
-                Stage::Armed
-            } else {
-                Stage::Idle
-            };
-            self.set_stage(out, to, s.t_ns, "source restarted; estimates restarted");
+        self.restart_estimation(out, s.t_ns, "source restarted; estimates restarted");
+    }
+
+    /// Where the controller waits for the next shock: Armed if armed, else Idle.
+    fn rest_stage(&self) -> Stage {
+        if self.armed {
+            Stage::Armed
+        } else {
+            Stage::Idle
         }
+    }
+
+    /// A shock or residual stage in progress is abandoned (its estimates are gone).
+    fn abandon_stage(&mut self, out: &mut Outcome, t: u64, why: &str) {
+        if matches!(self.stage, Stage::Shock | Stage::Residual) {
+            let to = self.rest_stage();
+            self.set_stage(out, to, t, why);
+        }
+    }
+
+    /// Estimation starts again from rest: estimator, live decay and monitor reset, a stage
+    /// in progress abandoned, the coils held as the stage wants (a fault keeps its state).
+    fn restart_estimation(&mut self, out: &mut Outcome, t: u64, why: &str) {
+        self.est.reset();
+        self.decay.reset();
+        self.monitor.reset();
+        self.abandon_stage(out, t, why);
         if self.stage != Stage::Fault {
             self.coil = self.hold_coil();
         }
@@ -788,14 +784,15 @@ impl Pipeline {
         if sorted[2] - sorted[0] > tol {
             return;
         }
-        let current = self
+        if self
             .adopted_delay_s
-            .unwrap_or(self.cfg.delay.actuation_delay_s);
-        if self.adopted_delay_s.is_some() && (median - current).abs() < 1.5 * dt {
+            .is_some_and(|a| (median - a).abs() < 1.5 * dt)
+        {
             return;
         }
         self.adopted_delay_s = Some(median);
-        self.delay.set_delay((median / dt).round() as usize);
+        self.delay
+            .set_delay((self.delay_source_s() / dt).round() as usize);
         let limit = self.delay_limit_s;
         self.event(
             out,
@@ -826,14 +823,12 @@ impl Pipeline {
         }
     }
 
-    /// The actuation delay in use for prediction, s.
-    pub fn delay_in_use_s(&self) -> f64 {
-        self.delay.delay() as f64 * self.dt_ns as f64 * 1e-9
-    }
-
-    /// Sensor noise measured at rest (auto-zero), m/s² rms: (base, mass).
-    pub fn measured_noise(&self) -> Option<(f64, f64)> {
-        self.noise.map(|n| (n.base_mps2, n.mass_mps2))
+    /// The actuation delay in use, s: the measured one once adopted (and
+    /// `delay.use_measured`), else the configured one.
+    fn delay_source_s(&self) -> f64 {
+        self.adopted_delay_s
+            .filter(|_| self.cfg.delay.use_measured)
+            .unwrap_or(self.cfg.delay.actuation_delay_s)
     }
 
     /// Start and stop amplitudes in force (raised to the measured noise), m.
@@ -998,7 +993,7 @@ impl Pipeline {
         let m = self.cfg.rig.mass_kg;
         let (k_act, _) = self.cfg.rig.k_c(acting);
         let omega = (k_act / m).sqrt();
-        let amp = self.est.amplitude(est, omega);
+        let amp = est.amplitude(omega);
         let th = self.thresholds;
         match self.stage {
             Stage::Fault => {
@@ -1126,7 +1121,7 @@ impl Pipeline {
                     self.enter_residual(out, t, est, "pulse over: residual law");
                     let (k_act, _) = self.cfg.rig.k_c(acting);
                     let omega = (k_act / self.cfg.rig.mass_kg).sqrt();
-                    let amp = self.est.amplitude(est, omega);
+                    let amp = est.amplitude(omega);
                     return self.residual(out, t, est, acting, amp, omega);
                 }
                 _ => {
@@ -1291,11 +1286,7 @@ impl Pipeline {
                         self.set_stage(out, Stage::Passive, t, "passive mode");
                     }
                     _ => {
-                        let to = if self.armed {
-                            Stage::Armed
-                        } else {
-                            Stage::Idle
-                        };
+                        let to = self.rest_stage();
                         self.coil = self.cfg.safety.idle();
                         self.set_stage(out, to, t, "active mode");
                     }
@@ -1428,11 +1419,7 @@ impl Pipeline {
             sigma: self.cfg.rig.sigma(),
             zeta_eq_theory: self.zeta_eq_theory,
             zeta_eq_live: self.decay.zeta_eq,
-            // The delay in use: the measured one once adopted, else the configured one.
-            actuation_delay_s: self
-                .adopted_delay_s
-                .filter(|_| self.cfg.delay.use_measured)
-                .unwrap_or(self.cfg.delay.actuation_delay_s),
+            actuation_delay_s: self.delay_source_s(),
             delay_limit_s: self.delay_limit_s,
             measured_delay_s: self.measured_delay_s,
             compute_p99_ns: 0,
