@@ -95,6 +95,13 @@ enum Cmd {
         #[arg(long)]
         alarms: bool,
     },
+    /// Remove the rig's stale shared memory and iceoryx2 files (what crashed processes and
+    /// manual runs leave in /dev/shm and /tmp/iceoryx2). Refuses while any process of the
+    /// rig is alive.
+    Clean {
+        #[command(flatten)]
+        rig: RigArg,
+    },
     /// Record samples, telemetry, coil commands, events (and simulator truth) to MCAP.
     Record {
         #[command(flatten)]
@@ -251,11 +258,38 @@ fn run(cli: Cli) -> Result<()> {
             follow,
             alarms,
         } => events(&rig_name(&rig)?, follow, alarms),
+        Cmd::Clean { rig } => clean(&rig_name(&rig)?),
         Cmd::Record { rig, opts } => record::run(&rig_name(&rig)?, &opts),
         Cmd::Export { file, csv } => export::run(&file, &csv),
         Cmd::Plot { file, out } => plot::run(&file, &out),
         Cmd::Analyze(a) => analyze::run(&a),
     }
+}
+
+fn clean(rig: &RigName) -> Result<()> {
+    let nodes = rig_protocol::rig_nodes(rig, true)?;
+    let alive: Vec<String> = nodes
+        .iter()
+        .filter(|n| n.alive)
+        .map(|n| match n.pid {
+            Some(p) => format!("{} (pid {p})", n.name),
+            None => n.name.clone(),
+        })
+        .collect();
+    if !alive.is_empty() {
+        bail!(
+            "rig {rig} has live processes: {}; stop them first (their resources are in use)",
+            alive.join(", ")
+        );
+    }
+    let dead = nodes.len();
+    let prefix = rig.iceoryx2_prefix();
+    let removed = rig_protocol::remove_prefix_resources(&prefix)
+        .with_context(|| format!("cannot remove the resources of prefix {prefix}"))?;
+    println!(
+        "rig {rig}: {dead} dead node(s) cleaned up, {removed} file(s) of prefix {prefix} removed"
+    );
+    Ok(())
 }
 
 fn main() {

@@ -234,9 +234,52 @@ pub fn run(rig: &RigName, a: &MonitorArgs) -> Result<()> {
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     {
         let s = stop.clone();
-        let _ = ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed));
+        // SIGINT, SIGTERM and SIGHUP (the terminal closed) end the monitor; a second one
+        // ends it at once, whatever it is doing.
+        let _ = ctrlc::set_handler(move || {
+            if s.swap(true, std::sync::atomic::Ordering::Relaxed) {
+                std::process::exit(130);
+            }
+        });
     }
     run_with_stop(rig, a, stop.clone(), stop)
+}
+
+/// Waits up to `timeout` for input on the terminal; false on a timeout or a hang-up.
+fn key_waiting(timeout: Duration) -> bool {
+    use std::os::fd::AsRawFd;
+    let fd = std::io::stdin().as_raw_fd();
+    // SAFETY: isatty and poll on stdin, which lives as long as the process.
+    if unsafe { libc::isatty(fd) } == 0 {
+        std::thread::sleep(timeout);
+        return true;
+    }
+    let mut p = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let n = unsafe { libc::poll(&mut p, 1, timeout.as_millis() as i32) };
+    n > 0 && p.revents & libc::POLLIN != 0 && p.revents & libc::POLLHUP == 0
+}
+
+/// Whether the controlling terminal is still there. A pty whose other end closed (tmux
+/// killed, ssh dropped) polls as hung up; crossterm's reader would spin on its EOF.
+fn terminal_alive() -> bool {
+    use std::os::fd::AsRawFd;
+    let stdin = std::io::stdin();
+    let fd = stdin.as_raw_fd();
+    // SAFETY: isatty and poll on a descriptor we own for the process's lifetime.
+    if unsafe { libc::isatty(fd) } == 0 {
+        return true;
+    }
+    let mut p = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let n = unsafe { libc::poll(&mut p, 1, 0) };
+    !(n > 0 && p.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0)
 }
 
 /// The monitor until `done` or `stop` is set (or its duration passes, or q is pressed).
@@ -304,7 +347,15 @@ pub fn run_with_stop(
             if window.elapsed().as_secs_f64() >= a.interval {
                 st.roll(window.elapsed().as_secs_f64());
                 window = Instant::now();
-                println!("{}", st.plain_line());
+                use std::io::Write;
+                let mut out = std::io::stdout().lock();
+                // A closed pipe or terminal ends the monitor (no panic, no spinning).
+                if writeln!(out, "{}", st.plain_line())
+                    .and_then(|_| out.flush())
+                    .is_err()
+                {
+                    return Ok(());
+                }
             }
             std::thread::sleep(Duration::from_millis(5));
         }
@@ -322,19 +373,37 @@ fn tui(
     started: &Instant,
 ) -> Result<()> {
     use ratatui::crossterm::event::{self, Event as TermEvent, KeyCode};
+    // Last line of defence: whatever the UI is doing, a terminal that went away ends the
+    // process within a second (no half-core spinning on a dead pty).
+    std::thread::spawn(|| {
+        loop {
+            std::thread::sleep(Duration::from_millis(250));
+            if !terminal_alive() {
+                std::thread::sleep(Duration::from_millis(750));
+                std::process::exit(1);
+            }
+        }
+    });
     let mut terminal = ratatui::init();
     let mut window = Instant::now();
     let mut note =
         String::from("q quit · a arm · d disarm · r reset fault · c combined · o passive-on");
     let result = (|| -> Result<()> {
         while !done(started) {
+            if !terminal_alive() {
+                return Err(anyhow!("the terminal went away"));
+            }
             poll(st)?;
             if window.elapsed() >= Duration::from_secs(1) {
                 st.roll(window.elapsed().as_secs_f64());
                 window = Instant::now();
             }
             terminal.draw(|f| draw(f, rig, a, st, &note))?;
-            if event::poll(Duration::from_millis(40))?
+            // Our own wait for a key: crossterm's spins on the EOF of a hung-up terminal.
+            if !key_waiting(Duration::from_millis(40)) {
+                continue;
+            }
+            if event::poll(Duration::ZERO)?
                 && let TermEvent::Key(k) = event::read()?
             {
                 let op = match k.code {

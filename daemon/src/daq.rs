@@ -4,7 +4,9 @@
 //! counts to m/s² with the rig's calibration (the board's ADC bits and reference, the
 //! sensors' sensitivity and the conditioner gain from the configuration) and published on
 //! `<rig>/accel` with the board's sequence numbers and timestamps. Host → board: every coil
-//! command of `<rig>/coil`, and a heartbeat for the board's watchdog. CRC and framing errors
+//! command of `<rig>/coil`, and a heartbeat for the board's watchdog only while rigd's
+//! commands keep coming (rig-daq forwards rigd's liveness, not its own: when rigd stops, the
+//! board gets the safe state once and its watchdog is starved). CRC and framing errors
 //! and sequence gaps are counted, published on `<rig>/daq_status` and logged at a bounded
 //! rate. When the board goes away the loss is logged once, the board's watchdog puts the
 //! coils in the safe state, and the port is reopened as soon as it comes back.
@@ -33,6 +35,19 @@ pub struct DaqOptions {
     pub baud: u32,
     pub format: Format,
     pub checksum_required: bool,
+    /// rigd is taken for gone when none of its commands came for this long: the safe state
+    /// is sent once and the board's watchdog is no longer fed.
+    pub controller_timeout: Duration,
+}
+
+/// Whether rigd is driving the coils, as rig-daq sees it from its commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Controller {
+    /// No command yet: the board's watchdog is not fed, its coils stay in the safe state.
+    Waiting,
+    Alive,
+    /// Commands stopped: the safe state was sent, the watchdog is no longer fed.
+    Lost(Instant),
 }
 
 /// How an open failed, in words for the operator.
@@ -69,6 +84,7 @@ struct Counts {
     heartbeats: u64,
     bytes_read: u64,
     disconnects: u64,
+    controller_losses: u64,
 }
 
 /// The board's ADC and the host's sensor chain, per channel.
@@ -152,6 +168,9 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
     let mut status_seq = 0u64;
     let safe = cfg.safety.safe();
     let mut send_safe_on_connect = false;
+    let mut controller = Controller::Waiting;
+    let mut last_command = Instant::now();
+    let mut last_sample = Instant::now();
     tracing::info!(
         "rig-daq: {} opened ({} baud, {} format)",
         opt.port,
@@ -304,6 +323,7 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
                         if let Err(e) = accel_pub.send_copy(sample) {
                             publish_err = Some(format!("{e:?}"));
                         }
+                        last_sample = Instant::now();
                         let _ = accel_notifier.notify();
                     }
                     _ => {}
@@ -340,11 +360,53 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
                 }
                 Err(e) => lost = Some(e.to_string()),
             }
+            last_command = Instant::now();
+            match controller {
+                Controller::Waiting => {
+                    tracing::info!("rig-daq: rigd commands the coils; feeding the board's watchdog")
+                }
+                Controller::Lost(at) => tracing::info!(
+                    "rig-daq: rigd's commands are back after {:.0} ms; forwarding them and \
+                     feeding the board's watchdog again",
+                    at.elapsed().as_secs_f64() * 1e3
+                ),
+                Controller::Alive => {}
+            }
+            controller = Controller::Alive;
+        }
+        // rigd's liveness, not rig-daq's, keeps the coils where rigd put them: when its
+        // commands stop, the board gets the safe state once and its watchdog starves, so the
+        // board drops the coils by itself even if rig-daq hangs next.
+        if lost.is_none()
+            && controller == Controller::Alive
+            && last_command.elapsed() > opt.controller_timeout
+        {
+            controller = Controller::Lost(Instant::now());
+            c.controller_losses += 1;
+            let ms = opt.controller_timeout.as_secs_f64() * 1e3;
+            if last_sample.elapsed() > opt.controller_timeout {
+                tracing::warn!(
+                    "rig-daq: no sample from the board and no command from rigd for {ms:.0} ms: \
+                     safe coil state sent, the board's watchdog is no longer fed"
+                );
+            } else {
+                tracing::error!(
+                    "rig-daq: no command from rigd for {ms:.0} ms while samples flow (rigd \
+                     stopped, stalled or died): coils {safe} sent, the board's watchdog is no \
+                     longer fed"
+                );
+            }
+            if let Err(e) = write_msg(p, &safe_command(safe), &mut frame) {
+                lost = Some(e.to_string());
+            }
         }
         let interval = hello
             .map(|h| (h.watchdog_ms as u64 / 3).clamp(1, wire::HEARTBEAT_INTERVAL_MS as u64))
             .unwrap_or(wire::HEARTBEAT_INTERVAL_MS as u64);
-        if lost.is_none() && last_heartbeat.elapsed() >= Duration::from_millis(interval) {
+        if lost.is_none()
+            && controller == Controller::Alive
+            && last_heartbeat.elapsed() >= Duration::from_millis(interval)
+        {
             heartbeat_seq = heartbeat_seq.wrapping_add(1);
             match write_msg(
                 p,
@@ -416,6 +478,7 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
         "bytes_read": c.bytes_read,
         "commands_written": c.commands_written,
         "heartbeats": c.heartbeats,
+        "controller_losses": c.controller_losses,
         "board": hello.map(|h| json!({"firmware": h.firmware.as_str(), "rate_hz": h.rate_hz, "adc_bits": h.adc_bits, "vref_v": h.vref_volts, "watchdog_ms": h.watchdog_ms})),
     }))
 }

@@ -54,6 +54,7 @@ fn one_run(
         DaemonOptions {
             rig: rig.clone(),
             panic_at_seq: None,
+            stall_at_seq: None,
         },
         run_stop.clone(),
     )?;

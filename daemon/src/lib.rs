@@ -24,6 +24,8 @@ pub use rt::WaitMode;
 pub struct DaemonOptions {
     pub rig: RigName,
     pub panic_at_seq: Option<u64>,
+    /// Test hook: the control thread sleeps (sample seq, ms).
+    pub stall_at_seq: Option<(u64, u64)>,
 }
 
 /// A running rigd: its threads and its stop flag.
@@ -56,6 +58,7 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         wait,
         sample_timeout: Duration::from_millis(cfg.safety.sample_timeout_ms),
         panic_at_seq: opt.panic_at_seq,
+        stall_at_seq: opt.stall_at_seq,
     };
     let rt_channels = rt::RtChannels {
         events: ev_tx,
@@ -150,5 +153,14 @@ impl Daemon {
 
     pub fn is_finished(&self) -> bool {
         self.rt_done.load(Ordering::Relaxed)
+    }
+
+    /// How long ago the control loop last turned (zero before its first turn).
+    pub fn control_silence(&self) -> Duration {
+        let hb = self.shared.heartbeat_mono_ns.load(Ordering::Relaxed);
+        if hb == 0 {
+            return Duration::ZERO;
+        }
+        Duration::from_nanos(rig_protocol::mono_ns().saturating_sub(hb))
     }
 }

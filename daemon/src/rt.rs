@@ -65,6 +65,10 @@ pub struct RtChannels {
 pub struct RtShared {
     pub events_dropped: std::sync::atomic::AtomicU64,
     pub safe_state_sent: AtomicBool,
+    /// CLOCK_MONOTONIC of the control loop's last turn: the supervisor's view of a stall.
+    pub heartbeat_mono_ns: std::sync::atomic::AtomicU64,
+    /// Samples skipped because they were older than the sample timeout when received.
+    pub stale_skipped: std::sync::atomic::AtomicU64,
 }
 
 /// Compute-time statistics: a fixed histogram of 10 ns buckets up to 100 µs per window.
@@ -126,6 +130,8 @@ pub struct RtOptions {
     pub sample_timeout: Duration,
     /// Test hook: panic while processing this sample (checks the panic path's safe state).
     pub panic_at_seq: Option<u64>,
+    /// Test hook: the control thread sleeps (sample seq, ms) — a stuck thread.
+    pub stall_at_seq: Option<(u64, u64)>,
 }
 
 /// How the control thread's start went.
@@ -218,6 +224,8 @@ pub fn run(
     let mut last_sample = Instant::now();
     let mut window_samples = 0u64;
     let mut rate_hz = 0.0;
+    let mut last_turn = Instant::now();
+    let timeout_ns = opt.sample_timeout.as_nanos() as u64;
 
     let full_status = |pipe: &Pipeline, stats: &ComputeStats, rate_hz: f64| {
         let mut st = pipe.status();
@@ -245,6 +253,19 @@ pub fn run(
 
     let body = AssertUnwindSafe(|| {
         while !stop.load(Ordering::Relaxed) {
+            // A loop that stood still longer than the sample timeout (process stopped,
+            // thread starved) had its commands stop: the plant's watchdog made the coils safe
+            // meanwhile, and what waits in the queue is history. Safe state, fresh start.
+            let turn = Instant::now();
+            let gap = turn - last_turn;
+            last_turn = turn;
+            shared.heartbeat_mono_ns.store(mono_ns(), Ordering::Relaxed);
+            if gap > opt.sample_timeout && pipe.control_stalled(&mut out, gap.as_secs_f64() * 1e3)
+            {
+                send_cmd(&out.command);
+                push_events(&out, &shared);
+                shared.safe_state_sent.store(true, Ordering::Relaxed);
+            }
             // Operator requests, at a sample boundary.
             while let Ok(req) = ch.requests.try_recv() {
                 let resp = match req {
@@ -283,8 +304,21 @@ pub fn run(
                 let recv = mono_ns();
                 let s: AccelSample = *sample;
                 drop(sample);
+                got += 1;
+                last_sample = Instant::now();
+                if s.publish_mono_ns != 0 && recv.saturating_sub(s.publish_mono_ns) > timeout_ns {
+                    // Too old to act on (its command would reach the coils a timeout late):
+                    // the pipeline sees the gap and restarts its estimates.
+                    shared.stale_skipped.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
                 if opt.panic_at_seq == Some(s.seq) {
                     panic!("test hook: panic injected at sample {}", s.seq);
+                }
+                if let Some((seq, ms)) = opt.stall_at_seq
+                    && seq == s.seq
+                {
+                    std::thread::sleep(Duration::from_millis(ms));
                 }
                 let t0 = Instant::now();
                 pipe.process(
@@ -307,8 +341,6 @@ pub fn run(
                     push_events(&out, &shared);
                     window_samples += 1;
                 }
-                got += 1;
-                last_sample = Instant::now();
             }
 
             if got == 0 {

@@ -200,8 +200,7 @@ pub fn run(
     let mut rx = [0u8; 4096];
     let mut publish_mono = vec![0u64; RING];
     let dt = core.dt();
-    let start = Instant::now();
-    let mut paused = Duration::ZERO;
+    let mut pace = crate::sim::Pace::new(dt / opt.speed);
     let mut fed_at = Instant::now();
     let mut last_command_at: Option<Instant> = None;
     let mut tripped = false;
@@ -253,7 +252,7 @@ pub fn run(
                 drop(old);
                 let t0 = Instant::now();
                 std::thread::sleep(Duration::from_secs_f64(w.duration_s));
-                paused += t0.elapsed();
+                pace.shift(t0.elapsed());
                 println!("{}", pty.path);
                 let _ = std::io::stdout().flush();
                 update_link(&opt.link, &pty.path)?;
@@ -298,7 +297,7 @@ pub fn run(
 
         // Until the next sample is due: take the host's messages, run the watchdog.
         let produced_at = Instant::now();
-        let due = start + paused + Duration::from_secs_f64((p.seq + 1) as f64 * dt / opt.speed);
+        let due = pace.catch_up(p.seq + 1);
         loop {
             let n = pty.read(&mut rx);
             if n > 0 {

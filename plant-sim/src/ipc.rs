@@ -12,7 +12,7 @@ use rig_protocol::{
     create_node, create_source_publisher, mono_ns, open_topic, open_wakeup,
 };
 
-use crate::sim::SimCore;
+use crate::sim::{Pace, SimCore};
 
 /// How the simulator waits for the controller's command in lock-step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -171,14 +171,15 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
 
     let dt = core.dt();
     let mut publish_mono = vec![0u64; RING];
-    let start = Instant::now();
+    let mut pace = Pace::new(dt / opt.speed);
     let mut last_command_wall = Instant::now();
     let mut watchdog_tripped = false;
-    let mut stall_total = Duration::ZERO;
 
     while !stop.load(Ordering::Relaxed) {
-        // Real time: the watchdog puts the coils in the safe state when commands stop.
-        if !opt.lockstep
+        let lost = core.summary.controller_lost;
+        // Real time (and lock-step with the controller lost): the watchdog puts the coils in
+        // the safe state when commands stop.
+        if (!opt.lockstep || lost)
             && controlled
             && !watchdog_tripped
             && core.produced() > 0
@@ -187,6 +188,12 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
             watchdog_tripped = true;
             core.summary.watchdog_trips += 1;
             core.safe_state(opt.safe_level);
+            if !opt.quiet {
+                eprintln!(
+                    "plant-sim: no command for {:?}: watchdog, coils to the safe state",
+                    opt.watchdog
+                );
+            }
         }
         let Some(p) = core.next_sample() else { break };
         if p.crash {
@@ -196,8 +203,8 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
         }
         if p.stall_s > 0.0 {
             let d = Duration::from_secs_f64(p.stall_s);
-            stall_total += d;
             std::thread::sleep(d);
+            pace.shift(d);
         }
         let mut sample = sample_of(&p);
         if p.send {
@@ -220,6 +227,7 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                 if let Some(a) = drain(&coil_sub, &publish_mono, dt, core, p.seq, None)
                     && a >= p.seq
                 {
+                    last_command_wall = Instant::now();
                     break;
                 }
                 if stop.load(Ordering::Relaxed) {
@@ -229,10 +237,14 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                     core.summary.controller_lost = true;
                     core.summary.watchdog_trips += 1;
                     core.safe_state(opt.safe_level);
+                    watchdog_tripped = true;
+                    // From here on the rig runs in real time until a controller answers.
+                    pace.anchor(p.seq + 1);
                     if !opt.quiet {
                         eprintln!(
                             "plant-sim: no command for sample {} within {:?}: controller lost, \
-                             coils to the safe state, running on without lock-step",
+                             coils to the safe state; running in real time until a controller \
+                             answers again",
                             p.seq, opt.controller_timeout
                         );
                     }
@@ -256,21 +268,18 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
             }
             if opt.speed_paced_lockstep {
                 // Lock-step, but no faster than `speed` × real time (to watch it).
-                let due = start
-                    + stall_total
-                    + Duration::from_secs_f64((p.seq + 1) as f64 * dt / opt.speed);
+                let due = pace.due(p.seq + 1);
                 let now = Instant::now();
                 if due > now {
                     std::thread::sleep(due - now);
                 }
             }
-        } else if !opt.lockstep {
-            // Pace: the next sample is due at start + (n+1)·dt (+ any stall). Commands are
-            // taken while waiting, so their arrival (and the loop latency) is measured when
-            // they come, not when the next sample is made.
+        } else if !opt.lockstep || core.summary.controller_lost {
+            // Pace: the next sample is due one period after this one. Commands are taken
+            // while waiting, so their arrival (and the loop latency) is measured when they
+            // come, not when the next sample is made.
             let produced_at = Instant::now();
-            let due =
-                start + stall_total + Duration::from_secs_f64((p.seq + 1) as f64 * dt / opt.speed);
+            let due = pace.catch_up(p.seq + 1);
             loop {
                 if controlled {
                     let arrival = p.t_s + produced_at.elapsed().as_secs_f64() * opt.speed;
@@ -278,6 +287,14 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                     if drain(&coil_sub, &publish_mono, dt, core, n, Some(arrival)).is_some() {
                         last_command_wall = Instant::now();
                         watchdog_tripped = false;
+                        if opt.lockstep && core.summary.controller_lost {
+                            core.summary.controller_lost = false;
+                            core.summary.lockstep_resumed += 1;
+                            if !opt.quiet {
+                                eprintln!("plant-sim: a controller answers again; lock-step resumed");
+                            }
+                            break;
+                        }
                     }
                 }
                 if !crate::sim::pace_towards(due, Duration::from_micros(300)) {

@@ -82,6 +82,10 @@ struct RunArgs {
     /// Pulse onset, s (default 0.2: the controller sees the rig at rest first).
     #[arg(long)]
     onset: Option<f64>,
+    /// Repeat the pulse every this many seconds from the onset on (0: once; versed-sine,
+    /// impulse, ideal-impulse). The summary then gives each pulse's ζ_eq under "pulses".
+    #[arg(long, value_name = "SECONDS")]
+    repeat: Option<f64>,
     /// Length of the run, s (default 2).
     #[arg(long)]
     duration: Option<f64>,
@@ -202,6 +206,7 @@ fn run(a: RunArgs) -> Result<()> {
         sc.amplitude = a.amplitude;
     }
     set!(onset_s, a.onset);
+    set!(repeat_s, a.repeat);
     set!(duration_s, a.duration);
     set!(rate_hz, a.rate);
     set!(initial_coil, a.initial_coil.clone());

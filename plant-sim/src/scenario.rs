@@ -111,6 +111,9 @@ pub struct Scenario {
     pub amplitude: Option<f64>,
     /// When the pulse starts, s.
     pub onset_s: f64,
+    /// The pulse repeats every this many seconds from the onset on (0: once). For pulses
+    /// after which the base is at rest: versed-sine, impulse (tap), ideal-impulse.
+    pub repeat_s: f64,
     /// Length of the run, s.
     pub duration_s: f64,
     /// Sample rate, Hz.
@@ -142,6 +145,7 @@ impl Default for Scenario {
             tau_hat: None,
             amplitude: None,
             onset_s: 0.2,
+            repeat_s: 0.0,
             duration_s: 2.0,
             rate_hz: 10_000.0,
             initial_coil: "on".into(),
@@ -165,6 +169,8 @@ pub struct Built {
     pub initial_level: f64,
     pub mass_sensor: SensorParams,
     pub base_sensor: SensorParams,
+    /// The pulse's repetition period, s (`None`: once).
+    pub repeat_s: Option<f64>,
 }
 
 impl Scenario {
@@ -320,8 +326,17 @@ impl Scenario {
                 );
             }
         }
+        let repeat_s = if self.repeat_s == 0.0 {
+            None
+        } else {
+            rig_model::Plant::new(rig, pulse.clone(), self.onset_s, initial_level)
+                .set_repeat(self.repeat_s)
+                .map_err(|e| anyhow::anyhow!("repeat = {} s: {e}", self.repeat_s))?;
+            Some(self.repeat_s)
+        };
         let pulse_name = self.pulse.clone();
         Ok(Built {
+            repeat_s,
             rig,
             preset,
             tau_s: if needs_tau { tau_s } else { pulse.duration() },

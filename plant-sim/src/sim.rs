@@ -2,6 +2,8 @@
 //! port): produces sample n, takes the commands that answer samples, accumulates the run's
 //! summary.
 
+use std::time::{Duration, Instant};
+
 use rig_model::Plant;
 use rig_model::engine::Observation;
 use rig_model::sensor::{Accelerometer, Reading};
@@ -45,6 +47,7 @@ pub struct SimCore {
     frozen: bool,
     pub summary: SummaryAcc,
     last_level: f64,
+    coil_on: bool,
 }
 
 impl SimCore {
@@ -57,7 +60,10 @@ impl SimCore {
         faults: &[Fault],
         seed: u64,
     ) -> Self {
-        let plant = Plant::new(b.rig, b.pulse.clone(), onset_s, b.initial_level);
+        let mut plant = Plant::new(b.rig, b.pulse.clone(), onset_s, b.initial_level);
+        if let Some(r) = b.repeat_s {
+            plant.set_repeat(r).expect("validated when the scenario was built");
+        }
         let dt = 1.0 / rate_hz;
         let n_total = (duration_s * rate_hz).round() as u64;
         Self {
@@ -74,6 +80,7 @@ impl SimCore {
             frozen: false,
             summary: SummaryAcc::new(b, onset_s, n_total as usize),
             last_level: b.initial_level,
+            coil_on: b.initial_level >= 0.5,
         }
     }
 
@@ -109,6 +116,11 @@ impl SimCore {
         let t = seq as f64 * self.dt;
         self.plant.advance_to(t);
         let truth = self.plant.observe();
+        if truth.coil_on() != self.coil_on {
+            self.coil_on = truth.coil_on();
+            self.summary
+                .coil_changed(rig_protocol::mono_ns(), self.coil_on);
+        }
         let freeze = self.fault_active(FaultKind::Freeze, t);
         if freeze != self.frozen {
             if let Some((b, m)) = self.last {
@@ -175,6 +187,7 @@ impl SimCore {
     /// Applies a command answering `answers_seq`, arriving at simulation time `t_arrival`:
     /// the coil sees it after the actuation delay.
     pub fn command(&mut self, level: f64, t_arrival: f64) {
+        self.summary.command_arrived(rig_protocol::mono_ns());
         let t_apply = t_arrival.max(self.plant.time()) + self.delay;
         self.plant.schedule().at(t_apply, level);
         self.last_level = level;
@@ -192,6 +205,51 @@ impl SimCore {
 
     pub fn produced(&self) -> u64 {
         self.n
+    }
+}
+
+/// The real-time schedule: sample `n` is due at `t0 + (n − n0)·period`.
+pub struct Pace {
+    t0: Instant,
+    n0: u64,
+    period: Duration,
+}
+
+/// Later than this behind schedule, the process was stopped (SIGSTOP, a debugger) or
+/// starved: the schedule restarts from now instead of bursting out the missed samples.
+const BEHIND_LIMIT: Duration = Duration::from_millis(50);
+
+impl Pace {
+    pub fn new(period_s: f64) -> Self {
+        Self {
+            t0: Instant::now(),
+            n0: 0,
+            period: Duration::from_secs_f64(period_s),
+        }
+    }
+
+    pub fn due(&self, n: u64) -> Instant {
+        self.t0 + self.period.mul_f64(n.saturating_sub(self.n0) as f64)
+    }
+
+    /// Sample `n` is due now.
+    pub fn anchor(&mut self, n: u64) {
+        self.t0 = Instant::now();
+        self.n0 = n;
+    }
+
+    pub fn shift(&mut self, d: Duration) {
+        self.t0 += d;
+    }
+
+    /// When sample `n` is due, re-anchoring first if the schedule is far behind.
+    pub fn catch_up(&mut self, n: u64) -> Instant {
+        let due = self.due(n);
+        if Instant::now().saturating_duration_since(due) > BEHIND_LIMIT {
+            self.anchor(n);
+            return self.t0;
+        }
+        due
     }
 }
 

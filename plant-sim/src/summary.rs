@@ -37,7 +37,21 @@ pub struct SummaryAcc {
     latencies_ns: Vec<u64>,
     pub interrupted: bool,
     pub controller_lost: bool,
+    /// Repeated pulses: the period, and each pulse's residual relative displacement.
+    repeat_s: Option<f64>,
+    pulse_tails: Vec<Vec<f64>>,
+    /// Coil transitions at the plant: (CLOCK_MONOTONIC ns, on), at most `MAX_TRANSITIONS`.
+    coil_transitions: Vec<(u64, bool)>,
+    transitions_dropped: u64,
+    /// Gaps between commands longer than `COMMAND_GAP_NS`: (last before, first after).
+    command_gaps: Vec<(u64, u64)>,
+    last_command_mono: Option<u64>,
+    pub lockstep_resumed: u64,
 }
+
+const MAX_TRANSITIONS: usize = 20_000;
+/// Gaps shorter than this are ordinary scheduling; longer ones are a controller missing.
+const COMMAND_GAP_NS: u64 = 20_000_000;
 
 impl SummaryAcc {
     pub fn new(b: &Built, onset_s: f64, capacity: usize) -> Self {
@@ -71,6 +85,32 @@ impl SummaryAcc {
             latencies_ns: Vec::with_capacity(capacity),
             interrupted: false,
             controller_lost: false,
+            repeat_s: b.repeat_s,
+            pulse_tails: Vec::new(),
+            coil_transitions: Vec::new(),
+            transitions_dropped: 0,
+            command_gaps: Vec::new(),
+            last_command_mono: None,
+            lockstep_resumed: 0,
+        }
+    }
+
+    /// A command reached the plant at `mono_ns`.
+    pub fn command_arrived(&mut self, mono_ns: u64) {
+        if let Some(last) = self.last_command_mono
+            && mono_ns.saturating_sub(last) > COMMAND_GAP_NS
+        {
+            self.command_gaps.push((last, mono_ns));
+        }
+        self.last_command_mono = Some(mono_ns);
+    }
+
+    /// The coil at the plant (after delay and driver) is now `on`, at `mono_ns`.
+    pub fn coil_changed(&mut self, mono_ns: u64, on: bool) {
+        if self.coil_transitions.len() < MAX_TRANSITIONS {
+            self.coil_transitions.push((mono_ns, on));
+        } else {
+            self.transitions_dropped += 1;
         }
     }
 
@@ -90,8 +130,28 @@ impl SummaryAcc {
             self.pulse_rel_disp = self.pulse_rel_disp.max(o.z.abs());
             self.pulse_abs_accel = self.pulse_abs_accel.max(o.vdd.abs());
         }
-        if t >= self.tail_start_s {
-            self.tail.push(o.z);
+        match self.repeat_s {
+            None => {
+                if t >= self.tail_start_s {
+                    self.tail.push(o.z);
+                }
+            }
+            Some(p) => {
+                // Pulse k acts from onset + k·p; its residual runs until the next one.
+                let since = t - self.onset_s;
+                if since >= 0.0 {
+                    let k = (since / p).floor() as usize;
+                    if since - k as f64 * p >= self.tail_start_s - self.onset_s {
+                        if self.pulse_tails.len() <= k {
+                            self.pulse_tails.resize_with(k + 1, Vec::new);
+                        }
+                        self.pulse_tails[k].push(o.z);
+                        if k == 0 {
+                            self.tail.push(o.z);
+                        }
+                    }
+                }
+            }
         }
         self.final_coil_on = o.coil_on();
     }
@@ -108,13 +168,11 @@ impl SummaryAcc {
         Some(sorted[i.min(sorted.len() - 1)] as f64 / 1000.0)
     }
 
-    /// The summary as JSON, with the counters of the plant.
-    pub fn finish_json(&mut self, header: Value, switches: u64, impacts: u64) -> Value {
-        let norm = |v: f64, by: f64| if by > 0.0 { json!(v / by) } else { Value::Null };
-        let decay = if self.dt > 0.0 && self.tail.len() > 16 {
+    fn decay_of(tail: &[f64], dt: f64) -> Option<rig_analysis::LogDecrement> {
+        if dt > 0.0 && tail.len() > 16 {
             log_decrement(
-                &self.tail,
-                self.dt,
+                tail,
+                dt,
                 &DecayOptions {
                     peaks: DecayPeaks::Positive,
                     min_relative_amplitude: 0.05,
@@ -125,7 +183,27 @@ impl SummaryAcc {
             .ok()
         } else {
             None
-        };
+        }
+    }
+
+    /// The summary as JSON, with the counters of the plant.
+    pub fn finish_json(&mut self, header: Value, switches: u64, impacts: u64) -> Value {
+        let norm = |v: f64, by: f64| if by > 0.0 { json!(v / by) } else { Value::Null };
+        let decay = Self::decay_of(&self.tail, self.dt);
+        let pulses: Vec<Value> = self
+            .pulse_tails
+            .iter()
+            .enumerate()
+            .map(|(k, tail)| {
+                let d = Self::decay_of(tail, self.dt);
+                json!({
+                    "onset_s": self.onset_s + k as f64 * self.repeat_s.unwrap_or(0.0),
+                    "zeta_eq": d.as_ref().map(|d| d.zeta),
+                    "peaks_used": d.as_ref().map(|d| d.n_peaks),
+                    "first_peak_m": d.as_ref().and_then(|d| d.peaks.first().map(|p| p.value)),
+                })
+            })
+            .collect();
         let residual = match &decay {
             Some(d) => json!({
                 "decay_ratio_per_cycle": d.mean_decay_ratio.recip(),
@@ -155,6 +233,11 @@ impl SummaryAcc {
             "final_coil": if self.final_coil_on { "on" } else { "off" },
             "interrupted": self.interrupted,
             "controller_lost": self.controller_lost,
+            "lockstep_resumed": self.lockstep_resumed,
+            "pulses": pulses,
+            "coil_transitions_mono_ns": self.coil_transitions.iter().map(|&(t, on)| json!([t, on])).collect::<Vec<_>>(),
+            "coil_transitions_dropped": self.transitions_dropped,
+            "command_gaps_mono_ns": self.command_gaps.iter().map(|&(a, b)| json!([a, b])).collect::<Vec<_>>(),
             "pulse_onset_s": self.onset_s,
             "pulse_tau_s": self.tau_s,
             "pulse_tau_hat": self.tau_s / self.period_on,

@@ -14,7 +14,7 @@ pub use payload::*;
 pub use service::{
     NodeOptions, ProtocolError, PubSubSettings, RigName, RigNode, Topic, create_node,
     create_source_publisher, open_control, open_control_existing, open_topic, open_wakeup,
-    remove_prefix_resources,
+    RigNodeInfo, remove_prefix_resources, rig_nodes,
 };
 
 /// CLOCK_MONOTONIC now, ns. The same clock in every process on the machine, so a publish

@@ -440,6 +440,56 @@ pub fn wait_until(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
     }
 }
 
+/// One iceoryx2 node of a rig, as `Node::list` reports it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RigNodeInfo {
+    /// The node's name (`rigd`, `plant-sim`, `rig-daq`, `rigctl-...`), or `?`.
+    pub name: String,
+    pub pid: Option<u32>,
+    /// Alive (its process holds the node's lock); otherwise dead or inaccessible.
+    pub alive: bool,
+}
+
+/// The nodes of `rig`; with `remove_dead`, the stale resources of dead ones are removed on
+/// the way (what a crashed process left behind).
+pub fn rig_nodes(rig: &RigName, remove_dead: bool) -> Result<Vec<RigNodeInfo>, ProtocolError> {
+    use iceoryx2::node::{NodeState, NodeView};
+    let config = rig_config(rig)?;
+    let mut nodes = Vec::new();
+    let info = |id: &iceoryx2::identifiers::UniqueNodeId,
+                details: &Option<iceoryx2::node::NodeDetails>,
+                alive: bool| RigNodeInfo {
+        name: details
+            .as_ref()
+            .map_or("?".to_string(), |d| d.name().to_string()),
+        pid: id.pid::<ipc::Service>().ok().map(|p| p.value() as u32),
+        alive,
+    };
+    Node::<ipc::Service>::list(&config, |state| {
+        match state {
+            NodeState::Alive(v) => nodes.push(info(v.id(), v.details(), true)),
+            NodeState::Dead(v) => {
+                nodes.push(info(v.id(), v.details(), false));
+                if remove_dead {
+                    let _ = v.try_remove_stale_resources();
+                }
+            }
+            NodeState::Inaccessible(id) | NodeState::Undefined(id) => nodes.push(RigNodeInfo {
+                name: "?".into(),
+                pid: id.pid::<ipc::Service>().ok().map(|p| p.value() as u32),
+                alive: false,
+            }),
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ProtocolError::Node {
+        rig: rig.to_string(),
+        node: "list".into(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok(nodes)
+}
+
 /// Removes every shared-memory segment and iceoryx2 file of `prefix`.
 ///
 /// For tests and for `rigctl doctor --clean` after every process of the rig has stopped:

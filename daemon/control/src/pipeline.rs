@@ -133,10 +133,28 @@ struct Zeroing {
     /// whatever slow motion there is.
     sum_abs_diff_base: f64,
     prev_base: f64,
+    /// The same for the mass channel: a mass still ringing (rigd restarted after a shock)
+    /// has a spread far above its white noise.
+    sum_abs_diff_mass: f64,
+    prev_mass: f64,
+    /// Σ(Δ²)² of the mass channel's second differences: white noise σ² · 6 per sample,
+    /// blind to a slow vibration left in the window (its second difference is (ω·dt)² A).
+    sum_sq_diff2_mass: f64,
+    prev_diff_mass: f64,
     min_base: f64,
     max_base: f64,
+    /// Windows restarted because the mass was moving.
+    retries: u32,
     done: bool,
 }
+
+/// Windows the auto-zero waits for a moving mass to come to rest before it gives up and
+/// keeps the configured offsets (40 × the 50 ms window: 2 s, far longer than the ring-down
+/// of a controlled shock).
+const MAX_ZERO_RETRIES: u32 = 40;
+/// A mass whose spread exceeds this many times its white noise is moving: white noise
+/// alone gives a ratio of 1 ± 0.1 over a window of 100 samples.
+const MOVING_RATIO: f64 = 2.0;
 
 /// Thresholds in force: the configured ones, raised to the measured noise (auto-zero).
 #[derive(Debug, Clone, Copy)]
@@ -908,8 +926,15 @@ impl Pipeline {
         z.max_base = z.max_base.max(s.base_accel_mps2);
         if z.n > 1 {
             z.sum_abs_diff_base += (s.base_accel_mps2 - z.prev_base).abs();
+            let d = s.mass_accel_mps2 - z.prev_mass;
+            z.sum_abs_diff_mass += d.abs();
+            if z.n > 2 {
+                z.sum_sq_diff2_mass += (d - z.prev_diff_mass).powi(2);
+            }
+            z.prev_diff_mass = d;
         }
         z.prev_base = s.base_accel_mps2;
+        z.prev_mass = s.mass_accel_mps2;
         let window = (self.cfg.conditioning.zero_window_s * 1e9 / self.dt_ns as f64) as u64;
         if z.n < window.max(2) {
             return;
@@ -918,6 +943,48 @@ impl Pipeline {
         let mean = z.sum_base / n;
         let excursion = (z.max_base - mean).max(mean - z.min_base);
         let white = z.sum_abs_diff_base / (n - 1.0) * core::f64::consts::PI.sqrt() / 2.0;
+        let white_mass = z.sum_abs_diff_mass / (n - 1.0) * core::f64::consts::PI.sqrt() / 2.0;
+        let mean_mass = z.sum_mass / n;
+        let spread_mass = (z.sum_sq_mass / n - mean_mass * mean_mass).max(0.0).sqrt();
+        // (The µm/s² floor keeps the rounding of a noiseless source from counting as motion.)
+        let moving = spread_mass > MOVING_RATIO * white_mass + 1e-6;
+        if moving && z.retries < MAX_ZERO_RETRIES {
+            // The mass still rings (a restart in the middle of a residual vibration): its
+            // mean is not the offset and its spread not the noise. Wait for rest.
+            let retries = z.retries + 1;
+            self.zero = Zeroing {
+                retries,
+                ..Default::default()
+            };
+            if retries == 1 {
+                self.event(
+                    out,
+                    EventKind::Alarm,
+                    t,
+                    FaultCode::None,
+                    (spread_mass, white_mass),
+                    format_args!(
+                        "auto-zero waits: the mass is moving ({spread_mass:.3} m/s² rms, noise {white_mass:.3})"
+                    ),
+                );
+            }
+            return;
+        }
+        let z = &mut self.zero;
+        if moving {
+            z.done = true;
+            self.event(
+                out,
+                EventKind::Alarm,
+                t,
+                FaultCode::None,
+                (spread_mass, white_mass),
+                format_args!(
+                    "auto-zero abandoned: the mass did not come to rest ({spread_mass:.3} m/s² rms); configured offsets kept"
+                ),
+            );
+            return;
+        }
         // The base moved (a shock while zeroing) when it left its mean by half the onset
         // threshold and by far more than its noise could (6 σ: once in 10⁶ windows).
         if excursion > 0.5 * self.cfg.shock.onset_threshold_mps2 && excursion > 6.0 * white {
@@ -938,9 +1005,12 @@ impl Pipeline {
             self.base_offset = z.sum_base / n;
             self.mass_offset = z.sum_mass / n;
             let std = |sq: f64, mean: f64| (sq / n - mean * mean).max(0.0).sqrt();
+            // What is left of a ring-down below the motion test must not count as noise (it
+            // would raise the thresholds): the second differences see only the white part.
+            let white2_mass = (z.sum_sq_diff2_mass / (6.0 * (n - 2.0).max(1.0))).sqrt();
             let noise = Noise {
                 base_mps2: std(z.sum_sq_base, self.base_offset),
-                mass_mps2: std(z.sum_sq_mass, self.mass_offset),
+                mass_mps2: std(z.sum_sq_mass, self.mass_offset).min(white2_mass),
             };
             let (b, m) = (self.base_offset, self.mass_offset);
             if self.cfg.estimator.adapt_noise {
@@ -1356,26 +1426,47 @@ impl Pipeline {
     /// Samples stopped (the caller's wall-clock watchdog): command the safe state once.
     /// Returns whether a command was produced.
     pub fn samples_stopped(&mut self, out: &mut Outcome) -> bool {
+        let ms = self.cfg.safety.sample_timeout_ms;
+        let (safe, last) = (self.cfg.safety.safe(), self.last_seq.unwrap_or(0));
+        self.go_stopped(
+            out,
+            ms as f64,
+            format_args!("no sample for {ms} ms after seq {last}: coils {safe}"),
+        )
+    }
+
+    /// The caller's loop did not run for `gap_ms` (the process was stopped or starved):
+    /// while it stood still its commands stopped and the downstream watchdogs made the coils
+    /// safe. Like a sample timeout: the safe state once, estimation restarts with the next
+    /// fresh sample.
+    pub fn control_stalled(&mut self, out: &mut Outcome, gap_ms: f64) -> bool {
+        let ms = self.cfg.safety.sample_timeout_ms;
+        let safe = self.cfg.safety.safe();
+        self.go_stopped(
+            out,
+            gap_ms,
+            format_args!(
+                "control thread stalled for {gap_ms:.0} ms: coils {safe}; samples older than {ms} ms skipped"
+            ),
+        )
+    }
+
+    fn go_stopped(&mut self, out: &mut Outcome, value: f64, text: core::fmt::Arguments) -> bool {
         out.n_events = 0;
         out.duplicate = false;
         if self.stopped || self.last_seq.is_none() {
             return false;
         }
         self.stopped = true;
-        let safe = self.cfg.safety.safe();
-        self.coil = safe;
+        self.coil = self.cfg.safety.safe();
         let t = self.last_t_ns;
-        let ms = self.cfg.safety.sample_timeout_ms;
         self.event(
             out,
             EventKind::SamplesStopped,
             t,
             FaultCode::SampleTimeout,
-            (ms as f64, 0.0),
-            format_args!(
-                "no sample for {ms} ms after seq {}: coils {safe}",
-                self.last_seq.unwrap_or(0)
-            ),
+            (value, 0.0),
+            text,
         );
         out.command = self.safe_command(CommandReason::SampleTimeout);
         true

@@ -32,6 +32,7 @@ struct Scenario {
     plant_delay: f64,
     noise: bool,
     nan_at: Option<(f64, f64)>,
+    repeat: Option<f64>,
 }
 
 impl Default for Scenario {
@@ -44,6 +45,7 @@ impl Default for Scenario {
             plant_delay: 0.0,
             noise: true,
             nan_at: None,
+            repeat: None,
         }
     }
 }
@@ -55,6 +57,9 @@ fn run(cfg: Config, sc: Scenario, control: Option<Mode>) -> Run {
         rig.c_off_nspm = rig_model::params::damping_constant(z, rig.k_off_npm, rig.mass_kg);
     }
     let mut plant = Plant::new(rig, sc.pulse.clone(), sc.onset, 1.0);
+    if let Some(p) = sc.repeat {
+        plant.set_repeat(p).unwrap();
+    }
     let (mut ms, mut bs) = (SensorParams::mass_default(), SensorParams::base_default());
     if !sc.noise {
         ms = ms.noiseless();
@@ -190,6 +195,36 @@ fn residual_law_gives_the_table_6_3_damping_for_both_forms() {
         );
         assert!(worst < 10e-6, "estimator error {worst}");
     }
+}
+
+#[test]
+fn a_controller_started_on_a_ringing_mass_waits_for_rest_and_then_damps() {
+    // rigd restarted in the middle of a ring-down: zeroing on the moving mass would take
+    // the vibration for offset and noise, raise the start amplitude above it, and never
+    // switch (ζ 0.045 instead of 0.14). The tap at 0 rings on passively; the next one comes
+    // at 1.5 s.
+    let tap = Pulse::Hammer {
+        velocity_mps: 0.05,
+        width_s: 0.001,
+    };
+    let r = run(
+        Config::default(),
+        Scenario {
+            pulse: tap,
+            onset: 0.0,
+            duration: 3.0,
+            repeat: Some(1.5),
+            ..Default::default()
+        },
+        Some(Mode::Residual),
+    );
+    let zeta = zeta_from_truth(&r, 1.5);
+    eprintln!(
+        "second tap: ζ_t = {zeta:.4}, {} switches, faults {:?}",
+        r.switches, r.faults
+    );
+    assert!((0.13..=0.16).contains(&zeta), "ζ_t = {zeta}");
+    assert!(r.faults.is_empty(), "{:?}", r.faults);
 }
 
 #[test]

@@ -19,7 +19,7 @@ use tracing_subscriber::EnvFilter;
     long_about = "rig-daq reads the DAQ board on a serial port (the wire format of \
         protocol/PROTOCOL.md part 2), converts the ADC counts to m/s² with the rig's \
         calibration and publishes <rig>/accel; it writes rigd's <rig>/coil commands and a \
-        heartbeat to the board, counts CRC/framing errors and sequence gaps \
+        heartbeat to the board while rigd's commands keep coming, counts CRC/framing errors and sequence gaps \
         (<rig>/daq_status), and reconnects when the board comes back."
 )]
 struct Cli {
@@ -42,6 +42,13 @@ struct Cli {
     /// ASCII only: refuse lines without a *HH checksum.
     #[arg(long)]
     require_checksum: bool,
+    /// rigd counts as gone when none of its coil commands came for this long, ms: rig-daq
+    /// then sends the safe coil state once and stops feeding the board's watchdog (so the
+    /// board drops the coils by itself within its watchdog time even if rig-daq hangs too).
+    /// rigd answers every sample, so keep it well above the sample period and below the
+    /// board's watchdog time.
+    #[arg(long, default_value_t = 50)]
+    controller_timeout_ms: u64,
     /// Print the counters as JSON on exit.
     #[arg(long)]
     json: bool,
@@ -70,6 +77,7 @@ fn main_result(cli: Cli) -> Result<()> {
         baud: cli.baud,
         format,
         checksum_required: cli.require_checksum,
+        controller_timeout: std::time::Duration::from_millis(cli.controller_timeout_ms.max(1)),
     };
     let stop = Arc::new(AtomicBool::new(false));
     {

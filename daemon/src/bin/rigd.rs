@@ -142,11 +142,17 @@ fn run(cli: Cli) -> Result<i32> {
     let panic_at_seq = std::env::var("RIGD_TEST_PANIC_AT_SEQ")
         .ok()
         .and_then(|v| v.parse().ok());
+    let stall_at_seq = std::env::var("RIGD_TEST_STALL_AT_SEQ").ok().and_then(|v| {
+        let (seq, ms) = v.split_once(':')?;
+        Some((seq.parse().ok()?, ms.parse().ok()?))
+    });
+    let sample_timeout = Duration::from_millis(cfg.safety.sample_timeout_ms);
     let daemon = rig_daemon::start(
         cfg,
         DaemonOptions {
             rig: rig.clone(),
             panic_at_seq,
+            stall_at_seq,
         },
         stop.clone(),
     )?;
@@ -154,8 +160,41 @@ fn run(cli: Cli) -> Result<i32> {
     tracing::info!(
         "rigd running on rig {rig}; Ctrl-C or SIGTERM stops it (coils to the safe state)"
     );
+    // Supervision of the control thread: it cannot command anything while it is stuck, but
+    // its silence is what the downstream watchdogs (rig-daq, the board, plant-sim) act on;
+    // here it is reported, and the thread itself goes safe when it runs again.
+    let mut stuck_since: Option<Duration> = None;
+    let mut stale_reported = 0;
     while !stop.load(Ordering::Relaxed) && !daemon.is_finished() {
         std::thread::sleep(Duration::from_millis(20));
+        if stop.load(Ordering::Relaxed) || daemon.is_finished() {
+            break;
+        }
+        let silence = daemon.control_silence();
+        if silence > sample_timeout.max(Duration::from_millis(20)) {
+            if stuck_since.is_none() {
+                tracing::error!(
+                    "the control thread has not run for {:.0} ms: no commands go out, so the \
+                     coils' watchdog (rig-daq and the board, or plant-sim) puts them in the \
+                     safe state",
+                    silence.as_secs_f64() * 1e3
+                );
+            }
+            stuck_since = Some(silence);
+        } else if let Some(s) = stuck_since.take() {
+            tracing::warn!(
+                "the control thread runs again (stuck for at least {:.0} ms)",
+                s.as_secs_f64() * 1e3
+            );
+        }
+        let stale = daemon.shared.stale_skipped.load(Ordering::Relaxed);
+        if stale > stale_reported {
+            tracing::warn!(
+                "{} samples older than the sample timeout skipped ({stale} in all)",
+                stale - stale_reported
+            );
+            stale_reported = stale;
+        }
     }
     stop.store(true, Ordering::Relaxed);
     let result = daemon.join();

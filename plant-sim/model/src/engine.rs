@@ -183,6 +183,8 @@ pub struct Plant {
     max_section_s: f64,
     /// An impulse still to come: (time, velocity given to the mass).
     kick: Option<(f64, f64)>,
+    /// The pulse starts again every this many seconds (a hammer tapping on a schedule).
+    repeat_s: Option<f64>,
 }
 
 /// Time tolerance of event location, relative to the high-stiffness period.
@@ -226,7 +228,37 @@ impl Plant {
             stats: PlantStats::default(),
             max_section_s: period / 200.0,
             kick,
+            repeat_s: None,
         }
+    }
+
+    /// The pulse repeats every `period_s` from its onset on. Only for pulses after which
+    /// the base is back at rest (versed-sine base displacement, impulse, tap, none), and the
+    /// period must be longer than the pulse: then moving the onset changes nothing but the
+    /// next pulse.
+    pub fn set_repeat(&mut self, period_s: f64) -> Result<(), String> {
+        let returns_to_rest = matches!(
+            self.pulse,
+            Pulse::None | Pulse::VersedSine { .. } | Pulse::Impulse { .. } | Pulse::Hammer { .. }
+        );
+        if !returns_to_rest {
+            return Err(
+                "only a pulse after which the base is at rest can repeat (versed-sine, impulse, \
+                 ideal-impulse, none); an acceleration pulse leaves the base moving"
+                    .into(),
+            );
+        }
+        if !(period_s.is_finite() && period_s > self.pulse.end_s()) {
+            return Err(format!(
+                "repeat period {period_s} s must be longer than the pulse ({} s)",
+                self.pulse.end_s()
+            ));
+        }
+        if self.pulse.initial_mass_velocity() != 0.0 && self.kick.is_none() && self.t == 0.0 {
+            return Err("an ideal impulse at t = 0 cannot repeat: give it an onset > 0".into());
+        }
+        self.repeat_s = Some(period_s);
+        Ok(())
     }
 
     /// Longest linear section (s): guards are checked and the input is held linearly over at
@@ -476,6 +508,19 @@ impl Plant {
             if let Some(tc) = self.schedule.next_time() {
                 t_next = t_next.min(tc.max(self.t));
             }
+            if let Some(p) = self.repeat_s {
+                let next = self.onset_s + p;
+                if self.t >= next - tol {
+                    // The previous pulse is over and the base at rest: the next one starts.
+                    self.onset_s = next;
+                    let v0 = self.pulse.initial_mass_velocity();
+                    if v0 != 0.0 {
+                        self.kick = Some((next, v0));
+                    }
+                } else {
+                    t_next = t_next.min(next);
+                }
+            }
             if let Some((tk, _)) = self.kick {
                 t_next = t_next.min(tk.max(self.t));
             }
@@ -717,6 +762,54 @@ mod tests {
         let vmax = 1.0 / (2.0 * PI);
         assert!((o.vd.abs() - PI * vmax).abs() < 1e-9);
         assert_eq!(plant.stats().switches, 1);
+    }
+
+    #[test]
+    fn a_repeated_pulse_is_the_superposition_of_single_pulses() {
+        // Linear plant (simple model, coils held): the train equals the sum of its pulses.
+        let p = RigParams::normalised(0.5, 0.05);
+        for pulse in [
+            Pulse::Hammer {
+                velocity_mps: 0.3,
+                width_s: 0.01,
+            },
+            Pulse::VersedSine {
+                amplitude_m: 0.01,
+                tau_s: 0.4,
+            },
+            Pulse::Impulse { velocity_mps: 0.2 },
+        ] {
+            let mut train = Plant::new(p, pulse.clone(), 0.3, 1.0);
+            train.set_repeat(1.5).unwrap();
+            let mut first = Plant::new(p, pulse.clone(), 0.3, 1.0);
+            let mut second = Plant::new(p, pulse.clone(), 1.8, 1.0);
+            for i in 1..=300 {
+                let t = i as f64 * 0.01;
+                train.advance_to(t);
+                first.advance_to(t);
+                second.advance_to(t);
+                let (a, b, c) = (train.observe(), first.observe(), second.observe());
+                let sum = b.z + c.z;
+                assert!(
+                    (a.z - sum).abs() <= 1e-9 * b.z.abs().max(c.z.abs()).max(1e-6),
+                    "{pulse:?} at {t}: train {} vs {sum}",
+                    a.z
+                );
+            }
+        }
+        let mut p_acc = Plant::new(
+            p,
+            Pulse::Acceleration {
+                shape: crate::pulse::Shape::HalfSine,
+                amplitude_mps2: 1.0,
+                tau_s: 0.1,
+            },
+            0.1,
+            1.0,
+        );
+        assert!(p_acc.set_repeat(1.0).is_err(), "the base would keep moving");
+        let mut short = Plant::new(p, Pulse::VersedSine { amplitude_m: 0.01, tau_s: 0.4 }, 0.1, 1.0);
+        assert!(short.set_repeat(0.3).is_err(), "shorter than the pulse");
     }
 
     #[test]
