@@ -196,7 +196,7 @@ fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
         std::thread::sleep(Duration::from_millis(5));
     }
     if !follow && seen == 0 {
-        eprintln!("no events in the recent history of rig {rig}");
+        rig_protocol::say!("no events in the recent history of rig {rig}");
     }
     Ok(())
 }
@@ -295,7 +295,8 @@ fn clean(rig: &RigName) -> Result<()> {
 fn main() {
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
-        eprintln!("rigctl: {e:#}");
+        // Not eprintln!: stderr may be a terminal that has gone away.
+        rig_protocol::say!("rigctl: {e:#}");
         std::process::exit(1);
     }
 }

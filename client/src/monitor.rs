@@ -125,6 +125,8 @@ struct State {
     ages: Vec<u64>,
     rate: f64,
     age_p99_us: f64,
+    /// When telemetry last arrived.
+    last_seen: Option<Instant>,
 }
 
 impl State {
@@ -145,10 +147,12 @@ impl State {
             ages: Vec::with_capacity(20_000),
             rate: 0.0,
             age_p99_us: 0.0,
+            last_seen: None,
         }
     }
 
     fn telemetry(&mut self, t: &Telemetry) {
+        self.last_seen = Some(Instant::now());
         if let Some(last) = self.last_seq
             && t.seq > last + 1
         {
@@ -340,7 +344,9 @@ pub fn run_with_stop(
     };
     if plain {
         if tele_svc.dynamic_config().number_of_publishers() == 0 {
-            eprintln!("rigctl: nobody publishes {rig}/telemetry yet (is rigd running?); waiting");
+            rig_protocol::say!(
+                "rigctl: nobody publishes {rig}/telemetry yet (is rigd running?); waiting"
+            );
         }
         while !done(&started) {
             poll(&mut st)?;
@@ -357,7 +363,11 @@ pub fn run_with_stop(
                     return Ok(());
                 }
             }
-            std::thread::sleep(Duration::from_millis(5));
+            // 5 ms while telemetry flows; 25 ms once rigd has been quiet for a second.
+            let quiet = st
+                .last_seen
+                .is_none_or(|t| t.elapsed() > Duration::from_secs(1));
+            std::thread::sleep(Duration::from_millis(if quiet { 25 } else { 5 }));
         }
         return Ok(());
     }
@@ -438,7 +448,12 @@ fn tui(
         }
         Ok(())
     })();
-    ratatui::restore();
+    // Not ratatui::restore(), nor the Terminal's drop: both report a failure with
+    // eprintln!, which panics (and aborts) when the terminal stderr is on has gone away.
+    if terminal.show_cursor().is_err() {
+        std::mem::forget(terminal);
+    }
+    let _ = ratatui::try_restore();
     result
 }
 

@@ -76,35 +76,74 @@ impl Msg {
 pub struct StreamCount {
     pub messages: u64,
     pub gaps: u64,
+    /// The publisher started again (its sequence numbers went back: a restarted process).
+    pub restarts: u64,
     last_seq: Option<u64>,
     last_lost: u64,
+    last_mono: u64,
+}
+
+/// A stream that was flowing and went quiet for longer than this is a silence worth
+/// recording (its publisher stopped, stalled or died); 10 Hz status streams are not judged.
+const SILENCE_NS: u64 = 200_000_000;
+
+/// A silence on one stream: from the last message before it to the first after, mono ns.
+#[derive(Debug, Clone, Copy)]
+pub struct Silence {
+    pub stream: usize,
+    pub from_ns: u64,
+    pub to_ns: u64,
 }
 
 impl StreamCount {
+    /// A message arrived at `now`; returns the silence it ended, if any.
+    fn arrived(&mut self, stream: usize, now: u64) -> Option<Silence> {
+        let last = self.last_mono;
+        self.last_mono = now;
+        (last != 0 && now.saturating_sub(last) > SILENCE_NS).then_some(Silence {
+            stream,
+            from_ns: last,
+            to_ns: now,
+        })
+    }
+
     fn seq(&mut self, seq: u64) {
         self.messages += 1;
-        if let Some(last) = self.last_seq
-            && seq > last + 1
-        {
-            self.gaps += seq - last - 1;
+        if let Some(last) = self.last_seq {
+            if seq > last + 1 {
+                self.gaps += seq - last - 1;
+            } else if seq + DUPLICATE_WINDOW < last || (seq == 0 && last > 0) {
+                // Not a late duplicate: a new session of the publisher.
+                self.restarts += 1;
+                self.last_seq = Some(seq);
+                return;
+            }
         }
         self.last_seq = Some(self.last_seq.map_or(seq, |l| l.max(seq)));
     }
 
     /// Telemetry: a jump in seq that rigd itself counted as lost samples is not the
     /// recorder's loss.
-    fn telemetry(&mut self, seq: u64, lost: u64) {
+    /// `after_silence`: the stream had been quiet; a jump in seq then is rigd not having
+    /// run (stopped, restarted), not a loss of the recorder's.
+    fn telemetry(&mut self, seq: u64, lost: u64, after_silence: bool) {
         self.messages += 1;
-        if let Some(last) = self.last_seq
-            && seq > last + 1
-        {
-            let upstream = lost.saturating_sub(self.last_lost);
-            self.gaps += (seq - last - 1).saturating_sub(upstream);
+        if let Some(last) = self.last_seq {
+            if lost < self.last_lost || seq + DUPLICATE_WINDOW < last || after_silence {
+                // rigd started again (its counters restarted) or the source did.
+                self.restarts += 1;
+            } else if seq > last + 1 {
+                let upstream = lost.saturating_sub(self.last_lost);
+                self.gaps += (seq - last - 1).saturating_sub(upstream);
+            }
         }
         self.last_seq = Some(seq);
         self.last_lost = lost;
     }
 }
+
+/// Sequence numbers this far back are a restart, not a reordering (rigd's own window).
+const DUPLICATE_WINDOW: u64 = 1024;
 
 const NAMES: [&str; 7] = [
     "accel",
@@ -121,8 +160,18 @@ fn reader(
     tx: crossbeam::channel::Sender<Msg>,
     stop: Arc<AtomicBool>,
     ready: crossbeam::channel::Sender<Result<(), String>>,
+    silences: crossbeam::channel::Sender<Silence>,
 ) -> [StreamCount; 7] {
     let mut counts = [StreamCount::default(); 7];
+    let heard = |counts: &mut [StreamCount; 7], i: usize| -> bool {
+        match counts[i].arrived(i, mono_ns()) {
+            Some(s) => {
+                let _ = silences.try_send(s);
+                true
+            }
+            None => false,
+        }
+    };
     let setup = || -> Result<_, String> {
         let node = create_node(
             &rig,
@@ -162,20 +211,24 @@ fn reader(
         }
     };
     let _ = ready.send(Ok(()));
+    let mut idle_turns = 0u32;
     loop {
         let mut n = 0;
         while let Ok(Some(s)) = accel.receive() {
             counts[0].seq(s.seq);
+            let _ = heard(&mut counts, 0);
             let _ = tx.send(Msg::of(0, &*s, s.t_ns));
             n += 1;
         }
         while let Ok(Some(s)) = coil.receive() {
             counts[1].messages += 1;
+            let _ = heard(&mut counts, 1);
             let _ = tx.send(Msg::of(1, &*s, s.sample_t_ns));
             n += 1;
         }
         while let Ok(Some(s)) = tele.receive() {
-            counts[2].telemetry(s.seq, s.lost_samples);
+            let after_silence = heard(&mut counts, 2);
+            counts[2].telemetry(s.seq, s.lost_samples, after_silence);
             let _ = tx.send(Msg::of(2, &*s, s.t_ns));
             n += 1;
         }
@@ -202,8 +255,17 @@ fn reader(
         if stop.load(Ordering::Relaxed) && n == 0 {
             break;
         }
+        // 0.5 ms while data flows (the buffers hold far more), 5 ms once the rig has been
+        // quiet for 50 ms: a recorder whose publishers are gone costs next to nothing.
         if n == 0 {
-            std::thread::sleep(Duration::from_micros(500));
+            idle_turns = idle_turns.saturating_add(1);
+            std::thread::sleep(if idle_turns > 100 {
+                Duration::from_millis(5)
+            } else {
+                Duration::from_micros(500)
+            });
+        } else {
+            idle_turns = 0;
         }
     }
     counts
@@ -247,17 +309,19 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
     }
     let (tx, rx) = bounded::<Msg>(1 << 18);
     let (rtx, rrx) = bounded(1);
+    let (stx, srx) = bounded::<Silence>(4096);
     let rstop = stop.clone();
     let rrig = rig.clone();
     let reader = std::thread::Builder::new()
         .name("record-reader".into())
-        .spawn(move || reader(rrig, tx, rstop, rtx))?;
+        .spawn(move || reader(rrig, tx, rstop, rtx, stx))?;
+    let mut silences = Vec::new();
     match rrx.recv_timeout(Duration::from_secs(10)) {
         Ok(Ok(())) => {}
         Ok(Err(e)) => return Err(anyhow!(e)),
         Err(_) => return Err(anyhow!("the recorder did not start within 10 s")),
     }
-    eprintln!(
+    rig_protocol::say!(
         "rigctl: recording rig {} to {}{}",
         rig.as_str(),
         a.out.display(),
@@ -288,6 +352,14 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }
+        while let Ok(s) = srx.try_recv() {
+            rig_protocol::say!(
+                "rigctl: {} was silent for {:.0} ms (its publisher stopped, stalled or restarted)",
+                NAMES[s.stream],
+                (s.to_ns - s.from_ns) as f64 / 1e6
+            );
+            silences.push(s);
+        }
     }
     let counts = reader
         .join()
@@ -305,6 +377,21 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         }
     }
     md.insert("recorder_gaps".to_string(), total_gaps.to_string());
+    for (i, c) in counts.iter().enumerate() {
+        md.insert(format!("{}_restarts", NAMES[i]), c.restarts.to_string());
+    }
+    let silence_text: Vec<String> = silences
+        .iter()
+        .map(|s| {
+            format!(
+                "{} {} {:.1}ms",
+                NAMES[s.stream],
+                s.from_ns,
+                (s.to_ns - s.from_ns) as f64 / 1e6
+            )
+        })
+        .collect();
+    md.insert("silences".to_string(), silence_text.join("; "));
     w.write_metadata(&mcap::records::Metadata {
         name: "rigctl.recording".into(),
         metadata: md,
@@ -315,11 +402,12 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         "rig": rig.as_str(),
         "duration_s": elapsed,
         "messages_written": written,
-        "streams": NAMES.iter().zip(counts.iter()).map(|(n, c)| (n.to_string(), json!({"messages": c.messages, "gaps": c.gaps}))).collect::<serde_json::Map<_, _>>(),
+        "streams": NAMES.iter().zip(counts.iter()).map(|(n, c)| (n.to_string(), json!({"messages": c.messages, "gaps": c.gaps, "restarts": c.restarts}))).collect::<serde_json::Map<_, _>>(),
+        "silences": silences.iter().map(|s| json!({"stream": NAMES[s.stream], "from_mono_ns": s.from_ns, "to_mono_ns": s.to_ns, "ms": (s.to_ns - s.from_ns) as f64 / 1e6})).collect::<Vec<_>>(),
         "recorder_gaps": total_gaps,
         "accel_sequence_gaps": counts[0].gaps,
     });
-    eprintln!(
+    rig_protocol::say!(
         "rigctl: {} messages in {elapsed:.1} s: accel {} (gaps {}), telemetry {} (gaps {}), \
          coil {}, events {} (gaps {}), truth {} (gaps {}); recorder gaps in all: {total_gaps}",
         written,

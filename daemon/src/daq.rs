@@ -171,6 +171,8 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
     let mut controller = Controller::Waiting;
     let mut last_command = Instant::now();
     let mut last_sample = Instant::now();
+    // The next sample published starts a session (rigd re-zeroes and restarts estimation).
+    let mut mark_session = true;
     tracing::info!(
         "rig-daq: {} opened ({} baud, {} format)",
         opt.port,
@@ -203,6 +205,7 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
                         opt.port
                     );
                     port = Some(p);
+                    mark_session = true;
                     c.connects += 1;
                     decoder.resync();
                     hello = None;
@@ -296,6 +299,12 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
                             );
                         }
                         cal = (calibration(&h, &cfg.calibration_base), calibration(&h, &cfg.calibration_mass));
+                        if hello.is_some() && last_hello_request.elapsed() > Duration::from_secs(1) {
+                            // Unsolicited while streaming: the board restarted.
+                            tracing::warn!("rig-daq: the board restarted (unsolicited Hello); new session");
+                            unwrap.board_restarted();
+                            mark_session = true;
+                        }
                         unwrap.set_period_us(h.period_us());
                         hello = Some(h);
                     }
@@ -310,6 +319,14 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
                         let mut flags = s.sample_flags();
                         if u.missed > 0 {
                             flags |= sample_flags::SOURCE_GAP;
+                        }
+                        if u.restarted && !mark_session {
+                            tracing::warn!("rig-daq: the board's counters started again (board restarted); new session");
+                            mark_session = true;
+                        }
+                        if mark_session {
+                            flags |= sample_flags::NEW_SESSION;
+                            mark_session = false;
                         }
                         let sample = AccelSample {
                             seq: u.seq,

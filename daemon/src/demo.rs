@@ -143,9 +143,10 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let result = (|| -> Result<(Value, Value)> {
         let mut passive = Config::default();
         passive.control.mode = "passive-on".into();
-        eprintln!(
+        rig_protocol::say!(
             "rigd demo: 1/2 passive rig (coils held on), {} pulse, τ/T = {}",
-            a.pulse, a.tau_hat
+            a.pulse,
+            a.tau_hat
         );
         let p = one_run(&rig, passive, &scenario, terminal, &stop, terminal)?;
         if stop.load(Ordering::Relaxed) {
@@ -153,7 +154,9 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         }
         let mut combined = Config::default();
         combined.control.start_armed = true;
-        eprintln!("rigd demo: 2/2 combined strategy (shock stage, then the residual on-off law)");
+        rig_protocol::say!(
+            "rigd demo: 2/2 combined strategy (shock stage, then the residual on-off law)"
+        );
         let c = one_run(&rig, combined, &scenario, terminal, &stop, terminal)?;
         Ok((p, c))
     })();

@@ -260,8 +260,7 @@ pub fn run(
             let gap = turn - last_turn;
             last_turn = turn;
             shared.heartbeat_mono_ns.store(mono_ns(), Ordering::Relaxed);
-            if gap > opt.sample_timeout && pipe.control_stalled(&mut out, gap.as_secs_f64() * 1e3)
-            {
+            if gap > opt.sample_timeout && pipe.control_stalled(&mut out, gap.as_secs_f64() * 1e3) {
                 send_cmd(&out.command);
                 push_events(&out, &shared);
                 shared.safe_state_sent.store(true, Ordering::Relaxed);
@@ -352,7 +351,11 @@ pub fn run(
                 match opt.wait {
                     WaitMode::Busy => std::hint::spin_loop(),
                     WaitMode::Event => {
-                        let _ = accel_listener.timed_wait(|_| {}, Duration::from_millis(1));
+                        // 1 ms turns keep the sample timeout and operator requests prompt; with
+                        // the samples stopped, 10 ms (the source's notification still wakes
+                        // the thread at once): a rigd whose source is gone idles at ~0.3 %.
+                        let turn = if pipe.is_stopped() { 10 } else { 1 };
+                        let _ = accel_listener.timed_wait(|_| {}, Duration::from_millis(turn));
                     }
                 }
             }

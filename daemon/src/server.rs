@@ -355,7 +355,9 @@ pub fn run(
             }
         }
         if !busy {
-            std::thread::sleep(Duration::from_millis(1));
+            // Operators wait at most 5 ms more for an answer; an idle rigd costs ~0.2 % of a
+            // core instead of 2 % (1000 wake-ups a second).
+            std::thread::sleep(Duration::from_millis(5));
         }
     }
 }

@@ -150,7 +150,7 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
         core.command(level, 0.0);
     } else {
         if !opt.quiet {
-            eprintln!(
+            rig_protocol::say!(
                 "plant-sim: waiting for a controller on {}/coil",
                 opt.rig.as_str()
             );
@@ -189,7 +189,7 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
             core.summary.watchdog_trips += 1;
             core.safe_state(opt.safe_level);
             if !opt.quiet {
-                eprintln!(
+                rig_protocol::say!(
                     "plant-sim: no command for {:?}: watchdog, coils to the safe state",
                     opt.watchdog
                 );
@@ -241,11 +241,12 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                     // From here on the rig runs in real time until a controller answers.
                     pace.anchor(p.seq + 1);
                     if !opt.quiet {
-                        eprintln!(
+                        rig_protocol::say!(
                             "plant-sim: no command for sample {} within {:?}: controller lost, \
                              coils to the safe state; running in real time until a controller \
                              answers again",
-                            p.seq, opt.controller_timeout
+                            p.seq,
+                            opt.controller_timeout
                         );
                     }
                     break;
@@ -291,7 +292,9 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                             core.summary.controller_lost = false;
                             core.summary.lockstep_resumed += 1;
                             if !opt.quiet {
-                                eprintln!("plant-sim: a controller answers again; lock-step resumed");
+                                rig_protocol::say!(
+                                    "plant-sim: a controller answers again; lock-step resumed"
+                                );
                             }
                             break;
                         }

@@ -134,7 +134,9 @@ struct RunArgs {
     /// The safe coil state of the watchdog: off (default, de-energised) or on.
     #[arg(long, default_value = "off")]
     safe_coil: String,
-    /// Lock-step: give up waiting for the controller after this long, s.
+    /// Lock-step: after this long without the command for a sample, s, the coils go to the
+    /// safe state and the rig runs on in real time; lock-step resumes when a controller
+    /// answers again.
     #[arg(long, default_value_t = 5.0)]
     controller_timeout: f64,
     /// How long to wait for a controller to appear before starting, s.
@@ -315,7 +317,7 @@ fn run(a: RunArgs) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
-        eprintln!(
+        rig_protocol::say!(
             "plant-sim: {} samples in {:.2} s, {} commands, {} switches",
             core.produced(),
             wall,
@@ -333,7 +335,7 @@ fn main() {
         Command::Run(a) => run(*a),
     };
     if let Err(e) = result {
-        eprintln!("plant-sim: error: {e:#}");
+        rig_protocol::say!("plant-sim: error: {e:#}");
         std::process::exit(2);
     }
 }

@@ -62,7 +62,9 @@ impl SimCore {
     ) -> Self {
         let mut plant = Plant::new(b.rig, b.pulse.clone(), onset_s, b.initial_level);
         if let Some(r) = b.repeat_s {
-            plant.set_repeat(r).expect("validated when the scenario was built");
+            plant
+                .set_repeat(r)
+                .expect("validated when the scenario was built");
         }
         let dt = 1.0 / rate_hz;
         let n_total = (duration_s * rate_hz).round() as u64;
@@ -141,6 +143,9 @@ impl SimCore {
         }
         self.last = Some((base, mass));
         let mut flags = sample_flags::SIMULATED;
+        if seq == 0 {
+            flags |= sample_flags::NEW_SESSION;
+        }
         if base.saturated {
             flags |= sample_flags::BASE_SATURATED;
         }

@@ -40,12 +40,15 @@ pub struct SummaryAcc {
     /// Repeated pulses: the period, and each pulse's residual relative displacement.
     repeat_s: Option<f64>,
     pulse_tails: Vec<Vec<f64>>,
+    /// CLOCK_MONOTONIC when each repeated pulse began, ns.
+    pulse_mono_ns: Vec<u64>,
     /// Coil transitions at the plant: (CLOCK_MONOTONIC ns, on), at most `MAX_TRANSITIONS`.
     coil_transitions: Vec<(u64, bool)>,
     transitions_dropped: u64,
     /// Gaps between commands longer than `COMMAND_GAP_NS`: (last before, first after).
     command_gaps: Vec<(u64, u64)>,
     last_command_mono: Option<u64>,
+    first_command_mono: Option<u64>,
     pub lockstep_resumed: u64,
 }
 
@@ -87,10 +90,12 @@ impl SummaryAcc {
             controller_lost: false,
             repeat_s: b.repeat_s,
             pulse_tails: Vec::new(),
+            pulse_mono_ns: Vec::new(),
             coil_transitions: Vec::new(),
             transitions_dropped: 0,
             command_gaps: Vec::new(),
             last_command_mono: None,
+            first_command_mono: None,
             lockstep_resumed: 0,
         }
     }
@@ -103,6 +108,7 @@ impl SummaryAcc {
             self.command_gaps.push((last, mono_ns));
         }
         self.last_command_mono = Some(mono_ns);
+        self.first_command_mono.get_or_insert(mono_ns);
     }
 
     /// The coil at the plant (after delay and driver) is now `on`, at `mono_ns`.
@@ -141,6 +147,9 @@ impl SummaryAcc {
                 let since = t - self.onset_s;
                 if since >= 0.0 {
                     let k = (since / p).floor() as usize;
+                    while self.pulse_mono_ns.len() <= k {
+                        self.pulse_mono_ns.push(rig_protocol::mono_ns());
+                    }
                     if since - k as f64 * p >= self.tail_start_s - self.onset_s {
                         if self.pulse_tails.len() <= k {
                             self.pulse_tails.resize_with(k + 1, Vec::new);
@@ -198,6 +207,7 @@ impl SummaryAcc {
                 let d = Self::decay_of(tail, self.dt);
                 json!({
                     "onset_s": self.onset_s + k as f64 * self.repeat_s.unwrap_or(0.0),
+                    "onset_mono_ns": self.pulse_mono_ns.get(k),
                     "zeta_eq": d.as_ref().map(|d| d.zeta),
                     "peaks_used": d.as_ref().map(|d| d.n_peaks),
                     "first_peak_m": d.as_ref().and_then(|d| d.peaks.first().map(|p| p.value)),
@@ -237,6 +247,7 @@ impl SummaryAcc {
             "pulses": pulses,
             "coil_transitions_mono_ns": self.coil_transitions.iter().map(|&(t, on)| json!([t, on])).collect::<Vec<_>>(),
             "coil_transitions_dropped": self.transitions_dropped,
+            "first_command_mono_ns": self.first_command_mono,
             "command_gaps_mono_ns": self.command_gaps.iter().map(|&(a, b)| json!([a, b])).collect::<Vec<_>>(),
             "pulse_onset_s": self.onset_s,
             "pulse_tau_s": self.tau_s,

@@ -264,7 +264,7 @@ fn plot(path: &Option<PathBuf>, panels: Vec<Panel>) -> Result<()> {
     if let Some(p) = path {
         let h = 420 * panels.len() as u32;
         rig_plot::render(p, &panels, 1, 900, h)?;
-        eprintln!("plot written to {}", p.display());
+        rig_protocol::say!("plot written to {}", p.display());
     }
     Ok(())
 }

@@ -12,9 +12,9 @@ pub mod wire;
 
 pub use payload::*;
 pub use service::{
-    NodeOptions, ProtocolError, PubSubSettings, RigName, RigNode, Topic, create_node,
+    NodeOptions, ProtocolError, PubSubSettings, RigName, RigNode, RigNodeInfo, Topic, create_node,
     create_source_publisher, open_control, open_control_existing, open_topic, open_wakeup,
-    RigNodeInfo, remove_prefix_resources, rig_nodes,
+    remove_prefix_resources, rig_nodes,
 };
 
 /// CLOCK_MONOTONIC now, ns. The same clock in every process on the machine, so a publish
@@ -29,4 +29,14 @@ pub fn mono_ns() -> u64 {
         libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
     }
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// `eprintln!` that cannot panic: a process whose terminal went away (ssh dropped, tmux
+/// killed) must still shut down cleanly, and `eprintln!` panics on EIO.
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use ::std::io::Write as _;
+        let _ = ::std::writeln!(::std::io::stderr(), $($arg)*);
+    }};
 }

@@ -233,6 +233,9 @@ pub mod sample_flags {
     pub const COIL_ON: u32 = 1 << 4;
     /// The source's watchdog has put the coils in the safe state (commands stopped).
     pub const WATCHDOG: u32 = 1 << 5;
+    /// The first sample of a new session of the source: a (re)started plant-sim, a board
+    /// that was reset or reconnected. The controller restarts conditioning and estimation.
+    pub const NEW_SESSION: u32 = 1 << 6;
 }
 
 /// One accelerometer sample: `<rig>/accel`, source (rig-daq or plant-sim) → rigd.

@@ -492,7 +492,7 @@ pub fn rig_nodes(rig: &RigName, remove_dead: bool) -> Result<Vec<RigNodeInfo>, P
 
 /// Removes every shared-memory segment and iceoryx2 file of `prefix`.
 ///
-/// For tests and for `rigctl doctor --clean` after every process of the rig has stopped:
+/// For tests and for `rigctl clean` after every process of the rig has stopped:
 /// iceoryx2 leaves a small global management segment per prefix behind even after a clean
 /// exit, and a crashed process leaves its segments until the next node of the same prefix
 /// starts. Both the `/dev/shm` segments and the `/tmp/iceoryx2` files are removed together

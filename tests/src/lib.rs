@@ -241,6 +241,11 @@ impl Rig {
         i
     }
 
+    /// How many processes this rig started (the last one has index `procs_len() - 1`).
+    pub fn procs_len(&self) -> usize {
+        self.procs.len()
+    }
+
     pub fn proc(&mut self, i: usize) -> &mut Proc {
         &mut self.procs[i]
     }
@@ -338,6 +343,20 @@ impl Rig {
         }
     }
 
+    /// Waits until a serial board's port link exists (plant-sim --serial --link).
+    pub fn wait_for_link(&self, link: &std::path::Path) {
+        let t = Instant::now();
+        while !link.exists() {
+            assert!(
+                t.elapsed() < Duration::from_secs(10),
+                "no pty at {}: {}",
+                link.display(),
+                self.logs()
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
     /// All the processes' logs, for failure messages.
     pub fn logs(&self) -> String {
         let mut s = String::new();
@@ -388,6 +407,16 @@ pub fn run_bin(binary: &str, args: &[&str]) -> Output {
     let mut cmd = Command::new(bin(binary));
     cmd.args(args);
     run_with_timeout(cmd, Duration::from_secs(120))
+}
+
+/// A plant-sim summary from its stdout: as a serial board it prints its port first.
+pub fn json_after_ports(out: &str) -> serde_json::Value {
+    let text: String = out
+        .lines()
+        .skip_while(|l| l.starts_with("/dev/"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("plant-sim JSON: {e}\n{out}"))
 }
 
 /// Text of an output's stdout and stderr.

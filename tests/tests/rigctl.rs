@@ -193,3 +193,172 @@ fn help_is_helpful() {
         );
     }
 }
+
+/// `rigctl monitor` on a terminal (a pty, as tmux or ssh give it): ends when the terminal
+/// goes away (the other end closed: tmux killed, ssh dropped) and on SIGTERM, SIGINT and
+/// SIGHUP, instead of spinning at half a core and ignoring signals.
+#[test]
+fn monitor_on_a_terminal_ends_when_it_goes_away_and_on_every_signal() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let mut rig = Rig::new("monitor_tty");
+    rig.rigd(&[]);
+    for how in ["hangup", "SIGTERM", "SIGINT", "SIGHUP"] {
+        let ws = libc::winsize {
+            ws_row: 40,
+            ws_col: 120,
+            ws_xpixel: 0,
+            ws_ypixel: 0,
+        };
+        // Everything exec needs is made before the fork: the child only calls execv.
+        let path = std::ffi::CString::new(rig_tests::bin("rigctl").to_str().unwrap()).unwrap();
+        let args: Vec<std::ffi::CString> = ["rigctl", "monitor", "--rig", rig.name.as_str()]
+            .iter()
+            .map(|a| std::ffi::CString::new(*a).unwrap())
+            .collect();
+        let mut argv: Vec<*const libc::c_char> = args.iter().map(|a| a.as_ptr()).collect();
+        argv.push(std::ptr::null());
+        let mut master = 0;
+        // SAFETY: forkpty gives the child a new session whose controlling terminal is the
+        // pty's slave side (as a shell in tmux has it); the child only execs.
+        let pid =
+            unsafe { libc::forkpty(&mut master, std::ptr::null_mut(), std::ptr::null(), &ws) };
+        assert!(pid >= 0, "forkpty");
+        if pid == 0 {
+            unsafe {
+                libc::execv(path.as_ptr(), argv.as_ptr());
+                libc::_exit(127);
+            }
+        }
+        // The terminal's other end reads everything (a full pty would block the monitor).
+        let hang_up = Arc::new(AtomicBool::new(false));
+        let h = hang_up.clone();
+        let reader = std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            let mut got = 0usize;
+            while !h.load(Ordering::Relaxed) {
+                let mut p = libc::pollfd {
+                    fd: master,
+                    events: libc::POLLIN,
+                    revents: 0,
+                };
+                // SAFETY: poll and read on the master descriptor this thread owns.
+                if unsafe { libc::poll(&mut p, 1, 20) } > 0 {
+                    let n = unsafe { libc::read(master, buf.as_mut_ptr().cast(), buf.len()) };
+                    if n <= 0 {
+                        break;
+                    }
+                    got += n as usize;
+                }
+            }
+            unsafe { libc::close(master) };
+            got
+        });
+        let exited = |pid: i32| -> Option<i32> {
+            let mut st = 0;
+            // SAFETY: waitpid on our own child.
+            (unsafe { libc::waitpid(pid, &mut st, libc::WNOHANG) } == pid).then_some(st)
+        };
+        std::thread::sleep(Duration::from_millis(1500));
+        assert!(exited(pid).is_none(), "{how}: the monitor ended by itself");
+        let sig = match how {
+            "SIGTERM" => libc::SIGTERM,
+            "SIGINT" => libc::SIGINT,
+            "SIGHUP" => libc::SIGHUP,
+            _ => 0,
+        };
+        let t = Instant::now();
+        if sig == 0 {
+            hang_up.store(true, Ordering::Relaxed);
+        } else {
+            // SAFETY: a signal to our own child.
+            unsafe { libc::kill(pid, sig) };
+        }
+        let mut ended = None;
+        while t.elapsed() < Duration::from_secs(3) {
+            if let Some(st) = exited(pid) {
+                ended = Some(st);
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if ended.is_none() {
+            // SAFETY: our own child.
+            unsafe {
+                libc::kill(pid, libc::SIGKILL);
+                libc::waitpid(pid, std::ptr::null_mut(), 0);
+            }
+        }
+        hang_up.store(true, Ordering::Relaxed);
+        let drawn = reader.join().unwrap();
+        assert!(
+            ended.is_some(),
+            "{how}: the monitor still ran 3 s later\n{}",
+            rig.logs()
+        );
+        assert!(
+            drawn > 1000,
+            "{how}: the monitor drew nothing ({drawn} bytes)"
+        );
+        let st = ended.unwrap();
+        eprintln!(
+            "{how}: monitor ended after {:.0} ms (wait status {st:#x})",
+            t.elapsed().as_secs_f64() * 1e3
+        );
+        assert!(
+            libc::WIFEXITED(st) || libc::WTERMSIG(st) == libc::SIGKILL,
+            "{how}: the monitor died of signal {} instead of exiting",
+            libc::WTERMSIG(st)
+        );
+    }
+}
+
+/// `rigctl clean` refuses while a process of the rig lives, and afterwards removes every
+/// resource of the rig, iceoryx2's global management segment included; any process then
+/// starts after a `kill -9` of the others without it.
+#[test]
+fn clean_refuses_a_live_rig_and_removes_everything_of_a_dead_one() {
+    let mut rig = Rig::new("clean");
+    let leftovers = |prefix: &str| -> Vec<String> {
+        [
+            "/dev/shm",
+            "/tmp/iceoryx2",
+            "/tmp/iceoryx2/services",
+            "/tmp/iceoryx2/nodes",
+        ]
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flat_map(|r| r.flatten())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(prefix))
+        .collect()
+    };
+    let d = rig.rigd(&[]);
+    let p = rig.plant(&["--coil", "on", "--duration", "30"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let msg = refused(&rig, &["clean"]);
+    assert!(
+        msg.contains("live processes") && msg.contains("rigd") && msg.contains("plant-sim"),
+        "{msg}"
+    );
+    for i in [d, p] {
+        rig.proc(i).signal(libc::SIGKILL);
+        rig.wait(i, Duration::from_secs(5));
+    }
+    assert!(
+        !leftovers(&rig.prefix).is_empty(),
+        "a killed rig leaves resources behind (the case tests nothing)"
+    );
+    // A process started after the kills works without any cleanup.
+    rig.rigd(&[]);
+    let status = ok(&rig, &["status"]);
+    assert!(status.contains("stage"), "{status}");
+    let d2 = rig.procs_len() - 1;
+    rig.proc(d2).signal(libc::SIGKILL);
+    rig.wait(d2, Duration::from_secs(5));
+    let out = ok(&rig, &["clean"]);
+    assert!(out.contains("removed"), "{out}");
+    let left = leftovers(&rig.prefix);
+    assert!(left.is_empty(), "left behind: {left:?}");
+}

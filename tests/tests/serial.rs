@@ -49,13 +49,7 @@ fn daq_with(rig: &mut Rig, extra: &[&str]) -> usize {
 fn board_json(rig: &mut Rig, i: usize) -> serde_json::Value {
     let st = rig.wait(i, Duration::from_secs(60));
     assert!(st.success(), "board failed: {}", rig.logs());
-    let out = rig.proc(i).stdout_text();
-    let json: String = out
-        .lines()
-        .skip_while(|l| l.starts_with("/dev/"))
-        .collect::<Vec<_>>()
-        .join("\n");
-    serde_json::from_str(&json).unwrap_or_else(|e| panic!("board JSON: {e}\n{out}"))
+    rig_tests::json_after_ports(&rig.proc(i).stdout_text())
 }
 
 /// Runs a real-time closed-loop check up to three times. The serial path paces itself in

@@ -523,6 +523,11 @@ impl Pipeline {
                 return;
             }
             self.new_session(out, s, last);
+        } else if let Some(last) = self.last_seq
+            && s.flags & sample_flags::NEW_SESSION != 0
+        {
+            // The source says so (rig-daq numbers a restarted board's samples on).
+            self.new_session(out, s, last);
         }
         let t = s.t_ns;
         let mut flags = 0u32;

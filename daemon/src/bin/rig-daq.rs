@@ -102,7 +102,7 @@ fn main() {
         .with_target(false)
         .init();
     if let Err(e) = main_result(cli) {
-        eprintln!("rig-daq: error: {e:#}");
+        rig_protocol::say!("rig-daq: error: {e:#}");
         std::process::exit(2);
     }
 }

@@ -22,8 +22,10 @@ use tracing_subscriber::EnvFilter;
         combined 6.6) with delay handling and an instability monitor, and publishes \
         <rig>/coil, <rig>/telemetry, <rig>/events and <rig>/status; operators talk to it \
         through <rig>/control (rigctl).\n\n\
-        The coils go to the configured safe state on SIGINT, SIGTERM, a panic, a sample \
-        timeout and a latched fault. Only one rigd may run per rig.\n\n\
+        The coils go to the configured safe state on SIGINT, SIGTERM, SIGHUP, a panic, a \
+        sample timeout, a stall of the control thread and a latched fault; while rigd is \
+        gone or stuck, rig-daq and the board (or plant-sim) drop them by their watchdogs. \
+        A source that starts again is a new session. Only one rigd may run per rig.\n\n\
         `rigd demo` runs the whole thing against an embedded simulated rig and prints what \
         the switching achieved."
 )]
@@ -227,7 +229,7 @@ fn main() {
     match run(cli) {
         Ok(code) => std::process::exit(code),
         Err(e) => {
-            eprintln!("rigd: error: {e:#}");
+            rig_protocol::say!("rigd: error: {e:#}");
             std::process::exit(2);
         }
     }

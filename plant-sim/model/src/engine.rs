@@ -808,7 +808,15 @@ mod tests {
             1.0,
         );
         assert!(p_acc.set_repeat(1.0).is_err(), "the base would keep moving");
-        let mut short = Plant::new(p, Pulse::VersedSine { amplitude_m: 0.01, tau_s: 0.4 }, 0.1, 1.0);
+        let mut short = Plant::new(
+            p,
+            Pulse::VersedSine {
+                amplitude_m: 0.01,
+                tau_s: 0.4,
+            },
+            0.1,
+            1.0,
+        );
         assert!(short.set_repeat(0.3).is_err(), "shorter than the pulse");
     }
 

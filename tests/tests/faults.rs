@@ -1,0 +1,694 @@
+//! The fault matrix: every process of a running rig, killed (SIGKILL), terminated
+//! (SIGTERM) or stopped for 0.5 s (SIGSTOP, SIGCONT), and whole rigs killed and started
+//! again in both orders, over iceoryx2 (plant-sim as the source) and over the serial path
+//! (plant-sim as the board, rig-daq, rigd). Checked from the simulator's truth and the
+//! processes' own reports:
+//!
+//! - the coils at the plant reach the safe state (off) within the watchdog time of the
+//!   case: plant-sim's 100 ms, the board's 100 ms, or rig-daq's 50 ms when it forwards
+//!   rigd's silence (plus 40 ms for a loaded two-core machine);
+//! - commands reach the plant again within 1 s of the restart, and every tap that comes
+//!   1 s or more after it is damped in the thesis band (ζ 0.11-0.165; 0.142 undisturbed,
+//!   0.045 passive);
+//! - the recorder that survives records the silence it saw and loses nothing itself;
+//! - processes whose peer is gone use less than 5 % of a core;
+//! - each fault is in the logs with its cause.
+//!
+//! Real time (5 kHz; ζ is 0.142 there as at 10 kHz, 0.117 at 2 kHz), taps every 2 s; every
+//! case prints one row of the README's table.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use rig_tests::{Rig, json_after_ports};
+use serde_json::Value;
+
+/// One rig at a time: each is four to five real-time processes, and a second one on a
+/// two-core machine delays a restarted rigd's first command by up to 2 s.
+static SLOTS: Mutex<u32> = Mutex::new(0);
+const MAX_PARALLEL: u32 = 1;
+
+const RATE: &str = "5000";
+const REPEAT_S: &str = "2.0";
+/// The fault comes 0.9 s after the first tap: the rig has settled, the coils are held on
+/// (stiff) and must drop.
+const FAULT_AT_S: f64 = 1.4;
+/// Taps at 0.5, 2.5 and 4.5 s: the last one comes over 1 s after every restart.
+const DURATION: &str = "5.5";
+/// A restarted source's own taps at 0.5 and 2.5 s.
+const RESTARTED_DURATION: &str = "3.5";
+const OUTAGE: Duration = Duration::from_millis(1000);
+const STOP_FOR: Duration = Duration::from_millis(500);
+const PLANT_WATCHDOG_MS: f64 = 100.0;
+const DAQ_TIMEOUT_MS: f64 = 50.0;
+const SLACK_MS: f64 = 40.0;
+/// 0.142 undisturbed at 5 kHz; the real-time serial loop on a loaded two-core machine adds
+/// up to ~1 ms of latency jitter that the measured-delay compensation cannot follow (0.115
+/// seen once in three full runs). Passive, the rig gives 0.045.
+const ZETA_BAND: (f64, f64) = (0.11, 0.165);
+
+fn mono_ns() -> u64 {
+    rig_protocol::mono_ns()
+}
+
+struct Slot;
+impl Slot {
+    fn take() -> Self {
+        loop {
+            {
+                let mut n = SLOTS.lock().unwrap_or_else(|e| e.into_inner());
+                if *n < MAX_PARALLEL {
+                    *n += 1;
+                    return Slot;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+impl Drop for Slot {
+    fn drop(&mut self) {
+        *SLOTS.lock().unwrap_or_else(|e| e.into_inner()) -= 1;
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Transport {
+    Ipc,
+    Serial,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Target {
+    /// plant-sim over iceoryx2, or plant-sim as the serial board.
+    Source,
+    Rigd,
+    Daq,
+    Monitor,
+    Recorder,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Action {
+    Kill,
+    Term,
+    Stop,
+}
+
+/// One running rig and the indices of its processes.
+struct Setup {
+    rig: Rig,
+    transport: Transport,
+    plant: usize,
+    rigd: usize,
+    daq: Option<usize>,
+    rec: usize,
+    mon: usize,
+    recordings: u32,
+}
+
+fn link(rig: &Rig) -> PathBuf {
+    rig.path("board.tty")
+}
+
+fn start_plant(rig: &mut Rig, transport: Transport, duration: &str) -> usize {
+    let l = link(rig);
+    let mut args = vec![
+        "--rate",
+        RATE,
+        "--pulse",
+        "impulse",
+        "--onset",
+        "0.5",
+        "--repeat",
+        REPEAT_S,
+        "--duration",
+        duration,
+        "--json",
+    ];
+    if transport == Transport::Serial {
+        args.extend_from_slice(&["--serial", "--link", l.to_str().unwrap()]);
+    }
+    let _ = std::fs::remove_file(&l);
+    let i = rig.plant(&args);
+    if transport == Transport::Serial {
+        rig.wait_for_link(&l);
+    }
+    i
+}
+
+fn start_daq(rig: &mut Rig) -> usize {
+    let name = rig.name.clone();
+    let l = link(rig);
+    rig.spawn(
+        "rig-daq",
+        "rig-daq",
+        &["--rig", &name, "--port", l.to_str().unwrap(), "--json"],
+        &[],
+    )
+}
+
+fn start_rigd(rig: &mut Rig) -> usize {
+    rig.rigd(&["--arm", "--mode", "residual"])
+}
+
+fn start_monitor(rig: &mut Rig) -> usize {
+    let name = rig.name.clone();
+    rig.spawn(
+        "monitor",
+        "rigctl",
+        &["monitor", "--rig", &name, "--plain", "--interval", "0.5"],
+        &[],
+    )
+}
+
+impl Setup {
+    fn start(test: &str, transport: Transport) -> Self {
+        let mut rig = Rig::new(test);
+        let rigd = start_rigd(&mut rig);
+        let rec = rig.start_recorder("rec0.mcap", &[]);
+        let mon = start_monitor(&mut rig);
+        let plant = start_plant(&mut rig, transport, DURATION);
+        let daq = (transport == Transport::Serial).then(|| start_daq(&mut rig));
+        Self {
+            rig,
+            transport,
+            plant,
+            rigd,
+            daq,
+            rec,
+            mon,
+            recordings: 1,
+        }
+    }
+
+    fn index(&self, t: Target) -> usize {
+        match t {
+            Target::Source => self.plant,
+            Target::Rigd => self.rigd,
+            Target::Daq => self.daq.expect("serial rig"),
+            Target::Monitor => self.mon,
+            Target::Recorder => self.rec,
+        }
+    }
+
+    fn restart(&mut self, t: Target) {
+        match t {
+            Target::Source => {
+                self.plant = start_plant(&mut self.rig, self.transport, RESTARTED_DURATION)
+            }
+            Target::Rigd => self.rigd = start_rigd(&mut self.rig),
+            Target::Daq => self.daq = Some(start_daq(&mut self.rig)),
+            Target::Monitor => self.mon = start_monitor(&mut self.rig),
+            Target::Recorder => {
+                let f = format!("rec{}.mcap", self.recordings);
+                self.recordings += 1;
+                self.rec = self.rig.start_recorder(&f, &[]);
+            }
+        }
+    }
+
+    fn signal(&mut self, t: Target, sig: i32) {
+        let i = self.index(t);
+        self.rig.proc(i).signal(sig);
+    }
+
+    fn pid(&mut self, t: Target) -> i32 {
+        let i = self.index(t);
+        self.rig.proc(i).pid()
+    }
+
+    /// The plant's summary (after the serial board's port lines).
+    fn plant_json(&mut self) -> Value {
+        let i = self.plant;
+        let st = self.rig.wait(i, Duration::from_secs(60));
+        assert!(st.success(), "plant failed: {}", self.rig.logs());
+        json_after_ports(&self.rig.proc(i).stdout_text())
+    }
+
+    /// Stops the recorder (SIGINT: it finishes its file) and returns its summary.
+    fn recorder_json(&mut self) -> Value {
+        let i = self.rec;
+        self.rig.proc(i).signal(libc::SIGINT);
+        let st = self.rig.wait(i, Duration::from_secs(20));
+        assert!(st.success(), "recorder failed: {}", self.rig.logs());
+        self.rig.proc(i).json()
+    }
+
+    fn stderr(&mut self, i: usize) -> String {
+        self.rig.proc(i).stderr_text()
+    }
+}
+
+/// CPU time of a process, s: the sum over its threads of the ns the scheduler accounts
+/// (`/proc/PID/task/*/schedstat`), far finer than the 10 ms ticks of `stat`.
+fn cpu_s(pid: i32) -> f64 {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return 0.0;
+    };
+    tasks
+        .flatten()
+        .filter_map(|t| std::fs::read_to_string(t.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .sum::<f64>()
+        / 1e9
+}
+
+/// Shares of a core the processes used over `d`.
+fn cpu_over(pids: &[(&'static str, i32)], d: Duration) -> Vec<(&'static str, f64)> {
+    let before: Vec<f64> = pids.iter().map(|p| cpu_s(p.1)).collect();
+    std::thread::sleep(d);
+    pids.iter()
+        .zip(before)
+        .map(|(p, b)| (p.0, (cpu_s(p.1) - b) / d.as_secs_f64()))
+        .collect()
+}
+
+/// Coil state at the plant at `t` and the time it next went safe (off), from the
+/// transitions of the plant's summary; the coils start on.
+fn time_to_safe_ms(plant: &Value, t: u64) -> Option<f64> {
+    let tr = plant["coil_transitions_mono_ns"].as_array().unwrap();
+    let mut on = true;
+    for x in tr {
+        let (at, state) = (x[0].as_u64().unwrap(), x[1].as_bool().unwrap());
+        if at <= t {
+            on = state;
+        } else if on && !state {
+            return Some((at - t) as f64 / 1e6);
+        }
+    }
+    if on { None } else { Some(0.0) }
+}
+
+/// Whether the coils were on at the plant at `t`.
+fn coil_on_at(plant: &Value, t: u64) -> bool {
+    let mut on = true;
+    for x in plant["coil_transitions_mono_ns"].as_array().unwrap() {
+        if x[0].as_u64().unwrap() <= t {
+            on = x[1].as_bool().unwrap();
+        }
+    }
+    on
+}
+
+/// The first command at the plant at or after `t`, ms after `t`.
+fn commands_again_ms(plant: &Value, after: u64) -> Option<f64> {
+    if let Some(first) = plant["first_command_mono_ns"].as_u64()
+        && first >= after
+    {
+        return Some((first - after) as f64 / 1e6);
+    }
+    plant["command_gaps_mono_ns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g[1].as_u64().unwrap())
+        .find(|&b| b >= after)
+        .map(|b| (b - after) as f64 / 1e6)
+}
+
+/// ζ of the taps that began at least 1 s after `t`.
+fn zetas_after(plant: &Value, t: u64) -> Vec<f64> {
+    plant["pulses"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| {
+            p["onset_mono_ns"]
+                .as_u64()
+                .is_some_and(|o| o >= t + 1_000_000_000)
+        })
+        .map(|p| p["zeta_eq"].as_f64().unwrap_or(0.0))
+        .collect()
+}
+
+fn check_zetas(label: &str, z: &[f64], rig: &Rig) {
+    assert!(
+        !z.is_empty(),
+        "{label}: no tap after the restart\n{}",
+        rig.logs()
+    );
+    for &v in z {
+        assert!(
+            (ZETA_BAND.0..=ZETA_BAND.1).contains(&v),
+            "{label}: ζ {v:.3} outside {ZETA_BAND:?} after the restart: {z:?}\n{}",
+            rig.logs()
+        );
+    }
+}
+
+fn check_cpu(label: &str, cpu: &[(&str, f64)], rig: &Rig) {
+    for (name, share) in cpu {
+        assert!(
+            *share < 0.05,
+            "{label}: {name} used {:.1} % of a core while its peer was gone\n{}",
+            share * 100.0,
+            rig.logs()
+        );
+    }
+}
+
+/// Sleeps until `at` after `t0`.
+fn sleep_until(t0: Instant, at: Duration) {
+    if let Some(d) = at.checked_sub(t0.elapsed()) {
+        std::thread::sleep(d);
+    }
+}
+
+/// One process × one action. Prints the README row.
+fn case(transport: Transport, target: Target, action: Action) {
+    let _slot = Slot::take();
+    let label = format!("{transport:?} {target:?} {action:?}");
+    let mut s = Setup::start(&format!("f{transport:?}{target:?}{action:?}"), transport);
+    let t0 = Instant::now();
+    sleep_until(t0, Duration::from_secs_f64(FAULT_AT_S));
+
+    // Processes whose peer is about to disappear, and whose CPU is watched meanwhile
+    // (plant-sim keeps simulating and the recorder keeps recording it while only rigd is
+    // gone: that is their work, not a spin on a dead peer).
+    let mut watched: Vec<(&'static str, i32)> = Vec::new();
+    match target {
+        Target::Source | Target::Daq => {
+            watched.push(("rigd", s.pid(Target::Rigd)));
+            watched.push(("recorder", s.pid(Target::Recorder)));
+            watched.push(("monitor", s.pid(Target::Monitor)));
+            if transport == Transport::Serial && target == Target::Source {
+                watched.push(("rig-daq", s.pid(Target::Daq)));
+            }
+        }
+        Target::Rigd => watched.push(("monitor", s.pid(Target::Monitor))),
+        Target::Monitor | Target::Recorder => {}
+    }
+
+    let t_fault = mono_ns();
+    let sig = match action {
+        Action::Kill => libc::SIGKILL,
+        Action::Term => libc::SIGTERM,
+        Action::Stop => libc::SIGSTOP,
+    };
+    s.signal(target, sig);
+    let cpu;
+    let t_back;
+    if action == Action::Stop {
+        std::thread::sleep(Duration::from_millis(50));
+        cpu = cpu_over(&watched, STOP_FOR - Duration::from_millis(100));
+        sleep_until(t0, Duration::from_secs_f64(FAULT_AT_S) + STOP_FOR);
+        t_back = mono_ns();
+        s.signal(target, libc::SIGCONT);
+    } else {
+        let i = s.index(target);
+        let st = s.rig.wait(i, Duration::from_secs(10));
+        if action == Action::Term {
+            assert!(
+                st.success() || st.code().is_some(),
+                "{label}: SIGTERM did not end it cleanly: {st:?}\n{}",
+                s.rig.logs()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        cpu = cpu_over(&watched, OUTAGE - Duration::from_millis(200));
+        sleep_until(t0, Duration::from_secs_f64(FAULT_AT_S) + OUTAGE);
+        t_back = mono_ns();
+        s.restart(target);
+    }
+    check_cpu(&label, &cpu, &s.rig);
+
+    let plant = s.plant_json();
+    let rec = Some(s.recorder_json());
+    if target == Target::Monitor && action != Action::Stop {
+        let i = s.mon;
+        assert!(
+            s.rig.proc(i).stdout_text().contains("Hz"),
+            "{label}: the restarted monitor shows nothing"
+        );
+    }
+    let plant_survived = target != Target::Source || action == Action::Stop;
+
+    // Safe state at the plant.
+    let observers = matches!(target, Target::Monitor | Target::Recorder);
+    let (safe_ms, bound_ms) = if plant_survived && target != Target::Source && !observers {
+        assert!(
+            coil_on_at(&plant, t_fault),
+            "{label}: the coils were already off at the fault (the case measures nothing)"
+        );
+        let bound = match (transport, target) {
+            (Transport::Ipc, _) => PLANT_WATCHDOG_MS,
+            (Transport::Serial, Target::Rigd) => DAQ_TIMEOUT_MS,
+            (Transport::Serial, _) => PLANT_WATCHDOG_MS,
+        };
+        (time_to_safe_ms(&plant, t_fault), bound)
+    } else {
+        (None, f64::INFINITY)
+    };
+    if bound_ms.is_finite() {
+        let ms = safe_ms
+            .unwrap_or_else(|| panic!("{label}: the coils never went safe\n{}", s.rig.logs()));
+        assert!(
+            ms <= bound_ms + SLACK_MS,
+            "{label}: safe state after {ms:.1} ms, watchdog {bound_ms} ms\n{}",
+            s.rig.logs()
+        );
+    }
+
+    // Control again.
+    let again_ms = if observers {
+        // Observers must not disturb the loop: no pause of the commands that would come
+        // near the plant's watchdog (the plant lists pauses over 20 ms).
+        for g in plant["command_gaps_mono_ns"].as_array().unwrap() {
+            let ms = (g[1].as_u64().unwrap() - g[0].as_u64().unwrap()) as f64 / 1e6;
+            assert!(
+                ms < PLANT_WATCHDOG_MS / 2.0,
+                "{label}: the commands paused for {ms:.0} ms"
+            );
+        }
+        None
+    } else {
+        let ms = commands_again_ms(&plant, t_back)
+            .unwrap_or_else(|| panic!("{label}: no command after the restart\n{}", s.rig.logs()));
+        assert!(
+            ms <= 1000.0,
+            "{label}: commands again only after {ms:.0} ms"
+        );
+        Some(ms)
+    };
+    let zetas = if observers {
+        plant["pulses"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["zeta_eq"].as_f64().unwrap_or(0.0))
+            .collect()
+    } else {
+        zetas_after(&plant, t_back)
+    };
+    check_zetas(&label, &zetas, &s.rig);
+
+    // The surviving recorder saw the silence and lost nothing itself.
+    let mut silence = String::from("-");
+    if let Some(r) = &rec {
+        assert_eq!(
+            r["recorder_gaps"].as_u64(),
+            Some(0),
+            "{label}: the recorder lost messages: {r}"
+        );
+        if !observers {
+            let sil: Vec<&Value> = r["silences"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|x| x["stream"] == "telemetry")
+                .filter(|x| {
+                    let (a, b) = (
+                        x["from_mono_ns"].as_u64().unwrap(),
+                        x["to_mono_ns"].as_u64().unwrap(),
+                    );
+                    a <= t_fault + 100_000_000 && b >= t_back
+                })
+                .collect();
+            assert!(
+                !sil.is_empty(),
+                "{label}: the recorder did not record the telemetry silence: {}",
+                r["silences"]
+            );
+            silence = format!("{:.0} ms", sil[0]["ms"].as_f64().unwrap());
+        }
+    }
+
+    // Each fault in the logs with its cause.
+    let rigd_log = s.stderr(s.rigd);
+    let expect: &[&str] = match (transport, target, action) {
+        (_, Target::Source, Action::Kill | Action::Term) => &["source restarted"],
+        (Transport::Ipc, Target::Source, Action::Stop) => &["samples-stopped: no sample for"],
+        (_, Target::Rigd, Action::Stop) => &["control thread stalled for"],
+        (_, Target::Daq, _) => &["samples-stopped: no sample for"],
+        _ => &[],
+    };
+    for e in expect {
+        assert!(
+            rigd_log.contains(e),
+            "{label}: rigd did not log {e:?}:\n{rigd_log}"
+        );
+    }
+    if transport == Transport::Serial && target == Target::Rigd {
+        let d = s.daq.unwrap();
+        let daq_log = s.stderr(d);
+        for e in ["no command from rigd", "rigd's commands are back"] {
+            assert!(
+                daq_log.contains(e),
+                "{label}: rig-daq did not log {e:?}:\n{daq_log}"
+            );
+        }
+    }
+
+    let cpu_text: Vec<String> = cpu
+        .iter()
+        .map(|(n, c)| format!("{n} {:.1} %", c * 100.0))
+        .collect();
+    eprintln!(
+        "FAULT-ROW | {transport:?} | {target:?} | {action:?} | {} | {} | {} | {silence} | {} |",
+        safe_ms.map_or("-".into(), |v| format!("{v:.0} ms")),
+        again_ms.map_or("-".into(), |v| format!("{v:.0} ms")),
+        zetas
+            .iter()
+            .map(|z| format!("{z:.3}"))
+            .collect::<Vec<_>>()
+            .join(" "),
+        if cpu_text.is_empty() {
+            "-".into()
+        } else {
+            cpu_text.join(", ")
+        },
+    );
+}
+
+/// Every process of the rig killed at once, then started again in `controller_first` order
+/// (rigd, then the source) or the other: no manual cleanup in between.
+fn restart_order(transport: Transport, controller_first: bool) {
+    let _slot = Slot::take();
+    let label = format!(
+        "{transport:?} kill all, restart {}",
+        if controller_first {
+            "rigd first"
+        } else {
+            "source first"
+        }
+    );
+    let mut s = Setup::start(&format!("o{transport:?}{controller_first}"), transport);
+    let t0 = Instant::now();
+    sleep_until(t0, Duration::from_secs_f64(FAULT_AT_S));
+    for t in [
+        Target::Rigd,
+        Target::Source,
+        Target::Recorder,
+        Target::Monitor,
+    ] {
+        s.signal(t, libc::SIGKILL);
+    }
+    if transport == Transport::Serial {
+        s.signal(Target::Daq, libc::SIGKILL);
+    }
+    for i in [s.plant, s.rigd, s.rec, s.mon].into_iter().chain(s.daq) {
+        s.rig.wait(i, Duration::from_secs(10));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let t_back = mono_ns();
+    if controller_first {
+        s.restart(Target::Rigd);
+        s.restart(Target::Recorder);
+        s.restart(Target::Source);
+        if transport == Transport::Serial {
+            s.restart(Target::Daq);
+        }
+    } else {
+        s.restart(Target::Source);
+        if transport == Transport::Serial {
+            s.restart(Target::Daq);
+        }
+        s.restart(Target::Recorder);
+        std::thread::sleep(Duration::from_millis(300));
+        s.restart(Target::Rigd);
+    }
+    let plant = s.plant_json();
+    let rec = s.recorder_json();
+    let again = commands_again_ms(&plant, t_back)
+        .unwrap_or_else(|| panic!("{label}: no command after the restart\n{}", s.rig.logs()));
+    assert!(
+        again <= 1000.0,
+        "{label}: commands again only after {again:.0} ms"
+    );
+    let zetas = zetas_after(&plant, t_back);
+    check_zetas(&label, &zetas, &s.rig);
+    assert_eq!(rec["recorder_gaps"].as_u64(), Some(0), "{label}: {rec}");
+    assert!(
+        rec["streams"]["telemetry"]["messages"]
+            .as_u64()
+            .unwrap_or(0)
+            > 1000,
+        "{label}: the restarted recorder got no telemetry: {rec}"
+    );
+    eprintln!(
+        "FAULT-ROW | {transport:?} | all | kill, restart {} | - | {again:.0} ms | {} | - | - |",
+        if controller_first {
+            "rigd first"
+        } else {
+            "source first"
+        },
+        zetas
+            .iter()
+            .map(|z| format!("{z:.3}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    );
+}
+
+macro_rules! cases {
+    ($($name:ident: $tr:ident $tg:ident $ac:ident;)*) => {$(
+        #[test]
+        fn $name() {
+            case(Transport::$tr, Target::$tg, Action::$ac);
+        }
+    )*};
+}
+
+cases! {
+    ipc_source_kill: Ipc Source Kill;
+    ipc_source_term: Ipc Source Term;
+    ipc_source_stop: Ipc Source Stop;
+    ipc_rigd_kill: Ipc Rigd Kill;
+    ipc_rigd_term: Ipc Rigd Term;
+    ipc_rigd_stop: Ipc Rigd Stop;
+    ipc_monitor_kill: Ipc Monitor Kill;
+    ipc_monitor_term: Ipc Monitor Term;
+    ipc_monitor_stop: Ipc Monitor Stop;
+    ipc_recorder_kill: Ipc Recorder Kill;
+    ipc_recorder_stop: Ipc Recorder Stop;
+    serial_board_kill: Serial Source Kill;
+    serial_board_stop: Serial Source Stop;
+    serial_rigd_kill: Serial Rigd Kill;
+    serial_rigd_term: Serial Rigd Term;
+    serial_rigd_stop: Serial Rigd Stop;
+    serial_daq_kill: Serial Daq Kill;
+    serial_daq_term: Serial Daq Term;
+    serial_daq_stop: Serial Daq Stop;
+}
+
+#[test]
+fn ipc_kill_all_restart_rigd_first() {
+    restart_order(Transport::Ipc, true);
+}
+
+#[test]
+fn ipc_kill_all_restart_source_first() {
+    restart_order(Transport::Ipc, false);
+}
+
+#[test]
+fn serial_kill_all_restart_rigd_first() {
+    restart_order(Transport::Serial, true);
+}
+
+#[test]
+fn serial_kill_all_restart_source_first() {
+    restart_order(Transport::Serial, false);
+}
