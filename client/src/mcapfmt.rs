@@ -250,10 +250,31 @@ impl Recording {
             std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
         let mut messages: BTreeMap<&'static str, Vec<Vec<u8>>> = BTreeMap::new();
         let mut rig = String::new();
-        for m in mcap::MessageStream::new(&bytes)
-            .with_context(|| format!("{} is not an MCAP file", path.display()))?
-        {
-            let m = m.with_context(|| format!("{}: damaged message", path.display()))?;
+        // A recorder that was killed leaves its last chunk unwritten and no footer: what it
+        // did write is still read, up to where the file ends.
+        let stream = match mcap::MessageStream::new(&bytes) {
+            Ok(s) => s,
+            Err(_) => mcap::MessageStream::new_with_options(
+                &bytes,
+                mcap::read::Options::IgnoreEndMagic.into(),
+            )
+            .with_context(|| format!("{} is not an MCAP file", path.display()))?,
+        };
+        for (read, m) in stream.enumerate() {
+            let m = match m {
+                Ok(m) => m,
+                Err(e) if read > 0 => {
+                    rig_protocol::say!(
+                        "rigctl: {} ends early after {read} messages ({e}): the recorder did not finish it",
+                        path.display()
+                    );
+                    break;
+                }
+                Err(e) => {
+                    return Err(anyhow::Error::new(e)
+                        .context(format!("{}: damaged message", path.display())));
+                }
+            };
             if let Some(s) = Stream::of_topic(&m.channel.topic) {
                 if rig.is_empty() {
                     rig = m

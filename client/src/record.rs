@@ -277,7 +277,7 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
     let opts = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .compression_level(1)
-        .chunk_size(Some(4 << 20))
+        .chunk_size(Some(1 << 20))
         .library(format!("rigctl {}", env!("CARGO_PKG_VERSION")));
     let mut w = opts
         .create(BufWriter::with_capacity(1 << 20, file))

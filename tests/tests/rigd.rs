@@ -355,8 +355,10 @@ fn sigterm_and_sigint_command_the_safe_state_before_exit() {
             "--lockstep",
             "--pulse",
             "impulse",
+            // Lock-step runs ahead of real time until the controller is lost; the rest of
+            // the run goes at real time.
             "--duration",
-            "60",
+            "5",
             "--controller-timeout",
             "1",
             "--json",

@@ -240,3 +240,44 @@ fn a_source_started_again_is_controlled_again_without_restarting_rigd() {
     let events = text(&rig.rigctl(&["events"])).0;
     assert!(events.contains("source restarted"), "{events}");
 }
+
+/// Lock-step with the controller lost: plant-sim waits `--controller-timeout`, puts the coils
+/// in the safe state, runs on in real time, and resumes lock-step when a new rigd answers;
+/// the taps after that are damped as before.
+#[test]
+fn lockstep_resumes_when_a_restarted_rigd_answers() {
+    let mut rig = Rig::new("lockstep_resume");
+    let d = rig.rigd(&["--arm", "--mode", "residual"]);
+    let p = rig.plant(&[
+        "--lockstep",
+        "--pulse",
+        "impulse",
+        "--repeat",
+        "2.0",
+        "--onset",
+        "0.5",
+        "--duration",
+        "6.5",
+        "--controller-timeout",
+        "0.3",
+        "--json",
+    ]);
+    std::thread::sleep(Duration::from_millis(500));
+    rig.proc(d).signal(libc::SIGKILL);
+    rig.wait(d, Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(600));
+    rig.rigd(&["--arm", "--mode", "residual"]);
+    let st = rig.wait(p, Duration::from_secs(60));
+    assert!(st.success(), "{}", rig.logs());
+    let j = rig.proc(p).json();
+    assert_eq!(j["lockstep_resumed"], 1, "{j:#}");
+    assert_eq!(j["controller_lost"], false, "{j:#}");
+    assert!(j["watchdog_trips"].as_u64().unwrap() >= 1, "{j:#}");
+    let last = j["pulses"].as_array().unwrap().last().unwrap().clone();
+    let zeta = last["zeta_eq"].as_f64().unwrap_or(0.0);
+    assert!(
+        (0.13..=0.16).contains(&zeta),
+        "last tap after the resume: {last}\n{}",
+        rig.logs()
+    );
+}

@@ -169,6 +169,24 @@ fn main() {
             json!({"signal": how, "coils_were_on": on_at, "safe_after_ms": ms})
         })
         .collect();
+    // The taps that were not damped, with the time from the nearest rigd kill before them.
+    let weak: Vec<Value> = b["pulses"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter(|p| p["zeta_eq"].as_f64().is_none_or(|z| z <= 0.11))
+                .map(|p| {
+                    let on = p["onset_mono_ns"].as_u64().unwrap_or(0);
+                    let since = kills
+                        .iter()
+                        .rev()
+                        .find(|k| k.0 <= on)
+                        .map(|k| (on - k.0) as f64 / 1e9);
+                    json!({"onset_s": p["onset_s"], "zeta_eq": p["zeta_eq"], "s_after_a_rigd_kill": since})
+                })
+                .collect()
+        })
+        .unwrap_or_default();
     let zetas: Vec<f64> = b["pulses"]
         .as_array()
         .map(|a| a.iter().filter_map(|p| p["zeta_eq"].as_f64()).collect())
@@ -199,6 +217,7 @@ fn main() {
         "safe_state": safe,
         "taps": zetas.len(),
         "taps_controlled": controlled,
+        "taps_not_damped": weak,
         "zeta_median": sorted.get(sorted.len() / 2),
         "zeta_min": sorted.first(),
     });
