@@ -947,10 +947,14 @@ impl Pipeline {
         let n = z.n as f64;
         let mean = z.sum_base / n;
         let excursion = (z.max_base - mean).max(mean - z.min_base);
-        let white = z.sum_abs_diff_base / (n - 1.0) * core::f64::consts::PI.sqrt() / 2.0;
-        let white_mass = z.sum_abs_diff_mass / (n - 1.0) * core::f64::consts::PI.sqrt() / 2.0;
-        let mean_mass = z.sum_mass / n;
-        let spread_mass = (z.sum_sq_mass / n - mean_mass * mean_mass).max(0.0).sqrt();
+        // White noise from the mean |Δ| of successive samples (σ = mean|Δ|·√π/2), and the
+        // spread (standard deviation) of a channel over the window.
+        let white_of =
+            |sum_abs_diff: f64| sum_abs_diff / (n - 1.0) * core::f64::consts::PI.sqrt() / 2.0;
+        let std = |sq: f64, mean: f64| (sq / n - mean * mean).max(0.0).sqrt();
+        let white = white_of(z.sum_abs_diff_base);
+        let white_mass = white_of(z.sum_abs_diff_mass);
+        let spread_mass = std(z.sum_sq_mass, z.sum_mass / n);
         // (The µm/s² floor keeps the rounding of a noiseless source from counting as motion.)
         let moving = spread_mass > MOVING_RATIO * white_mass + 1e-6;
         if moving && z.retries < MAX_ZERO_RETRIES {
@@ -1009,13 +1013,12 @@ impl Pipeline {
             z.done = true;
             self.base_offset = z.sum_base / n;
             self.mass_offset = z.sum_mass / n;
-            let std = |sq: f64, mean: f64| (sq / n - mean * mean).max(0.0).sqrt();
             // What is left of a ring-down below the motion test must not count as noise (it
             // would raise the thresholds): the second differences see only the white part.
             let white2_mass = (z.sum_sq_diff2_mass / (6.0 * (n - 2.0).max(1.0))).sqrt();
             let noise = Noise {
                 base_mps2: std(z.sum_sq_base, self.base_offset),
-                mass_mps2: std(z.sum_sq_mass, self.mass_offset).min(white2_mass),
+                mass_mps2: spread_mass.min(white2_mass),
             };
             let (b, m) = (self.base_offset, self.mass_offset);
             if self.cfg.estimator.adapt_noise {
