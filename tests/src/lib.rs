@@ -419,6 +419,33 @@ pub fn json_after_ports(out: &str) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("plant-sim JSON: {e}\n{out}"))
 }
 
+/// Coil state at the plant at `t` and the time it next went safe (off), from the
+/// transitions of the plant's summary; the coils start on.
+pub fn time_to_safe_ms(plant: &serde_json::Value, t: u64) -> Option<f64> {
+    let tr = plant["coil_transitions_mono_ns"].as_array().unwrap();
+    let mut on = true;
+    for x in tr {
+        let (at, state) = (x[0].as_u64().unwrap(), x[1].as_bool().unwrap());
+        if at <= t {
+            on = state;
+        } else if on && !state {
+            return Some((at - t) as f64 / 1e6);
+        }
+    }
+    if on { None } else { Some(0.0) }
+}
+
+/// Whether the coils were on at the plant at `t`.
+pub fn coil_on_at(plant: &serde_json::Value, t: u64) -> bool {
+    let mut on = true;
+    for x in plant["coil_transitions_mono_ns"].as_array().unwrap() {
+        if x[0].as_u64().unwrap() <= t {
+            on = x[1].as_bool().unwrap();
+        }
+    }
+    on
+}
+
 /// Text of an output's stdout and stderr.
 pub fn text(o: &Output) -> (String, String) {
     (

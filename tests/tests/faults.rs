@@ -21,7 +21,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use rig_tests::{Rig, json_after_ports};
+use rig_tests::{Rig, coil_on_at, json_after_ports, time_to_safe_ms};
 use serde_json::Value;
 
 /// One rig at a time: each is four to five real-time processes, and a second one on a
@@ -265,33 +265,6 @@ fn cpu_over(pids: &[(&'static str, i32)], d: Duration) -> Vec<(&'static str, f64
         .zip(before)
         .map(|(p, b)| (p.0, (cpu_s(p.1) - b) / d.as_secs_f64()))
         .collect()
-}
-
-/// Coil state at the plant at `t` and the time it next went safe (off), from the
-/// transitions of the plant's summary; the coils start on.
-fn time_to_safe_ms(plant: &Value, t: u64) -> Option<f64> {
-    let tr = plant["coil_transitions_mono_ns"].as_array().unwrap();
-    let mut on = true;
-    for x in tr {
-        let (at, state) = (x[0].as_u64().unwrap(), x[1].as_bool().unwrap());
-        if at <= t {
-            on = state;
-        } else if on && !state {
-            return Some((at - t) as f64 / 1e6);
-        }
-    }
-    if on { None } else { Some(0.0) }
-}
-
-/// Whether the coils were on at the plant at `t`.
-fn coil_on_at(plant: &Value, t: u64) -> bool {
-    let mut on = true;
-    for x in plant["coil_transitions_mono_ns"].as_array().unwrap() {
-        if x[0].as_u64().unwrap() <= t {
-            on = x[1].as_bool().unwrap();
-        }
-    }
-    on
 }
 
 /// The first command at the plant at or after `t`, ms after `t`.

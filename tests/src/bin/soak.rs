@@ -147,26 +147,11 @@ fn main() {
     let d: Value = serde_json::from_str(&rig.proc(daq).stdout_text()).unwrap_or(Value::Null);
 
     // Every time to the safe state: from each rigd kill to the coils off at the board.
-    let tr: Vec<(u64, bool)> = b["coil_transitions_mono_ns"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .map(|x| (x[0].as_u64().unwrap(), x[1].as_bool().unwrap()))
-                .collect()
-        })
-        .unwrap_or_default();
     let safe: Vec<Value> = kills
         .iter()
         .map(|&(at, how)| {
-            let on_at = tr.iter().rev().find(|x| x.0 <= at).is_none_or(|x| x.1);
-            let ms = if on_at {
-                tr.iter()
-                    .find(|x| x.0 > at && !x.1)
-                    .map(|x| (x.0 - at) as f64 / 1e6)
-            } else {
-                Some(0.0)
-            };
-            json!({"signal": how, "coils_were_on": on_at, "safe_after_ms": ms})
+            json!({"signal": how, "coils_were_on": rig_tests::coil_on_at(&b, at),
+                   "safe_after_ms": rig_tests::time_to_safe_ms(&b, at)})
         })
         .collect();
     // The taps that were not damped, with the time from the nearest rigd kill before them.
