@@ -251,13 +251,19 @@ pub fn shock_rig(model: Model, sigma: f64, omega: f64, damping: Damping) -> RigP
     p
 }
 
-/// Maximax responses (normalised as in 3.3.2) of one shock run.
+/// Maximax responses (normalised as in 3.3.2) of one shock run: in closed form for the
+/// simple model, on the event-located simulation for the compound one (its masses part and
+/// meet at instants that are roots of transcendental equations).
 fn shock_run(p: RigParams, tau_hat: f64, schedule: Option<(f64, f64)>) -> [f64; 3] {
     let pulse = Pulse::VersedSine {
         amplitude_m: 1.0,
         tau_s: tau_hat,
     };
     let (xi_c, xi_dd_c) = (pulse.peak_disp(), pulse.peak_accel());
+    if p.compound.is_none() {
+        let [v, z, a] = crate::closed_form::simple_shock_maximax(&p, 1.0, tau_hat, schedule);
+        return [v / xi_c, z / xi_c, a / xi_dd_c];
+    }
     let mut plant = Plant::new(p, pulse, 0.0, 1.0);
     let mut t_end = tau_hat + 3.0 * p.period_off().max(p.period_on());
     if let Some((off, on)) = schedule {
