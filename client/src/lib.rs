@@ -9,6 +9,7 @@ pub mod monitor;
 pub mod plot;
 pub mod record;
 
+use rig_protocol::realtime::flags as rt;
 use rig_protocol::{CoilState, FaultCode, Mode, RigStatus, Stage};
 use serde_json::{Value, json};
 
@@ -32,7 +33,8 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
          samples {} ({:.1} Hz){}, lost {}, rejected {}, switches {}, events {}\n\
          σ {:.3}, ζ_eq theory {:.3}, live {:.3}\n\
          actuation delay in use {:.2} ms ({margin} the stability limit {:.2} ms), measured from the coil read-back {:.2} ms\n\
-         compute p99 {:.2} µs, max {:.2} µs, uptime {:.1} s\n",
+         compute p99 {:.2} µs, max {:.2} µs, uptime {:.1} s\n\
+         control thread: {}\n",
         if s.armed != 0 { "yes" } else { "no" },
         s.samples,
         s.sample_rate_hz,
@@ -53,8 +55,17 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         s.measured_delay_s * 1e3,
         s.compute_p99_ns as f64 / 1e3,
         s.compute_max_ns as f64 / 1e3,
-        s.uptime_s
+        s.uptime_s,
+        realtime_text(s.realtime)
     )
+}
+
+fn realtime_text(bits: u32) -> String {
+    if bits == 0 {
+        "real-time state not reported (an older rigd)".into()
+    } else {
+        rig_protocol::realtime::describe(bits)
+    }
 }
 
 /// rigd's status as JSON.
@@ -83,5 +94,14 @@ pub fn status_json(rig: &str, s: &RigStatus) -> Value {
         "compute_p99_ns": s.compute_p99_ns,
         "compute_max_ns": s.compute_max_ns,
         "uptime_s": s.uptime_s,
+        "realtime": {
+            "fifo": s.realtime & rt::FIFO != 0,
+            "memory_locked": s.realtime & rt::MEMORY_LOCKED != 0,
+            "pinned": s.realtime & rt::PINNED != 0,
+            "refused": s.realtime & rt::REFUSED != 0,
+            "fifo_skipped_throttling": s.realtime & rt::FIFO_SKIPPED_THROTTLING != 0,
+            "off": s.realtime & rt::OFF != 0,
+            "text": realtime_text(s.realtime),
+        },
     })
 }

@@ -98,7 +98,7 @@ pub const STATUS: Stream = Stream {
         switch_count: U64, events: U64, uptime_s: F64, sample_rate_hz: F64, sigma: F64,
         zeta_eq_theory: F64, zeta_eq_live: F64, actuation_delay_s: F64, delay_limit_s: F64, measured_delay_s: F64,
         compute_p99_ns: U64, compute_max_ns: U64, version: U32, stage: U32, mode: U32,
-        coil_state: U32, armed: U32, fault: U32, samples_flowing: U32, _pad: U32),
+        coil_state: U32, armed: U32, fault: U32, samples_flowing: U32, realtime: U32),
     size: size_of::<RigStatus>(),
 };
 

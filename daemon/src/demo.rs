@@ -81,6 +81,7 @@ fn one_run(
         safe_level: 0.0,
         connect_timeout: Duration::from_secs(10),
         quiet: true,
+        event_pacing: false,
     };
     let plant_stop = stop.clone();
     let done = Arc::new(AtomicBool::new(false));

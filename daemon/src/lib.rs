@@ -4,7 +4,6 @@
 pub mod daq;
 pub mod demo;
 pub mod rt;
-pub mod rtsetup;
 pub mod server;
 
 use std::sync::Arc;

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam::channel::{Receiver, Sender};
 use crossbeam::queue::ArrayQueue;
-use rig_control::config::Config;
+use rig_control::config::{Config, RealtimePolicy};
 use rig_control::{Operator, Outcome, Pipeline, Refusal, SampleIn};
 use rig_protocol::{
     AccelSample, CoilCommand, CommandReason, Event, NodeOptions, RigName, RigStatus, Telemetry,
@@ -206,11 +206,19 @@ pub fn run(
             return;
         }
     };
-    let rt = crate::rtsetup::apply(
-        cfg.timing.cpu,
-        cfg.timing.fifo_priority,
-        cfg.timing.mlockall,
-    );
+    let rt = match cfg.timing.realtime_request() {
+        Some(req) => rig_protocol::realtime::apply(&req),
+        None => rig_protocol::realtime::Report::off(),
+    };
+    if cfg.timing.realtime == RealtimePolicy::Require && !rt.refused.is_empty() {
+        let _ = ready.send(Startup::Failed(format!(
+            "timing.realtime = \"require\" and the system refused: {} (or set timing.realtime \
+             = \"auto\" to run with what is granted)",
+            rt.refused.join("; ")
+        )));
+        return;
+    }
+    let realtime_bits = rt.flags;
     let _ = ready.send(Startup::Ready(rt.one_line()));
     let _node = node;
 
@@ -233,6 +241,7 @@ pub fn run(
         st.sample_rate_hz = rate_hz;
         st.compute_p99_ns = stats.p99_ns;
         st.compute_max_ns = stats.max_ns;
+        st.realtime = realtime_bits;
         st
     };
     let send_cmd = |cmd: &CoilCommand| {
@@ -355,7 +364,14 @@ pub fn run(
                         // the samples stopped, 10 ms (the source's notification still wakes
                         // the thread at once): a rigd whose source is gone idles at ~0.3 %.
                         let turn = if pipe.is_stopped() { 10 } else { 1 };
-                        let _ = accel_listener.timed_wait(|_| {}, Duration::from_millis(turn));
+                        if accel_listener
+                            .timed_wait(|_| {}, Duration::from_millis(turn))
+                            .is_err()
+                        {
+                            // A wait that fails at once would make this SCHED_FIFO thread
+                            // spin and starve its core: wait the turn out by sleeping.
+                            std::thread::sleep(Duration::from_millis(turn));
+                        }
                     }
                 }
             }

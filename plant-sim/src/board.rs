@@ -201,6 +201,7 @@ pub fn run(
     let mut publish_mono = vec![0u64; RING];
     let dt = core.dt();
     let mut pace = crate::sim::Pace::new(dt / opt.speed);
+    let period_ns = dt / opt.speed * 1e9;
     let mut fed_at = Instant::now();
     let mut last_command_at: Option<Instant> = None;
     let mut tripped = false;
@@ -308,7 +309,8 @@ pub fn run(
                         let now = rig_protocol::mono_ns();
                         let pub_ns = publish_mono[(cmd.answers as usize) % RING];
                         if pub_ns > 0 && now >= pub_ns {
-                            core.summary.latency(now - pub_ns);
+                            let ns = now - pub_ns;
+                            core.summary.latency(p.t_s, ns, ns as f64 > period_ns);
                         }
                         core.summary.commands_received += 1;
                         core.command(cmd.effective_level() as f64 / u16::MAX as f64, arrival);

@@ -44,6 +44,10 @@ pub struct IpcOptions {
     /// How long to wait for a controller to appear before starting.
     pub connect_timeout: Duration,
     pub quiet: bool,
+    /// Real time: poll for the answer for half a period, then sleep on the coil wake-up
+    /// until the next sample is due (a SCHED_FIFO loop must not spin all the time: RT
+    /// throttling would stop it).
+    pub event_pacing: bool,
 }
 
 const RING: usize = 1 << 16;
@@ -63,11 +67,13 @@ fn drain(
         let c = *cmd;
         let now = mono_ns();
         let pub_ns = publish_mono[(c.answers_seq as usize) % RING];
+        let late = c.answers_seq + 1 < current_seq;
         if pub_ns > 0 && now >= pub_ns && c.answers_seq + RING as u64 > current_seq {
-            core.summary.latency(now - pub_ns);
+            core.summary
+                .latency(c.answers_seq as f64 * dt, now - pub_ns, late);
         }
         core.summary.commands_received += 1;
-        if c.answers_seq + 1 < current_seq {
+        if late {
             core.summary.late_commands += 1;
         }
         if c.reason == CommandReason::Shutdown as u32 {
@@ -281,11 +287,19 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
             // come, not when the next sample is made.
             let produced_at = Instant::now();
             let due = pace.catch_up(p.seq + 1);
+            // SCHED_FIFO pacing polls for the answer during the first half of the period
+            // (where a healthy controller answers: its arrival is stamped when it comes) and
+            // sleeps on the wake-up for the rest; half the time spinning keeps the loop well
+            // inside the kernel's real-time budget (95 %).
+            let spin_until = produced_at + (due - produced_at.min(due)) / 2;
+            let mut answered = false;
             loop {
                 if controlled {
                     let arrival = p.t_s + produced_at.elapsed().as_secs_f64() * opt.speed;
                     let n = core.produced();
-                    if drain(&coil_sub, &publish_mono, dt, core, n, Some(arrival)).is_some() {
+                    let got = drain(&coil_sub, &publish_mono, dt, core, n, Some(arrival));
+                    answered |= got.is_some_and(|a| a >= p.seq);
+                    if got.is_some() {
                         last_command_wall = Instant::now();
                         watchdog_tripped = false;
                         if opt.lockstep && core.summary.controller_lost {
@@ -300,7 +314,17 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
                         }
                     }
                 }
-                if !crate::sim::pace_towards(due, Duration::from_micros(300)) {
+                if opt.event_pacing {
+                    let now = Instant::now();
+                    if now >= due {
+                        break;
+                    }
+                    if controlled && !answered && now < spin_until {
+                        std::hint::spin_loop();
+                    } else {
+                        rig_protocol::service::wait_wakeup(&coil_listener, due - now);
+                    }
+                } else if !crate::sim::pace_towards(due, Duration::from_micros(300)) {
                     break;
                 }
             }

@@ -167,6 +167,17 @@ struct RunArgs {
     /// Serial fault: the port closes at T and reopens after D seconds, repeatable.
     #[arg(long, value_name = "T+D")]
     serial_reopen: Vec<plant_sim::board::Window>,
+    /// Real time: SCHED_FIFO priority of the simulation loop (0: normal scheduling). With
+    /// it, the loop sleeps on the command wake-up between samples instead of spinning, so
+    /// the loop latency it measures is the controller's, not the simulator's scheduling.
+    #[arg(long, default_value_t = 0, value_name = "0-99")]
+    fifo_priority: i32,
+    /// Lock the simulator's memory (mlockall).
+    #[arg(long)]
+    mlockall: bool,
+    /// Pin the simulation loop to this CPU.
+    #[arg(long, value_name = "CPU")]
+    cpu: Option<usize>,
     /// Print the effective scenario as TOML and exit.
     #[arg(long)]
     print_scenario: bool,
@@ -256,6 +267,26 @@ fn run(a: RunArgs) -> Result<()> {
     if !(a.speed > 0.0 && a.speed <= 1000.0) {
         anyhow::bail!("--speed {}: must be in (0, 1000]", a.speed);
     }
+    if !(0..=99).contains(&a.fifo_priority) {
+        anyhow::bail!(
+            "--fifo-priority {}: [0, 99] (0 = normal scheduling)",
+            a.fifo_priority
+        );
+    }
+    let rt_req = rig_protocol::realtime::Request {
+        cpu: a.cpu,
+        fifo_priority: a.fifo_priority,
+        mlockall: a.mlockall,
+        // Lock-step busy-polls in --wait busy; real time spins unless under SCHED_FIFO.
+        spins: a.lockstep && wait == ipc::WaitMode::Busy,
+    };
+    let rt = if rt_req == rig_protocol::realtime::Request::default() {
+        rig_protocol::realtime::Report::default()
+    } else {
+        let r = rig_protocol::realtime::apply(&rt_req);
+        rig_protocol::say!("plant-sim: {}", r.one_line());
+        r
+    };
     let opts = ipc::IpcOptions {
         rig: rig.clone(),
         lockstep: a.lockstep,
@@ -269,6 +300,7 @@ fn run(a: RunArgs) -> Result<()> {
         safe_level,
         connect_timeout: Duration::from_secs_f64(a.connect_timeout.max(0.0)),
         quiet: false,
+        event_pacing: rt.flags & rig_protocol::realtime::flags::FIFO != 0,
     };
     let started = std::time::Instant::now();
     let mut serial_summary = serde_json::Value::Null;

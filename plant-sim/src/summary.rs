@@ -35,6 +35,8 @@ pub struct SummaryAcc {
     pub last_command_reason: Option<u32>,
     pub final_coil_on: bool,
     latencies_ns: Vec<u64>,
+    /// Sample time (s) and lateness of each latency, in arrival order.
+    latency_at: Vec<(f32, bool)>,
     pub interrupted: bool,
     pub controller_lost: bool,
     /// Repeated pulses: the period, and each pulse's residual relative displacement.
@@ -86,6 +88,7 @@ impl SummaryAcc {
             last_command_reason: None,
             final_coil_on: b.initial_level >= 0.5,
             latencies_ns: Vec::with_capacity(capacity),
+            latency_at: Vec::with_capacity(capacity),
             interrupted: false,
             controller_lost: false,
             repeat_s: b.repeat_s,
@@ -165,8 +168,38 @@ impl SummaryAcc {
         self.final_coil_on = o.coil_on();
     }
 
-    pub fn latency(&mut self, ns: u64) {
+    /// The loop latency of the command answering the sample of time `t_s`; `late`: it came
+    /// after the next sample was due.
+    pub fn latency(&mut self, t_s: f64, ns: u64, late: bool) {
         self.latencies_ns.push(ns);
+        self.latency_at.push((t_s as f32, late));
+    }
+
+    /// Latency statistics of the samples with time in `[from_s, to_s)`; `l` unsorted.
+    fn latency_stats(l: &[u64], at: &[(f32, bool)], from_s: f64, to_s: f64) -> Value {
+        let mut v: Vec<u64> = Vec::new();
+        let (mut late, mut worst, mut worst_at) = (0u64, 0u64, 0.0f64);
+        for (&ns, &(t, is_late)) in l.iter().zip(at) {
+            let t = t as f64;
+            if t >= from_s && t < to_s {
+                v.push(ns);
+                late += is_late as u64;
+                if ns >= worst {
+                    worst = ns;
+                    worst_at = t;
+                }
+            }
+        }
+        v.sort_unstable();
+        json!({
+            "count": v.len(),
+            "late": late,
+            "p50": Self::percentile(&v, 50.0),
+            "p99": Self::percentile(&v, 99.0),
+            "p99_9": Self::percentile(&v, 99.9),
+            "max": v.last().map(|x| *x as f64 / 1000.0),
+            "max_at_s": if v.is_empty() { Value::Null } else { json!(worst_at) },
+        })
     }
 
     fn percentile(sorted: &[u64], p: f64) -> Option<f64> {
@@ -226,6 +259,13 @@ impl SummaryAcc {
             }),
             None => Value::Null,
         };
+        // Start-up (page faults, first publishes, the peers' wake-up) apart from the steady
+        // state: the first second, and the rest.
+        let warm_up = 1.0;
+        let latency_start =
+            Self::latency_stats(&self.latencies_ns, &self.latency_at, f64::MIN, warm_up);
+        let latency_steady =
+            Self::latency_stats(&self.latencies_ns, &self.latency_at, warm_up, f64::MAX);
         self.latencies_ns.sort_unstable();
         let l = &self.latencies_ns;
         let mut obj = header;
@@ -275,6 +315,8 @@ impl SummaryAcc {
                 "p99_9": Self::percentile(l, 99.9),
                 "max": l.last().map(|v| *v as f64 / 1000.0),
             },
+            "latency_start_us": latency_start,
+            "latency_steady_us": latency_steady,
         });
         if let (Value::Object(a), Value::Object(b)) = (&mut obj, extra) {
             a.extend(b);

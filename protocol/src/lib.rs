@@ -7,6 +7,7 @@
 //! Byte layouts and the wire format are documented in `protocol/PROTOCOL.md`.
 
 pub mod payload;
+pub mod realtime;
 pub mod service;
 pub mod wire;
 

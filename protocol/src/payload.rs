@@ -463,8 +463,9 @@ pub struct RigStatus {
     pub fault: u32,
     /// 1 while samples are arriving, 0 after the sample timeout.
     pub samples_flowing: u32,
-    /// Explicit padding (keeps the size a multiple of 8).
-    pub _pad: u32,
+    /// What the control thread got of its real-time options: [`crate::realtime::flags`]
+    /// (this was padding before; 0 from an older rigd means "not reported").
+    pub realtime: u32,
 }
 
 /// Capacity of [`ControlRequest::key`], bytes.

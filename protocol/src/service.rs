@@ -369,6 +369,37 @@ pub fn open_wakeup<T: Topic>(
         })
 }
 
+/// Waits up to `timeout` for a wake-up on `listener` and consumes the pending ones; true if
+/// one came. Unlike `Listener::timed_wait`, whose timeout becomes the socket's SO_RCVTIMEO
+/// (kernel jiffies: a 95 µs wait lasts up to a tick, 1-4 ms, and under 1 µs it rounds to 0,
+/// which blocks for ever), this sleeps in `ppoll` on the listener's descriptor, on a
+/// high-resolution timer.
+pub fn wait_wakeup(
+    listener: &iceoryx2::port::listener::Listener<ipc::Service>,
+    timeout: Duration,
+) -> bool {
+    // SAFETY: the descriptor stays owned by the listener, which outlives this call; ppoll only
+    // reads it.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+    let n = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+    if n > 0 {
+        let _ = listener.try_wait(|_| {});
+        true
+    } else {
+        false
+    }
+}
+
 /// The `<rig>/control` service with its settings, ready to open or create.
 fn control_builder(
     node: &RigNode,

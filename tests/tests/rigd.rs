@@ -457,3 +457,79 @@ fn a_bad_configuration_is_rejected_naming_the_key() {
         "{stdout}"
     );
 }
+
+#[test]
+fn real_time_by_default_and_what_the_thread_got_is_in_the_status() {
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    let throttled = rig_protocol::realtime::rt_runtime_us().is_some_and(|us| us >= 0);
+    let rt = |rig: &Rig| -> serde_json::Value {
+        let out = rig.rigctl(&["status", "--json"]);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v["realtime"].clone()
+    };
+    // The default (auto): SCHED_FIFO and locked memory where permitted (root here), and the
+    // status says so in words too.
+    let mut rig = Rig::new("rtdefault");
+    let i = rig.rigd(&[]);
+    let r = rt(&rig);
+    let log = rig.proc(i).stderr_text();
+    if root {
+        assert_eq!(r["fifo"], true, "{r}\n{log}");
+        assert_eq!(r["memory_locked"], true, "{r}");
+        assert!(
+            log.contains("RT: mlockall: ok; SCHED_FIFO priority 50: ok"),
+            "{log}"
+        );
+    } else {
+        // Refused: rigd runs on and says why.
+        assert_eq!(r["refused"], true, "{r}\n{log}");
+        assert!(log.contains("refused"), "{log}");
+    }
+    let text = text(&rig.rigctl(&["status"])).0;
+    assert!(text.contains("control thread: "), "{text}");
+    drop(rig);
+
+    // Off: nothing asked for, reported as such.
+    let mut rig = Rig::new("rtoff");
+    rig.rigd(&["--realtime", "off"]);
+    let r = rt(&rig);
+    assert_eq!(r["off"], true, "{r}");
+    assert_eq!(r["fifo"], false, "{r}");
+    drop(rig);
+
+    // Busy-poll under RT throttling: never SCHED_FIFO (the throttling would stop the loop
+    // 50 ms a second), the fix named; with realtime = require, rigd refuses to start.
+    let mut rig = Rig::new("rtbusy");
+    let i = rig.rigd(&["--wait", "busy"]);
+    let r = rt(&rig);
+    let log = rig.proc(i).stderr_text();
+    if throttled {
+        assert_eq!(r["fifo"], false, "{r}");
+        assert_eq!(r["fifo_skipped_throttling"], true, "{r}");
+        assert!(
+            log.contains("sysctl kernel.sched_rt_runtime_us=-1"),
+            "{log}"
+        );
+    } else if root {
+        assert_eq!(r["fifo"], true, "{r}");
+    }
+    drop(rig);
+    if throttled {
+        let mut rig = Rig::new("rtrequire");
+        let name = rig.name.clone();
+        let i = rig.spawn(
+            "rigd",
+            "rigd",
+            &["--rig", &name, "--wait", "busy", "--realtime", "require"],
+            &[],
+        );
+        let st = rig.wait(i, Duration::from_secs(15));
+        assert!(!st.success());
+        let err = rig.proc(i).stderr_text();
+        assert!(
+            err.contains("timing.realtime = \"require\"") && err.contains("sched_rt_runtime_us"),
+            "{err}"
+        );
+    }
+}

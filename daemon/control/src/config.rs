@@ -356,6 +356,19 @@ impl ControlConfig {
     }
 }
 
+/// Whether the control thread asks for its real-time options.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RealtimePolicy {
+    /// Ask; where the system refuses, run on with normal scheduling and say so in the log
+    /// and in `rigctl status` (the default: a PC without privileges still runs).
+    Auto,
+    /// Ask, and refuse to start when anything asked for is refused (a rig's control PC).
+    Require,
+    /// Ask for nothing (normal scheduling, memory not locked).
+    Off,
+}
+
 /// Real-time options of the control thread.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -366,10 +379,14 @@ pub struct TimingConfig {
     pub wait: String,
     /// CPU to pin the control thread to (-1: no pinning).
     pub cpu: i32,
-    /// SCHED_FIFO priority of the control thread (0: normal scheduling).
+    /// SCHED_FIFO priority of the control thread (0: normal scheduling). Not taken with
+    /// busy-polling while the kernel throttles real-time threads (it would stop the loop
+    /// 50 ms every second): the RT log line says so and how to change it.
     pub fifo_priority: i32,
     /// Lock the process's memory (mlockall) so page faults cannot stall the loop.
     pub mlockall: bool,
+    /// auto (default), require or off: see [`RealtimePolicy`].
+    pub realtime: RealtimePolicy,
 }
 
 impl Default for TimingConfig {
@@ -378,9 +395,23 @@ impl Default for TimingConfig {
             rate_hz: 10_000.0,
             wait: "event".into(),
             cpu: -1,
-            fifo_priority: 0,
-            mlockall: false,
+            // Event wake-up under SCHED_FIFO: p99 ~25 µs against ~0.4 ms without (README).
+            fifo_priority: 50,
+            mlockall: true,
+            realtime: RealtimePolicy::Auto,
         }
+    }
+}
+
+impl TimingConfig {
+    /// What the control thread asks for; `None` with `realtime = "off"`.
+    pub fn realtime_request(&self) -> Option<rig_protocol::realtime::Request> {
+        (self.realtime != RealtimePolicy::Off).then(|| rig_protocol::realtime::Request {
+            cpu: usize::try_from(self.cpu).ok(),
+            fifo_priority: self.fifo_priority,
+            mlockall: self.mlockall,
+            spins: self.wait == "busy",
+        })
     }
 }
 

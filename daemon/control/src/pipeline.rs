@@ -250,6 +250,29 @@ pub struct Pipeline {
 
 /// Switches over which the measured actuation delay is a median.
 const DELAY_SAMPLES: usize = 16;
+/// The measured delay in use is the median of this many recent switches: one that a latency
+/// spike of the transport delayed (or up to three in a row) changes nothing, while a real
+/// change of the rig's delay is followed from the fifth switch on.
+const DELAY_RECENT: usize = 7;
+
+/// The delay to adopt from the measurements `delays` (a ring of `DELAY_SAMPLES`, `n` so
+/// far): the median of the last `DELAY_RECENT` (at least three), when the measurements next
+/// to it agree within two samples and 10 %; `None` while they do not.
+fn recent_delay(delays: &[f64; DELAY_SAMPLES], n: usize, dt: f64) -> Option<f64> {
+    let k = n.min(DELAY_RECENT);
+    if k < 3 {
+        return None;
+    }
+    let mut recent = [0.0; DELAY_RECENT];
+    for (i, r) in recent[..k].iter_mut().enumerate() {
+        *r = delays[(n - 1 - i) % DELAY_SAMPLES];
+    }
+    let sorted = &mut recent[..k];
+    sorted.sort_unstable_by(f64::total_cmp);
+    let median = sorted[k / 2];
+    let tol = 2.0 * dt + 0.1 * median;
+    (sorted[k / 2 + 1] - sorted[k / 2 - 1] <= tol).then_some(median)
+}
 
 const MIN_SHOCK_NS: u64 = 1_000_000;
 
@@ -790,23 +813,18 @@ impl Pipeline {
     }
 
     /// Adopts the measured delay for prediction (and, without a read-back, for the
-    /// stiffness acting now) once it is stable: the last three measurements within two
-    /// samples and 10 % of their median. Adopted at once, also in the middle of the residual
+    /// stiffness acting now) once it is stable: the median of the recent switches, see
+    /// [`recent_delay`]. Adopted at once, also in the middle of the residual
     /// law: an unknown delay is what makes the law unstable (App. D), and a prediction
     /// horizon that grows by a few samples is a small change of the switching instant.
     fn adopt_measured_delay(&mut self, t: u64, out: &mut Outcome) {
-        if !self.cfg.delay.use_measured || self.n_delays < 3 {
+        if !self.cfg.delay.use_measured {
             return;
         }
         let dt = self.dt_ns as f64 * 1e-9;
-        let last3 = [1, 2, 3].map(|k| self.delays[(self.n_delays - k) % DELAY_SAMPLES]);
-        let mut sorted = last3;
-        sorted.sort_unstable_by(f64::total_cmp);
-        let median = sorted[1];
-        let tol = 2.0 * dt + 0.1 * median;
-        if sorted[2] - sorted[0] > tol {
+        let Some(median) = recent_delay(&self.delays, self.n_delays, dt) else {
             return;
-        }
+        };
         if self
             .adopted_delay_s
             .is_some_and(|a| (median - a).abs() < 1.5 * dt)
@@ -1530,7 +1548,55 @@ impl Pipeline {
             armed: self.armed as u32,
             fault: self.fault as u32,
             samples_flowing: (!self.stopped && self.last_seq.is_some()) as u32,
-            _pad: 0,
+            // The shell knows what the thread got; it fills this in.
+            realtime: 0,
         }
+    }
+}
+
+#[cfg(test)]
+mod delay_tests {
+    use super::*;
+
+    /// The delay in use after each measurement (`None`: the configured one still).
+    fn in_use(values: &[f64]) -> Vec<Option<f64>> {
+        let mut ring = [0.0; DELAY_SAMPLES];
+        let mut using = None;
+        let mut out = Vec::new();
+        for (n, &v) in values.iter().enumerate() {
+            ring[n % DELAY_SAMPLES] = v;
+            if let Some(d) = recent_delay(&ring, n + 1, 1e-4) {
+                using = Some(d);
+            }
+            out.push(using);
+        }
+        out
+    }
+
+    #[test]
+    fn a_latency_spike_is_not_adopted_and_a_real_change_is() {
+        let dt = 1e-4;
+        // Three agreeing switches: adopted at once.
+        let r = in_use(&[1e-3, 1e-3 + dt, 1e-3]);
+        assert_eq!(r[..2], [None, None]);
+        assert!((r[2].unwrap() - 1e-3).abs() <= dt);
+        // A steady 1 ms, then a spike of three switches at 4.8 ms (CI load): 1 ms stays in
+        // use throughout and after.
+        let mut v = vec![1e-3; 7];
+        v.extend([4.8e-3; 3]);
+        v.extend([1e-3; 3]);
+        for (i, d) in in_use(&v).iter().enumerate().skip(2) {
+            assert!((d.unwrap() - 1e-3).abs() < 1e-9, "switch {i}: {d:?}");
+        }
+        // The rig's delay really goes from 1 to 3 ms: followed from the fifth switch on.
+        let mut v = vec![1e-3; 7];
+        v.extend([3e-3; 6]);
+        let r = in_use(&v);
+        assert!((r[10].unwrap() - 1e-3).abs() < 1e-9);
+        assert!((r[11].unwrap() - 3e-3).abs() < 1e-9, "{:?}", r[11]);
+        assert!((r[12].unwrap() - 3e-3).abs() < 1e-9);
+        // Scattered measurements: nothing adopted.
+        let r = in_use(&[1e-3, 3e-3, 5e-3, 2e-3, 6e-3]);
+        assert!(r.iter().all(Option::is_none), "{r:?}");
     }
 }

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use rig_control::config::Config;
+use rig_control::config::{Config, RealtimePolicy};
 use rig_daemon::DaemonOptions;
 use rig_protocol::{Mode, RigName};
 use tracing_subscriber::EnvFilter;
@@ -48,6 +48,14 @@ struct Cli {
     /// How the control thread waits for samples: event or busy (overrides timing.wait).
     #[arg(long)]
     wait: Option<String>,
+    /// Real-time options of the control thread: auto (ask for SCHED_FIFO and mlockall, run
+    /// on with what is granted), require (refuse to start without them) or off (overrides
+    /// timing.realtime).
+    #[arg(long, value_name = "auto|require|off")]
+    realtime: Option<String>,
+    /// Pin the control thread to this CPU (overrides timing.cpu).
+    #[arg(long, value_name = "CPU")]
+    cpu: Option<u16>,
     /// Log filter (tracing syntax), e.g. info, debug, rig_daemon=debug (default: info; warn
     /// for `rigd demo`).
     #[arg(long, global = true)]
@@ -83,6 +91,17 @@ fn load_config(cli: &Cli) -> Result<Config> {
     }
     if let Some(w) = &cli.wait {
         cfg.timing.wait = w.clone();
+    }
+    if let Some(c) = cli.cpu {
+        cfg.timing.cpu = c.into();
+    }
+    if let Some(r) = &cli.realtime {
+        cfg.timing.realtime = match r.as_str() {
+            "auto" => RealtimePolicy::Auto,
+            "require" => RealtimePolicy::Require,
+            "off" => RealtimePolicy::Off,
+            _ => anyhow::bail!("--realtime {r:?}: use auto, require or off"),
+        };
     }
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
@@ -158,7 +177,11 @@ fn run(cli: Cli) -> Result<i32> {
         },
         stop.clone(),
     )?;
-    tracing::info!("{}", daemon.rt_report);
+    if daemon.rt_report.contains("refused") || daemon.rt_report.contains("skipped") {
+        tracing::warn!("{}", daemon.rt_report);
+    } else {
+        tracing::info!("{}", daemon.rt_report);
+    }
     tracing::info!(
         "rigd running on rig {rig}; Ctrl-C or SIGTERM stops it (coils to the safe state)"
     );

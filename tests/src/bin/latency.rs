@@ -16,37 +16,54 @@ use serde_json::{Value, json};
 
 /// The default runs; `lockstep-event` and `lockstep-busy` (throughput in steps/s, the
 /// plant waiting for every command) are asked for by name.
-const DEFAULT_RUNS: [&str; 5] = [
+const DEFAULT_RUNS: [&str; 6] = [
+    "timer",
     "rigd-event",
     "rigd-busy",
     "echo-event",
     "echo-busy",
     "udp-echo",
 ];
-const ALL_RUNS: [&str; 7] = [
+const ALL_RUNS: [&str; 10] = [
+    "timer",
     "rigd-event",
     "rigd-busy",
     "echo-event",
     "echo-busy",
     "udp-echo",
+    "rigd-event-normal",
+    "echo-event-normal",
     "lockstep-event",
     "lockstep-busy",
 ];
 const RATE_HZ: f64 = 10_000.0;
+/// The controller's loop thread (rigd or an echo) and plant-sim on CPUs of their own, so that
+/// neither's scheduling lands in the other's figures (with two CPUs: one each).
+const CONTROLLER_CPU: &str = "1";
+const PLANT_CPU: &str = "0";
 
 const HELP: &str =
     "latency: loop latency of rigd and of the bare transports, same run, same machine
 
-  --seconds S   length of each run (default 10)
-  --runs LIST   comma-separated, from rigd-event, rigd-busy, echo-event, echo-busy, udp-echo
-                (the default), lockstep-event, lockstep-busy (rigd and plant-sim in lock-step:
-                throughput)
+  --seconds S   measured length of each run, after one second of warm-up (default 10)
+  --runs LIST   comma-separated, from timer (how late a SCHED_FIFO sleep wakes: the
+                machine's floor), rigd-event, rigd-busy, echo-event, echo-busy, udp-echo
+                (the default), rigd-event-normal, echo-event-normal (real-time options off:
+                normal scheduling, memory not locked), lockstep-event, lockstep-busy (rigd and
+                plant-sim in lock-step: throughput)
+  --rounds R    split each run into R slices run round-robin with the others (default 5):
+                every run sees the same periods of host noise; the percentiles reported are
+                the rounds' medians, max and late cover all rounds
   --json        one JSON object: {\"runs\": [{\"name\", \"p50_us\", \"p99_us\", \"p999_us\",
                 \"max_us\", \"late\", \"samples\"}], \"machine\": {...}}
 
 Each run paces samples at 10 kHz in real time; a command (or datagram) that comes back after
-the next sample was due is late. The text output gives rigd's ratio to the echo of the same
-wake-up mode: the overhead rigd adds over iceoryx2 itself.";
+the next sample was due is late. rigd runs with its default configuration (timing.realtime
+auto: SCHED_FIFO 50 and mlockall where permitted; busy-poll takes SCHED_FIFO only without RT
+throttling), the echoes with the same options, plant-sim with SCHED_FIFO 40 and mlockall,
+polling for the answer for half a period, then sleeping on the command wake-up. A second of warm-up precedes the measured
+samples (start-up is reported apart: max_start_us). The text output gives rigd's ratio to the
+echo of the same wake-up mode: the overhead rigd adds over iceoryx2 itself.";
 
 #[derive(Debug, Clone)]
 struct RunResult {
@@ -55,6 +72,10 @@ struct RunResult {
     p99_us: f64,
     p999_us: f64,
     max_us: f64,
+    /// Sample time of the maximum, s (after the warm-up second).
+    max_at_s: f64,
+    /// Largest latency in the first (warm-up) second.
+    max_start_us: f64,
     late: u64,
     samples: u64,
     steps_per_s: f64,
@@ -63,7 +84,9 @@ struct RunResult {
 impl RunResult {
     fn json(&self) -> Value {
         json!({"name": self.name, "p50_us": self.p50_us, "p99_us": self.p99_us,
-               "p999_us": self.p999_us, "max_us": self.max_us, "late": self.late,
+               "p999_us": self.p999_us, "max_us": self.max_us, "max_at_s": self.max_at_s,
+               "max_start_us": self.max_start_us, "late": self.late,
+               "late_pct": 100.0 * self.late as f64 / (self.samples.max(1) as f64),
                "samples": self.samples, "steps_per_s": self.steps_per_s})
     }
 }
@@ -105,7 +128,7 @@ fn fail(msg: &str) -> ! {
 }
 
 /// The iceoryx2 echo in rigd's place: every sample answered at once with a command.
-fn echo_iox(rig: &str, busy: bool) {
+fn echo_iox(rig: &str, busy: bool, realtime: bool) {
     use rig_protocol::{
         AccelSample, CoilCommand, CoilState, CommandReason, NodeOptions, PROTOCOL_VERSION, RigName,
         create_node, open_topic, open_wakeup,
@@ -142,6 +165,16 @@ fn echo_iox(rig: &str, busy: bool) {
         .listener_builder()
         .create()
         .expect("listener");
+    if realtime {
+        // rigd's defaults, so that the comparison is of the loops and not of their scheduling.
+        let r = rig_protocol::realtime::apply(&rig_protocol::realtime::Request {
+            cpu: CONTROLLER_CPU.parse().ok(),
+            fifo_priority: 50,
+            mlockall: true,
+            spins: busy,
+        });
+        eprintln!("echo: {}", r.one_line());
+    }
     let mut seq = 0;
     while !stop.load(Ordering::Relaxed) {
         let mut got = false;
@@ -174,6 +207,7 @@ fn echo_iox(rig: &str, busy: bool) {
 /// The UDP echo: every datagram back to its sender.
 fn echo_udp(port: u16) {
     let sock = std::net::UdpSocket::bind(("127.0.0.1", port)).expect("bind the UDP echo");
+    realtime_thread(CONTROLLER_CPU);
     sock.set_read_timeout(Some(Duration::from_millis(100)))
         .expect("timeout");
     let mut buf = [0u8; 64];
@@ -184,7 +218,19 @@ fn echo_udp(port: u16) {
     }
 }
 
-fn percentiles(name: &str, mut v: Vec<u64>, late: u64) -> RunResult {
+/// Statistics of round trips in send order, the first second (warm-up) apart.
+fn percentiles(name: &str, rtts: &[u64], period_ns: u64) -> RunResult {
+    let warm = (RATE_HZ as usize).min(rtts.len());
+    let max_start_us = rtts[..warm].iter().max().map_or(0.0, |x| *x as f64 / 1e3);
+    let steady = &rtts[warm..];
+    let (mut max_i, mut max_v) = (0, 0);
+    for (i, &v) in steady.iter().enumerate() {
+        if v >= max_v {
+            (max_i, max_v) = (i, v);
+        }
+    }
+    let late = steady.iter().filter(|&&v| v > period_ns).count() as u64;
+    let mut v = steady.to_vec();
     v.sort_unstable();
     let p = |q: f64| {
         if v.is_empty() {
@@ -198,11 +244,90 @@ fn percentiles(name: &str, mut v: Vec<u64>, late: u64) -> RunResult {
         p50_us: p(0.5),
         p99_us: p(0.99),
         p999_us: p(0.999),
-        max_us: v.last().map_or(0.0, |x| *x as f64 / 1e3),
+        max_us: max_v as f64 / 1e3,
+        max_at_s: (warm + max_i) as f64 / RATE_HZ,
+        max_start_us,
         late,
         samples: v.len() as u64,
         steps_per_s: 0.0,
     }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() { 0.0 } else { v[v.len() / 2] }
+}
+
+/// A run's rounds as one: percentiles are the rounds' medians (a burst of host noise in one
+/// round moves them little), max and late cover every round.
+fn combine(rounds: &[RunResult]) -> RunResult {
+    let med = |f: fn(&RunResult) -> f64| median(rounds.iter().map(f).collect());
+    let worst = rounds
+        .iter()
+        .max_by(|a, b| a.max_us.total_cmp(&b.max_us))
+        .expect("at least one round");
+    RunResult {
+        name: worst.name.clone(),
+        p50_us: med(|r| r.p50_us),
+        p99_us: med(|r| r.p99_us),
+        p999_us: med(|r| r.p999_us),
+        max_us: worst.max_us,
+        max_at_s: worst.max_at_s,
+        max_start_us: rounds.iter().map(|r| r.max_start_us).fold(0.0, f64::max),
+        late: rounds.iter().map(|r| r.late).sum(),
+        samples: rounds.iter().map(|r| r.samples).sum(),
+        steps_per_s: med(|r| r.steps_per_s),
+    }
+}
+
+fn print_row(label: &str, res: &RunResult) {
+    println!(
+        "{:<20} {:>8.1} {:>8.1} {:>9.1} {:>9.1} {:>6.2}s {:>7.2}% {:>7} {:>8.0}µs {:>9.0}",
+        label,
+        res.p50_us,
+        res.p99_us,
+        res.p999_us,
+        res.max_us,
+        res.max_at_s,
+        100.0 * res.late as f64 / res.samples.max(1) as f64,
+        res.samples,
+        res.max_start_us,
+        res.steps_per_s
+    );
+}
+
+/// The machine's floor: how late a SCHED_FIFO thread wakes from a sleep to each 10 kHz due
+/// time (no IPC at all). On a VM whose vCPU halts when idle this dominates everything else.
+fn timer_run(seconds: f64) -> RunResult {
+    std::thread::spawn(move || {
+        realtime_thread(CONTROLLER_CPU);
+        let period = Duration::from_secs_f64(1.0 / RATE_HZ);
+        let n = ((seconds + 1.0) * RATE_HZ) as usize;
+        let mut late_ns = vec![0u64; n];
+        let start = Instant::now();
+        for (i, l) in late_ns.iter_mut().enumerate() {
+            let due = start + period.mul_f64((i + 1) as f64);
+            let now = Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+            *l = Instant::now().saturating_duration_since(due).as_nanos() as u64;
+        }
+        percentiles("timer", &late_ns, period.as_nanos() as u64)
+    })
+    .join()
+    .expect("timer thread")
+}
+
+/// SCHED_FIFO 50 and mlockall for the calling thread (the UDP run's threads and echo, the
+/// timer), pinned to `cpu`.
+fn realtime_thread(cpu: &str) {
+    let _ = rig_protocol::realtime::apply(&rig_protocol::realtime::Request {
+        cpu: cpu.parse().ok(),
+        fifo_priority: 50,
+        mlockall: true,
+        spins: false,
+    });
 }
 
 /// plant-sim against rigd or the echo: its own latency figures.
@@ -211,28 +336,42 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
     let rig_name = rig.name.clone();
     let _echo;
     match name {
-        "rigd-event" => {
-            rig.rigd(&["--arm", "--wait", "event"]);
+        "rigd-event" | "lockstep-event" => {
+            rig.rigd(&["--arm", "--wait", "event", "--cpu", CONTROLLER_CPU]);
         }
         "rigd-busy" | "lockstep-busy" => {
-            rig.rigd(&["--arm", "--wait", "busy"]);
+            rig.rigd(&["--arm", "--wait", "busy", "--cpu", CONTROLLER_CPU]);
         }
-        "lockstep-event" => {
-            rig.rigd(&["--arm", "--wait", "event"]);
+        "rigd-event-normal" => {
+            rig.rigd(&[
+                "--arm",
+                "--wait",
+                "event",
+                "--realtime",
+                "off",
+                "--cpu",
+                CONTROLLER_CPU,
+            ]);
         }
         _ => {
             let mode = if name == "echo-busy" { "busy" } else { "event" };
+            let rt = if name.ends_with("-normal") {
+                "normal"
+            } else {
+                "rt"
+            };
             let exe = std::env::current_exe().expect("own path");
             _echo = Guard(
                 Command::new(exe)
-                    .args(["--echo-iox", &rig_name, mode])
+                    .args(["--echo-iox", &rig_name, mode, rt])
                     .stdin(Stdio::null())
                     .spawn()
                     .expect("start the echo"),
             );
         }
     }
-    let dur = seconds.to_string();
+    // One second of warm-up before the measured ones.
+    let dur = (seconds + 1.0).to_string();
     let mut p = vec![
         "--pulse",
         "shaker",
@@ -242,6 +381,12 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
         &dur,
         "--json",
     ];
+    // The same simulator in every run: SCHED_FIFO below the controller (which preempts it
+    // where they share a CPU), memory locked, polling for the answer for half a period and
+    // sleeping on the command wake-up for the rest.
+    if !name.starts_with("lockstep") {
+        p.extend_from_slice(&["--fifo-priority", "40", "--mlockall", "--cpu", PLANT_CPU]);
+    }
     match name {
         "lockstep-event" => p.push("--lockstep"),
         "lockstep-busy" => p.extend_from_slice(&["--lockstep", "--wait", "busy"]),
@@ -250,7 +395,7 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
     let i = rig.plant(&p);
     rig.wait(i, Duration::from_secs_f64(seconds * 3.0 + 30.0));
     let j = rig.proc(i).json();
-    let l = &j["latency_us"];
+    let l = &j["latency_steady_us"];
     let f = |k: &str| l[k].as_f64().unwrap_or(0.0);
     RunResult {
         name: name.into(),
@@ -258,7 +403,9 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
         p99_us: f("p99"),
         p999_us: f("p99_9"),
         max_us: f("max"),
-        late: j["late_commands"].as_u64().unwrap_or(0),
+        max_at_s: f("max_at_s"),
+        max_start_us: j["latency_start_us"]["max"].as_f64().unwrap_or(0.0),
+        late: l["late"].as_u64().unwrap_or(0),
         samples: l["count"].as_u64().unwrap_or(0),
         steps_per_s: j["steps_per_second"].as_f64().unwrap_or(0.0),
     }
@@ -281,7 +428,7 @@ fn udp_run(seconds: f64) -> RunResult {
     let rx = sock.try_clone().expect("clone");
     rx.set_read_timeout(Some(Duration::from_millis(200)))
         .expect("timeout");
-    let n = (seconds * RATE_HZ) as u64;
+    let n = ((seconds + 1.0) * RATE_HZ) as u64;
     let period = Duration::from_secs_f64(1.0 / RATE_HZ);
     let sent_at: Arc<Vec<std::sync::atomic::AtomicU64>> = Arc::new(
         (0..n)
@@ -290,8 +437,8 @@ fn udp_run(seconds: f64) -> RunResult {
     );
     let s2 = sent_at.clone();
     let receiver = std::thread::spawn(move || {
-        let mut rtts = Vec::with_capacity(n as usize);
-        let mut late = 0;
+        realtime_thread(PLANT_CPU);
+        let mut rtts = vec![0; n as usize];
         let mut buf = [0u8; 16];
         while let Ok(k) = rx.recv(&mut buf) {
             if k < 8 {
@@ -300,36 +447,31 @@ fn udp_run(seconds: f64) -> RunResult {
             let now = rig_protocol::mono_ns();
             let seq = u64::from_le_bytes(buf[..8].try_into().unwrap());
             let t = s2[seq as usize].load(Ordering::Relaxed);
-            let rtt = now.saturating_sub(t);
-            if rtt > period.as_nanos() as u64 {
-                late += 1;
-            }
-            rtts.push(rtt);
+            rtts[seq as usize] = now.saturating_sub(t);
             if seq + 1 == n {
                 break;
             }
         }
-        (rtts, late)
+        rtts
     });
-    let start = Instant::now();
-    for seq in 0..n {
-        let due = start + period.mul_f64(seq as f64);
-        loop {
+    // Paced as plant-sim paces under SCHED_FIFO: sleeping to each due time. In a thread of
+    // its own: what it is given (FIFO, one CPU) would pass on to the processes started later.
+    let sender = std::thread::spawn(move || {
+        realtime_thread(PLANT_CPU);
+        let start = Instant::now();
+        for seq in 0..n {
+            let due = start + period.mul_f64(seq as f64);
             let now = Instant::now();
-            if now >= due {
-                break;
+            if due > now {
+                std::thread::sleep(due - now);
             }
-            if due - now > Duration::from_micros(200) {
-                std::thread::sleep(Duration::from_micros(100));
-            } else {
-                std::hint::spin_loop();
-            }
+            sent_at[seq as usize].store(rig_protocol::mono_ns(), Ordering::Relaxed);
+            let _ = sock.send(&seq.to_le_bytes());
         }
-        sent_at[seq as usize].store(rig_protocol::mono_ns(), Ordering::Relaxed);
-        let _ = sock.send(&seq.to_le_bytes());
-    }
-    let (rtts, late) = receiver.join().expect("receiver");
-    percentiles("udp-echo", rtts, late)
+    });
+    sender.join().expect("sender");
+    let rtts = receiver.join().expect("receiver");
+    percentiles("udp-echo", &rtts, period.as_nanos() as u64)
 }
 
 fn machine() -> Value {
@@ -370,7 +512,8 @@ fn main() {
             .cloned()
             .unwrap_or_else(|| fail("--echo-iox RIG MODE"));
         let busy = a.get(i + 2).is_some_and(|m| m == "busy");
-        echo_iox(&rig, busy);
+        let realtime = a.get(i + 3).is_none_or(|m| m != "normal");
+        echo_iox(&rig, busy, realtime);
         return;
     }
     if let Some(p) = value_of("--echo-udp") {
@@ -378,7 +521,9 @@ fn main() {
         return;
     }
     for x in &a {
-        if x.starts_with("--") && !matches!(x.as_str(), "--seconds" | "--runs" | "--json") {
+        if x.starts_with("--")
+            && !matches!(x.as_str(), "--seconds" | "--runs" | "--json" | "--rounds")
+        {
             fail(&format!("unknown option {x}"));
         }
     }
@@ -399,56 +544,99 @@ fn main() {
         }
     }
     let as_json = a.iter().any(|x| x == "--json");
+    let rounds: usize = value_of("--rounds")
+        .map(|s| {
+            s.parse()
+                .ok()
+                .filter(|v: &usize| (1..=100).contains(v))
+                .unwrap_or_else(|| fail(&format!("--rounds {s:?}: a count in [1, 100]")))
+        })
+        .unwrap_or(5);
     if !as_json {
         println!(
-            "loop latency at {RATE_HZ:.0} Hz, {seconds} s per run (nylon 12 V, combined strategy)"
+            "loop latency at {RATE_HZ:.0} Hz, {seconds} s per run in {rounds} interleaved rounds \
+             (nylon 12 V, combined strategy)"
         );
         println!(
-            "{:<15} {:>9} {:>9} {:>10} {:>9} {:>8} {:>9} {:>10}",
-            "run", "p50 µs", "p99 µs", "p99.9 µs", "max µs", "late", "samples", "steps/s"
+            "{:<20} {:>8} {:>8} {:>9} {:>9} {:>7} {:>8} {:>7} {:>10} {:>9}",
+            "run",
+            "p50 µs",
+            "p99 µs",
+            "p99.9 µs",
+            "max µs",
+            "max at",
+            "late",
+            "samples",
+            "start max",
+            "steps/s"
         );
     }
-    let mut results: Vec<RunResult> = Vec::new();
-    for r in &runs {
-        let res = if r == "udp-echo" {
-            udp_run(seconds)
-        } else {
-            plant_run(r, seconds)
-        };
-        if !as_json {
-            println!(
-                "{:<15} {:>9.1} {:>9.1} {:>10.1} {:>9.1} {:>8} {:>9} {:>10.0}",
-                res.name,
-                res.p50_us,
-                res.p99_us,
-                res.p999_us,
-                res.max_us,
-                res.late,
-                res.samples,
-                res.steps_per_s
-            );
+    // Interleaved rounds: the host's noise changes from minute to minute (a VM's vCPU wakes
+    // from halt in µs or in ms), so every run gets a slice of every period, and rigd is
+    // compared with the echo round by round.
+    let slice = seconds / rounds as f64;
+    let mut by_round: Vec<Vec<RunResult>> = Vec::new();
+    for round in 0..rounds {
+        let mut this = Vec::new();
+        for r in &runs {
+            let res = match r.as_str() {
+                "udp-echo" => udp_run(slice),
+                "timer" => timer_run(slice),
+                _ => plant_run(r, slice),
+            };
+            if !as_json && rounds > 1 {
+                print_row(&format!("{} #{}", res.name, round + 1), &res);
+            }
+            this.push(res);
         }
-        results.push(res);
+        by_round.push(this);
     }
+    let results: Vec<RunResult> = (0..runs.len())
+        .map(|i| combine(&by_round.iter().map(|r| r[i].clone()).collect::<Vec<_>>()))
+        .collect();
+    let ratios = |mode: &str| -> Option<(f64, f64)> {
+        let (d, e) = (
+            runs.iter().position(|r| r == &format!("rigd-{mode}"))?,
+            runs.iter().position(|r| r == &format!("echo-{mode}"))?,
+        );
+        let p50: Vec<f64> = by_round
+            .iter()
+            .map(|r| r[d].p50_us / r[e].p50_us.max(1e-9))
+            .collect();
+        let p99: Vec<f64> = by_round
+            .iter()
+            .map(|r| r[d].p99_us / r[e].p99_us.max(1e-9))
+            .collect();
+        Some((median(p50), median(p99)))
+    };
     if as_json {
+        let mut ratio = serde_json::Map::new();
+        for mode in ["event", "busy"] {
+            if let Some((a, b)) = ratios(mode) {
+                ratio.insert(mode.into(), json!({"p50": a, "p99": b}));
+            }
+        }
         let out = json!({
             "rate_hz": RATE_HZ,
             "seconds": seconds,
+            "rounds": rounds,
             "runs": results.iter().map(RunResult::json).collect::<Vec<_>>(),
+            "rigd_over_echo": ratio,
             "machine": machine(),
         });
         println!("{}", serde_json::to_string_pretty(&out).expect("JSON"));
         return;
     }
+    if rounds > 1 {
+        println!("over the {rounds} rounds (percentiles: median of the rounds; max, late: all):");
+    }
+    for r in &results {
+        print_row(&r.name, r);
+    }
     for mode in ["event", "busy"] {
-        let find = |n: String| results.iter().find(|r| r.name == n);
-        if let (Some(d), Some(e)) = (find(format!("rigd-{mode}")), find(format!("echo-{mode}"))) {
+        if let Some((a, b)) = ratios(mode) {
             println!(
-                "rigd / echo, {mode}: p50 {:.2}×, p99 {:.2}×, late {} vs {}",
-                d.p50_us / e.p50_us.max(1e-9),
-                d.p99_us / e.p99_us.max(1e-9),
-                d.late,
-                e.late
+                "rigd / echo, {mode} (median of the rounds' ratios): p50 {a:.2}×, p99 {b:.2}×"
             );
         }
     }

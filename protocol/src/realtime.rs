@@ -1,0 +1,274 @@
+//! Real-time setup of a loop thread: CPU pinning, SCHED_FIFO, mlockall, shared by rigd's
+//! control thread, the latency program's echo and plant-sim's real-time loops. Each step is
+//! reported in one line, ok or refused with the reason and the fix; a refusal never stops
+//! the caller by itself (a lab PC without privileges still runs, with its timing stated
+//! honestly), the caller decides whether it must (`timing.realtime = "require"`).
+
+use std::fmt::Write;
+
+/// Bits of [`crate::RigStatus::realtime`]: what the control thread got.
+pub mod flags {
+    /// The thread runs under SCHED_FIFO.
+    pub const FIFO: u32 = 1;
+    /// The process's memory is locked (mlockall).
+    pub const MEMORY_LOCKED: u32 = 2;
+    /// The thread is pinned to one CPU.
+    pub const PINNED: u32 = 4;
+    /// Something asked for was refused by the system (the log line says what and why).
+    pub const REFUSED: u32 = 8;
+    /// SCHED_FIFO was not taken: the thread busy-polls and the kernel throttles real-time
+    /// threads (`kernel.sched_rt_runtime_us` ≠ −1), which would stop it for tens of ms a second.
+    pub const FIFO_SKIPPED_THROTTLING: u32 = 16;
+    /// Real-time options were switched off (`timing.realtime = "off"`).
+    pub const OFF: u32 = 32;
+}
+
+/// What a loop thread asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Request {
+    /// CPU to pin the calling thread to.
+    pub cpu: Option<usize>,
+    /// SCHED_FIFO priority (0: normal scheduling).
+    pub fifo_priority: i32,
+    /// Lock all current and future pages of the process.
+    pub mlockall: bool,
+    /// The thread busy-polls (never sleeps): SCHED_FIFO only without RT throttling.
+    pub spins: bool,
+}
+
+/// What was asked and what happened.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Report {
+    pub lines: Vec<String>,
+    /// [`flags`].
+    pub flags: u32,
+    /// The steps not granted (refused by the system, or skipped for RT throttling), one
+    /// reason each.
+    pub refused: Vec<String>,
+}
+
+impl Report {
+    /// An empty report for real-time options switched off.
+    pub fn off() -> Self {
+        Self {
+            lines: vec!["off (timing.realtime = \"off\")".into()],
+            flags: flags::OFF,
+            refused: Vec::new(),
+        }
+    }
+
+    pub fn one_line(&self) -> String {
+        if self.lines.is_empty() {
+            "RT: no real-time options requested (timing.cpu, timing.fifo_priority, timing.mlockall)"
+                .into()
+        } else {
+            format!("RT: {}", self.lines.join("; "))
+        }
+    }
+}
+
+/// The status bits in words, for `rigctl status`.
+pub fn describe(bits: u32) -> String {
+    if bits & flags::OFF != 0 {
+        return "normal scheduling (real-time options off)".into();
+    }
+    let mut parts = Vec::new();
+    parts.push(if bits & flags::FIFO != 0 {
+        "SCHED_FIFO"
+    } else if bits & flags::FIFO_SKIPPED_THROTTLING != 0 {
+        "normal scheduling (SCHED_FIFO skipped: busy-poll under RT throttling)"
+    } else {
+        "normal scheduling"
+    });
+    if bits & flags::MEMORY_LOCKED != 0 {
+        parts.push("memory locked");
+    }
+    if bits & flags::PINNED != 0 {
+        parts.push("pinned");
+    }
+    if bits & flags::REFUSED != 0 {
+        parts.push("REFUSED in part (see rigd's RT log line)");
+    }
+    parts.join(", ")
+}
+
+/// `kernel.sched_rt_runtime_us`: −1 means no RT throttling; `None` if unreadable.
+pub fn rt_runtime_us() -> Option<i64> {
+    std::fs::read_to_string("/proc/sys/kernel/sched_rt_runtime_us")
+        .ok()
+        .and_then(|s| s.trim().parse().ok())
+}
+
+fn errno_text(e: std::io::Error) -> String {
+    let hint = match e.raw_os_error() {
+        Some(libc::EPERM) => {
+            " (needs CAP_SYS_NICE or an rtprio limit: run as root, give the binary \
+             cap_sys_nice, or LimitRTPRIO= in its systemd unit)"
+        }
+        Some(libc::ENOMEM) => {
+            " (RLIMIT_MEMLOCK too small: LimitMEMLOCK=infinity in the systemd unit, or memlock \
+             in limits.conf)"
+        }
+        Some(libc::EINVAL) => " (no such CPU or value)",
+        _ => "",
+    };
+    format!("{e}{hint}")
+}
+
+/// Pins the calling thread to `cpu`.
+pub fn pin_current_thread(cpu: usize) -> Result<(), String> {
+    if cpu >= libc::CPU_SETSIZE as usize {
+        return Err(format!("CPU {cpu} is beyond CPU_SETSIZE"));
+    }
+    // SAFETY: cpu_set_t is plain data; CPU_SET writes inside it (cpu < CPU_SETSIZE);
+    // sched_setaffinity(0) targets the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(errno_text(std::io::Error::last_os_error()));
+        }
+    }
+    Ok(())
+}
+
+/// SCHED_FIFO at `priority` for the calling thread.
+pub fn fifo_current_thread(priority: i32) -> Result<(), String> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: pthread_self is always valid for the calling thread; param outlives the call.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    if rc != 0 {
+        // pthread functions return the error instead of setting errno.
+        return Err(errno_text(std::io::Error::from_raw_os_error(rc)));
+    }
+    Ok(())
+}
+
+/// Locks all current and future pages of the process in RAM.
+pub fn lock_memory() -> Result<(), String> {
+    // SAFETY: mlockall has no memory-safety preconditions.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+        return Err(errno_text(std::io::Error::last_os_error()));
+    }
+    Ok(())
+}
+
+/// Applies `req` to the calling thread (mlockall to the whole process).
+pub fn apply(req: &Request) -> Report {
+    apply_with(req, rt_runtime_us())
+}
+
+fn apply_with(req: &Request, rt_runtime: Option<i64>) -> Report {
+    let mut r = Report::default();
+    let step = |r: &mut Report, what: &str, bit: u32, res: Result<(), String>| {
+        let mut s = String::new();
+        match res {
+            Ok(()) => {
+                let _ = write!(s, "{what}: ok");
+                r.flags |= bit;
+            }
+            Err(e) => {
+                let _ = write!(s, "{what}: refused: {e}");
+                r.flags |= flags::REFUSED;
+                r.refused.push(format!("{what}: {e}"));
+            }
+        }
+        r.lines.push(s);
+    };
+    if req.mlockall {
+        step(&mut r, "mlockall", flags::MEMORY_LOCKED, lock_memory());
+    }
+    if let Some(cpu) = req.cpu {
+        step(
+            &mut r,
+            &format!("pin to CPU {cpu}"),
+            flags::PINNED,
+            pin_current_thread(cpu),
+        );
+    }
+    if req.fifo_priority > 0 {
+        let throttled = rt_runtime.is_some_and(|us| us >= 0);
+        if req.spins && throttled {
+            r.flags |= flags::FIFO_SKIPPED_THROTTLING;
+            r.refused.push(format!(
+                "SCHED_FIFO: not with busy-polling under RT throttling (kernel.sched_rt_runtime_us \
+                 = {}; use the event wake-up, or sysctl kernel.sched_rt_runtime_us=-1)",
+                rt_runtime.unwrap_or(0)
+            ));
+            r.lines.push(format!(
+                "SCHED_FIFO skipped: a busy-polling thread under RT throttling \
+                 (kernel.sched_rt_runtime_us = {}) would be stopped for {} ms every second; \
+                 use the event wake-up (timing.wait = \"event\", recommended), or switch the \
+                 throttling off with `sysctl kernel.sched_rt_runtime_us=-1` on a rig PC whose \
+                 other cores keep the system alive",
+                rt_runtime.unwrap_or(0),
+                (1_000_000 - rt_runtime.unwrap_or(0)).max(0) / 1000
+            ));
+        } else {
+            step(
+                &mut r,
+                &format!("SCHED_FIFO priority {}", req.fifo_priority),
+                flags::FIFO,
+                fifo_current_thread(req.fifo_priority),
+            );
+        }
+    }
+    r
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn report_says_what_happened() {
+        let r = apply(&Request::default());
+        assert!(r.one_line().contains("no real-time options"));
+        assert_eq!(r.flags, 0);
+        // Pinning to CPU 0 works in any sandbox that has a CPU 0; a huge CPU fails clearly.
+        let r = std::thread::spawn(|| {
+            apply(&Request {
+                cpu: Some(0),
+                ..Request::default()
+            })
+        })
+        .join()
+        .unwrap();
+        assert!(
+            r.one_line().contains("pin to CPU 0: ok"),
+            "{}",
+            r.one_line()
+        );
+        assert_eq!(r.flags, flags::PINNED);
+        assert!(pin_current_thread(100_000).is_err());
+    }
+
+    #[test]
+    fn a_spinning_thread_never_takes_fifo_under_throttling() {
+        let spin = Request {
+            fifo_priority: 50,
+            spins: true,
+            ..Request::default()
+        };
+        // Throttled: skipped with the fix in the line, nothing attempted.
+        let r = std::thread::spawn(move || apply_with(&spin, Some(950_000)))
+            .join()
+            .unwrap();
+        assert_eq!(r.flags, flags::FIFO_SKIPPED_THROTTLING);
+        assert!(
+            r.one_line().contains("50 ms every second"),
+            "{}",
+            r.one_line()
+        );
+        assert!(r.one_line().contains("sched_rt_runtime_us=-1"));
+        assert!(describe(r.flags).contains("skipped"));
+        // Unthrottled: attempted (granted or refused, depending on the privileges here).
+        let r = std::thread::spawn(move || apply_with(&spin, Some(-1)))
+            .join()
+            .unwrap();
+        assert!(r.flags & (flags::FIFO | flags::REFUSED) != 0, "{r:?}");
+        assert!(r.flags & flags::FIFO_SKIPPED_THROTTLING == 0);
+    }
+}
