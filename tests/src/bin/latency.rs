@@ -45,7 +45,7 @@ const PLANT_CPU: &str = "0";
 const HELP: &str =
     "latency: loop latency of rigd and of the bare transports, same run, same machine
 
-  --seconds S   measured length of each run, after one second of warm-up (default 10)
+  --seconds S   measured length of each run, over all its rounds (default 10)
   --runs LIST   comma-separated, from timer (how late a SCHED_FIFO sleep wakes: the
                 machine's floor), rigd-event, rigd-busy, echo-event, echo-busy, udp-echo
                 (the default), rigd-event-normal, echo-event-normal (real-time options off:
@@ -55,14 +55,16 @@ const HELP: &str =
                 every run sees the same periods of host noise; the percentiles reported are
                 the rounds' medians, max and late cover all rounds
   --json        one JSON object: {\"runs\": [{\"name\", \"p50_us\", \"p99_us\", \"p999_us\",
-                \"max_us\", \"late\", \"samples\"}], \"machine\": {...}}
+                \"max_us\", \"max_at_s\", \"max_start_us\", \"late\", \"late_pct\",
+                \"samples\", \"steps_per_s\"}], \"rigd_over_echo\": {...}, \"machine\": {...}}
 
 Each run paces samples at 10 kHz in real time; a command (or datagram) that comes back after
 the next sample was due is late. rigd runs with its default configuration (timing.realtime
 auto: SCHED_FIFO 50 and mlockall where permitted; busy-poll takes SCHED_FIFO only without RT
 throttling), the echoes with the same options, plant-sim with SCHED_FIFO 40 and mlockall,
-polling for the answer for half a period, then sleeping on the command wake-up. A second of warm-up precedes the measured
-samples (start-up is reported apart: max_start_us). The text output gives rigd's ratio to the
+polling for the answer for half a period, then sleeping on the command wake-up; the
+controller on CPU 1, plant-sim on CPU 0. A second of warm-up precedes every slice (its
+maximum is reported apart: max_start_us). The text output gives rigd's ratio to the
 echo of the same wake-up mode: the overhead rigd adds over iceoryx2 itself.";
 
 #[derive(Debug, Clone)]
