@@ -221,7 +221,22 @@ impl Rig {
         let stdout = self.path(&format!("{i}-{label}.out"));
         let stderr = self.path(&format!("{i}-{label}.err"));
         let mut cmd = Command::new(bin(binary));
-        cmd.args(args)
+        // The simulated plant shares the CPUs with the controller here, and a SCHED_FIFO
+        // controller preempts it (a physical plant is never preempted): under load the
+        // simulated board's timing then degraded the damping of the fault cases (ζ 0.05-0.12
+        // instead of 0.14). So the controller's processes run with normal scheduling unless
+        // a test asks for real time (`--realtime auto`, as the real-time test does).
+        let controller = matches!(binary, "rigd" | "rig-daq");
+        let subcommand = args.first().is_some_and(|a| !a.starts_with('-'));
+        let mut args: Vec<&str> = args.to_vec();
+        if controller
+            && !subcommand
+            && !args.contains(&"--realtime")
+            && !args.contains(&"--print-config")
+        {
+            args.extend_from_slice(&["--realtime", "off"]);
+        }
+        cmd.args(&args)
             .stdin(Stdio::null())
             .stdout(std::fs::File::create(&stdout).expect("stdout file"))
             .stderr(std::fs::File::create(&stderr).expect("stderr file"));

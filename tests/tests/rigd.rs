@@ -468,10 +468,11 @@ fn real_time_by_default_and_what_the_thread_got_is_in_the_status() {
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         v["realtime"].clone()
     };
-    // The default (auto): SCHED_FIFO and locked memory where permitted (root here), and the
-    // status says so in words too.
+    // The default (auto, asked for explicitly: the harness runs controllers with normal
+    // scheduling otherwise): SCHED_FIFO and locked memory where permitted (root here), and
+    // the status says so in words too.
     let mut rig = Rig::new("rtdefault");
-    let i = rig.rigd(&[]);
+    let i = rig.rigd(&["--realtime", "auto"]);
     let r = rt(&rig);
     let log = rig.proc(i).stderr_text();
     if root {
@@ -501,7 +502,7 @@ fn real_time_by_default_and_what_the_thread_got_is_in_the_status() {
     // Busy-poll under RT throttling: never SCHED_FIFO (the throttling would stop the loop
     // 50 ms a second), the fix named; with realtime = require, rigd refuses to start.
     let mut rig = Rig::new("rtbusy");
-    let i = rig.rigd(&["--wait", "busy"]);
+    let i = rig.rigd(&["--wait", "busy", "--realtime", "auto"]);
     let r = rt(&rig);
     let log = rig.proc(i).stderr_text();
     if throttled {

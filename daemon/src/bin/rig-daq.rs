@@ -49,6 +49,10 @@ struct Cli {
     /// board's watchdog time.
     #[arg(long, default_value_t = 50)]
     controller_timeout_ms: u64,
+    /// Real-time options of the forwarding loop, as rigd's (overrides timing.realtime):
+    /// auto (SCHED_FIFO and mlockall where permitted), require or off.
+    #[arg(long, value_name = "auto|require|off")]
+    realtime: Option<String>,
     /// Print the counters as JSON on exit.
     #[arg(long)]
     json: bool,
@@ -58,7 +62,7 @@ struct Cli {
 }
 
 fn main_result(cli: Cli) -> Result<()> {
-    let cfg = match &cli.config {
+    let mut cfg = match &cli.config {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("cannot read the configuration file {}", p.display()))?;
@@ -66,6 +70,14 @@ fn main_result(cli: Cli) -> Result<()> {
         }
         None => Config::default(),
     };
+    if let Some(r) = &cli.realtime {
+        cfg.timing.realtime = match r.as_str() {
+            "auto" => rig_control::config::RealtimePolicy::Auto,
+            "require" => rig_control::config::RealtimePolicy::Require,
+            "off" => rig_control::config::RealtimePolicy::Off,
+            _ => anyhow::bail!("--realtime {r:?}: use auto, require or off"),
+        };
+    }
     check_config(&cfg)?;
     let format = cli
         .format

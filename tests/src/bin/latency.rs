@@ -338,11 +338,28 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
     let rig_name = rig.name.clone();
     let _echo;
     match name {
+        // The default configuration (the harness would switch real time off otherwise).
         "rigd-event" | "lockstep-event" => {
-            rig.rigd(&["--arm", "--wait", "event", "--cpu", CONTROLLER_CPU]);
+            rig.rigd(&[
+                "--arm",
+                "--wait",
+                "event",
+                "--realtime",
+                "auto",
+                "--cpu",
+                CONTROLLER_CPU,
+            ]);
         }
         "rigd-busy" | "lockstep-busy" => {
-            rig.rigd(&["--arm", "--wait", "busy", "--cpu", CONTROLLER_CPU]);
+            rig.rigd(&[
+                "--arm",
+                "--wait",
+                "busy",
+                "--realtime",
+                "auto",
+                "--cpu",
+                CONTROLLER_CPU,
+            ]);
         }
         "rigd-event-normal" => {
             rig.rigd(&[
