@@ -122,22 +122,11 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
     // The forwarding loop is on the sample path as much as rigd's control thread: the same
     // real-time options (a SCHED_FIFO rigd waiting on a normally scheduled rig-daq got its
     // samples in bursts on a loaded machine, and damped worse). It never spins: poll() waits.
-    if let Some(mut req) = cfg.timing.realtime_request() {
-        req.spins = false;
-        let rt = rig_protocol::realtime::apply(&req);
-        if cfg.timing.realtime == rig_control::config::RealtimePolicy::Require
-            && !rt.refused.is_empty()
-        {
-            return Err(anyhow!(
-                "timing.realtime = \"require\" and the system refused: {}",
-                rt.refused.join("; ")
-            ));
-        }
-        if rt.refused.is_empty() {
-            tracing::info!("rig-daq: {}", rt.one_line());
-        } else {
-            tracing::warn!("rig-daq: {}", rt.one_line());
-        }
+    let rt = cfg.timing.apply_realtime(false).map_err(|e| anyhow!(e))?;
+    if rt.refused.is_empty() {
+        tracing::info!("rig-daq: {}", rt.one_line());
+    } else {
+        tracing::warn!("rig-daq: {}", rt.one_line());
     }
     let accel_notifier = open_wakeup::<AccelSample>(&node)?
         .notifier_builder()

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam::channel::{Receiver, Sender};
 use crossbeam::queue::ArrayQueue;
-use rig_control::config::{Config, RealtimePolicy};
+use rig_control::config::Config;
 use rig_control::{Operator, Outcome, Pipeline, Refusal, SampleIn};
 use rig_protocol::{
     AccelSample, CoilCommand, CommandReason, Event, NodeOptions, RigName, RigStatus, Telemetry,
@@ -206,18 +206,13 @@ pub fn run(
             return;
         }
     };
-    let rt = match cfg.timing.realtime_request() {
-        Some(req) => rig_protocol::realtime::apply(&req),
-        None => rig_protocol::realtime::Report::off(),
+    let rt = match cfg.timing.apply_realtime(cfg.timing.wait == "busy") {
+        Ok(rt) => rt,
+        Err(e) => {
+            let _ = ready.send(Startup::Failed(e));
+            return;
+        }
     };
-    if cfg.timing.realtime == RealtimePolicy::Require && !rt.refused.is_empty() {
-        let _ = ready.send(Startup::Failed(format!(
-            "timing.realtime = \"require\" and the system refused: {} (or set timing.realtime \
-             = \"auto\" to run with what is granted)",
-            rt.refused.join("; ")
-        )));
-        return;
-    }
     let realtime_bits = rt.flags;
     let _ = ready.send(Startup::Ready(rt.one_line()));
     let _node = node;

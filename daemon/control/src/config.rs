@@ -403,15 +403,40 @@ impl Default for TimingConfig {
     }
 }
 
+impl RealtimePolicy {
+    /// `auto`, `require` or `off` (the TOML and command-line spelling).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "auto" => Some(Self::Auto),
+            "require" => Some(Self::Require),
+            "off" => Some(Self::Off),
+            _ => None,
+        }
+    }
+}
+
 impl TimingConfig {
-    /// What the control thread asks for; `None` with `realtime = "off"`.
-    pub fn realtime_request(&self) -> Option<rig_protocol::realtime::Request> {
-        (self.realtime != RealtimePolicy::Off).then(|| rig_protocol::realtime::Request {
+    /// Applies the real-time options to the calling thread (`spins`: it busy-polls). The
+    /// report says what was granted; `Err` when `realtime = "require"` and something was not.
+    pub fn apply_realtime(&self, spins: bool) -> Result<rig_protocol::realtime::Report, String> {
+        use rig_protocol::realtime;
+        if self.realtime == RealtimePolicy::Off {
+            return Ok(realtime::Report::off());
+        }
+        let rt = realtime::apply(&realtime::Request {
             cpu: usize::try_from(self.cpu).ok(),
             fifo_priority: self.fifo_priority,
             mlockall: self.mlockall,
-            spins: self.wait == "busy",
-        })
+            spins,
+        });
+        if self.realtime == RealtimePolicy::Require && !rt.refused.is_empty() {
+            return Err(format!(
+                "timing.realtime = \"require\" and the system refused: {} (or set \
+                 timing.realtime = \"auto\" to run with what is granted)",
+                rt.refused.join("; ")
+            ));
+        }
+        Ok(rt)
     }
 }
 

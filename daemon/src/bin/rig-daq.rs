@@ -71,12 +71,8 @@ fn main_result(cli: Cli) -> Result<()> {
         None => Config::default(),
     };
     if let Some(r) = &cli.realtime {
-        cfg.timing.realtime = match r.as_str() {
-            "auto" => rig_control::config::RealtimePolicy::Auto,
-            "require" => rig_control::config::RealtimePolicy::Require,
-            "off" => rig_control::config::RealtimePolicy::Off,
-            _ => anyhow::bail!("--realtime {r:?}: use auto, require or off"),
-        };
+        cfg.timing.realtime = rig_control::config::RealtimePolicy::parse(r)
+            .ok_or_else(|| anyhow::anyhow!("--realtime {r:?}: use auto, require or off"))?;
     }
     check_config(&cfg)?;
     let format = cli

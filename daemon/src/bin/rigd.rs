@@ -96,12 +96,8 @@ fn load_config(cli: &Cli) -> Result<Config> {
         cfg.timing.cpu = c.into();
     }
     if let Some(r) = &cli.realtime {
-        cfg.timing.realtime = match r.as_str() {
-            "auto" => RealtimePolicy::Auto,
-            "require" => RealtimePolicy::Require,
-            "off" => RealtimePolicy::Off,
-            _ => anyhow::bail!("--realtime {r:?}: use auto, require or off"),
-        };
+        cfg.timing.realtime = RealtimePolicy::parse(r)
+            .ok_or_else(|| anyhow::anyhow!("--realtime {r:?}: use auto, require or off"))?;
     }
     cfg.validate()
         .map_err(|e| anyhow::anyhow!("configuration: {e}"))?;

@@ -24,13 +24,8 @@ const DEFAULT_RUNS: [&str; 6] = [
     "echo-busy",
     "udp-echo",
 ];
-const ALL_RUNS: [&str; 10] = [
-    "timer",
-    "rigd-event",
-    "rigd-busy",
-    "echo-event",
-    "echo-busy",
-    "udp-echo",
+/// Runs asked for by name only.
+const OTHER_RUNS: [&str; 4] = [
     "rigd-event-normal",
     "echo-event-normal",
     "lockstep-event",
@@ -169,12 +164,7 @@ fn echo_iox(rig: &str, busy: bool, realtime: bool) {
         .expect("listener");
     if realtime {
         // rigd's defaults, so that the comparison is of the loops and not of their scheduling.
-        let r = rig_protocol::realtime::apply(&rig_protocol::realtime::Request {
-            cpu: CONTROLLER_CPU.parse().ok(),
-            fifo_priority: 50,
-            mlockall: true,
-            spins: busy,
-        });
+        let r = realtime_thread(CONTROLLER_CPU, busy);
         eprintln!("echo: {}", r.one_line());
     }
     let mut seq = 0;
@@ -209,7 +199,7 @@ fn echo_iox(rig: &str, busy: bool, realtime: bool) {
 /// The UDP echo: every datagram back to its sender.
 fn echo_udp(port: u16) {
     let sock = std::net::UdpSocket::bind(("127.0.0.1", port)).expect("bind the UDP echo");
-    realtime_thread(CONTROLLER_CPU);
+    let _ = realtime_thread(CONTROLLER_CPU, false);
     sock.set_read_timeout(Some(Duration::from_millis(100)))
         .expect("timeout");
     let mut buf = [0u8; 64];
@@ -302,7 +292,7 @@ fn print_row(label: &str, res: &RunResult) {
 /// time (no IPC at all). On a VM whose vCPU halts when idle this dominates everything else.
 fn timer_run(seconds: f64) -> RunResult {
     std::thread::spawn(move || {
-        realtime_thread(CONTROLLER_CPU);
+        let _ = realtime_thread(CONTROLLER_CPU, false);
         let period = Duration::from_secs_f64(1.0 / RATE_HZ);
         let n = ((seconds + 1.0) * RATE_HZ) as usize;
         let mut late_ns = vec![0u64; n];
@@ -321,15 +311,15 @@ fn timer_run(seconds: f64) -> RunResult {
     .expect("timer thread")
 }
 
-/// SCHED_FIFO 50 and mlockall for the calling thread (the UDP run's threads and echo, the
-/// timer), pinned to `cpu`.
-fn realtime_thread(cpu: &str) {
-    let _ = rig_protocol::realtime::apply(&rig_protocol::realtime::Request {
+/// rigd's default real-time options, SCHED_FIFO 50 and mlockall, for the calling thread
+/// (the echoes, the UDP run's threads, the timer), pinned to `cpu`; `spins`: it busy-polls.
+fn realtime_thread(cpu: &str, spins: bool) -> rig_protocol::realtime::Report {
+    rig_protocol::realtime::apply(&rig_protocol::realtime::Request {
         cpu: cpu.parse().ok(),
         fifo_priority: 50,
         mlockall: true,
-        spins: false,
-    });
+        spins,
+    })
 }
 
 /// plant-sim against rigd or the echo: its own latency figures.
@@ -456,7 +446,7 @@ fn udp_run(seconds: f64) -> RunResult {
     );
     let s2 = sent_at.clone();
     let receiver = std::thread::spawn(move || {
-        realtime_thread(PLANT_CPU);
+        let _ = realtime_thread(PLANT_CPU, false);
         let mut rtts = vec![0; n as usize];
         let mut buf = [0u8; 16];
         while let Ok(k) = rx.recv(&mut buf) {
@@ -476,7 +466,7 @@ fn udp_run(seconds: f64) -> RunResult {
     // Paced as plant-sim paces under SCHED_FIFO: sleeping to each due time. In a thread of
     // its own: what it is given (FIFO, one CPU) would pass on to the processes started later.
     let sender = std::thread::spawn(move || {
-        realtime_thread(PLANT_CPU);
+        let _ = realtime_thread(PLANT_CPU, false);
         let start = Instant::now();
         for seq in 0..n {
             let due = start + period.mul_f64(seq as f64);
@@ -558,7 +548,7 @@ fn main() {
         .map(|l| l.split(',').map(|s| s.trim().to_string()).collect())
         .unwrap_or_else(|| DEFAULT_RUNS.iter().map(|s| s.to_string()).collect());
     for r in &runs {
-        if !ALL_RUNS.contains(&r.as_str()) {
+        if !DEFAULT_RUNS.contains(&r.as_str()) && !OTHER_RUNS.contains(&r.as_str()) {
             fail(&format!("--runs: unknown run {r:?}"));
         }
     }
