@@ -1,8 +1,7 @@
 //! rigd as a library: the control thread, the control server, real-time setup, and the
-//! function that wires them together (used by the `rigd` binary and by `rigd demo`).
+//! function that wires them together (used by the `rigd` binary and by the demo, `tests/demo`).
 
 pub mod daq;
-pub mod demo;
 pub mod rt;
 pub mod server;
 

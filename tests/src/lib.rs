@@ -28,7 +28,7 @@ fn bin_dir() -> &'static PathBuf {
             .to_owned();
         let target_dir = profile_dir.parent().expect("target dir").to_path_buf();
         // Make sure the binaries exist and are current: cargo only builds a package's own
-        // binaries for its integration tests, and these come from three other packages.
+        // binaries for its integration tests, and these come from four other packages.
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
         cmd.args([
@@ -40,6 +40,8 @@ fn bin_dir() -> &'static PathBuf {
             "plant-sim",
             "-p",
             "rig-client",
+            "-p",
+            "rig-demo",
         ])
         .arg("--target-dir")
         .arg(&target_dir)
@@ -59,7 +61,7 @@ fn bin_dir() -> &'static PathBuf {
     })
 }
 
-/// Path of one of the project's binaries (rigd, rig-daq, plant-sim, rigctl).
+/// Path of one of the project's binaries (rigd, rig-daq, plant-sim, rigctl, rig-demo).
 pub fn bin(name: &str) -> PathBuf {
     let p = bin_dir().join(name);
     assert!(p.exists(), "binary {} not found", p.display());

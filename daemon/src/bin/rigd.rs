@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
+use clap::Parser;
 use rig_control::config::{Config, RealtimePolicy};
 use rig_daemon::DaemonOptions;
 use rig_protocol::{Mode, RigName};
@@ -26,15 +26,15 @@ use tracing_subscriber::EnvFilter;
         sample timeout, a stall of the control thread and a latched fault; while rigd is \
         gone or stuck, rig-daq and the board (or plant-sim) drop them by their watchdogs. \
         A source that starts again is a new session. Only one rigd may run per rig.\n\n\
-        `rigd demo` runs the whole thing against an embedded simulated rig and prints what \
-        the switching achieved."
+        `cargo run --release -- demo` (the rig-demo package) runs the whole thing against an \
+        embedded simulated rig and prints what the switching achieved."
 )]
 struct Cli {
     /// Rig name: the services are <rig>/accel, <rig>/coil, ...
-    #[arg(long, default_value = "rig", global = true)]
+    #[arg(long, default_value = "rig")]
     rig: String,
     /// Configuration file (TOML); missing keys take the nylon 12 V defaults.
-    #[arg(long, value_name = "FILE", global = true)]
+    #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// Print the effective configuration (TOML) and exit.
     #[arg(long)]
@@ -56,19 +56,9 @@ struct Cli {
     /// Pin the control thread to this CPU (overrides timing.cpu).
     #[arg(long, value_name = "CPU")]
     cpu: Option<u16>,
-    /// Log filter (tracing syntax), e.g. info, debug, rig_daemon=debug (default: info; warn
-    /// for `rigd demo`).
-    #[arg(long, global = true)]
-    log: Option<String>,
-    #[command(subcommand)]
-    command: Option<Command>,
-}
-
-#[derive(Debug, Subcommand)]
-enum Command {
-    /// Run rigd against an embedded simulated rig: a passive shock, then the combined
-    /// strategy, and a comparison. Ends by itself.
-    Demo(rig_daemon::demo::DemoArgs),
+    /// Log filter (tracing syntax), e.g. info, debug, rig_daemon=debug.
+    #[arg(long, default_value = "info")]
+    log: String,
 }
 
 fn load_config(cli: &Cli) -> Result<Config> {
@@ -108,10 +98,6 @@ fn run(cli: Cli) -> Result<i32> {
     let cfg = load_config(&cli)?;
     if cli.print_config {
         print!("{}", cfg.to_toml());
-        return Ok(0);
-    }
-    if let Some(Command::Demo(a)) = &cli.command {
-        rig_daemon::demo::run(a)?;
         return Ok(0);
     }
     let rig = RigName::new(&cli.rig)?;
@@ -233,14 +219,8 @@ fn run(cli: Cli) -> Result<i32> {
 
 fn main() {
     let cli = Cli::parse();
-    let default = if cli.command.is_some() {
-        "warn"
-    } else {
-        "info"
-    };
-    let filter = cli.log.clone().unwrap_or_else(|| default.into());
     tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_new(&filter).unwrap_or_else(|_| EnvFilter::new(default)))
+        .with_env_filter(EnvFilter::try_new(&cli.log).unwrap_or_else(|_| EnvFilter::new("info")))
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_target(false)

@@ -1,39 +1,8 @@
 //! Logarithmic decrement and equivalent viscous damping of a free decay (thesis 4.11–4.13).
 
-use std::f64::consts::PI;
-
 use crate::error::{AnalysisError, Result, check_range};
 use crate::peaks::{Peak, PeakKind, find_peaks};
-
-/// Equivalent viscous damping ratio of a logarithmic decrement:
-/// `ζ = δ / √(4π² + δ²)`. (4.13)
-pub fn zeta_from_log_decrement(delta: f64) -> f64 {
-    delta / (4.0 * PI * PI + delta * delta).sqrt()
-}
-
-/// Logarithmic decrement of a viscous damping ratio, the inverse of (4.13):
-/// `δ = 2πζ / √(1 − ζ²)`.
-///
-/// Returns `+∞` for `ζ ≥ 1` (no oscillation, so no decrement).
-pub fn log_decrement_from_zeta(zeta: f64) -> f64 {
-    if zeta >= 1.0 {
-        f64::INFINITY
-    } else {
-        2.0 * PI * zeta / (1.0 - zeta * zeta).sqrt()
-    }
-}
-
-/// Logarithmic decrement of the on-off residual law for a stiffness ratio σ:
-/// `δ̂ = −ln(1 − σ)`. (4.12), (6.4)
-pub fn log_decrement_from_sigma(sigma: f64) -> f64 {
-    -(1.0 - sigma).ln()
-}
-
-/// Equivalent damping ratio `ζ_eq` of the on-off residual law for a stiffness ratio σ,
-/// (4.12) into (4.13).
-pub fn zeta_eq_from_sigma(sigma: f64) -> f64 {
-    zeta_from_log_decrement(log_decrement_from_sigma(sigma))
-}
+use rig_model::theory::equivalent_damping_4_13;
 
 /// Which peaks of the decay to use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -191,7 +160,7 @@ pub fn log_decrement(x: &[f64], dt: f64, options: &DecayOptions) -> Result<LogDe
     let delta_fit = -ls_slope(&cycle_index, &log_amplitude);
     let times: Vec<f64> = used.iter().map(|p| p.time).collect();
     let period = ls_slope(&cycle_index, &times);
-    let zeta_fit = zeta_from_log_decrement(delta_fit);
+    let zeta_fit = equivalent_damping_4_13(delta_fit);
     let damped_frequency = 1.0 / period;
     Ok(LogDecrement {
         n_peaks: used.len(),
@@ -200,7 +169,7 @@ pub fn log_decrement(x: &[f64], dt: f64, options: &DecayOptions) -> Result<LogDe
         decay_ratios,
         mean_decay_ratio,
         delta,
-        zeta: zeta_from_log_decrement(delta),
+        zeta: equivalent_damping_4_13(delta),
         delta_fit,
         zeta_fit,
         period,
@@ -212,6 +181,7 @@ pub fn log_decrement(x: &[f64], dt: f64, options: &DecayOptions) -> Result<LogDe
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::PI;
 
     fn free_decay(fn_hz: f64, zeta: f64, dt: f64, duration: f64) -> Vec<f64> {
         let w = 2.0 * PI * fn_hz;
@@ -222,17 +192,6 @@ mod tests {
                 (-zeta * w * t).exp() * (wd * t).cos()
             })
             .collect()
-    }
-
-    #[test]
-    fn conversions_round_trip() {
-        let delta = log_decrement_from_zeta(0.05);
-        assert!((delta - 0.314553).abs() < 1e-6);
-        assert!((zeta_from_log_decrement(delta) - 0.05).abs() < 1e-15);
-        assert_eq!(log_decrement_from_zeta(1.0), f64::INFINITY);
-        // On-off law at σ = 0.5: δ = ln 2.
-        assert!((log_decrement_from_sigma(0.5) - 2f64.ln()).abs() < 1e-15);
-        assert!((zeta_eq_from_sigma(0.5) - 0.1096526).abs() < 1e-7);
     }
 
     #[test]

@@ -392,7 +392,7 @@ pub fn residual_point(model: Model, sigma: f64, zeta: f64, omega: f64) -> Residu
     let peaks = &rec.positive_peaks;
     let ratio = decay_from_peaks(peaks).unwrap_or(0.0);
     let zeta_eq = if ratio > 0.0 {
-        theory::zeta_from_log_decrement(-ratio.ln())
+        theory::equivalent_damping_4_13(-ratio.ln())
     } else {
         1.0 // stopped within one cycle: no oscillation left (the optimum of 4.41, 4.42)
     };
@@ -405,7 +405,7 @@ pub fn residual_point(model: Model, sigma: f64, zeta: f64, omega: f64) -> Residu
             if keep <= 1e-12 {
                 1.0
             } else {
-                zeta + theory::zeta_from_log_decrement(-keep.ln())
+                zeta + theory::equivalent_damping_4_13(-keep.ln())
             }
         }
     };

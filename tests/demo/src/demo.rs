@@ -1,4 +1,4 @@
-//! `rigd demo`: the controller against an embedded simulated rig.
+//! The demo: the controller against an embedded simulated rig.
 //!
 //! Two runs of the thesis's shaker pulse (τ/T = 0.44, nylon 12 V): first with rigd holding
 //! the coils on (the passive rig), then with the combined strategy (6.6). Both go through
@@ -19,7 +19,7 @@ use rig_control::config::Config;
 use rig_protocol::RigName;
 use serde_json::{Value, json};
 
-use crate::{DaemonOptions, start};
+use rig_daemon::{DaemonOptions, start};
 
 #[derive(Debug, clap::Args, Clone)]
 pub struct DemoArgs {
@@ -145,7 +145,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         let mut passive = Config::default();
         passive.control.mode = "passive-on".into();
         rig_protocol::say!(
-            "rigd demo: 1/2 passive rig (coils held on), {} pulse, τ/T = {}",
+            "demo: 1/2 passive rig (coils held on), {} pulse, τ/T = {}",
             a.pulse,
             a.tau_hat
         );
@@ -156,7 +156,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         let mut combined = Config::default();
         combined.control.start_armed = true;
         rig_protocol::say!(
-            "rigd demo: 2/2 combined strategy (shock stage, then the residual on-off law)"
+            "demo: 2/2 combined strategy (shock stage, then the residual on-off law)"
         );
         let c = one_run(&rig, combined, &scenario, terminal, &stop, terminal)?;
         Ok((p, c))

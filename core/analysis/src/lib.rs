@@ -41,10 +41,7 @@ pub mod peaks;
 pub mod spectral;
 pub mod srs;
 
-pub use decay::{
-    DecayOptions, DecayPeaks, LogDecrement, log_decrement, log_decrement_from_sigma,
-    log_decrement_from_zeta, zeta_eq_from_sigma, zeta_from_log_decrement,
-};
+pub use decay::{DecayOptions, DecayPeaks, LogDecrement, log_decrement};
 pub use error::{AnalysisError, Result};
 pub use integrate::{
     FftIntegration, Integrated, cumulative_trapezoid, integrate_fft, integrate_rest_to_rest,

@@ -4,7 +4,7 @@
 use nalgebra::{Matrix2, Vector2};
 use rig_model::ResidualForm;
 use rig_model::laws::residual_switching_function;
-use rig_model::theory::zeta_from_log_decrement;
+use rig_model::theory::equivalent_damping_4_13;
 
 /// The on-off law with hysteresis and a minimum dwell time.
 ///
@@ -178,7 +178,7 @@ impl LiveDecay {
                     self.ratio = disp / p0;
                     self.period_s = (t_ns - t0) as f64 * 1e-9;
                     self.zeta_eq = if self.ratio > 0.0 && self.ratio < 1.0 {
-                        zeta_from_log_decrement(-self.ratio.ln())
+                        equivalent_damping_4_13(-self.ratio.ln())
                     } else {
                         0.0
                     };

@@ -8,24 +8,29 @@ pub fn decay_ratio_per_cycle(sigma: f64) -> f64 {
     1.0 - sigma
 }
 
-/// Logarithmic decrement of the on-off law, `δ = −ln(1 − σ)` (4.12).
-pub fn log_decrement(sigma: f64) -> f64 {
+/// Logarithmic decrement of the on-off law, `δ = −ln(1 − σ)` (4.12, 6.4).
+pub fn log_decrement_4_12(sigma: f64) -> f64 {
     -(1.0 - sigma).ln()
 }
 
-/// Damping ratio from a logarithmic decrement, `ζ = δ/√(4π² + δ²)` (4.13).
-pub fn zeta_from_log_decrement(delta: f64) -> f64 {
+/// Equivalent viscous damping ratio of a logarithmic decrement, `ζ = δ/√(4π² + δ²)` (4.13).
+pub fn equivalent_damping_4_13(delta: f64) -> f64 {
     delta / (4.0 * PI * PI + delta * delta).sqrt()
 }
 
-/// Logarithmic decrement of a viscously damped oscillator, `δ = 2πζ/√(1 − ζ²)`.
-pub fn log_decrement_from_zeta(zeta: f64) -> f64 {
-    2.0 * PI * zeta / (1.0 - zeta * zeta).sqrt()
+/// Logarithmic decrement of a viscously damped oscillator, the inverse of (4.13):
+/// `δ = 2πζ/√(1 − ζ²)`; `+∞` for `ζ ≥ 1` (no oscillation, so no decrement).
+pub fn log_decrement_inverse_4_13(zeta: f64) -> f64 {
+    if zeta >= 1.0 {
+        f64::INFINITY
+    } else {
+        2.0 * PI * zeta / (1.0 - zeta * zeta).sqrt()
+    }
 }
 
-/// Equivalent damping of the undamped on-off law (4.12, 4.13).
+/// Equivalent damping of the undamped on-off law, (4.12) into (4.13).
 pub fn zeta_eq(sigma: f64) -> f64 {
-    zeta_from_log_decrement(log_decrement(sigma))
+    equivalent_damping_4_13(log_decrement_4_12(sigma))
 }
 
 /// Small-σ asymptote of [`zeta_eq`], `σ/2π` (fig. 4.11).
@@ -109,6 +114,18 @@ pub fn srs_residual_undamped(shape: crate::pulse::Shape, r: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn decrement_and_damping_round_trip() {
+        let delta = log_decrement_inverse_4_13(0.05);
+        assert!((delta - 0.314553).abs() < 1e-6);
+        assert!((equivalent_damping_4_13(delta) - 0.05).abs() < 1e-15);
+        assert_eq!(log_decrement_inverse_4_13(1.0), f64::INFINITY);
+        assert_eq!(log_decrement_inverse_4_13(2.0), f64::INFINITY);
+        // On-off law at σ = 0.5: δ = ln 2.
+        assert!((log_decrement_4_12(0.5) - 2f64.ln()).abs() < 1e-15);
+        assert!((zeta_eq(0.5) - 0.1096526).abs() < 1e-7);
+    }
 
     #[test]
     fn zeta_eq_of_the_rig() {
