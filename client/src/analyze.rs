@@ -56,6 +56,128 @@ fn dt_of(t_ns: &[u64]) -> Result<f64> {
     Ok(d)
 }
 
+/// The base channel of a recording: the samples if it has them, else the telemetry.
+struct BaseSeries {
+    base: Vec<f64>,
+    times: Vec<u64>,
+    dt: f64,
+}
+
+impl BaseSeries {
+    fn of(accel: &[AccelSample], tel: &[Telemetry]) -> Result<Self> {
+        let (base, times): (Vec<f64>, Vec<u64>) = if !accel.is_empty() {
+            accel.iter().map(|s| (s.base_accel_mps2, s.t_ns)).unzip()
+        } else {
+            tel.iter().map(|t| (t.base_accel_mps2, t.t_ns)).unzip()
+        };
+        let dt = dt_of(&times)?;
+        Ok(Self { base, times, dt })
+    }
+}
+
+/// The controller's shock stage, as indices into the telemetry: (start, end).
+fn shock_stage(tel: &[Telemetry]) -> (Option<usize>, Option<usize>) {
+    let start = tel.iter().position(|t| t.stage == Stage::Shock as u32);
+    let end = start.and_then(|s| {
+        tel[s..]
+            .iter()
+            .position(|t| t.stage != Stage::Shock as u32)
+            .map(|e| s + e)
+    });
+    (start, end)
+}
+
+/// ζ_eq of the residual decay (4.11, 4.13) from the relative displacement after the pulse
+/// (simulator truth if recorded, the controller's estimate otherwise). The residual phase
+/// starts once the base is quiet: after the controller's shock stage and after the last base
+/// acceleration above 10 % of its peak, plus 10 ms.
+fn residual_decay(
+    series: &BaseSeries,
+    tel: &[Telemetry],
+    truth: &[SimTruth],
+    t_onset: u64,
+    t_end: Option<u64>,
+) -> Value {
+    let (disp, disp_t, source): (Vec<f64>, Vec<u64>, &str) = if !truth.is_empty() {
+        let (d, t) = truth
+            .iter()
+            .map(|x| (x.disp_m - x.base_disp_m, x.t_ns))
+            .unzip();
+        (d, t, "simulator truth")
+    } else {
+        let (d, t) = tel.iter().map(|x| (x.rel_disp_m, x.t_ns)).unzip();
+        (d, t, "controller estimate")
+    };
+    if disp.len() <= 100 {
+        return Value::Null;
+    }
+    let peak_base = maximax(&series.base);
+    let last_loud = series
+        .base
+        .iter()
+        .rposition(|v| v.abs() >= 0.1 * peak_base)
+        .map_or(t_onset, |i| series.times[i]);
+    let start_t = t_end.unwrap_or(t_onset).max(last_loud) + 10_000_000;
+    let i0 = disp_t.iter().position(|&t| t >= start_t).unwrap_or(0);
+    let d_dt = dt_of(&disp_t).unwrap_or(series.dt);
+    let options = DecayOptions {
+        peaks: DecayPeaks::Positive,
+        min_relative_amplitude: 0.05,
+        ..Default::default()
+    };
+    match log_decrement(&disp[i0..], d_dt, &options) {
+        Ok(d) => json!({
+            "source": source,
+            "zeta_eq": d.zeta,
+            "zeta_eq_fit": d.zeta_fit,
+            "decay_ratio_per_cycle": 1.0 / d.mean_decay_ratio,
+            "peaks_used": d.n_peaks,
+            "natural_frequency_hz": d.natural_frequency,
+        }),
+        Err(e) => json!({"source": source, "error": e.to_string()}),
+    }
+}
+
+/// The SRS of the base pulse (Smallwood) and its peak.
+fn srs_json(series: &BaseSeries, a: &AnalyzeArgs) -> Result<Value> {
+    let freqs = log_frequencies(a.srs_fmin, a.srs_fmax.min(0.1 / series.dt), 12.0)?;
+    let options = SrsOptions {
+        zeta: a.srs_zeta,
+        ..Default::default()
+    };
+    let srs = shock_response_spectrum(&series.base, series.dt, &freqs, &options)?;
+    let peak = srs
+        .iter()
+        .copied()
+        .fold(None::<rig_analysis::SrsPoint>, |m, p| match m {
+            Some(q) if q.maximax >= p.maximax => Some(q),
+            _ => Some(p),
+        });
+    Ok(json!({
+        "zeta": a.srs_zeta,
+        "peak": peak.map(|p| json!({"frequency_hz": p.frequency, "maximax_mps2": p.maximax})),
+        "points": srs.iter().map(|p| json!([p.frequency, p.primary, p.residual, p.maximax])).collect::<Vec<_>>(),
+        "columns": ["frequency_hz", "primary_mps2", "residual_mps2", "maximax_mps2"],
+    }))
+}
+
+/// Maximax of what was measured, what the controller estimated and, if simulated, the truth.
+fn maximax_json(accel: &[AccelSample], tel: &[Telemetry], truth: &[SimTruth]) -> Value {
+    let max_abs = |v: &mut dyn Iterator<Item = f64>| v.map(f64::abs).fold(0.0, f64::max);
+    let mut out = json!({
+        "measured_abs_accel_mps2": if accel.is_empty() { Value::Null } else { json!(max_abs(&mut accel.iter().map(|s| s.mass_accel_mps2))) },
+        "estimated_abs_disp_m": if tel.is_empty() { Value::Null } else { json!(max_abs(&mut tel.iter().map(|t| t.mass_disp_m))) },
+        "estimated_rel_disp_m": if tel.is_empty() { Value::Null } else { json!(max_abs(&mut tel.iter().map(|t| t.rel_disp_m))) },
+    });
+    if !truth.is_empty() {
+        out["true_abs_accel_mps2"] = json!(max_abs(&mut truth.iter().map(|x| x.accel_mps2)));
+        out["true_abs_disp_m"] = json!(max_abs(&mut truth.iter().map(|x| x.disp_m)));
+        out["true_rel_disp_m"] =
+            json!(max_abs(&mut truth.iter().map(|x| x.disp_m - x.base_disp_m)));
+    }
+    out
+}
+
 /// The analysis of one shock recording, as JSON.
 pub fn shock(path: &std::path::Path, a: &AnalyzeArgs) -> Result<Value> {
     let rec = Recording::load(path)?;
@@ -68,137 +190,35 @@ pub fn shock(path: &std::path::Path, a: &AnalyzeArgs) -> Result<Value> {
             path.display()
         );
     }
-    let base: Vec<f64> = if !accel.is_empty() {
-        accel.iter().map(|s| s.base_accel_mps2).collect()
-    } else {
-        tel.iter().map(|t| t.base_accel_mps2).collect()
-    };
-    let times: Vec<u64> = if !accel.is_empty() {
-        accel.iter().map(|s| s.t_ns).collect()
-    } else {
-        tel.iter().map(|t| t.t_ns).collect()
-    };
-    let dt = dt_of(&times)?;
-    let mass: Vec<f64> = accel.iter().map(|s| s.mass_accel_mps2).collect();
-
-    // Where the shock stage ended, from the controller's own stages (else from the base).
-    let shock_start = tel.iter().position(|t| t.stage == Stage::Shock as u32);
-    let shock_end = shock_start.and_then(|s| {
-        tel[s..]
-            .iter()
-            .position(|t| t.stage != Stage::Shock as u32)
-            .map(|e| s + e)
-    });
-    let peak_base = maximax(&base);
-    let onset_idx = base
+    let series = BaseSeries::of(&accel, &tel)?;
+    let (shock_start, shock_end) = shock_stage(&tel);
+    let peak_base = maximax(&series.base);
+    let onset_idx = series
+        .base
         .iter()
         .position(|v| v.abs() > 0.2 * peak_base)
         .unwrap_or(0);
-    let t_onset = times[onset_idx];
+    let t_onset = series.times[onset_idx];
     let t_end = shock_end.map(|e| tel[e].t_ns);
-
-    // Residual decay from the relative displacement after the pulse (truth if simulated,
-    // the controller's estimate otherwise).
-    let (disp, disp_t, source): (Vec<f64>, Vec<u64>, &str) = if !truth.is_empty() {
-        (
-            truth.iter().map(|x| x.disp_m - x.base_disp_m).collect(),
-            truth.iter().map(|x| x.t_ns).collect(),
-            "simulator truth",
-        )
-    } else {
-        (
-            tel.iter().map(|t| t.rel_disp_m).collect(),
-            tel.iter().map(|t| t.t_ns).collect(),
-            "controller estimate",
-        )
+    let shock_stage_s = match (shock_start, shock_end) {
+        (Some(s), Some(e)) => json!((tel[e].t_ns - tel[s].t_ns) as f64 * 1e-9),
+        _ => Value::Null,
     };
-    // The residual phase starts once the base is quiet: after the controller's shock stage,
-    // and after the last base acceleration above 10 % of its peak, plus 10 ms.
-    let last_loud = base
-        .iter()
-        .rposition(|v| v.abs() >= 0.1 * peak_base)
-        .map_or(t_onset, |i| times[i]);
-    let residual = if disp.len() > 100 {
-        let start_t = t_end.unwrap_or(t_onset).max(last_loud) + 10_000_000;
-        let i0 = disp_t.iter().position(|&t| t >= start_t).unwrap_or(0);
-        let d_dt = dt_of(&disp_t).unwrap_or(dt);
-        match log_decrement(
-            &disp[i0..],
-            d_dt,
-            &DecayOptions {
-                peaks: DecayPeaks::Positive,
-                min_relative_amplitude: 0.05,
-                ..Default::default()
-            },
-        ) {
-            Ok(d) => json!({
-                "source": source,
-                "zeta_eq": d.zeta,
-                "zeta_eq_fit": d.zeta_fit,
-                "decay_ratio_per_cycle": 1.0 / d.mean_decay_ratio,
-                "peaks_used": d.n_peaks,
-                "natural_frequency_hz": d.natural_frequency,
-            }),
-            Err(e) => json!({"source": source, "error": e.to_string()}),
-        }
-    } else {
-        Value::Null
-    };
-
-    let freqs = log_frequencies(a.srs_fmin, a.srs_fmax.min(0.1 / dt), 12.0)?;
-    let srs = shock_response_spectrum(
-        &base,
-        dt,
-        &freqs,
-        &SrsOptions {
-            zeta: a.srs_zeta,
-            ..Default::default()
-        },
-    )?;
-    let peak = srs
-        .iter()
-        .copied()
-        .fold(None::<rig_analysis::SrsPoint>, |m, p| match m {
-            Some(q) if q.maximax >= p.maximax => Some(q),
-            _ => Some(p),
-        });
-    let mut out = json!({
+    Ok(json!({
         "file": path.display().to_string(),
         "rig": rec.rig,
-        "samples": base.len(),
-        "sample_rate_hz": 1.0 / dt,
+        "samples": series.base.len(),
+        "sample_rate_hz": 1.0 / series.dt,
         "pulse": {
             "peak_base_accel_mps2": peak_base,
-            "onset_s": (t_onset - times[0]) as f64 * 1e-9,
-            "shock_stage_s": match (shock_start, shock_end) { (Some(s), Some(e)) => json!((tel[e].t_ns - tel[s].t_ns) as f64 * 1e-9), _ => Value::Null },
+            "onset_s": (t_onset - series.times[0]) as f64 * 1e-9,
+            "shock_stage_s": shock_stage_s,
         },
-        "maximax": {
-            "measured_abs_accel_mps2": if mass.is_empty() { Value::Null } else { json!(maximax(&mass)) },
-            "estimated_abs_disp_m": if tel.is_empty() { Value::Null } else { json!(tel.iter().map(|t| t.mass_disp_m.abs()).fold(0.0, f64::max)) },
-            "estimated_rel_disp_m": if tel.is_empty() { Value::Null } else { json!(tel.iter().map(|t| t.rel_disp_m.abs()).fold(0.0, f64::max)) },
-        },
-        "residual": residual,
-        "srs": {
-            "zeta": a.srs_zeta,
-            "peak": peak.map(|p| json!({"frequency_hz": p.frequency, "maximax_mps2": p.maximax})),
-            "points": srs.iter().map(|p| json!([p.frequency, p.primary, p.residual, p.maximax])).collect::<Vec<_>>(),
-            "columns": ["frequency_hz", "primary_mps2", "residual_mps2", "maximax_mps2"],
-        },
+        "maximax": maximax_json(&accel, &tel, &truth),
+        "residual": residual_decay(&series, &tel, &truth, t_onset, t_end),
+        "srs": srs_json(&series, a)?,
         "recording": rec.metadata,
-    });
-    if !truth.is_empty() {
-        out["maximax"]["true_abs_accel_mps2"] =
-            json!(truth.iter().map(|x| x.accel_mps2.abs()).fold(0.0, f64::max));
-        out["maximax"]["true_abs_disp_m"] =
-            json!(truth.iter().map(|x| x.disp_m.abs()).fold(0.0, f64::max));
-        out["maximax"]["true_rel_disp_m"] = json!(
-            truth
-                .iter()
-                .map(|x| (x.disp_m - x.base_disp_m).abs())
-                .fold(0.0, f64::max)
-        );
-    }
-    Ok(out)
+    }))
 }
 
 fn identify(path: &std::path::Path, segment_s: f64) -> Result<Value> {

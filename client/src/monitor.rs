@@ -459,12 +459,9 @@ fn tui(
 
 fn draw(f: &mut ratatui::Frame, rig: &RigName, a: &MonitorArgs, st: &State, note: &str) {
     use ratatui::layout::{Constraint, Layout};
-    use ratatui::style::{Color, Style};
-    use ratatui::symbols::Marker;
-    use ratatui::text::Line;
-    use ratatui::widgets::{Axis, Block, Chart, Dataset, GraphType, List, Paragraph};
+    use ratatui::style::Color;
+    use ratatui::widgets::{Block, List, Paragraph};
 
-    let area = f.area();
     let rows = Layout::vertical([
         Constraint::Length(4),
         Constraint::Percentage(24),
@@ -472,7 +469,39 @@ fn draw(f: &mut ratatui::Frame, rig: &RigName, a: &MonitorArgs, st: &State, note
         Constraint::Percentage(24),
         Constraint::Min(6),
     ])
-    .split(area);
+    .split(f.area());
+    f.render_widget(
+        Paragraph::new(header_lines(st, note))
+            .block(Block::bordered().title(format!(" rig {} ", rig.as_str()))),
+        rows[0],
+    );
+    let w = a.window;
+    let base = ("base acceleration", "m/s²", Color::Cyan);
+    draw_chart(f, &st.base, base, w, rows[1]);
+    let mass = ("mass acceleration", "m/s²", Color::Yellow);
+    draw_chart(f, &st.mass, mass, w, rows[2]);
+    let disp = ("estimated displacement v − ξ", "mm", Color::Green);
+    draw_chart(f, &st.disp, disp, w, rows[3]);
+    let bottom =
+        Layout::horizontal([Constraint::Percentage(35), Constraint::Percentage(65)]).split(rows[4]);
+    let energy = ("energy V", "mJ", Color::Magenta);
+    draw_chart(f, &st.energy, energy, w, bottom[0]);
+    let items: Vec<String> = st
+        .events
+        .iter()
+        .take(bottom[1].height as usize)
+        .cloned()
+        .collect();
+    f.render_widget(
+        List::new(items).block(Block::bordered().title(" events, alarms, faults ")),
+        bottom[1],
+    );
+}
+
+/// The dashboard's three header lines: stage and law, rates and timing, fault.
+fn header_lines(st: &State, note: &str) -> Vec<ratatui::text::Line<'static>> {
+    use ratatui::style::{Color, Style};
+    use ratatui::text::Line;
 
     let s = st.status.unwrap_or_default();
     let stage = Stage::from_u32(s.stage).map_or("?", |v| v.as_str());
@@ -483,7 +512,7 @@ fn draw(f: &mut ratatui::Frame, rig: &RigName, a: &MonitorArgs, st: &State, note
     } else {
         Style::default().fg(Color::Red)
     };
-    let header = vec![
+    vec![
         Line::from(format!(
             "stage {stage:<9} mode {:<11} armed {:<3} coils {coil:<3}  switches {:<6} ζ_eq live {:.3} (theory {:.3})  decay/cycle {:.3}",
             Mode::from_u32(s.mode).map_or("?", |v| v.as_str()),
@@ -506,75 +535,43 @@ fn draw(f: &mut ratatui::Frame, rig: &RigName, a: &MonitorArgs, st: &State, note
             s.delay_limit_s * 1e3,
         )),
         Line::styled(format!("fault {}   {note}", fault.as_str()), fault_style),
-    ];
-    f.render_widget(
-        Paragraph::new(header).block(Block::bordered().title(format!(" rig {} ", rig.as_str()))),
-        rows[0],
-    );
+    ]
+}
 
-    let chart =
-        |f: &mut ratatui::Frame, env: &Envelope, title: &str, unit: &str, color: Color, area| {
-            let pts = env.points();
-            let (t0, t1) = env.time_bounds();
-            let (lo, hi) = env.bounds();
-            let pad = ((hi - lo) * 0.1).max(1e-9);
-            let ds = Dataset::default()
-                .marker(Marker::Braille)
-                .graph_type(GraphType::Line)
-                .style(Style::default().fg(color))
-                .data(&pts);
-            let c = Chart::new(vec![ds])
-                .block(Block::bordered().title(format!(" {title} [{unit}], last {} s ", a.window)))
-                .x_axis(
-                    Axis::default()
-                        .bounds([t0, t1])
-                        .labels([format!("{t0:.1}"), format!("{t1:.1}")]),
-                )
-                .y_axis(
-                    Axis::default()
-                        .bounds([lo - pad, hi + pad])
-                        .labels([format!("{lo:.3}"), format!("{hi:.3}")]),
-                );
-            f.render_widget(c, area);
-        };
-    chart(
-        f,
-        &st.base,
-        "base acceleration",
-        "m/s²",
-        Color::Cyan,
-        rows[1],
-    );
-    chart(
-        f,
-        &st.mass,
-        "mass acceleration",
-        "m/s²",
-        Color::Yellow,
-        rows[2],
-    );
-    chart(
-        f,
-        &st.disp,
-        "estimated displacement v − ξ",
-        "mm",
-        Color::Green,
-        rows[3],
-    );
+/// One strip chart of the last `window_s` seconds: (title, unit, colour).
+fn draw_chart(
+    f: &mut ratatui::Frame,
+    env: &Envelope,
+    (title, unit, color): (&str, &str, ratatui::style::Color),
+    window_s: f64,
+    area: ratatui::layout::Rect,
+) {
+    use ratatui::style::Style;
+    use ratatui::symbols::Marker;
+    use ratatui::widgets::{Axis, Block, Chart, Dataset, GraphType};
 
-    let bottom =
-        Layout::horizontal([Constraint::Percentage(35), Constraint::Percentage(65)]).split(rows[4]);
-    chart(f, &st.energy, "energy V", "mJ", Color::Magenta, bottom[0]);
-    let items: Vec<String> = st
-        .events
-        .iter()
-        .take(bottom[1].height as usize)
-        .cloned()
-        .collect();
-    f.render_widget(
-        List::new(items).block(Block::bordered().title(" events, alarms, faults ")),
-        bottom[1],
-    );
+    let pts = env.points();
+    let (t0, t1) = env.time_bounds();
+    let (lo, hi) = env.bounds();
+    let pad = ((hi - lo) * 0.1).max(1e-9);
+    let ds = Dataset::default()
+        .marker(Marker::Braille)
+        .graph_type(GraphType::Line)
+        .style(Style::default().fg(color))
+        .data(&pts);
+    let c = Chart::new(vec![ds])
+        .block(Block::bordered().title(format!(" {title} [{unit}], last {window_s} s ")))
+        .x_axis(
+            Axis::default()
+                .bounds([t0, t1])
+                .labels([format!("{t0:.1}"), format!("{t1:.1}")]),
+        )
+        .y_axis(
+            Axis::default()
+                .bounds([lo - pad, hi + pad])
+                .labels([format!("{lo:.3}"), format!("{hi:.3}")]),
+        );
+    f.render_widget(c, area);
 }
 
 #[cfg(test)]

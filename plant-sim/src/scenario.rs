@@ -181,6 +181,39 @@ impl Scenario {
     }
 
     pub fn build(&self) -> Result<Built> {
+        let (preset, rig) = self.rig()?;
+        self.check_run()?;
+        let initial_level = match self.initial_coil.as_str() {
+            "on" => 1.0,
+            "off" => 0.0,
+            c => bail!("initial coil = {c:?} is not valid: use on or off"),
+        };
+        let (tau_s, needs_tau) = self.tau(rig.period_on())?;
+        let pulse = self.pulse(tau_s)?;
+        let (mass_sensor, base_sensor) = self.sensors();
+        let repeat_s = if self.repeat_s == 0.0 {
+            None
+        } else {
+            rig_model::Plant::new(rig, pulse.clone(), self.onset_s, initial_level)
+                .set_repeat(self.repeat_s)
+                .map_err(|e| anyhow::anyhow!("repeat = {} s: {e}", self.repeat_s))?;
+            Some(self.repeat_s)
+        };
+        Ok(Built {
+            repeat_s,
+            rig,
+            preset,
+            tau_s: if needs_tau { tau_s } else { pulse.duration() },
+            pulse,
+            pulse_name: self.pulse.clone(),
+            initial_level,
+            mass_sensor,
+            base_sensor,
+        })
+    }
+
+    /// The rig of the preset with the scenario's damping, coil and model choices.
+    fn rig(&self) -> Result<(Preset, RigParams)> {
         let preset = Preset::parse(&self.preset).map_err(|e| anyhow::anyhow!("preset: {e}"))?;
         let mut rig = preset.params();
         if let Some(z) = self.zeta {
@@ -206,6 +239,11 @@ impl Scenario {
             m => bail!("model = {m:?} is not valid: use simple or compound"),
         }
         rig.validate().map_err(|e| anyhow::anyhow!("rig: {e}"))?;
+        Ok((preset, rig))
+    }
+
+    /// The run's own ranges: rate, duration, onset, delay, noise, fault times.
+    fn check_run(&self) -> Result<()> {
         if !(self.rate_hz >= 100.0 && self.rate_hz <= 100_000.0) {
             bail!("rate = {} Hz is out of range: 100 to 100000", self.rate_hz);
         }
@@ -231,12 +269,19 @@ impl Scenario {
         if !(0.0..=1.0).contains(&self.noise_g_rms) {
             bail!("noise = {} g rms is out of range: [0, 1]", self.noise_g_rms);
         }
-        let initial_level = match self.initial_coil.as_str() {
-            "on" => 1.0,
-            "off" => 0.0,
-            c => bail!("initial coil = {c:?} is not valid: use on or off"),
-        };
-        let t_on = rig.period_on();
+        if let Some(f) = self.faults.iter().find(|f| f.at_s > self.duration_s) {
+            bail!(
+                "fault {:?} at {} s is after the end of the run ({} s)",
+                f.kind,
+                f.at_s,
+                self.duration_s
+            );
+        }
+        Ok(())
+    }
+
+    /// The pulse duration τ, s, and whether the pulse takes one (`t_on`: the coils-on period).
+    fn tau(&self, t_on: f64) -> Result<(f64, bool)> {
         let tau_s = match (self.tau_s, self.tau_hat) {
             (Some(_), Some(_)) => bail!("give the pulse duration as tau or tau-hat, not both"),
             (Some(t), None) => t,
@@ -251,6 +296,11 @@ impl Scenario {
         if needs_tau && !(tau_s > 0.0 && tau_s <= 10.0) {
             bail!("pulse duration τ = {tau_s} s is out of range: (0, 10]");
         }
+        Ok((tau_s, needs_tau))
+    }
+
+    /// The base excitation named by `pulse`, with its amplitude checked.
+    fn pulse(&self, tau_s: f64) -> Result<Pulse> {
         let amp = self.amplitude;
         let check_amp = |a: f64, unit: &str, max: f64| -> Result<f64> {
             if a.is_finite() && a.abs() <= max && a != 0.0 {
@@ -259,7 +309,7 @@ impl Scenario {
                 bail!("amplitude = {a} {unit} is out of range: non-zero, |a| <= {max}")
             }
         };
-        let pulse = match self.pulse.as_str() {
+        Ok(match self.pulse.as_str() {
             "none" => Pulse::None,
             "versed-sine" => Pulse::VersedSine {
                 amplitude_m: check_amp(amp.unwrap_or(0.5e-3), "m", 0.05)?,
@@ -297,16 +347,16 @@ impl Scenario {
                 tau_s,
                 pulse::SHAKER_ZETA,
             ),
-            p if p.starts_with("csv:") => {
-                let path = PathBuf::from(&p[4..]);
-                let scale = amp.unwrap_or(1.0);
-                load_csv(&path, scale)?
-            }
+            p if p.starts_with("csv:") => load_csv(&PathBuf::from(&p[4..]), amp.unwrap_or(1.0))?,
             p => bail!(
                 "pulse = {p:?} is not valid: use versed-sine, half-sine, rectangular, impulse \
                  (hammer), ideal-impulse, decaying-sine, shaker, random, csv:FILE or none"
             ),
-        };
+        })
+    }
+
+    /// The two accelerometers with the scenario's noise and offsets: (mass, base).
+    fn sensors(&self) -> (SensorParams, SensorParams) {
         let mut mass_sensor = SensorParams::mass_default();
         let mut base_sensor = SensorParams::base_default();
         for (s, off) in [
@@ -316,36 +366,7 @@ impl Scenario {
             s.noise_mps2_rms = self.noise_g_rms * G;
             s.true_offset_v = off;
         }
-        for f in &self.faults {
-            if f.at_s > self.duration_s {
-                bail!(
-                    "fault {:?} at {} s is after the end of the run ({} s)",
-                    f.kind,
-                    f.at_s,
-                    self.duration_s
-                );
-            }
-        }
-        let repeat_s = if self.repeat_s == 0.0 {
-            None
-        } else {
-            rig_model::Plant::new(rig, pulse.clone(), self.onset_s, initial_level)
-                .set_repeat(self.repeat_s)
-                .map_err(|e| anyhow::anyhow!("repeat = {} s: {e}", self.repeat_s))?;
-            Some(self.repeat_s)
-        };
-        let pulse_name = self.pulse.clone();
-        Ok(Built {
-            repeat_s,
-            rig,
-            preset,
-            tau_s: if needs_tau { tau_s } else { pulse.duration() },
-            pulse,
-            pulse_name,
-            initial_level,
-            mass_sensor,
-            base_sensor,
-        })
+        (mass_sensor, base_sensor)
     }
 }
 

@@ -163,6 +163,11 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     })();
     let _ = rig_protocol::remove_prefix_resources(&prefix);
     let (p, c) = result?;
+    print_comparison(a, &p, &c)
+}
+
+/// The passive and switching runs side by side, as text or JSON.
+fn print_comparison(a: &DemoArgs, p: &Value, c: &Value) -> Result<()> {
     let get = |v: &Value, path: &[&str]| {
         path.iter()
             .fold(v, |v, k| &v[*k])
@@ -200,7 +205,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     }
     println!();
     println!(
-        "rigd demo — nylon 12 V rig (σ = 0.484), {} pulse, τ/T = {}",
+        "demo — nylon 12 V rig (σ = 0.484), {} pulse, τ/T = {}",
         a.pulse, a.tau_hat
     );
     println!(
@@ -208,12 +213,12 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         "", "passive", "switching", "change"
     );
     for (label, path, scale) in rows {
-        let (x, y) = (get(&p, &path) * scale, get(&c, &path) * scale);
+        let (x, y) = (get(p, &path) * scale, get(c, &path) * scale);
         println!("{label:<44} {x:>12.4} {y:>12.4} {:>9}", pct(x, y));
     }
     let (zp, zc) = (
-        get(&p, &["residual", "zeta_eq"]),
-        get(&c, &["residual", "zeta_eq"]),
+        get(p, &["residual", "zeta_eq"]),
+        get(c, &["residual", "zeta_eq"]),
     );
     println!(
         "{:<44} {zp:>12.4} {zc:>12.4} {:>9}",
@@ -231,13 +236,13 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         "loop latency p50 / p99 (µs, lock-step)",
         format!(
             "{:.0} / {:.0}",
-            get(&p, &["latency_us", "p50"]),
-            get(&p, &["latency_us", "p99"])
+            get(p, &["latency_us", "p50"]),
+            get(p, &["latency_us", "p99"])
         ),
         format!(
             "{:.0} / {:.0}",
-            get(&c, &["latency_us", "p50"]),
-            get(&c, &["latency_us", "p99"])
+            get(c, &["latency_us", "p50"]),
+            get(c, &["latency_us", "p99"])
         )
     );
     println!();
