@@ -315,194 +315,209 @@ fn sim_vs_theory(
 
 pub fn run(sweep: Sweep) -> Result<()> {
     match sweep {
-        Sweep::Srs(a) => {
-            let shape = Shape::parse(&a.pulse).with_context(|| {
-                format!(
-                    "--pulse {:?}: use versed-sine, half-sine or rectangular",
-                    a.pulse
-                )
-            })?;
-            check_positive("--tau-hat", &a.tau_hat.0)?;
-            if !(0.0..1.0).contains(&a.zeta) {
-                bail!("--zeta {}: must be in [0, 1)", a.zeta);
-            }
-            let rows: Vec<Vec<f64>> = par_map(&a.tau_hat.0, |&r| {
-                let p = studies::srs_point(shape, r, a.zeta);
-                vec![p.tau_hat, p.primary, p.residual, p.maximax]
-            });
-            write_csv("tau_hat,primary,residual,maximax", &rows)?;
-            let col = |i: usize| rows.iter().map(|r| (r[0], r[i])).collect::<Vec<_>>();
-            plot(
-                &a.plot.plot,
-                vec![
-                    Panel::new(
-                        &format!("SRS, {} pulse, ζ = {}", shape.name(), a.zeta),
-                        "τ/T",
-                        "response / pulse amplitude",
-                    )
-                    .with(Series::line("maximax", col(3)))
-                    .with(Series::dashed("residual", col(2)))
-                    .with(Series::line("primary", col(1))),
-                ],
-            )
-        }
-        Sweep::Shock(a) => {
-            let m = model(&a.model)?;
-            let (sigmas, damping) = match &a.preset {
-                Some(name) => {
-                    let p = Preset::parse(name)?;
-                    (vec![p.params().sigma()], Damping::Preset(p))
-                }
-                None => {
-                    let s = a
-                        .sigma
-                        .as_ref()
-                        .context("--sigma LIST is required (or --preset)")?;
-                    (s.0.clone(), Damping::Fixed(a.zeta))
-                }
-            };
-            check_sigma(&sigmas)?;
-            check_positive("--tau-hat", &a.tau_hat.0)?;
-            if m == Model::Compound && (a.omega <= 0.0 || sigmas.contains(&0.0)) {
-                bail!("the compound model needs --omega > 0 and σ > 0");
-            }
-            for (name, l) in [("--delay1", &a.delay1.0), ("--delay2", &a.delay2.0)] {
-                if let Some(d) = l.iter().find(|d| !(0.0..=1.0).contains(*d)) {
-                    bail!("{name} {d}: a fraction of τ in [0, 1]");
-                }
-            }
-            let mut cases = Vec::new();
-            for &t in &a.tau_hat.0 {
-                for &s in &sigmas {
-                    for &d1 in &a.delay1.0 {
-                        for &d2 in &a.delay2.0 {
-                            cases.push((t, s, d1, d2));
-                        }
-                    }
-                }
-            }
-            let rows: Vec<Vec<f64>> = par_map(&cases, |&(t, s, d1, d2)| {
-                let p = studies::shock_point(m, s, t, d1, d2, a.omega, damping);
-                vec![
-                    p.tau_hat,
-                    p.sigma,
-                    p.delay1,
-                    p.delay2,
-                    p.abs_disp_ratio,
-                    p.rel_disp_ratio,
-                    p.abs_accel_ratio,
-                ]
-            });
-            write_csv(
-                "tau_hat,sigma,delay1,delay2,abs_disp_ratio,rel_disp_ratio,abs_accel_ratio",
-                &rows,
-            )?;
-            let mk = |title: &str, col: usize| {
-                let mut p = Panel::new(title, "σ", "switched / passive maximax");
-                p.series = series_by(&rows, 0, 1, col, "τ/T");
-                p
-            };
-            plot(
-                &a.plot.plot,
-                vec![
-                    mk("absolute displacement (fig. 3.6)", 4),
-                    mk("relative displacement (fig. 3.7)", 5),
-                    mk("absolute acceleration (fig. 3.8)", 6),
-                ],
-            )
-        }
-        Sweep::Residual(a) => {
-            let m = model(&a.model)?;
-            check_sigma(&a.sigma.0)?;
-            if let Some(z) = a.zeta.0.iter().find(|z| !(0.0..0.5).contains(*z)) {
-                bail!("--zeta {z}: must be in [0, 0.5) (the law is for lightly damped rigs)");
-            }
-            let mut cases = Vec::new();
-            for &z in &a.zeta.0 {
-                for &s in &a.sigma.0 {
-                    cases.push((s, z));
-                }
-            }
-            let rows: Vec<Vec<f64>> = par_map(&cases, |&(s, z)| {
-                let p = studies::residual_point(m, s, z, a.omega);
-                vec![
-                    p.sigma,
-                    p.zeta,
-                    p.decay_ratio_per_cycle,
-                    p.zeta_eq,
-                    p.zeta_eq_theory,
-                ]
-            });
-            write_csv(
-                "sigma,zeta,decay_ratio_per_cycle,zeta_eq,zeta_eq_theory",
-                &rows,
-            )?;
-            let p = sim_vs_theory(
-                "equivalent damping of the on-off law (figs 4.11, 4.13)",
-                "ζ_eq",
-                &rows,
-                (1, 0, 3, 4),
-                ("simulated, ζ", "theory, ζ"),
-            );
-            plot(&a.plot.plot, vec![p])
-        }
-        Sweep::Impact(a) => {
-            check_sigma(&a.sigma.0)?;
-            check_positive("--omega", &a.omega.0)?;
-            check_positive("--sigma", &a.sigma.0)?;
-            let mut cases = Vec::new();
-            for &o in &a.omega.0 {
-                for &s in &a.sigma.0 {
-                    cases.push((o, s));
-                }
-            }
-            let rows: Vec<Vec<f64>> = par_map(&cases, |&(o, s)| {
-                let p = studies::impact_point(o, s);
-                vec![
-                    p.omega,
-                    p.sigma,
-                    p.mu,
-                    p.energy_dissipated_pct,
-                    p.energy_dissipated_pct_theory,
-                ]
-            });
-            write_csv(
-                "omega,sigma,mu,energy_dissipated_pct,energy_dissipated_pct_theory",
-                &rows,
-            )?;
-            let p = sim_vs_theory(
-                "energy dissipated at the first impact (fig. 4.19)",
-                "% of the energy",
-                &rows,
-                (0, 1, 3, 4),
-                ("simulated, Ω", "(4.38), Ω"),
-            );
-            plot(&a.plot.plot, vec![p])
-        }
+        Sweep::Srs(a) => srs(a),
+        Sweep::Shock(a) => shock(a),
+        Sweep::Residual(a) => residual(a),
+        Sweep::Impact(a) => impact(a),
         Sweep::ClosedLoop(a) => closed_loop(*a),
-        Sweep::DelayStability(a) => {
-            check_sigma(&a.sigma.0)?;
-            check_positive("--sigma", &a.sigma.0)?;
-            let rows: Vec<Vec<f64>> = par_map(&a.sigma.0, |&s| {
-                vec![s, studies::max_stable_delay_over_tm(s)]
-            });
-            write_csv("sigma,max_stable_delay_over_tm", &rows)?;
-            plot(
-                &a.plot.plot,
-                vec![
-                    Panel::new(
-                        "largest stable switching delay (fig. E2)",
-                        "σ",
-                        "delay / T_m",
-                    )
-                    .with(Series::line(
-                        "stability limit",
-                        rows.iter().map(|r| (r[0], r[1])).collect(),
-                    )),
-                ],
+        Sweep::DelayStability(a) => delay_stability(a),
+    }
+}
+
+/// Passive SDOF shock response spectrum (figs 2.5-2.9).
+fn srs(a: SrsArgs) -> Result<()> {
+    let shape = Shape::parse(&a.pulse).with_context(|| {
+        format!(
+            "--pulse {:?}: use versed-sine, half-sine or rectangular",
+            a.pulse
+        )
+    })?;
+    check_positive("--tau-hat", &a.tau_hat.0)?;
+    if !(0.0..1.0).contains(&a.zeta) {
+        bail!("--zeta {}: must be in [0, 1)", a.zeta);
+    }
+    let rows: Vec<Vec<f64>> = par_map(&a.tau_hat.0, |&r| {
+        let p = studies::srs_point(shape, r, a.zeta);
+        vec![p.tau_hat, p.primary, p.residual, p.maximax]
+    });
+    write_csv("tau_hat,primary,residual,maximax", &rows)?;
+    let col = |i: usize| rows.iter().map(|r| (r[0], r[i])).collect::<Vec<_>>();
+    plot(
+        &a.plot.plot,
+        vec![
+            Panel::new(
+                &format!("SRS, {} pulse, ζ = {}", shape.name(), a.zeta),
+                "τ/T",
+                "response / pulse amplitude",
             )
+            .with(Series::line("maximax", col(3)))
+            .with(Series::dashed("residual", col(2)))
+            .with(Series::line("primary", col(1))),
+        ],
+    )
+}
+
+/// Shock stage (3.3): switched over passive maximax (figs 3.6-3.10, 3.22-3.25).
+fn shock(a: ShockArgs) -> Result<()> {
+    let m = model(&a.model)?;
+    let (sigmas, damping) = match &a.preset {
+        Some(name) => {
+            let p = Preset::parse(name)?;
+            (vec![p.params().sigma()], Damping::Preset(p))
+        }
+        None => {
+            let s = a
+                .sigma
+                .as_ref()
+                .context("--sigma LIST is required (or --preset)")?;
+            (s.0.clone(), Damping::Fixed(a.zeta))
+        }
+    };
+    check_sigma(&sigmas)?;
+    check_positive("--tau-hat", &a.tau_hat.0)?;
+    if m == Model::Compound && (a.omega <= 0.0 || sigmas.contains(&0.0)) {
+        bail!("the compound model needs --omega > 0 and σ > 0");
+    }
+    for (name, l) in [("--delay1", &a.delay1.0), ("--delay2", &a.delay2.0)] {
+        if let Some(d) = l.iter().find(|d| !(0.0..=1.0).contains(*d)) {
+            bail!("{name} {d}: a fraction of τ in [0, 1]");
         }
     }
+    let mut cases = Vec::new();
+    for &t in &a.tau_hat.0 {
+        for &s in &sigmas {
+            for &d1 in &a.delay1.0 {
+                for &d2 in &a.delay2.0 {
+                    cases.push((t, s, d1, d2));
+                }
+            }
+        }
+    }
+    let rows: Vec<Vec<f64>> = par_map(&cases, |&(t, s, d1, d2)| {
+        let p = studies::shock_point(m, s, t, d1, d2, a.omega, damping);
+        vec![
+            p.tau_hat,
+            p.sigma,
+            p.delay1,
+            p.delay2,
+            p.abs_disp_ratio,
+            p.rel_disp_ratio,
+            p.abs_accel_ratio,
+        ]
+    });
+    write_csv(
+        "tau_hat,sigma,delay1,delay2,abs_disp_ratio,rel_disp_ratio,abs_accel_ratio",
+        &rows,
+    )?;
+    let mk = |title: &str, col: usize| {
+        let mut p = Panel::new(title, "σ", "switched / passive maximax");
+        p.series = series_by(&rows, 0, 1, col, "τ/T");
+        p
+    };
+    plot(
+        &a.plot.plot,
+        vec![
+            mk("absolute displacement (fig. 3.6)", 4),
+            mk("relative displacement (fig. 3.7)", 5),
+            mk("absolute acceleration (fig. 3.8)", 6),
+        ],
+    )
+}
+
+/// Residual on-off law (4.3): decay and equivalent damping (figs 4.11, 4.13, 4.20).
+fn residual(a: ResidualArgs) -> Result<()> {
+    let m = model(&a.model)?;
+    check_sigma(&a.sigma.0)?;
+    if let Some(z) = a.zeta.0.iter().find(|z| !(0.0..0.5).contains(*z)) {
+        bail!("--zeta {z}: must be in [0, 0.5) (the law is for lightly damped rigs)");
+    }
+    let mut cases = Vec::new();
+    for &z in &a.zeta.0 {
+        for &s in &a.sigma.0 {
+            cases.push((s, z));
+        }
+    }
+    let rows: Vec<Vec<f64>> = par_map(&cases, |&(s, z)| {
+        let p = studies::residual_point(m, s, z, a.omega);
+        vec![
+            p.sigma,
+            p.zeta,
+            p.decay_ratio_per_cycle,
+            p.zeta_eq,
+            p.zeta_eq_theory,
+        ]
+    });
+    write_csv(
+        "sigma,zeta,decay_ratio_per_cycle,zeta_eq,zeta_eq_theory",
+        &rows,
+    )?;
+    let p = sim_vs_theory(
+        "equivalent damping of the on-off law (figs 4.11, 4.13)",
+        "ζ_eq",
+        &rows,
+        (1, 0, 3, 4),
+        ("simulated, ζ", "theory, ζ"),
+    );
+    plot(&a.plot.plot, vec![p])
+}
+
+/// Compound model: energy dissipated by one impact (4.38, figs 4.18-4.21).
+fn impact(a: ImpactArgs) -> Result<()> {
+    check_sigma(&a.sigma.0)?;
+    check_positive("--omega", &a.omega.0)?;
+    check_positive("--sigma", &a.sigma.0)?;
+    let mut cases = Vec::new();
+    for &o in &a.omega.0 {
+        for &s in &a.sigma.0 {
+            cases.push((o, s));
+        }
+    }
+    let rows: Vec<Vec<f64>> = par_map(&cases, |&(o, s)| {
+        let p = studies::impact_point(o, s);
+        vec![
+            p.omega,
+            p.sigma,
+            p.mu,
+            p.energy_dissipated_pct,
+            p.energy_dissipated_pct_theory,
+        ]
+    });
+    write_csv(
+        "omega,sigma,mu,energy_dissipated_pct,energy_dissipated_pct_theory",
+        &rows,
+    )?;
+    let p = sim_vs_theory(
+        "energy dissipated at the first impact (fig. 4.19)",
+        "% of the energy",
+        &rows,
+        (0, 1, 3, 4),
+        ("simulated, Ω", "(4.38), Ω"),
+    );
+    plot(&a.plot.plot, vec![p])
+}
+
+/// Largest switching delay before the on-off law goes unstable (App. D, fig. E2).
+fn delay_stability(a: DelayArgs) -> Result<()> {
+    check_sigma(&a.sigma.0)?;
+    check_positive("--sigma", &a.sigma.0)?;
+    let rows: Vec<Vec<f64>> = par_map(&a.sigma.0, |&s| {
+        vec![s, studies::max_stable_delay_over_tm(s)]
+    });
+    write_csv("sigma,max_stable_delay_over_tm", &rows)?;
+    plot(
+        &a.plot.plot,
+        vec![
+            Panel::new(
+                "largest stable switching delay (fig. E2)",
+                "σ",
+                "delay / T_m",
+            )
+            .with(Series::line(
+                "stability limit",
+                rows.iter().map(|r| (r[0], r[1])).collect(),
+            )),
+        ],
+    )
 }
 
 fn split_names(s: &str) -> Vec<String> {
