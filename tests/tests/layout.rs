@@ -1,0 +1,83 @@
+//! The layout's rules, checked on the dependency graph itself (`cargo tree`, offline: the
+//! test binaries were built, so every package is on the machine): the production binaries
+//! link only what they run, and a shared library never depends on a process package.
+
+use std::process::Command;
+
+/// The packages in `package`'s normal (non-dev, non-build) dependency tree.
+fn normal_deps(package: &str) -> Vec<String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args([
+            "tree",
+            "--offline",
+            "-e",
+            "normal",
+            "--prefix",
+            "none",
+            "-p",
+            package,
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run cargo tree");
+    assert!(
+        out.status.success(),
+        "cargo tree -p {package}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut names: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
+        .collect();
+    names.sort();
+    names.dedup();
+    names
+}
+
+#[test]
+fn rigd_and_rig_daq_link_no_simulator_ui_recording_or_plotting() {
+    let deps = normal_deps("rig-daemon");
+    assert!(deps.contains(&"iceoryx2".to_owned()), "{deps:?}");
+    for banned in [
+        "plant-sim",
+        "rig-client",
+        "rig-demo",
+        "rig-analysis",
+        "rig-plot",
+        "ratatui",
+        "crossterm",
+        "mcap",
+        "zstd",
+        "plotters",
+        "png",
+    ] {
+        assert!(
+            !deps.iter().any(|d| d == banned),
+            "rig-daemon (rigd, rig-daq) depends on {banned}"
+        );
+    }
+}
+
+#[test]
+fn shared_libraries_never_depend_on_a_process_package() {
+    let processes = [
+        "rig-daemon",
+        "plant-sim",
+        "rig-client",
+        "rig-tests",
+        "rig-demo",
+    ];
+    for lib in [
+        "rig-protocol",
+        "rig-model",
+        "rig-control",
+        "rig-analysis",
+        "rig-plot",
+    ] {
+        let deps = normal_deps(lib);
+        for p in processes {
+            assert!(!deps.iter().any(|d| d == p), "{lib} depends on {p}");
+        }
+    }
+}
