@@ -7,14 +7,14 @@ pub mod server;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 use std::time::Duration;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use crossbeam::channel::bounded;
 use crossbeam::queue::ArrayQueue;
 use rig_control::config::Config;
 use rig_protocol::RigName;
+use rig_protocol::lifecycle::{self, Running};
 
 pub use rt::WaitMode;
 
@@ -31,9 +31,8 @@ pub struct Daemon {
     pub stop: Arc<AtomicBool>,
     pub shared: Arc<rt::RtShared>,
     pub rt_report: String,
-    rt: Option<JoinHandle<()>>,
-    server: Option<JoinHandle<()>>,
-    rt_done: Arc<AtomicBool>,
+    rt: Running<rt::RtTask>,
+    server: Running<server::ServerTask>,
 }
 
 /// Starts the control thread and the server; returns once both have created their ports,
@@ -48,9 +47,7 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
     let (req_tx, req_rx) = bounded(16);
     let (resp_tx, resp_rx) = bounded(16);
     let shared = Arc::new(rt::RtShared::default());
-    let rt_done = Arc::new(AtomicBool::new(false));
 
-    let (ready_tx, ready_rx) = bounded(2);
     let rt_opts = rt::RtOptions {
         rig: opt.rig.clone(),
         wait,
@@ -64,93 +61,54 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         requests: req_rx,
         responses: resp_tx,
     };
-    let rt_cfg = cfg.clone();
-    let rt_shared = shared.clone();
-    let rt_stop = stop.clone();
-    let rt_done2 = rt_done.clone();
-    let rt = std::thread::Builder::new()
-        .name("rigd-control".into())
-        .spawn(move || {
-            // Marks the end even if the loop panics, so the server can finish.
-            struct Done(Arc<AtomicBool>);
-            impl Drop for Done {
-                fn drop(&mut self) {
-                    self.0.store(true, Ordering::Relaxed);
-                }
-            }
-            let _done = Done(rt_done2);
-            rt::run(rt_cfg, rt_opts, rt_channels, rt_shared, rt_stop, ready_tx)
-        })
-        .context("cannot start the control thread")?;
-    let rt_report = match ready_rx.recv_timeout(Duration::from_secs(10)) {
-        Ok(rt::Startup::Ready(report)) => report,
-        Ok(rt::Startup::Failed(e)) => {
-            let _ = rt.join();
-            bail!("{e}");
-        }
-        Err(_) => bail!("the control thread did not start within 10 s"),
-    };
+    let (rt_cfg, rt_shared) = (cfg.clone(), shared.clone());
+    let (rt, report) = lifecycle::spawn("rigd-control", stop.clone(), move || {
+        rt::RtTask::open(rt_cfg, rt_opts, rt_channels, rt_shared)
+    })?;
 
-    let (sready_tx, sready_rx) = bounded(1);
     let srv_channels = server::ServerChannels {
         events: ev_rx,
         status,
         requests: req_tx,
         responses: resp_rx,
     };
-    let srv_shared = shared.clone();
-    let srv_stop = stop.clone();
-    let srv_done = rt_done.clone();
-    let rig = opt.rig.clone();
-    let server = std::thread::Builder::new()
-        .name("rigd-server".into())
-        .spawn(move || {
-            server::run(
-                rig,
-                cfg,
-                srv_channels,
-                srv_shared,
-                srv_stop,
-                srv_done,
-                sready_tx,
-            )
-        })
-        .context("cannot start the server thread")?;
-    match sready_rx.recv_timeout(Duration::from_secs(10)) {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => {
+    let (rig, srv_shared, rt_done) = (opt.rig.clone(), shared.clone(), rt.finished());
+    let started = lifecycle::spawn("rigd-server", stop.clone(), move || {
+        server::ServerTask::open(rig, cfg, srv_channels, srv_shared, rt_done)
+    });
+    let server = match started {
+        Ok((server, ())) => server,
+        Err(e) => {
             stop.store(true, Ordering::Relaxed);
             let _ = rt.join();
-            let _ = server.join();
-            bail!("{e}");
+            return Err(e.into());
         }
-        Err(_) => bail!("the server thread did not start within 10 s"),
-    }
+    };
     Ok(Daemon {
         stop,
         shared,
-        rt_report,
-        rt: Some(rt),
-        server: Some(server),
-        rt_done,
+        rt_report: report.one_line(),
+        rt,
+        server,
     })
 }
 
 impl Daemon {
     /// Waits for both threads. Returns an error if the control thread panicked (after it
     /// commanded the safe state).
-    pub fn join(mut self) -> Result<()> {
-        let rt = self.rt.take().expect("joined once").join();
+    pub fn join(self) -> Result<()> {
+        let rt = self.rt.join();
         self.stop.store(true, Ordering::Relaxed);
-        let _ = self.server.take().expect("joined once").join();
+        let _ = self.server.join();
         match rt {
-            Ok(()) => Ok(()),
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(never)) => match never {},
             Err(_) => bail!("the control thread panicked; the safe coil state was commanded"),
         }
     }
 
     pub fn is_finished(&self) -> bool {
-        self.rt_done.load(Ordering::Relaxed)
+        self.rt.is_finished()
     }
 
     /// How long ago the control loop last turned (zero before its first turn).

@@ -3,20 +3,30 @@
 //! It owns its own iceoryx2 node and ports (they are not `Send`), and talks to the rest of
 //! rigd only through bounded, lock-free queues: events and status snapshots out, operator
 //! requests in. It never logs, never blocks on anything but the sample wake-up, and sends the
-//! safe coil state on shutdown, on a sample timeout and when it panics.
+//! safe coil state on shutdown, on a sample timeout and when it panics (its [`Task::safe`],
+//! which the lifecycle runs however the loop ends).
 
-use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::convert::Infallible;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use crossbeam::channel::{Receiver, Sender};
 use crossbeam::queue::ArrayQueue;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
 use rig_control::config::Config;
 use rig_control::{Operator, Outcome, Pipeline, Refusal, SampleIn};
+use rig_protocol::lifecycle::{
+    Flow, OpenError, Task, exclusive_publisher, listener, node, notifier, publisher, subscriber,
+};
+use rig_protocol::service::ACCEL_BUFFER;
 use rig_protocol::{
-    AccelSample, CoilCommand, CommandReason, Event, NodeOptions, RigName, RigStatus, Telemetry,
-    create_node, mono_ns, open_topic, open_wakeup,
+    AccelSample, CoilCommand, CommandReason, Event, RigName, RigNode, RigStatus, Telemetry,
+    mono_ns, realtime,
 };
 
 /// A request from the control server, applied between two samples.
@@ -134,264 +144,293 @@ pub struct RtOptions {
     pub stall_at_seq: Option<(u64, u64)>,
 }
 
-/// How the control thread's start went.
-pub enum Startup {
-    /// Ports created; the real-time report line.
-    Ready(String),
-    Failed(String),
-}
-
-/// Creates the control thread's ports and runs the loop until `stop`. `ready` receives
-/// `Ok` once the ports exist (or the reason they could not be created).
-pub fn run(
-    cfg: Config,
+/// The control thread as a [`Task`]: its ports, the pipeline and the loop's bookkeeping.
+/// Opened on the control thread itself (iceoryx2's ports are not `Send`).
+pub struct RtTask {
+    coil_pub: Publisher<ipc::Service, CoilCommand, ()>,
+    coil_notifier: Notifier<ipc::Service>,
+    accel_sub: Subscriber<ipc::Service, AccelSample, ()>,
+    accel_listener: Listener<ipc::Service>,
+    telemetry_pub: Publisher<ipc::Service, Telemetry, ()>,
+    _node: RigNode,
+    realtime: realtime::Report,
     opt: RtOptions,
     ch: RtChannels,
     shared: Arc<RtShared>,
-    stop: Arc<AtomicBool>,
-    ready: Sender<Startup>,
-) {
-    let setup = || -> Result<_, String> {
-        let node = create_node(
-            &opt.rig,
-            &NodeOptions {
-                node_name: "rigd".into(),
-            },
-        )
-        .map_err(|e| e.to_string())?;
-        let coil = open_topic::<CoilCommand>(&node).map_err(|e| e.to_string())?;
+    pipe: Pipeline,
+    out: Outcome,
+    stats: ComputeStats,
+    started: Instant,
+    /// Start of the current 1 s window of the rate and compute statistics.
+    window: Instant,
+    window_samples: u64,
+    rate_hz: f64,
+    last_status: Instant,
+    last_sample: Instant,
+    last_turn: Instant,
+    timeout_ns: u64,
+}
+
+impl RtTask {
+    /// Creates the control thread's ports and applies its real-time options.
+    pub fn open(
+        cfg: Config,
+        opt: RtOptions,
+        ch: RtChannels,
+        shared: Arc<RtShared>,
+    ) -> Result<Self, OpenError> {
+        let node = node(&opt.rig, "rigd")?;
         // The coil service admits exactly one publisher: this is what refuses a second rigd.
-        let coil_pub = coil.publisher_builder().create().map_err(|e| {
-            format!(
-                "cannot drive {r}/coil ({e:?}): another controller already publishes the coil \
-                 commands of rig {r:?}; only one rigd may run per rig (stop it, or use another \
-                 --rig)",
-                r = opt.rig.as_str()
-            )
-        })?;
-        let coil_notifier = open_wakeup::<CoilCommand>(&node)
-            .map_err(|e| e.to_string())?
-            .notifier_builder()
-            .create()
-            .map_err(|e| format!("coil wake-up notifier: {e:?}"))?;
-        let accel = open_topic::<AccelSample>(&node).map_err(|e| e.to_string())?;
-        let accel_sub = accel
-            .subscriber_builder()
-            .buffer_size(rig_protocol::service::ACCEL_BUFFER)
-            .create()
-            .map_err(|e| format!("cannot subscribe {}/accel: {e:?}", opt.rig))?;
-        let accel_listener = open_wakeup::<AccelSample>(&node)
-            .map_err(|e| e.to_string())?
-            .listener_builder()
-            .create()
-            .map_err(|e| format!("accel wake-up listener: {e:?}"))?;
-        let telemetry = open_topic::<Telemetry>(&node).map_err(|e| e.to_string())?;
-        let telemetry_pub = telemetry
-            .publisher_builder()
-            .create()
-            .map_err(|e| format!("cannot publish {}/telemetry: {e:?}", opt.rig))?;
-        Ok((
-            node,
+        let coil_pub = exclusive_publisher::<CoilCommand>(&node, "rigd")?;
+        let coil_notifier = notifier::<CoilCommand>(&node)?;
+        let accel_sub = subscriber::<AccelSample>(&node, ACCEL_BUFFER, None)?;
+        let accel_listener = listener::<AccelSample>(&node)?;
+        let telemetry_pub = publisher::<Telemetry>(&node)?;
+        let realtime = cfg
+            .timing
+            .apply_realtime(opt.wait == WaitMode::Busy)
+            .map_err(|reason| OpenError::RealtimeRefused { reason })?;
+        let now = Instant::now();
+        Ok(Self {
             coil_pub,
             coil_notifier,
             accel_sub,
             accel_listener,
             telemetry_pub,
-        ))
-    };
-    let (node, coil_pub, coil_notifier, accel_sub, accel_listener, telemetry_pub) = match setup() {
-        Ok(p) => p,
-        Err(e) => {
-            let _ = ready.send(Startup::Failed(e));
-            return;
-        }
-    };
-    let rt = match cfg.timing.apply_realtime(cfg.timing.wait == "busy") {
-        Ok(rt) => rt,
-        Err(e) => {
-            let _ = ready.send(Startup::Failed(e));
-            return;
-        }
-    };
-    let realtime_bits = rt.flags;
-    let _ = ready.send(Startup::Ready(rt.one_line()));
-    let _node = node;
+            _node: node,
+            realtime,
+            timeout_ns: opt.sample_timeout.as_nanos() as u64,
+            opt,
+            ch,
+            shared,
+            pipe: Pipeline::new(cfg),
+            out: Outcome::default(),
+            stats: ComputeStats::new(),
+            started: now,
+            window: now,
+            window_samples: 0,
+            rate_hz: 0.0,
+            // The first status goes out at once: rigctl status must never see an empty one.
+            last_status: now - Duration::from_secs(1),
+            last_sample: now,
+            last_turn: now,
+        })
+    }
 
-    let mut pipe = Pipeline::new(cfg);
-    let mut out = Outcome::default();
-    let mut stats = ComputeStats::new();
-    let started = Instant::now();
-    let mut window = Instant::now();
-    // The first status goes out at once: rigctl status must never see an empty one.
-    let mut last_status = Instant::now() - Duration::from_secs(1);
-    let mut last_sample = Instant::now();
-    let mut window_samples = 0u64;
-    let mut rate_hz = 0.0;
-    let mut last_turn = Instant::now();
-    let timeout_ns = opt.sample_timeout.as_nanos() as u64;
-
-    let full_status = |pipe: &Pipeline, stats: &ComputeStats, rate_hz: f64| {
-        let mut st = pipe.status();
-        st.uptime_s = started.elapsed().as_secs_f64();
-        st.sample_rate_hz = rate_hz;
-        st.compute_p99_ns = stats.p99_ns;
-        st.compute_max_ns = stats.max_ns;
-        st.realtime = realtime_bits;
+    fn full_status(&self) -> RigStatus {
+        let mut st = self.pipe.status();
+        st.uptime_s = self.started.elapsed().as_secs_f64();
+        st.sample_rate_hz = self.rate_hz;
+        st.compute_p99_ns = self.stats.p99_ns;
+        st.compute_max_ns = self.stats.max_ns;
+        st.realtime = self.realtime.flags;
         st
-    };
-    let send_cmd = |cmd: &CoilCommand| {
+    }
+
+    fn send_cmd(&self, cmd: &CoilCommand) {
         let mut c = *cmd;
         c.publish_mono_ns = mono_ns();
-        let _ = coil_pub.send_copy(c);
-        let _ = coil_notifier.notify();
-    };
-    let push_events = |out: &Outcome, shared: &RtShared| {
-        for e in out.events() {
+        let _ = self.coil_pub.send_copy(c);
+        let _ = self.coil_notifier.notify();
+    }
+
+    fn push_events(&self) {
+        for e in self.out.events() {
             let mut e = *e;
             e.mono_ns = mono_ns();
-            if ch.events.try_send(e).is_err() {
-                shared.events_dropped.fetch_add(1, Ordering::Relaxed);
+            if self.ch.events.try_send(e).is_err() {
+                self.shared.events_dropped.fetch_add(1, Ordering::Relaxed);
             }
         }
-    };
+    }
 
-    let body = AssertUnwindSafe(|| {
-        while !stop.load(Ordering::Relaxed) {
-            // A loop that stood still longer than the sample timeout (process stopped,
-            // thread starved) had its commands stop: the plant's watchdog made the coils safe
-            // meanwhile, and what waits in the queue is history. Safe state, fresh start.
-            let turn = Instant::now();
-            let gap = turn - last_turn;
-            last_turn = turn;
-            shared.heartbeat_mono_ns.store(mono_ns(), Ordering::Relaxed);
-            if gap > opt.sample_timeout && pipe.control_stalled(&mut out, gap.as_secs_f64() * 1e3) {
-                send_cmd(&out.command);
-                push_events(&out, &shared);
-                shared.safe_state_sent.store(true, Ordering::Relaxed);
+    /// Sends the safe command the pipeline just decided on, with its events.
+    fn command_safe_state(&self) {
+        self.send_cmd(&self.out.command);
+        self.push_events();
+        self.shared.safe_state_sent.store(true, Ordering::Relaxed);
+    }
+
+    /// A loop that stood still longer than the sample timeout (process stopped, thread
+    /// starved) had its commands stop: the plant's watchdog made the coils safe meanwhile,
+    /// and what waits in the queue is history. Safe state, fresh start.
+    fn check_stall(&mut self) {
+        let turn = Instant::now();
+        let gap = turn - self.last_turn;
+        self.last_turn = turn;
+        self.shared
+            .heartbeat_mono_ns
+            .store(mono_ns(), Ordering::Relaxed);
+        if gap > self.opt.sample_timeout
+            && self
+                .pipe
+                .control_stalled(&mut self.out, gap.as_secs_f64() * 1e3)
+        {
+            self.command_safe_state();
+        }
+    }
+
+    /// Operator requests, at a sample boundary.
+    fn serve_requests(&mut self) {
+        while let Ok(req) = self.ch.requests.try_recv() {
+            let resp = self.apply(req);
+            // The server waits for this answer; a full queue means it gave up already.
+            let _ = self.ch.responses.try_send(resp);
+        }
+    }
+
+    fn apply(&mut self, req: ToRt) -> FromRt {
+        match req {
+            ToRt::Op { id, op } => {
+                let result = self.pipe.operator(op, &mut self.out);
+                self.push_events();
+                FromRt::Done {
+                    id,
+                    result,
+                    status: self.full_status(),
+                }
             }
-            // Operator requests, at a sample boundary.
-            while let Ok(req) = ch.requests.try_recv() {
-                let resp = match req {
-                    ToRt::Op { id, op } => {
-                        let result = pipe.operator(op, &mut out);
-                        push_events(&out, &shared);
-                        FromRt::Done {
-                            id,
-                            result,
-                            status: full_status(&pipe, &stats, rate_hz),
-                        }
+            ToRt::Config { id, cfg } => match self.pipe.apply_config(cfg, &mut self.out) {
+                Ok(old) => {
+                    self.push_events();
+                    FromRt::Applied {
+                        id,
+                        old,
+                        status: self.full_status(),
                     }
-                    ToRt::Config { id, cfg } => match pipe.apply_config(cfg, &mut out) {
-                        Ok(old) => {
-                            push_events(&out, &shared);
-                            FromRt::Applied {
-                                id,
-                                old,
-                                status: full_status(&pipe, &stats, rate_hz),
-                            }
-                        }
-                        Err((refusal, returned)) => FromRt::Refused {
-                            id,
-                            refusal,
-                            returned,
-                            status: full_status(&pipe, &stats, rate_hz),
-                        },
-                    },
-                };
-                // The server waits for this answer; a full queue means it gave up already.
-                let _ = ch.responses.try_send(resp);
-            }
+                }
+                Err((refusal, returned)) => FromRt::Refused {
+                    id,
+                    refusal,
+                    returned,
+                    status: self.full_status(),
+                },
+            },
+        }
+    }
 
-            let mut got = 0u32;
-            while let Ok(Some(sample)) = accel_sub.receive() {
-                let recv = mono_ns();
-                let s: AccelSample = *sample;
-                drop(sample);
-                got += 1;
-                last_sample = Instant::now();
-                if s.publish_mono_ns != 0 && recv.saturating_sub(s.publish_mono_ns) > timeout_ns {
-                    // Too old to act on (its command would reach the coils a timeout late):
-                    // the pipeline sees the gap and restarts its estimates.
-                    shared.stale_skipped.fetch_add(1, Ordering::Relaxed);
-                    continue;
-                }
-                if opt.panic_at_seq == Some(s.seq) {
-                    panic!("test hook: panic injected at sample {}", s.seq);
-                }
-                if let Some((seq, ms)) = opt.stall_at_seq
-                    && seq == s.seq
+    /// Takes every waiting sample through the pipeline; returns how many came.
+    fn take_samples(&mut self) -> u32 {
+        let mut got = 0u32;
+        while let Ok(Some(sample)) = self.accel_sub.receive() {
+            let recv = mono_ns();
+            let s: AccelSample = *sample;
+            drop(sample);
+            got += 1;
+            self.last_sample = Instant::now();
+            self.on_sample(&s, recv);
+        }
+        got
+    }
+
+    /// One sample: pipeline, command out, telemetry and events.
+    fn on_sample(&mut self, s: &AccelSample, recv: u64) {
+        if s.publish_mono_ns != 0 && recv.saturating_sub(s.publish_mono_ns) > self.timeout_ns {
+            // Too old to act on (its command would reach the coils a timeout late):
+            // the pipeline sees the gap and restarts its estimates.
+            self.shared.stale_skipped.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        if self.opt.panic_at_seq == Some(s.seq) {
+            panic!("test hook: panic injected at sample {}", s.seq);
+        }
+        if let Some((seq, ms)) = self.opt.stall_at_seq
+            && seq == s.seq
+        {
+            std::thread::sleep(Duration::from_millis(ms));
+        }
+        let t0 = Instant::now();
+        self.pipe.process(
+            &SampleIn {
+                seq: s.seq,
+                t_ns: s.t_ns,
+                base_accel_mps2: s.base_accel_mps2,
+                mass_accel_mps2: s.mass_accel_mps2,
+                flags: s.flags,
+            },
+            &mut self.out,
+        );
+        let compute = t0.elapsed().as_nanos() as u64;
+        self.send_cmd(&self.out.command);
+        if !self.out.duplicate {
+            self.stats.add(compute);
+            self.out.telemetry.compute_ns = compute;
+            self.out.telemetry.sample_age_ns = recv.saturating_sub(s.publish_mono_ns);
+            let _ = self.telemetry_pub.send_copy(self.out.telemetry);
+            self.push_events();
+            self.window_samples += 1;
+        }
+    }
+
+    /// No sample this turn: the sample timeout, then wait for the next one.
+    fn idle(&mut self) {
+        if self.last_sample.elapsed() > self.opt.sample_timeout
+            && self.pipe.samples_stopped(&mut self.out)
+        {
+            self.command_safe_state();
+        }
+        match self.opt.wait {
+            WaitMode::Busy => std::hint::spin_loop(),
+            WaitMode::Event => {
+                // 1 ms turns keep the sample timeout and operator requests prompt; with the
+                // samples stopped, 10 ms (the source's notification still wakes the thread at
+                // once): a rigd whose source is gone idles at ~0.3 %.
+                let turn = if self.pipe.is_stopped() { 10 } else { 1 };
+                if self
+                    .accel_listener
+                    .timed_wait(|_| {}, Duration::from_millis(turn))
+                    .is_err()
                 {
-                    std::thread::sleep(Duration::from_millis(ms));
+                    // A wait that fails at once would make this SCHED_FIFO thread spin and
+                    // starve its core: wait the turn out by sleeping.
+                    std::thread::sleep(Duration::from_millis(turn));
                 }
-                let t0 = Instant::now();
-                pipe.process(
-                    &SampleIn {
-                        seq: s.seq,
-                        t_ns: s.t_ns,
-                        base_accel_mps2: s.base_accel_mps2,
-                        mass_accel_mps2: s.mass_accel_mps2,
-                        flags: s.flags,
-                    },
-                    &mut out,
-                );
-                let compute = t0.elapsed().as_nanos() as u64;
-                send_cmd(&out.command);
-                if !out.duplicate {
-                    stats.add(compute);
-                    out.telemetry.compute_ns = compute;
-                    out.telemetry.sample_age_ns = recv.saturating_sub(s.publish_mono_ns);
-                    let _ = telemetry_pub.send_copy(out.telemetry);
-                    push_events(&out, &shared);
-                    window_samples += 1;
-                }
-            }
-
-            if got == 0 {
-                if last_sample.elapsed() > opt.sample_timeout && pipe.samples_stopped(&mut out) {
-                    send_cmd(&out.command);
-                    push_events(&out, &shared);
-                    shared.safe_state_sent.store(true, Ordering::Relaxed);
-                }
-                match opt.wait {
-                    WaitMode::Busy => std::hint::spin_loop(),
-                    WaitMode::Event => {
-                        // 1 ms turns keep the sample timeout and operator requests prompt; with
-                        // the samples stopped, 10 ms (the source's notification still wakes
-                        // the thread at once): a rigd whose source is gone idles at ~0.3 %.
-                        let turn = if pipe.is_stopped() { 10 } else { 1 };
-                        if accel_listener
-                            .timed_wait(|_| {}, Duration::from_millis(turn))
-                            .is_err()
-                        {
-                            // A wait that fails at once would make this SCHED_FIFO thread
-                            // spin and starve its core: wait the turn out by sleeping.
-                            std::thread::sleep(Duration::from_millis(turn));
-                        }
-                    }
-                }
-            }
-
-            if window.elapsed() >= Duration::from_secs(1) {
-                stats.roll();
-                rate_hz = window_samples as f64 / window.elapsed().as_secs_f64();
-                window_samples = 0;
-                window = Instant::now();
-            }
-            if last_status.elapsed() >= Duration::from_millis(100) {
-                last_status = Instant::now();
-                ch.status.force_push(full_status(&pipe, &stats, rate_hz));
             }
         }
-    });
-    let result = catch_unwind(body);
-    // Whatever ended the loop (stop request or panic), the coils go to the safe state.
-    let cmd = pipe.safe_command(CommandReason::Shutdown);
-    send_cmd(&cmd);
-    shared.safe_state_sent.store(true, Ordering::Relaxed);
-    // Give the subscribers a moment: a port dropped right after sending may lose the sample.
-    std::thread::sleep(Duration::from_millis(20));
-    ch.status.force_push(full_status(&pipe, &stats, rate_hz));
-    if let Err(panic) = result {
-        std::panic::resume_unwind(panic);
+    }
+
+    /// The 1 s statistics window and the 10 Hz status snapshot.
+    fn bookkeeping(&mut self) {
+        if self.window.elapsed() >= Duration::from_secs(1) {
+            self.stats.roll();
+            self.rate_hz = self.window_samples as f64 / self.window.elapsed().as_secs_f64();
+            self.window_samples = 0;
+            self.window = Instant::now();
+        }
+        if self.last_status.elapsed() >= Duration::from_millis(100) {
+            self.last_status = Instant::now();
+            self.ch.status.force_push(self.full_status());
+        }
+    }
+}
+
+impl Task for RtTask {
+    /// What the real-time setup granted (rigd logs it).
+    type Ready = realtime::Report;
+    type Error = Infallible;
+    type Output = ();
+
+    fn ready(&self) -> realtime::Report {
+        self.realtime.clone()
+    }
+
+    fn process(&mut self) -> Result<Flow, Infallible> {
+        self.check_stall();
+        self.serve_requests();
+        if self.take_samples() == 0 {
+            self.idle();
+        }
+        self.bookkeeping();
+        Ok(Flow::Continue)
+    }
+
+    /// Whatever ended the loop (stop request or panic), the coils go to the safe state.
+    fn safe(mut self) {
+        let cmd = self.pipe.safe_command(CommandReason::Shutdown);
+        self.send_cmd(&cmd);
+        self.shared.safe_state_sent.store(true, Ordering::Relaxed);
+        // Give the subscribers a moment: a port dropped right after sending may lose the sample.
+        std::thread::sleep(Duration::from_millis(20));
+        self.ch.status.force_push(self.full_status());
     }
 }

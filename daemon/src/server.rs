@@ -2,19 +2,23 @@
 //! `<rig>/control` request-response server. Nothing here can hold up the control thread: it
 //! only exchanges messages with it through bounded queues.
 
+use std::convert::Infallible;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use crossbeam::channel::{Receiver, RecvTimeoutError, Sender};
 use crossbeam::queue::ArrayQueue;
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::ipc;
 use rig_control::config::Config;
 use rig_control::{ConfigError, Operator, Refusal};
+use rig_protocol::lifecycle::{Flow, OpenError, PortKind, Task, node, publisher};
+use rig_protocol::service::CONTROL_SUFFIX;
 use rig_protocol::{
-    ControlError, ControlOp, ControlResponse, Event, EventKind, Mode, NodeOptions,
-    PROTOCOL_VERSION, RigName, RigStatus, Stage, create_node, open_control, open_topic, read_text,
-    write_text,
+    ControlError, ControlOp, ControlRequest, ControlResponse, Event, EventKind, Mode,
+    PROTOCOL_VERSION, RigName, RigNode, RigStatus, Stage, open_control, read_text, write_text,
 };
 
 use crate::rt::{FromRt, RtShared, ToRt};
@@ -69,73 +73,277 @@ fn refusal_code(r: &Refusal) -> ControlError {
     }
 }
 
-/// Runs until `stop` and `rt_done` are both set; then publishes what is left.
-#[allow(clippy::too_many_arguments)]
-pub fn run(
-    rig: RigName,
-    cfg: Config,
+/// The server as a [`Task`]: its ports, the configuration it mirrors (for `get` and `set`)
+/// and the latest status. Runs until the stop request; its safe step goes on until the
+/// control thread has finished, then publishes what is left.
+pub struct ServerTask {
+    events_pub: Publisher<ipc::Service, Event, ()>,
+    status_pub: Publisher<ipc::Service, RigStatus, ()>,
+    server: ControlServer,
+    _node: RigNode,
     ch: ServerChannels,
     shared: Arc<RtShared>,
-    stop: Arc<AtomicBool>,
+    /// Set when the control thread is over (its safe step ran).
     rt_done: Arc<AtomicBool>,
-    ready: Sender<Result<(), String>>,
-) {
-    let setup = || -> Result<_, String> {
-        let node = create_node(
-            &rig,
-            &NodeOptions {
-                node_name: "rigd-ctl".into(),
-            },
-        )
-        .map_err(|e| e.to_string())?;
-        let events = open_topic::<Event>(&node)
-            .map_err(|e| e.to_string())?
-            .publisher_builder()
-            .create()
-            .map_err(|e| format!("cannot publish {rig}/events: {e:?}"))?;
-        let status = open_topic::<RigStatus>(&node)
-            .map_err(|e| e.to_string())?
-            .publisher_builder()
-            .create()
-            .map_err(|e| format!("cannot publish {rig}/status: {e:?}"))?;
-        let server = open_control(&node)
-            .map_err(|e| e.to_string())?
+    mirror: Config,
+    latest: RigStatus,
+    last_status_pub: Instant,
+    next_id: u64,
+    reported_drops: u64,
+}
+
+type ControlServer =
+    iceoryx2::port::server::Server<ipc::Service, ControlRequest, (), ControlResponse, ()>;
+
+impl ServerTask {
+    /// Creates the server's ports and waits for the control thread's first status.
+    pub fn open(
+        rig: RigName,
+        cfg: Config,
+        ch: ServerChannels,
+        shared: Arc<RtShared>,
+        rt_done: Arc<AtomicBool>,
+    ) -> Result<Self, OpenError> {
+        let node = node(&rig, "rigd-ctl")?;
+        let events_pub = publisher::<Event>(&node)?;
+        let status_pub = publisher::<RigStatus>(&node)?;
+        let server = open_control(&node)?
             .server_builder()
             .create()
-            .map_err(|e| format!("cannot serve {rig}/control: {e:?} (is another rigd running?)"))?;
-        Ok((node, events, status, server))
-    };
-    let (_node, events_pub, status_pub, server) = match setup() {
-        Ok(p) => p,
-        Err(e) => {
-            let _ = ready.send(Err(e));
+            .map_err(|e| OpenError::AlreadyRunning {
+                kind: PortKind::Server,
+                service: rig.service(CONTROL_SUFFIX),
+                process: "rigd",
+                rig: rig.to_string(),
+                reason: format!("{e:?}"),
+            })?;
+        let mut task = Self {
+            events_pub,
+            status_pub,
+            server,
+            _node: node,
+            ch,
+            shared,
+            rt_done,
+            mirror: cfg,
+            latest: RigStatus::default(),
+            last_status_pub: Instant::now(),
+            next_id: 1,
+            reported_drops: 0,
+        };
+        // The control thread publishes its first status right away; answer nobody before it.
+        let t0 = Instant::now();
+        while task.latest.version == 0 && t0.elapsed() < Duration::from_secs(2) {
+            match task.ch.status.pop() {
+                Some(s) => task.latest = s,
+                None => std::thread::sleep(Duration::from_millis(1)),
+            }
+        }
+        task.last_status_pub = Instant::now();
+        Ok(task)
+    }
+
+    /// One turn: events and status out, then (unless `finishing`) the operators' requests.
+    fn turn(&mut self, finishing: bool) {
+        let mut busy = self.forward_events();
+        while let Some(s) = self.ch.status.pop() {
+            // A snapshot taken before the answer to an operator request is older than it.
+            if s.uptime_s >= self.latest.uptime_s {
+                self.latest = s;
+            }
+        }
+        if self.last_status_pub.elapsed() >= Duration::from_millis(100) || finishing {
+            self.last_status_pub = Instant::now();
+            let _ = self.status_pub.send_copy(self.latest);
+            // A subscriber that connects late gets the event history when the publisher
+            // updates its connections, which otherwise only happens on the next event.
+            let _ = self.events_pub.update_connections();
+        }
+        if finishing {
             return;
         }
-    };
-    let _ = ready.send(Ok(()));
-
-    let mut mirror = cfg;
-    let mut latest = RigStatus::default();
-    // The control thread publishes its first status right away; answer nobody before it.
-    let t0 = Instant::now();
-    while latest.version == 0 && t0.elapsed() < Duration::from_secs(2) {
-        match ch.status.pop() {
-            Some(s) => latest = s,
-            None => std::thread::sleep(Duration::from_millis(1)),
+        busy |= self.serve();
+        if !busy {
+            // Operators wait at most 5 ms more for an answer; an idle rigd costs ~0.2 % of a
+            // core instead of 2 % (1000 wake-ups a second).
+            std::thread::sleep(Duration::from_millis(5));
         }
     }
-    let mut last_status_pub = Instant::now();
-    let mut next_id = 1u64;
-    let mut reported_drops = 0u64;
 
-    let ask_rt = |req: ToRt, id: u64| -> Option<FromRt> {
-        if ch.requests.try_send(req).is_err() {
+    /// The control thread's events to the log and `<rig>/events`; true if there were any.
+    fn forward_events(&mut self) -> bool {
+        let mut busy = false;
+        while let Ok(e) = self.ch.events.try_recv() {
+            busy = true;
+            log_event(&e);
+            let _ = self.events_pub.send_copy(e);
+        }
+        let drops = self.shared.events_dropped.load(Ordering::Relaxed);
+        if drops > self.reported_drops {
+            tracing::warn!(
+                "{} events were dropped (the event queue was full)",
+                drops - self.reported_drops
+            );
+            self.reported_drops = drops;
+        }
+        busy
+    }
+
+    /// Answers the waiting requests; true if there were any.
+    fn serve(&mut self) -> bool {
+        let mut busy = false;
+        while let Ok(Some(active)) = self.server.receive() {
+            busy = true;
+            let resp = self.answer(&active);
+            if let Err(e) = active.send_copy(resp) {
+                tracing::warn!("could not answer a control request: {e:?}");
+            }
+        }
+        busy
+    }
+
+    fn answer(&mut self, req: &ControlRequest) -> ControlResponse {
+        let id = req.request_id;
+        let latest = self.latest;
+        if req.version != PROTOCOL_VERSION {
+            return response(
+                id,
+                ControlError::Version,
+                latest,
+                0.0,
+                &format!(
+                    "protocol version {} not supported (rigd speaks {PROTOCOL_VERSION})",
+                    req.version
+                ),
+            );
+        }
+        match ControlOp::from_u32(req.op) {
+            None => response(
+                id,
+                ControlError::UnknownOp,
+                latest,
+                0.0,
+                &format!("unknown operation {}", req.op),
+            ),
+            Some(ControlOp::GetStatus) => {
+                let st = Stage::from_u32(latest.stage).map_or("?", |s| s.as_str());
+                response(id, ControlError::Ok, latest, 0.0, &format!("stage {st}"))
+            }
+            Some(ControlOp::GetParam) => {
+                let key = read_text(&req.key);
+                match self.mirror.get(&key) {
+                    Ok(v) => response(id, ControlError::Ok, latest, v, &format!("{key} = {v}")),
+                    Err(e) => response(id, ControlError::UnknownKey, latest, 0.0, &e.to_string()),
+                }
+            }
+            Some(ControlOp::Arm) => self.operate(id, Operator::Arm),
+            Some(ControlOp::Disarm) => self.operate(id, Operator::Disarm),
+            Some(ControlOp::ResetFault) => self.operate(id, Operator::ResetFault),
+            Some(ControlOp::SetMode) => match Mode::from_u32(req.mode) {
+                Some(m) => self.operate(id, Operator::SetMode(m)),
+                None => response(
+                    id,
+                    ControlError::BadMode,
+                    latest,
+                    0.0,
+                    &format!("unknown mode {}", req.mode),
+                ),
+            },
+            Some(ControlOp::SetParam) => self.set_param(id, &read_text(&req.key), req.value),
+        }
+    }
+
+    /// An operator command, applied by the control thread.
+    fn operate(&mut self, id: u64, op: Operator) -> ControlResponse {
+        match self.ask_rt(|rid| ToRt::Op { id: rid, op }) {
+            Some(FromRt::Done {
+                result: Ok(()),
+                status,
+                ..
+            }) => {
+                self.latest = status;
+                let what = match op {
+                    Operator::Arm => "armed".to_string(),
+                    Operator::Disarm => "disarmed".to_string(),
+                    Operator::ResetFault => "fault reset".to_string(),
+                    Operator::SetMode(m) => format!("mode {m}"),
+                };
+                response(id, ControlError::Ok, status, 0.0, &what)
+            }
+            Some(FromRt::Done {
+                result: Err(r),
+                status,
+                ..
+            }) => {
+                self.latest = status;
+                response(id, refusal_code(&r), status, 0.0, &r.to_string())
+            }
+            _ => no_answer(id, self.latest, 0.0),
+        }
+    }
+
+    /// A parameter change: checked against the mirror, swapped in by the control thread.
+    fn set_param(&mut self, id: u64, key: &str, value: f64) -> ControlResponse {
+        let new = match self.mirror.with(key, value) {
+            Ok(new) => new,
+            Err(e) => {
+                let code = match e {
+                    ConfigError::UnknownKey(_) => ControlError::UnknownKey,
+                    _ => ControlError::OutOfRange,
+                };
+                return response(id, code, self.latest, value, &e.to_string());
+            }
+        };
+        let copy = new.clone();
+        match self.ask_rt(|rid| ToRt::Config {
+            id: rid,
+            cfg: Box::new(new),
+        }) {
+            Some(FromRt::Applied { old, status, .. }) => {
+                // The old configuration is dropped here, not on the control thread.
+                drop(old);
+                self.mirror = copy;
+                self.latest = status;
+                tracing::info!(
+                    "parameter {key} = {value} applied at sample {}",
+                    status.last_seq
+                );
+                response(
+                    id,
+                    ControlError::Ok,
+                    status,
+                    value,
+                    &format!("{key} = {value} applied at sample {}", status.last_seq),
+                )
+            }
+            Some(FromRt::Refused {
+                refusal, status, ..
+            }) => {
+                self.latest = status;
+                response(
+                    id,
+                    refusal_code(&refusal),
+                    status,
+                    value,
+                    &refusal.to_string(),
+                )
+            }
+            _ => no_answer(id, self.latest, value),
+        }
+    }
+
+    /// Sends a request (numbered by the server) to the control thread and waits for its
+    /// answer, at most [`RT_ANSWER`].
+    fn ask_rt(&mut self, req: impl FnOnce(u64) -> ToRt) -> Option<FromRt> {
+        let id = self.next_id;
+        self.next_id += 1;
+        if self.ch.requests.try_send(req(id)).is_err() {
             return None;
         }
         let deadline = Instant::now() + RT_ANSWER;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            match ch.responses.recv_timeout(left) {
+            match self.ch.responses.recv_timeout(left) {
                 Ok(r) => {
                     let rid = match &r {
                         FromRt::Done { id, .. }
@@ -151,213 +359,41 @@ pub fn run(
                 }
             }
         }
-    };
+    }
+}
 
-    loop {
-        let finishing = stop.load(Ordering::Relaxed) && rt_done.load(Ordering::Relaxed);
-        let mut busy = false;
-        while let Ok(e) = ch.events.try_recv() {
-            busy = true;
-            log_event(&e);
-            let _ = events_pub.send_copy(e);
-        }
-        let drops = shared.events_dropped.load(Ordering::Relaxed);
-        if drops > reported_drops {
-            tracing::warn!(
-                "{} events were dropped (the event queue was full)",
-                drops - reported_drops
-            );
-            reported_drops = drops;
-        }
-        while let Some(s) = ch.status.pop() {
-            // A snapshot taken before the answer to an operator request is older than it.
-            if s.uptime_s >= latest.uptime_s {
-                latest = s;
-            }
-        }
-        if last_status_pub.elapsed() >= Duration::from_millis(100) || finishing {
-            last_status_pub = Instant::now();
-            let _ = status_pub.send_copy(latest);
-            // A subscriber that connects late gets the event history when the publisher
-            // updates its connections, which otherwise only happens on the next event.
-            let _ = events_pub.update_connections();
-        }
-        if finishing {
-            break;
-        }
+/// The answer when the control thread did not answer in time.
+fn no_answer(id: u64, latest: RigStatus, value: f64) -> ControlResponse {
+    response(
+        id,
+        ControlError::NotAllowed,
+        latest,
+        value,
+        "the control thread did not answer within 500 ms",
+    )
+}
 
-        while let Ok(Some(active)) = server.receive() {
-            busy = true;
-            let req = *active;
-            let id = req.request_id;
-            let resp = if req.version != PROTOCOL_VERSION {
-                response(
-                    id,
-                    ControlError::Version,
-                    latest,
-                    0.0,
-                    &format!(
-                        "protocol version {} not supported (rigd speaks {PROTOCOL_VERSION})",
-                        req.version
-                    ),
-                )
-            } else {
-                match ControlOp::from_u32(req.op) {
-                    None => response(
-                        id,
-                        ControlError::UnknownOp,
-                        latest,
-                        0.0,
-                        &format!("unknown operation {}", req.op),
-                    ),
-                    Some(ControlOp::GetStatus) => {
-                        let st = Stage::from_u32(latest.stage).map_or("?", |s| s.as_str());
-                        response(id, ControlError::Ok, latest, 0.0, &format!("stage {st}"))
-                    }
-                    Some(ControlOp::GetParam) => {
-                        let key = read_text(&req.key);
-                        match mirror.get(&key) {
-                            Ok(v) => {
-                                response(id, ControlError::Ok, latest, v, &format!("{key} = {v}"))
-                            }
-                            Err(e) => {
-                                response(id, ControlError::UnknownKey, latest, 0.0, &e.to_string())
-                            }
-                        }
-                    }
-                    Some(
-                        op @ (ControlOp::Arm
-                        | ControlOp::Disarm
-                        | ControlOp::SetMode
-                        | ControlOp::ResetFault),
-                    ) => {
-                        let op = match op {
-                            ControlOp::Arm => Some(Operator::Arm),
-                            ControlOp::Disarm => Some(Operator::Disarm),
-                            ControlOp::ResetFault => Some(Operator::ResetFault),
-                            _ => Mode::from_u32(req.mode).map(Operator::SetMode),
-                        };
-                        match op {
-                            None => response(
-                                id,
-                                ControlError::BadMode,
-                                latest,
-                                0.0,
-                                &format!("unknown mode {}", req.mode),
-                            ),
-                            Some(op) => {
-                                let rid = next_id;
-                                next_id += 1;
-                                match ask_rt(ToRt::Op { id: rid, op }, rid) {
-                                    Some(FromRt::Done {
-                                        result: Ok(()),
-                                        status,
-                                        ..
-                                    }) => {
-                                        latest = status;
-                                        let what = match op {
-                                            Operator::Arm => "armed".to_string(),
-                                            Operator::Disarm => "disarmed".to_string(),
-                                            Operator::ResetFault => "fault reset".to_string(),
-                                            Operator::SetMode(m) => format!("mode {m}"),
-                                        };
-                                        response(id, ControlError::Ok, status, 0.0, &what)
-                                    }
-                                    Some(FromRt::Done {
-                                        result: Err(r),
-                                        status,
-                                        ..
-                                    }) => {
-                                        latest = status;
-                                        response(id, refusal_code(&r), status, 0.0, &r.to_string())
-                                    }
-                                    _ => response(
-                                        id,
-                                        ControlError::NotAllowed,
-                                        latest,
-                                        0.0,
-                                        "the control thread did not answer within 500 ms",
-                                    ),
-                                }
-                            }
-                        }
-                    }
-                    Some(ControlOp::SetParam) => {
-                        let key = read_text(&req.key);
-                        match mirror.with(&key, req.value) {
-                            Err(e) => {
-                                let code = match e {
-                                    ConfigError::UnknownKey(_) => ControlError::UnknownKey,
-                                    _ => ControlError::OutOfRange,
-                                };
-                                response(id, code, latest, req.value, &e.to_string())
-                            }
-                            Ok(new) => {
-                                let rid = next_id;
-                                next_id += 1;
-                                let copy = new.clone();
-                                match ask_rt(
-                                    ToRt::Config {
-                                        id: rid,
-                                        cfg: Box::new(new),
-                                    },
-                                    rid,
-                                ) {
-                                    Some(FromRt::Applied { old, status, .. }) => {
-                                        // The old configuration is dropped here, not on the
-                                        // control thread.
-                                        drop(old);
-                                        mirror = copy;
-                                        latest = status;
-                                        tracing::info!(
-                                            "parameter {key} = {} applied at sample {}",
-                                            req.value,
-                                            status.last_seq
-                                        );
-                                        response(
-                                            id,
-                                            ControlError::Ok,
-                                            status,
-                                            req.value,
-                                            &format!(
-                                                "{key} = {} applied at sample {}",
-                                                req.value, status.last_seq
-                                            ),
-                                        )
-                                    }
-                                    Some(FromRt::Refused {
-                                        refusal, status, ..
-                                    }) => {
-                                        latest = status;
-                                        response(
-                                            id,
-                                            refusal_code(&refusal),
-                                            status,
-                                            req.value,
-                                            &refusal.to_string(),
-                                        )
-                                    }
-                                    _ => response(
-                                        id,
-                                        ControlError::NotAllowed,
-                                        latest,
-                                        req.value,
-                                        "the control thread did not answer within 500 ms",
-                                    ),
-                                }
-                            }
-                        }
-                    }
-                }
-            };
-            if let Err(e) = active.send_copy(resp) {
-                tracing::warn!("could not answer a control request: {e:?}");
+impl Task for ServerTask {
+    type Ready = ();
+    type Error = Infallible;
+    type Output = ();
+
+    fn ready(&self) {}
+
+    fn process(&mut self) -> Result<Flow, Infallible> {
+        self.turn(false);
+        Ok(Flow::Continue)
+    }
+
+    /// Goes on (events, status, requests) until the control thread has finished its own
+    /// safe step, then publishes what is left: the last status and events reach the clients.
+    fn safe(mut self) {
+        loop {
+            let finishing = self.rt_done.load(Ordering::Relaxed);
+            self.turn(finishing);
+            if finishing {
+                break;
             }
-        }
-        if !busy {
-            // Operators wait at most 5 ms more for an answer; an idle rigd costs ~0.2 % of a
-            // core instead of 2 % (1000 wake-ups a second).
-            std::thread::sleep(Duration::from_millis(5));
         }
     }
 }

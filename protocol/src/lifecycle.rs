@@ -24,7 +24,9 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 
-use crate::service::{ProtocolError, RigNode, Topic, open_topic, open_wakeup};
+use crate::service::{
+    NodeOptions, ProtocolError, RigName, RigNode, Topic, create_node, open_topic, open_wakeup,
+};
 
 /// Which kind of port could not be created (for the message).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -105,6 +107,16 @@ impl OpenError {
             reason: format!("{e:?}"),
         }
     }
+}
+
+/// The node of one process (or thread) of `rig`, named `name` (`rigd`, `plant-sim`...).
+pub fn node(rig: &RigName, name: &str) -> Result<RigNode, OpenError> {
+    Ok(create_node(
+        rig,
+        &NodeOptions {
+            node_name: name.into(),
+        },
+    )?)
 }
 
 /// A publisher of topic `T`.
@@ -300,11 +312,8 @@ pub fn spawn<T, F>(
     open: F,
 ) -> Result<(Running<T>, T::Ready), StartError>
 where
-    T: Task,
+    T: Task<Ready: Send + 'static, Output: Send + 'static, Error: Send + 'static>,
     F: FnOnce() -> Result<T, OpenError> + Send + 'static,
-    T::Ready: Send + 'static,
-    T::Output: Send + 'static,
-    T::Error: Send + 'static,
 {
     spawn_within(name, stop, START_TIMEOUT, open)
 }
@@ -316,11 +325,8 @@ fn spawn_within<T, F>(
     open: F,
 ) -> Result<(Running<T>, T::Ready), StartError>
 where
-    T: Task,
+    T: Task<Ready: Send + 'static, Output: Send + 'static, Error: Send + 'static>,
     F: FnOnce() -> Result<T, OpenError> + Send + 'static,
-    T::Ready: Send + 'static,
-    T::Output: Send + 'static,
-    T::Error: Send + 'static,
 {
     let (ready_tx, ready_rx) = sync_channel::<Result<T::Ready, OpenError>>(1);
     let finished = Arc::new(AtomicBool::new(false));

@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Parser;
 use rig_control::config::{Config, RealtimePolicy};
-use rig_daemon::DaemonOptions;
+use rig_daemon::{Daemon, DaemonOptions};
 use rig_protocol::{Mode, RigName};
 use tracing_subscriber::EnvFilter;
 
@@ -167,9 +167,26 @@ fn run(cli: Cli) -> Result<i32> {
     tracing::info!(
         "rigd running on rig {rig}; Ctrl-C or SIGTERM stops it (coils to the safe state)"
     );
-    // Supervision of the control thread: it cannot command anything while it is stuck, but
-    // its silence is what the downstream watchdogs (rig-daq, the board, plant-sim) act on;
-    // here it is reported, and the thread itself goes safe when it runs again.
+    supervise(&daemon, &stop, sample_timeout);
+    stop.store(true, Ordering::Relaxed);
+    let result = daemon.join();
+    match result {
+        Ok(()) => {
+            tracing::info!("rigd stopped; safe coil state commanded");
+            Ok(0)
+        }
+        Err(e) => {
+            tracing::error!("{e}");
+            Ok(3)
+        }
+    }
+}
+
+/// Supervision of the control thread until the stop request or its end: it cannot command
+/// anything while it is stuck, but its silence is what the downstream watchdogs (rig-daq, the
+/// board, plant-sim) act on; here it is reported, and the thread itself goes safe when it
+/// runs again.
+fn supervise(daemon: &Daemon, stop: &AtomicBool, sample_timeout: Duration) {
     let mut stuck_since: Option<Duration> = None;
     let mut stale_reported = 0;
     while !stop.load(Ordering::Relaxed) && !daemon.is_finished() {
@@ -201,18 +218,6 @@ fn run(cli: Cli) -> Result<i32> {
                 stale - stale_reported
             );
             stale_reported = stale;
-        }
-    }
-    stop.store(true, Ordering::Relaxed);
-    let result = daemon.join();
-    match result {
-        Ok(()) => {
-            tracing::info!("rigd stopped; safe coil state commanded");
-            Ok(0)
-        }
-        Err(e) => {
-            tracing::error!("{e}");
-            Ok(3)
         }
     }
 }
