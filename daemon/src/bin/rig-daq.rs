@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use rig_control::config::Config;
-use rig_daemon::daq::{DaqOptions, check_config, run};
+use rig_control::config::RealtimePolicy;
+use rig_daemon::daq::{DaqConfig, DaqOptions, run};
 use rig_protocol::RigName;
 use tracing_subscriber::EnvFilter;
 
@@ -32,8 +32,8 @@ struct Cli {
     /// Baud rate (ignored by USB CDC boards and pseudo-terminals).
     #[arg(long, default_value_t = 3_000_000)]
     baud: u32,
-    /// rigd's configuration file: rig-daq uses its [calibration_mass], [calibration_base]
-    /// and safety.safe_coil.
+    /// rigd's configuration file: rig-daq uses its [calibration_mass], [calibration_base],
+    /// [timing] (real-time options) and safety.safe_coil, and ignores the rest.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// Wire format: binary (default) or ascii.
@@ -61,20 +61,25 @@ struct Cli {
     log: String,
 }
 
-fn main_result(cli: Cli) -> Result<()> {
+/// rig-daq's keys of the configuration file, with the command line's overrides.
+fn load_config(cli: &Cli) -> Result<DaqConfig> {
     let mut cfg = match &cli.config {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("cannot read the configuration file {}", p.display()))?;
-            Config::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+            DaqConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
         }
-        None => Config::default(),
+        None => DaqConfig::default(),
     };
     if let Some(r) = &cli.realtime {
-        cfg.timing.realtime = rig_control::config::RealtimePolicy::parse(r)
+        cfg.timing.realtime = RealtimePolicy::parse(r)
             .ok_or_else(|| anyhow::anyhow!("--realtime {r:?}: use auto, require or off"))?;
     }
-    check_config(&cfg)?;
+    Ok(cfg)
+}
+
+fn main_result(cli: Cli) -> Result<()> {
+    let cfg = load_config(&cli)?;
     let format = cli
         .format
         .parse()
@@ -93,7 +98,7 @@ fn main_result(cli: Cli) -> Result<()> {
         ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
             .context("cannot install the SIGINT/SIGTERM handler")?;
     }
-    let summary = run(&opt, &cfg, stop)?;
+    let summary = run(&opt, &cfg, &stop)?;
     if cli.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     }
