@@ -5,14 +5,21 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, bail};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use rig_protocol::lifecycle::{
+    self, Flow, OpenError, RunError, Task, listener, node, notifier, publisher, subscriber,
+};
+use rig_protocol::service::ACCEL_BUFFER;
 use rig_protocol::{
-    AccelSample, CoilCommand, CommandReason, NodeOptions, PROTOCOL_VERSION, RigName, SimTruth,
-    create_node, create_source_publisher, mono_ns, open_topic, open_wakeup,
+    AccelSample, CoilCommand, CommandReason, PROTOCOL_VERSION, RigName, RigNode, SimTruth, Topic,
+    create_source_publisher, mono_ns, open_topic,
 };
 
-use crate::sim::{Pace, SimCore};
+use crate::sim::{Pace, Produced, SimCore};
 
 /// How the simulator waits for the controller's command in lock-step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -52,39 +59,18 @@ pub struct IpcOptions {
 
 const RING: usize = 1 << 16;
 
-/// Takes every pending command; returns the highest sample sequence answered.
-/// `t_arrival`: simulation time of arrival (real time); lock-step uses the answered sample's.
-fn drain(
-    coil_sub: &iceoryx2::port::subscriber::Subscriber<ipc::Service, CoilCommand, ()>,
-    publish_mono: &[u64],
-    dt: f64,
-    core: &mut SimCore,
-    current_seq: u64,
-    t_arrival: Option<f64>,
-) -> Option<u64> {
-    let mut answered: Option<u64> = None;
-    while let Ok(Some(cmd)) = coil_sub.receive() {
-        let c = *cmd;
-        let now = mono_ns();
-        let pub_ns = publish_mono[(c.answers_seq as usize) % RING];
-        let late = c.answers_seq + 1 < current_seq;
-        if pub_ns > 0 && now >= pub_ns && c.answers_seq + RING as u64 > current_seq {
-            core.summary
-                .latency(c.answers_seq as f64 * dt, now - pub_ns, late);
-        }
-        core.summary.commands_received += 1;
-        if late {
-            core.summary.late_commands += 1;
-        }
-        if c.reason == CommandReason::Shutdown as u32 {
-            core.summary.shutdown_command_seen = true;
-        }
-        core.summary.last_command_reason = Some(c.reason);
-        let t = t_arrival.unwrap_or(c.answers_seq as f64 * dt);
-        core.command(c.level, t);
-        answered = Some(answered.map_or(c.answers_seq, |a| a.max(c.answers_seq)));
+/// Why a turn of the simulator failed.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    #[error("send {what}: {reason}")]
+    Send { what: &'static str, reason: String },
+}
+
+fn send_error(what: &'static str) -> impl FnOnce(iceoryx2::port::SendError) -> IpcError {
+    move |e| IpcError::Send {
+        what,
+        reason: format!("{e:?}"),
     }
-    answered
 }
 
 fn sample_of(p: &crate::sim::Produced) -> AccelSample {
@@ -123,85 +109,294 @@ fn truth_of(p: &crate::sim::Produced) -> SimTruth {
 }
 
 /// Runs the simulation over iceoryx2 until the scenario ends or `stop` is set.
-pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Result<()> {
-    let node = create_node(
-        &opt.rig,
-        &NodeOptions {
-            node_name: "plant-sim".into(),
-        },
-    )?;
-    let accel_pub = create_source_publisher(&node)?;
-    let accel_notifier = open_wakeup::<AccelSample>(&node)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("accel wake-up notifier: {e:?}"))?;
-    let truth = open_topic::<SimTruth>(&node)?;
-    let truth_pub = truth
-        .publisher_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot publish {}/truth: {e:?}", opt.rig))?;
-    let coil = open_topic::<CoilCommand>(&node)?;
-    let coil_sub = coil
-        .subscriber_builder()
-        .buffer_size(rig_protocol::service::ACCEL_BUFFER)
-        .create()
-        .map_err(|e| anyhow::anyhow!("cannot subscribe {}/coil: {e:?}", opt.rig))?;
-    let coil_listener = open_wakeup::<CoilCommand>(&node)?
-        .listener_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("coil wake-up listener: {e:?}"))?;
+pub fn run(
+    core: &mut SimCore,
+    opt: &IpcOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<(), RunError<IpcError>> {
+    lifecycle::run(&stop, || IpcTask::open(core, opt, &stop), |()| {})
+}
 
-    let controlled = opt.passive_level.is_none();
-    if let Some(level) = opt.passive_level {
-        core.command(level, 0.0);
-    } else {
-        if !opt.quiet {
-            rig_protocol::say!(
-                "plant-sim: waiting for a controller on {}/coil",
-                opt.rig.as_str()
-            );
+/// The simulator on iceoryx2 as a [`Task`]: one turn produces one sample, publishes it and
+/// waits for its command (lock-step) or for the next sample's time (real time).
+struct IpcTask<'a> {
+    core: &'a mut SimCore,
+    opt: &'a IpcOptions,
+    stop: &'a AtomicBool,
+    accel_pub: Publisher<ipc::Service, AccelSample, ()>,
+    accel_notifier: Notifier<ipc::Service>,
+    truth_pub: Publisher<ipc::Service, SimTruth, ()>,
+    coil_sub: Subscriber<ipc::Service, CoilCommand, ()>,
+    coil_listener: Listener<ipc::Service>,
+    _node: RigNode,
+    /// A controller drives the coils (not passive).
+    controlled: bool,
+    dt: f64,
+    /// Publish time of each sample (by seq modulo [`RING`]), for the loop latency.
+    publish_mono: Vec<u64>,
+    pace: Pace,
+    last_command_wall: Instant,
+    watchdog_tripped: bool,
+}
+
+impl<'a> IpcTask<'a> {
+    /// Creates the ports; passive, holds the coils, controlled, waits for the controller.
+    fn open(
+        core: &'a mut SimCore,
+        opt: &'a IpcOptions,
+        stop: &'a AtomicBool,
+    ) -> Result<Self, OpenError> {
+        let node = node(&opt.rig, "plant-sim")?;
+        let accel_pub = create_source_publisher(&node)?;
+        let accel_notifier = notifier::<AccelSample>(&node)?;
+        let truth_pub = publisher::<SimTruth>(&node)?;
+        let coil_sub = subscriber::<CoilCommand>(&node, ACCEL_BUFFER, None)?;
+        let coil_listener = listener::<CoilCommand>(&node)?;
+        let controlled = opt.passive_level.is_none();
+        match opt.passive_level {
+            Some(level) => core.command(level, 0.0),
+            None => wait_for_controller(&node, opt, stop)?,
         }
-        let ok = rig_protocol::service::wait_until(opt.connect_timeout, || {
-            stop.load(Ordering::Relaxed) || coil.dynamic_config().number_of_publishers() > 0
-        });
-        if !ok {
-            bail!(
-                "no controller appeared on {}/coil within {:?}: start rigd --rig {} \
-                 (or run passive with --coil on|off)",
-                opt.rig.as_str(),
-                opt.connect_timeout,
-                opt.rig.as_str()
+        let dt = core.dt();
+        Ok(Self {
+            core,
+            opt,
+            stop,
+            accel_pub,
+            accel_notifier,
+            truth_pub,
+            coil_sub,
+            coil_listener,
+            _node: node,
+            controlled,
+            dt,
+            publish_mono: vec![0u64; RING],
+            pace: Pace::new(dt / opt.speed),
+            last_command_wall: Instant::now(),
+            watchdog_tripped: false,
+        })
+    }
+
+    /// Takes every pending command; returns the highest sample sequence answered.
+    /// `t_arrival`: simulation time of arrival (real time); lock-step uses the answered
+    /// sample's.
+    fn drain(&mut self, current_seq: u64, t_arrival: Option<f64>) -> Option<u64> {
+        let mut answered: Option<u64> = None;
+        while let Ok(Some(cmd)) = self.coil_sub.receive() {
+            let c = *cmd;
+            let now = mono_ns();
+            let pub_ns = self.publish_mono[(c.answers_seq as usize) % RING];
+            let late = c.answers_seq + 1 < current_seq;
+            let summary = &mut self.core.summary;
+            if pub_ns > 0 && now >= pub_ns && c.answers_seq + RING as u64 > current_seq {
+                summary.latency(c.answers_seq as f64 * self.dt, now - pub_ns, late);
+            }
+            summary.commands_received += 1;
+            if late {
+                summary.late_commands += 1;
+            }
+            if c.reason == CommandReason::Shutdown as u32 {
+                summary.shutdown_command_seen = true;
+            }
+            summary.last_command_reason = Some(c.reason);
+            let t = t_arrival.unwrap_or(c.answers_seq as f64 * self.dt);
+            self.core.command(c.level, t);
+            answered = Some(answered.map_or(c.answers_seq, |a| a.max(c.answers_seq)));
+        }
+        answered
+    }
+
+    /// Real time (and lock-step with the controller lost): the watchdog puts the coils in
+    /// the safe state when commands stop.
+    fn watchdog(&mut self) {
+        let lost = self.core.summary.controller_lost;
+        if (!self.opt.lockstep || lost)
+            && self.controlled
+            && !self.watchdog_tripped
+            && self.core.produced() > 0
+            && self.last_command_wall.elapsed() > self.opt.watchdog
+        {
+            self.watchdog_tripped = true;
+            self.core.summary.watchdog_trips += 1;
+            self.core.safe_state(self.opt.safe_level);
+            if !self.opt.quiet {
+                rig_protocol::say!(
+                    "plant-sim: no command for {:?}: watchdog, coils to the safe state",
+                    self.opt.watchdog
+                );
+            }
+        }
+    }
+
+    /// Sends a sample (and notifies its readers), stamping its publish time.
+    fn send_sample(&mut self, sample: &mut AccelSample) -> Result<(), IpcError> {
+        sample.publish_mono_ns = mono_ns();
+        self.publish_mono[(sample.seq as usize) % RING] = sample.publish_mono_ns;
+        self.accel_pub
+            .send_copy(*sample)
+            .map_err(send_error("sample"))?;
+        let _ = self.accel_notifier.notify();
+        Ok(())
+    }
+
+    /// Lock-step: waits for the command that answers sample `p`, sending it again when it
+    /// is not answered (the controller may have subscribed after it went out).
+    fn await_answer(&mut self, p: &Produced, mut sample: AccelSample) {
+        let waited_since = Instant::now();
+        let mut sent_at = Instant::now();
+        loop {
+            if let Some(a) = self.drain(p.seq, None)
+                && a >= p.seq
+            {
+                self.last_command_wall = Instant::now();
+                break;
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                break;
+            }
+            if waited_since.elapsed() > self.opt.controller_timeout {
+                self.lose_controller(p);
+                break;
+            }
+            if sent_at.elapsed() > self.opt.resend_after {
+                let _ = self.send_sample(&mut sample);
+                self.core.summary.resends += 1;
+                sent_at = Instant::now();
+            }
+            match self.opt.wait {
+                WaitMode::Busy => std::hint::spin_loop(),
+                WaitMode::Event => {
+                    let _ = self
+                        .coil_listener
+                        .timed_wait(|_| {}, Duration::from_millis(5));
+                }
+            }
+        }
+        if self.opt.speed_paced_lockstep {
+            // Lock-step, but no faster than `speed` × real time (to watch it).
+            let due = self.pace.due(p.seq + 1);
+            let now = Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+        }
+    }
+
+    /// Lock-step without an answer within the controller timeout: coils safe, real time.
+    fn lose_controller(&mut self, p: &Produced) {
+        self.core.summary.controller_lost = true;
+        self.core.summary.watchdog_trips += 1;
+        self.core.safe_state(self.opt.safe_level);
+        self.watchdog_tripped = true;
+        // From here on the rig runs in real time until a controller answers.
+        self.pace.anchor(p.seq + 1);
+        if !self.opt.quiet {
+            rig_protocol::say!(
+                "plant-sim: no command for sample {} within {:?}: controller lost, coils to \
+                 the safe state; running in real time until a controller answers again",
+                p.seq,
+                self.opt.controller_timeout
             );
         }
     }
 
-    let dt = core.dt();
-    let mut publish_mono = vec![0u64; RING];
-    let mut pace = Pace::new(dt / opt.speed);
-    let mut last_command_wall = Instant::now();
-    let mut watchdog_tripped = false;
-
-    while !stop.load(Ordering::Relaxed) {
-        let lost = core.summary.controller_lost;
-        // Real time (and lock-step with the controller lost): the watchdog puts the coils in
-        // the safe state when commands stop.
-        if (!opt.lockstep || lost)
-            && controlled
-            && !watchdog_tripped
-            && core.produced() > 0
-            && last_command_wall.elapsed() > opt.watchdog
-        {
-            watchdog_tripped = true;
-            core.summary.watchdog_trips += 1;
-            core.safe_state(opt.safe_level);
-            if !opt.quiet {
-                rig_protocol::say!(
-                    "plant-sim: no command for {:?}: watchdog, coils to the safe state",
-                    opt.watchdog
-                );
+    /// Real time: the next sample is due one period after this one. Commands are taken
+    /// while waiting, so their arrival (and the loop latency) is measured when they come,
+    /// not when the next sample is made.
+    fn pace_to_next(&mut self, p: &Produced) {
+        let produced_at = Instant::now();
+        let due = self.pace.catch_up(p.seq + 1);
+        // SCHED_FIFO pacing polls for the answer during the first half of the period (where
+        // a healthy controller answers: its arrival is stamped when it comes) and sleeps on
+        // the wake-up for the rest; half the time spinning keeps the loop well inside the
+        // kernel's real-time budget (95 %).
+        let spin_until = produced_at + (due - produced_at.min(due)) / 2;
+        let mut answered = false;
+        loop {
+            if self.controlled {
+                let arrival = p.t_s + produced_at.elapsed().as_secs_f64() * self.opt.speed;
+                let n = self.core.produced();
+                let got = self.drain(n, Some(arrival));
+                answered |= got.is_some_and(|a| a >= p.seq);
+                if got.is_some() && self.answered_again() {
+                    break;
+                }
+            }
+            if self.opt.event_pacing {
+                let now = Instant::now();
+                if now >= due {
+                    break;
+                }
+                if self.controlled && !answered && now < spin_until {
+                    std::hint::spin_loop();
+                } else {
+                    rig_protocol::service::wait_wakeup(&self.coil_listener, due - now);
+                }
+            } else if !crate::sim::pace_towards(due, Duration::from_micros(300)) {
+                break;
             }
         }
-        let Some(p) = core.next_sample() else { break };
+    }
+
+    /// A command came: the watchdog is fed; true when it ends a controller loss in
+    /// lock-step (lock-step resumes with the next sample).
+    fn answered_again(&mut self) -> bool {
+        self.last_command_wall = Instant::now();
+        self.watchdog_tripped = false;
+        if !(self.opt.lockstep && self.core.summary.controller_lost) {
+            return false;
+        }
+        self.core.summary.controller_lost = false;
+        self.core.summary.lockstep_resumed += 1;
+        if !self.opt.quiet {
+            rig_protocol::say!("plant-sim: a controller answers again; lock-step resumed");
+        }
+        true
+    }
+}
+
+/// Waits up to the connect timeout for a controller on `<rig>/coil` (or a stop request).
+fn wait_for_controller(
+    node: &RigNode,
+    opt: &IpcOptions,
+    stop: &AtomicBool,
+) -> Result<(), OpenError> {
+    if !opt.quiet {
+        rig_protocol::say!(
+            "plant-sim: waiting for a controller on {}/coil",
+            opt.rig.as_str()
+        );
+    }
+    let coil = open_topic::<CoilCommand>(node)?;
+    let ok = rig_protocol::service::wait_until(opt.connect_timeout, || {
+        stop.load(Ordering::Relaxed) || coil.dynamic_config().number_of_publishers() > 0
+    });
+    if ok {
+        return Ok(());
+    }
+    Err(OpenError::NoPeer {
+        peer: "controller",
+        service: opt.rig.service(CoilCommand::SUFFIX),
+        waited: opt.connect_timeout,
+        hint: format!(
+            "start rigd --rig {} (or run passive with --coil on|off)",
+            opt.rig.as_str()
+        ),
+    })
+}
+
+impl Task for IpcTask<'_> {
+    type Ready = ();
+    type Error = IpcError;
+    type Output = ();
+
+    fn ready(&self) {}
+
+    fn process(&mut self) -> Result<Flow, IpcError> {
+        self.watchdog();
+        let Some(p) = self.core.next_sample() else {
+            return Ok(Flow::Done);
+        };
         if p.crash {
             // As if the process died: no summary, no goodbye.
             // SAFETY: _exit ends the process immediately, which is the point.
@@ -210,133 +405,32 @@ pub fn run(core: &mut SimCore, opt: &IpcOptions, stop: Arc<AtomicBool>) -> Resul
         if p.stall_s > 0.0 {
             let d = Duration::from_secs_f64(p.stall_s);
             std::thread::sleep(d);
-            pace.shift(d);
+            self.pace.shift(d);
         }
         let mut sample = sample_of(&p);
         if p.send {
-            sample.publish_mono_ns = mono_ns();
-            publish_mono[(p.seq as usize) % RING] = sample.publish_mono_ns;
-            accel_pub
-                .send_copy(sample)
-                .map_err(|e| anyhow::anyhow!("send sample: {e:?}"))?;
-            let _ = accel_notifier.notify();
+            self.send_sample(&mut sample)?;
         }
-        truth_pub
+        self.truth_pub
             .send_copy(truth_of(&p))
-            .map_err(|e| anyhow::anyhow!("send truth: {e:?}"))?;
+            .map_err(send_error("truth"))?;
+        let lost = self.core.summary.controller_lost;
+        if self.opt.lockstep && self.controlled && p.send && !lost {
+            self.await_answer(&p, sample);
+        } else if !self.opt.lockstep || lost {
+            self.pace_to_next(&p);
+        }
+        Ok(Flow::Continue)
+    }
 
-        if opt.lockstep && controlled && p.send && !core.summary.controller_lost {
-            // Wait for the command that answers this sample.
-            let waited_since = Instant::now();
-            let mut sent_at = Instant::now();
-            loop {
-                if let Some(a) = drain(&coil_sub, &publish_mono, dt, core, p.seq, None)
-                    && a >= p.seq
-                {
-                    last_command_wall = Instant::now();
-                    break;
-                }
-                if stop.load(Ordering::Relaxed) {
-                    break;
-                }
-                if waited_since.elapsed() > opt.controller_timeout {
-                    core.summary.controller_lost = true;
-                    core.summary.watchdog_trips += 1;
-                    core.safe_state(opt.safe_level);
-                    watchdog_tripped = true;
-                    // From here on the rig runs in real time until a controller answers.
-                    pace.anchor(p.seq + 1);
-                    if !opt.quiet {
-                        rig_protocol::say!(
-                            "plant-sim: no command for sample {} within {:?}: controller lost, \
-                             coils to the safe state; running in real time until a controller \
-                             answers again",
-                            p.seq,
-                            opt.controller_timeout
-                        );
-                    }
-                    break;
-                }
-                if sent_at.elapsed() > opt.resend_after {
-                    // The controller may have subscribed after we sent it: send it again.
-                    sample.publish_mono_ns = mono_ns();
-                    publish_mono[(p.seq as usize) % RING] = sample.publish_mono_ns;
-                    let _ = accel_pub.send_copy(sample);
-                    let _ = accel_notifier.notify();
-                    core.summary.resends += 1;
-                    sent_at = Instant::now();
-                }
-                match opt.wait {
-                    WaitMode::Busy => std::hint::spin_loop(),
-                    WaitMode::Event => {
-                        let _ = coil_listener.timed_wait(|_| {}, Duration::from_millis(5));
-                    }
-                }
-            }
-            if opt.speed_paced_lockstep {
-                // Lock-step, but no faster than `speed` × real time (to watch it).
-                let due = pace.due(p.seq + 1);
-                let now = Instant::now();
-                if due > now {
-                    std::thread::sleep(due - now);
-                }
-            }
-        } else if !opt.lockstep || core.summary.controller_lost {
-            // Pace: the next sample is due one period after this one. Commands are taken
-            // while waiting, so their arrival (and the loop latency) is measured when they
-            // come, not when the next sample is made.
-            let produced_at = Instant::now();
-            let due = pace.catch_up(p.seq + 1);
-            // SCHED_FIFO pacing polls for the answer during the first half of the period
-            // (where a healthy controller answers: its arrival is stamped when it comes) and
-            // sleeps on the wake-up for the rest; half the time spinning keeps the loop well
-            // inside the kernel's real-time budget (95 %).
-            let spin_until = produced_at + (due - produced_at.min(due)) / 2;
-            let mut answered = false;
-            loop {
-                if controlled {
-                    let arrival = p.t_s + produced_at.elapsed().as_secs_f64() * opt.speed;
-                    let n = core.produced();
-                    let got = drain(&coil_sub, &publish_mono, dt, core, n, Some(arrival));
-                    answered |= got.is_some_and(|a| a >= p.seq);
-                    if got.is_some() {
-                        last_command_wall = Instant::now();
-                        watchdog_tripped = false;
-                        if opt.lockstep && core.summary.controller_lost {
-                            core.summary.controller_lost = false;
-                            core.summary.lockstep_resumed += 1;
-                            if !opt.quiet {
-                                rig_protocol::say!(
-                                    "plant-sim: a controller answers again; lock-step resumed"
-                                );
-                            }
-                            break;
-                        }
-                    }
-                }
-                if opt.event_pacing {
-                    let now = Instant::now();
-                    if now >= due {
-                        break;
-                    }
-                    if controlled && !answered && now < spin_until {
-                        std::hint::spin_loop();
-                    } else {
-                        rig_protocol::service::wait_wakeup(&coil_listener, due - now);
-                    }
-                } else if !crate::sim::pace_towards(due, Duration::from_micros(300)) {
-                    break;
-                }
-            }
+    /// Whatever is still in flight counts; a run cut short is marked so.
+    fn safe(mut self) {
+        if self.controlled {
+            let (t_now, n) = (self.core.time(), self.core.produced());
+            let _ = self.drain(n, Some(t_now));
+        }
+        if self.stop.load(Ordering::Relaxed) && self.core.produced() < self.core.total() {
+            self.core.summary.interrupted = true;
         }
     }
-    // Whatever is still in flight counts.
-    if controlled {
-        let (t_now, n) = (core.time(), core.produced());
-        let _ = drain(&coil_sub, &publish_mono, dt, core, n, Some(t_now));
-    }
-    if stop.load(Ordering::Relaxed) && core.produced() < core.total() {
-        core.summary.interrupted = true;
-    }
-    Ok(())
 }

@@ -191,8 +191,8 @@ fn on_off(name: &str, v: &str) -> Result<f64> {
     }
 }
 
-fn run(a: RunArgs) -> Result<()> {
-    let rig = RigName::new(&a.rig)?;
+/// The scenario file (or the defaults) with the command line's overrides.
+fn scenario(a: &RunArgs) -> Result<Scenario> {
     let mut sc = match &a.config {
         Some(p) => Scenario::from_file(p)?,
         None => Scenario::default(),
@@ -229,6 +229,62 @@ fn run(a: RunArgs) -> Result<()> {
     set!(mass_offset_v, a.mass_offset);
     set!(seed, a.seed);
     sc.faults.extend(a.faults.iter().copied());
+    Ok(sc)
+}
+
+/// The simulation loop's real-time options (none asked: nothing applied, nothing said).
+fn realtime(a: &RunArgs, wait: ipc::WaitMode) -> Result<rig_protocol::realtime::Report> {
+    if !(0..=99).contains(&a.fifo_priority) {
+        anyhow::bail!(
+            "--fifo-priority {}: [0, 99] (0 = normal scheduling)",
+            a.fifo_priority
+        );
+    }
+    let rt_req = rig_protocol::realtime::Request {
+        cpu: a.cpu,
+        fifo_priority: a.fifo_priority,
+        mlockall: a.mlockall,
+        // Lock-step busy-polls in --wait busy; real time spins unless under SCHED_FIFO.
+        spins: a.lockstep && wait == ipc::WaitMode::Busy,
+    };
+    Ok(if rt_req == rig_protocol::realtime::Request::default() {
+        rig_protocol::realtime::Report::default()
+    } else {
+        let r = rig_protocol::realtime::apply(&rt_req);
+        rig_protocol::say!("plant-sim: {}", r.one_line());
+        r
+    })
+}
+
+/// The simulated board's options (--serial).
+fn board_options(
+    a: &RunArgs,
+    safe_level: f64,
+    seed: u64,
+) -> Result<plant_sim::board::BoardOptions> {
+    let format: rig_protocol::wire::Format = a.serial_format.parse().map_err(|_| {
+        anyhow::anyhow!("--serial-format {:?}: use binary or ascii", a.serial_format)
+    })?;
+    if !(0.0..=1.0).contains(&a.serial_corrupt) || !(0.0..=1.0).contains(&a.serial_drop) {
+        anyhow::bail!("--serial-corrupt and --serial-drop are probabilities in [0, 1]");
+    }
+    Ok(plant_sim::board::BoardOptions {
+        format,
+        link: a.link.clone(),
+        watchdog_ms: a.watchdog_ms.min(u16::MAX as u64) as u16,
+        safe_level,
+        corrupt: a.serial_corrupt,
+        drop: a.serial_drop,
+        stalls: a.serial_stall.clone(),
+        reopens: a.serial_reopen.clone(),
+        seed,
+        speed: a.speed,
+    })
+}
+
+fn run(a: RunArgs) -> Result<()> {
+    let rig = RigName::new(&a.rig)?;
+    let mut sc = scenario(&a)?;
     if a.print_scenario {
         print!("{}", toml::to_string(&sc)?);
         return Ok(());
@@ -267,26 +323,7 @@ fn run(a: RunArgs) -> Result<()> {
     if !(a.speed > 0.0 && a.speed <= 1000.0) {
         anyhow::bail!("--speed {}: must be in (0, 1000]", a.speed);
     }
-    if !(0..=99).contains(&a.fifo_priority) {
-        anyhow::bail!(
-            "--fifo-priority {}: [0, 99] (0 = normal scheduling)",
-            a.fifo_priority
-        );
-    }
-    let rt_req = rig_protocol::realtime::Request {
-        cpu: a.cpu,
-        fifo_priority: a.fifo_priority,
-        mlockall: a.mlockall,
-        // Lock-step busy-polls in --wait busy; real time spins unless under SCHED_FIFO.
-        spins: a.lockstep && wait == ipc::WaitMode::Busy,
-    };
-    let rt = if rt_req == rig_protocol::realtime::Request::default() {
-        rig_protocol::realtime::Report::default()
-    } else {
-        let r = rig_protocol::realtime::apply(&rt_req);
-        rig_protocol::say!("plant-sim: {}", r.one_line());
-        r
-    };
+    let rt = realtime(&a, wait)?;
     let opts = ipc::IpcOptions {
         rig: rig.clone(),
         lockstep: a.lockstep,
@@ -305,21 +342,7 @@ fn run(a: RunArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let mut serial_summary = serde_json::Value::Null;
     if a.serial {
-        let format: rig_protocol::wire::Format = a.serial_format.parse().map_err(|_| {
-            anyhow::anyhow!("--serial-format {:?}: use binary or ascii", a.serial_format)
-        })?;
-        let bopt = plant_sim::board::BoardOptions {
-            format,
-            link: a.link.clone(),
-            watchdog_ms: a.watchdog_ms.min(u16::MAX as u64) as u16,
-            safe_level,
-            corrupt: a.serial_corrupt,
-            drop: a.serial_drop,
-            stalls: a.serial_stall.clone(),
-            reopens: a.serial_reopen.clone(),
-            seed: sc.seed,
-            speed: a.speed,
-        };
+        let bopt = board_options(&a, safe_level, sc.seed)?;
         serial_summary = plant_sim::board::run(&mut core, &bopt, stop, sc.rate_hz)?;
     } else {
         ipc::run(&mut core, &opts, stop)?;
