@@ -4,18 +4,22 @@
 //! numbers are checked, and the gaps are printed and written into the file's metadata.
 
 use std::collections::BTreeMap;
+use std::convert::Infallible;
 use std::fs::File;
 use std::io::BufWriter;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
-use crossbeam::channel::{RecvTimeoutError, bounded};
+use crossbeam::channel::{Receiver, RecvTimeoutError, Sender, bounded};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::ipc;
+use rig_protocol::lifecycle::{self, Flow, OpenError, Task, node, subscriber};
 use rig_protocol::{
-    AccelSample, CoilCommand, DaqStatus, Event, NodeOptions, RigName, RigStatus, SimTruth,
-    Telemetry, Topic, create_node, mono_ns, open_topic, service::RECORDER_BUFFER,
+    AccelSample, CoilCommand, DaqStatus, Event, RigName, RigNode, RigStatus, SimTruth, Telemetry,
+    Topic, mono_ns, service::RECORDER_BUFFER,
 };
 use serde_json::json;
 
@@ -155,125 +159,144 @@ const NAMES: [&str; 7] = [
     "daq_status",
 ];
 
-fn reader(
-    rig: RigName,
-    tx: crossbeam::channel::Sender<Msg>,
-    stop: Arc<AtomicBool>,
-    ready: crossbeam::channel::Sender<Result<(), String>>,
-    silences: crossbeam::channel::Sender<Silence>,
-) -> [StreamCount; 7] {
-    let mut counts = [StreamCount::default(); 7];
-    let heard = |counts: &mut [StreamCount; 7], i: usize| -> bool {
-        match counts[i].arrived(i, mono_ns()) {
+/// The recorder's reader as a [`Task`]: drains every subscriber into the writer's queue,
+/// counting each stream's messages, gaps, restarts and silences.
+struct Reader {
+    accel: Subscriber<ipc::Service, AccelSample, ()>,
+    coil: Subscriber<ipc::Service, CoilCommand, ()>,
+    tele: Subscriber<ipc::Service, Telemetry, ()>,
+    events: Subscriber<ipc::Service, Event, ()>,
+    status: Subscriber<ipc::Service, RigStatus, ()>,
+    truth: Subscriber<ipc::Service, SimTruth, ()>,
+    daq: Subscriber<ipc::Service, DaqStatus, ()>,
+    _node: RigNode,
+    counts: [StreamCount; 7],
+    tx: Sender<Msg>,
+    silences: Sender<Silence>,
+    idle_turns: u32,
+}
+
+/// A recorder's subscriber: the largest buffer the service allows (at most
+/// [`RECORDER_BUFFER`]) and `history` samples of the publisher's history.
+fn recorder_subscriber<T: Topic>(
+    node: &RigNode,
+    history: usize,
+) -> Result<Subscriber<ipc::Service, T, ()>, OpenError> {
+    let buffer = T::SETTINGS.subscriber_max_buffer_size.min(RECORDER_BUFFER);
+    subscriber::<T>(node, buffer, Some(history))
+}
+
+impl Reader {
+    fn open(rig: &RigName, tx: Sender<Msg>, silences: Sender<Silence>) -> Result<Self, OpenError> {
+        let node = node(rig, "rigctl-record")?;
+        Ok(Self {
+            accel: recorder_subscriber(&node, 0)?,
+            coil: recorder_subscriber(&node, 0)?,
+            tele: recorder_subscriber(&node, 0)?,
+            events: recorder_subscriber(&node, <Event as Topic>::SETTINGS.history_size)?,
+            status: recorder_subscriber(&node, 1)?,
+            truth: recorder_subscriber(&node, 0)?,
+            daq: recorder_subscriber(&node, 1)?,
+            _node: node,
+            counts: [StreamCount::default(); 7],
+            tx,
+            silences,
+            idle_turns: 0,
+        })
+    }
+
+    /// Stream `i` had a message; true if it ended a silence (which goes to the writer).
+    fn heard(&mut self, i: usize) -> bool {
+        match self.counts[i].arrived(i, mono_ns()) {
             Some(s) => {
-                let _ = silences.try_send(s);
+                let _ = self.silences.try_send(s);
                 true
             }
             None => false,
         }
-    };
-    let setup = || -> Result<_, String> {
-        let node = create_node(
-            &rig,
-            &NodeOptions {
-                node_name: "rigctl-record".into(),
-            },
-        )
-        .map_err(|e| e.to_string())?;
-        macro_rules! sub {
-            ($t:ty, $hist:expr) => {{
-                let svc = open_topic::<$t>(&node).map_err(|e| e.to_string())?;
-                svc.subscriber_builder()
-                    .buffer_size(
-                        <$t as Topic>::SETTINGS
-                            .subscriber_max_buffer_size
-                            .min(RECORDER_BUFFER),
-                    )
-                    .history_request($hist)
-                    .create()
-                    .map_err(|e| format!("cannot subscribe {}: {e:?}", <$t as Topic>::SUFFIX))?
-            }};
-        }
-        let accel = sub!(AccelSample, 0);
-        let coil = sub!(CoilCommand, 0);
-        let tele = sub!(Telemetry, 0);
-        let events = sub!(Event, <Event as Topic>::SETTINGS.history_size);
-        let status = sub!(RigStatus, 1);
-        let truth = sub!(SimTruth, 0);
-        let daq = sub!(DaqStatus, 1);
-        Ok((node, accel, coil, tele, events, status, truth, daq))
-    };
-    let (_node, accel, coil, tele, events, status, truth, daq) = match setup() {
-        Ok(p) => p,
-        Err(e) => {
-            let _ = ready.send(Err(e));
-            return counts;
-        }
-    };
-    let _ = ready.send(Ok(()));
-    let mut idle_turns = 0u32;
-    loop {
+    }
+
+    /// Takes what every subscriber holds; returns how many messages.
+    fn drain(&mut self) -> usize {
         let mut n = 0;
-        while let Ok(Some(s)) = accel.receive() {
-            counts[0].seq(s.seq);
-            let _ = heard(&mut counts, 0);
-            let _ = tx.send(Msg::of(0, &*s, s.t_ns));
+        while let Ok(Some(s)) = self.accel.receive() {
+            self.counts[0].seq(s.seq);
+            let _ = self.heard(0);
+            let _ = self.tx.send(Msg::of(0, &*s, s.t_ns));
             n += 1;
         }
-        while let Ok(Some(s)) = coil.receive() {
-            counts[1].messages += 1;
-            let _ = heard(&mut counts, 1);
-            let _ = tx.send(Msg::of(1, &*s, s.sample_t_ns));
+        while let Ok(Some(s)) = self.coil.receive() {
+            self.counts[1].messages += 1;
+            let _ = self.heard(1);
+            let _ = self.tx.send(Msg::of(1, &*s, s.sample_t_ns));
             n += 1;
         }
-        while let Ok(Some(s)) = tele.receive() {
-            let after_silence = heard(&mut counts, 2);
-            counts[2].telemetry(s.seq, s.lost_samples, after_silence);
-            let _ = tx.send(Msg::of(2, &*s, s.t_ns));
+        while let Ok(Some(s)) = self.tele.receive() {
+            let after_silence = self.heard(2);
+            self.counts[2].telemetry(s.seq, s.lost_samples, after_silence);
+            let _ = self.tx.send(Msg::of(2, &*s, s.t_ns));
             n += 1;
         }
-        while let Ok(Some(s)) = events.receive() {
-            counts[3].seq(s.seq);
-            let _ = tx.send(Msg::of(3, &*s, s.t_ns));
+        while let Ok(Some(s)) = self.events.receive() {
+            self.counts[3].seq(s.seq);
+            let _ = self.tx.send(Msg::of(3, &*s, s.t_ns));
             n += 1;
         }
-        while let Ok(Some(s)) = status.receive() {
-            counts[4].messages += 1;
-            let _ = tx.send(Msg::of(4, &*s, s.last_t_ns));
+        while let Ok(Some(s)) = self.status.receive() {
+            self.counts[4].messages += 1;
+            let _ = self.tx.send(Msg::of(4, &*s, s.last_t_ns));
             n += 1;
         }
-        while let Ok(Some(s)) = truth.receive() {
-            counts[5].seq(s.seq);
-            let _ = tx.send(Msg::of(5, &*s, s.t_ns));
+        while let Ok(Some(s)) = self.truth.receive() {
+            self.counts[5].seq(s.seq);
+            let _ = self.tx.send(Msg::of(5, &*s, s.t_ns));
             n += 1;
         }
-        while let Ok(Some(s)) = daq.receive() {
-            counts[6].messages += 1;
-            let _ = tx.send(Msg::of(6, &*s, s.mono_ns));
+        while let Ok(Some(s)) = self.daq.receive() {
+            self.counts[6].messages += 1;
+            let _ = self.tx.send(Msg::of(6, &*s, s.mono_ns));
             n += 1;
         }
-        if stop.load(Ordering::Relaxed) && n == 0 {
-            break;
-        }
+        n
+    }
+}
+
+impl Task for Reader {
+    type Ready = ();
+    type Error = Infallible;
+    /// Every stream's counters.
+    type Output = [StreamCount; 7];
+
+    fn ready(&self) {}
+
+    fn process(&mut self) -> Result<Flow, Infallible> {
         // 0.5 ms while data flows (the buffers hold far more), 5 ms once the rig has been
         // quiet for 50 ms: a recorder whose publishers are gone costs next to nothing.
-        if n == 0 {
-            idle_turns = idle_turns.saturating_add(1);
-            std::thread::sleep(if idle_turns > 100 {
+        if self.drain() == 0 {
+            self.idle_turns = self.idle_turns.saturating_add(1);
+            std::thread::sleep(if self.idle_turns > 100 {
                 Duration::from_millis(5)
             } else {
                 Duration::from_micros(500)
             });
         } else {
-            idle_turns = 0;
+            self.idle_turns = 0;
         }
+        Ok(Flow::Continue)
     }
-    counts
+
+    /// What arrived before the stop is recorded too: drains until the subscribers are empty.
+    fn safe(mut self) -> [StreamCount; 7] {
+        while self.drain() > 0 {}
+        self.counts
+    }
 }
 
-pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
-    let file =
-        File::create(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+type McapWriter = mcap::Writer<BufWriter<File>>;
+
+/// Creates the MCAP file with one channel per stream; returns the writer and the channel ids.
+fn create_file(rig: &RigName, out: &Path) -> Result<(McapWriter, [u16; 7])> {
+    let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     let opts = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .compression_level(1)
@@ -301,38 +324,33 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
             &BTreeMap::new(),
         )?;
     }
+    Ok((w, channels))
+}
 
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
-    }
-    let (tx, rx) = bounded::<Msg>(1 << 18);
-    let (rtx, rrx) = bounded(1);
-    let (stx, srx) = bounded::<Silence>(4096);
-    let rstop = stop.clone();
-    let rrig = rig.clone();
-    let reader = std::thread::Builder::new()
-        .name("record-reader".into())
-        .spawn(move || reader(rrig, tx, rstop, rtx, stx))?;
-    let mut silences = Vec::new();
-    match rrx.recv_timeout(Duration::from_secs(10)) {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => return Err(anyhow!(e)),
-        Err(_) => return Err(anyhow!("the recorder did not start within 10 s")),
-    }
-    rig_protocol::say!(
-        "rigctl: recording rig {} to {}{}",
-        rig.as_str(),
-        a.out.display(),
-        a.duration
-            .map_or(" until Ctrl-C".into(), |d| format!(" for {d} s"))
-    );
+/// What the writer wrote.
+struct Written {
+    messages: u64,
+    silences: Vec<Silence>,
+}
+
+/// Writes the reader's messages until it is over (its queue disconnects); sets `stop` when
+/// the duration has passed. Silences are printed as they are reported.
+fn write_messages(
+    w: &mut McapWriter,
+    channels: &[u16; 7],
+    rx: &Receiver<Msg>,
+    silences: &Receiver<Silence>,
+    stop: &AtomicBool,
+    duration: Option<f64>,
+) -> Result<Written> {
     let started = Instant::now();
     let mut sequence = [0u32; 7];
-    let mut written = 0u64;
+    let mut out = Written {
+        messages: 0,
+        silences: Vec::new(),
+    };
     loop {
-        if let Some(d) = a.duration
+        if let Some(d) = duration
             && started.elapsed().as_secs_f64() >= d
         {
             stop.store(true, Ordering::Relaxed);
@@ -347,24 +365,32 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
                 };
                 sequence[m.stream] = sequence[m.stream].wrapping_add(1);
                 w.write_to_known_channel(&header, &m.data[..m.len])?;
-                written += 1;
+                out.messages += 1;
             }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }
-        while let Ok(s) = srx.try_recv() {
+        while let Ok(s) = silences.try_recv() {
             rig_protocol::say!(
                 "rigctl: {} was silent for {:.0} ms (its publisher stopped, stalled or restarted)",
                 NAMES[s.stream],
                 (s.to_ns - s.from_ns) as f64 / 1e6
             );
-            silences.push(s);
+            out.silences.push(s);
         }
     }
-    let counts = reader
-        .join()
-        .map_err(|_| anyhow!("the recorder thread panicked"))?;
-    let elapsed = started.elapsed().as_secs_f64();
+    Ok(out)
+}
+
+/// The recording's metadata: per-stream counts, gaps, restarts and the silences. Returns
+/// the recorder's gaps in all (accel's are the source's, not the recorder's).
+fn write_metadata(
+    w: &mut McapWriter,
+    rig: &RigName,
+    elapsed: f64,
+    counts: &[StreamCount; 7],
+    silences: &[Silence],
+) -> Result<u64> {
     let mut md = BTreeMap::new();
     md.insert("rig".to_string(), rig.as_str().to_string());
     md.insert("duration_s".to_string(), format!("{elapsed:.3}"));
@@ -396,12 +422,45 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         name: "rigctl.recording".into(),
         metadata: md,
     })?;
+    Ok(total_gaps)
+}
+
+pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
+    let (mut w, channels) = create_file(rig, &a.out)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
+    }
+    let (tx, rx) = bounded::<Msg>(1 << 18);
+    let (stx, srx) = bounded::<Silence>(4096);
+    let rrig = rig.clone();
+    let (reader, ()) = lifecycle::spawn("record-reader", stop.clone(), move || {
+        Reader::open(&rrig, tx, stx)
+    })?;
+    rig_protocol::say!(
+        "rigctl: recording rig {} to {}{}",
+        rig.as_str(),
+        a.out.display(),
+        a.duration
+            .map_or(" until Ctrl-C".into(), |d| format!(" for {d} s"))
+    );
+    let started = Instant::now();
+    let written = write_messages(&mut w, &channels, &rx, &srx, &stop, a.duration)?;
+    let counts = match reader.join() {
+        Ok(Ok(counts)) => counts,
+        Ok(Err(never)) => match never {},
+        Err(_) => return Err(anyhow!("the recorder thread panicked")),
+    };
+    let elapsed = started.elapsed().as_secs_f64();
+    let silences = &written.silences;
+    let total_gaps = write_metadata(&mut w, rig, elapsed, &counts, silences)?;
     w.finish()?;
     let summary = json!({
         "file": a.out.display().to_string(),
         "rig": rig.as_str(),
         "duration_s": elapsed,
-        "messages_written": written,
+        "messages_written": written.messages,
         "streams": NAMES.iter().zip(counts.iter()).map(|(n, c)| (n.to_string(), json!({"messages": c.messages, "gaps": c.gaps, "restarts": c.restarts}))).collect::<serde_json::Map<_, _>>(),
         "silences": silences.iter().map(|s| json!({"stream": NAMES[s.stream], "from_mono_ns": s.from_ns, "to_mono_ns": s.to_ns, "ms": (s.to_ns - s.from_ns) as f64 / 1e6})).collect::<Vec<_>>(),
         "recorder_gaps": total_gaps,
@@ -410,7 +469,7 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
     rig_protocol::say!(
         "rigctl: {} messages in {elapsed:.1} s: accel {} (gaps {}), telemetry {} (gaps {}), \
          coil {}, events {} (gaps {}), truth {} (gaps {}); recorder gaps in all: {total_gaps}",
-        written,
+        written.messages,
         counts[0].messages,
         counts[0].gaps,
         counts[2].messages,
