@@ -86,19 +86,13 @@ impl Preset {
     /// Rig parameters of this preset (ideal coil replaced by the rig's RL coil).
     pub fn params(self) -> RigParams {
         let (_, zeta_off, k_off, _, zeta_on, k_on, supply) = self.table();
-        let m = RIG_MASS_KG;
         RigParams {
-            mass_kg: m,
-            k_on_npm: k_on,
-            k_off_npm: k_off,
-            c_on_nspm: damping_constant(zeta_on, k_on, m),
-            c_off_nspm: damping_constant(zeta_off, k_off, m),
             coil: CoilParams::Rl {
                 inductance_h: RIG_COIL_INDUCTANCE_H,
                 resistance_ohm: RIG_COIL_RESISTANCE_OHM,
                 supply_v: supply,
             },
-            compound: None,
+            ..RigParams::from_damping_ratios(RIG_MASS_KG, k_on, k_off, zeta_on, zeta_off)
         }
     }
 }
@@ -198,6 +192,26 @@ impl RigParams {
         }
     }
 
+    /// A rig from its two stiffnesses and the damping ratio measured in each (as Table 5.1
+    /// gives them), `c = 2ζ√(km)` per state; ideal coil.
+    pub fn from_damping_ratios(
+        mass_kg: f64,
+        k_on_npm: f64,
+        k_off_npm: f64,
+        zeta_on: f64,
+        zeta_off: f64,
+    ) -> Self {
+        Self {
+            mass_kg,
+            k_on_npm,
+            k_off_npm,
+            c_on_nspm: damping_constant(zeta_on, k_on_npm, mass_kg),
+            c_off_nspm: damping_constant(zeta_off, k_off_npm, mass_kg),
+            coil: CoilParams::Ideal,
+            compound: None,
+        }
+    }
+
     /// A normalised rig: m = 1 kg, ω_on = 2π rad/s (T_on = 1 s), so times are in units of
     /// the high-stiffness period and τ/T is the pulse duration in seconds.
     pub fn normalised(sigma: f64, zeta: f64) -> Self {
@@ -248,6 +262,20 @@ impl RigParams {
     /// Damping ratio of the coils-off state, `c_off / (2√((k−Δk) m))` (4.15).
     pub fn zeta_off(&self) -> f64 {
         self.c_off_nspm / (2.0 * (self.k_off_npm * self.mass_kg).sqrt())
+    }
+
+    /// Natural frequency of the coils-on state, Hz.
+    pub fn f_on_hz(&self) -> f64 {
+        self.omega_on() / (2.0 * std::f64::consts::PI)
+    }
+
+    /// Stiffness and damping of a coil state: `(k, c_on)` on, `(k − Δk, c_off)` off.
+    pub fn k_c(&self, on: bool) -> (f64, f64) {
+        if on {
+            (self.k_on_npm, self.c_on_nspm)
+        } else {
+            (self.k_off_npm, self.c_off_nspm)
+        }
     }
 
     /// Stiffness and damping for a coil drive fraction `f` in 0..=1.
@@ -403,6 +431,16 @@ mod tests {
         }
         assert_eq!(Preset::parse("titanium-18v"), Ok(Preset::Titanium18V));
         assert!(Preset::parse("steel").is_err());
+    }
+
+    #[test]
+    fn a_rig_from_damping_ratios_has_them_back() {
+        let r = RigParams::from_damping_ratios(0.0753, 936.6, 483.3, 0.045, 0.034);
+        assert!((r.zeta_on() - 0.045).abs() < 1e-12 && (r.zeta_off() - 0.034).abs() < 1e-12);
+        assert_eq!(r.k_c(true), (936.6, r.c_on_nspm));
+        assert_eq!(r.k_c(false), (483.3, r.c_off_nspm));
+        assert!((r.f_on_hz() - 17.75).abs() < 0.02, "Table 5.1");
+        assert_eq!(r.coil, CoilParams::Ideal);
     }
 
     #[test]
