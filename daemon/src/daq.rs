@@ -175,7 +175,7 @@ pub fn run(opt: &DaqOptions, cfg: &Config, stop: Arc<AtomicBool>) -> Result<Valu
     let mut lost_at: Option<Instant> = None;
     let mut last_open_try = Instant::now();
     let mut status_seq = 0u64;
-    let safe = cfg.safety.safe();
+    let safe = cfg.safety.safe_coil;
     let mut send_safe_on_connect = false;
     let mut controller = Controller::Waiting;
     let mut last_command = Instant::now();

@@ -16,8 +16,6 @@ use crossbeam::queue::ArrayQueue;
 use rig_control::config::Config;
 use rig_protocol::RigName;
 
-pub use rt::WaitMode;
-
 /// Options of one daemon instance.
 pub struct DaemonOptions {
     pub rig: RigName,
@@ -39,10 +37,6 @@ pub struct Daemon {
 /// Starts the control thread and the server; returns once both have created their ports,
 /// or the reason they could not (a second rigd on the rig, bad rig name...).
 pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<Daemon> {
-    let wait = match cfg.timing.wait.as_str() {
-        "busy" => WaitMode::Busy,
-        _ => WaitMode::Event,
-    };
     let (ev_tx, ev_rx) = bounded(8192);
     let status = Arc::new(ArrayQueue::new(1));
     let (req_tx, req_rx) = bounded(16);
@@ -53,7 +47,7 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
     let (ready_tx, ready_rx) = bounded(2);
     let rt_opts = rt::RtOptions {
         rig: opt.rig.clone(),
-        wait,
+        wait: cfg.timing.wait,
         sample_timeout: Duration::from_millis(cfg.safety.sample_timeout_ms),
         panic_at_seq: opt.panic_at_seq,
         stall_at_seq: opt.stall_at_seq,

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam::channel::{Receiver, Sender};
 use crossbeam::queue::ArrayQueue;
-use rig_control::config::Config;
+use rig_control::config::{Config, WaitMode};
 use rig_control::{Operator, Outcome, Pipeline, Refusal, SampleIn};
 use rig_protocol::{
     AccelSample, CoilCommand, CommandReason, Event, NodeOptions, RigName, RigStatus, Telemetry,
@@ -44,13 +44,6 @@ pub enum FromRt {
         returned: Box<Config>,
         status: RigStatus,
     },
-}
-
-/// How the control thread waits for samples.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum WaitMode {
-    Busy,
-    Event,
 }
 
 pub struct RtChannels {
@@ -206,7 +199,7 @@ pub fn run(
             return;
         }
     };
-    let rt = match cfg.timing.apply_realtime(cfg.timing.wait == "busy") {
+    let rt = match cfg.timing.apply_realtime(cfg.timing.wait == WaitMode::Busy) {
         Ok(rt) => rt,
         Err(e) => {
             let _ = ready.send(Startup::Failed(e));

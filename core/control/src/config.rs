@@ -1,9 +1,8 @@
 //! rigd's configuration: TOML, defaults from the nylon 12 V preset, every value validated
 //! with an error that names the key, the value and the allowed range.
 
-use rig_model::params::damping_constant;
 use rig_model::sensor::Calibration;
-use rig_model::{Preset, ResidualForm};
+use rig_model::{Preset, ResidualForm, RigParams};
 use rig_protocol::{CoilState, Mode};
 use serde::{Deserialize, Serialize};
 
@@ -60,37 +59,27 @@ impl RigConfig {
         }
     }
 
-    /// `σ = Δk/k` (3.12).
+    /// The rig as rig-model describes it: σ, the periods, `(k, c)` per state come from
+    /// there. An ideal coil: the controller models the stiffness that acts (read-back or
+    /// delay line), not the coil current.
+    pub fn params(&self) -> RigParams {
+        RigParams::from_damping_ratios(
+            self.mass_kg,
+            self.k_on_npm,
+            self.k_off_npm,
+            self.zeta_on,
+            self.zeta_off,
+        )
+    }
+
+    /// `σ = Δk/k` (3.12), [`RigParams::sigma`].
     pub fn sigma(&self) -> f64 {
-        1.0 - self.k_off_npm / self.k_on_npm
+        self.params().sigma()
     }
 
-    pub fn c_on(&self) -> f64 {
-        damping_constant(self.zeta_on, self.k_on_npm, self.mass_kg)
-    }
-
-    pub fn c_off(&self) -> f64 {
-        damping_constant(self.zeta_off, self.k_off_npm, self.mass_kg)
-    }
-
-    /// `(k, c)` for a coil state.
-    pub fn k_c(&self, on: bool) -> (f64, f64) {
-        if on {
-            (self.k_on_npm, self.c_on())
-        } else {
-            (self.k_off_npm, self.c_off())
-        }
-    }
-
-    /// Natural frequency with the coils on, Hz.
-    pub fn f_on_hz(&self) -> f64 {
-        (self.k_on_npm / self.mass_kg).sqrt() / (2.0 * std::f64::consts::PI)
-    }
-
-    /// Mean period `T_m = (T_on + T_off)/2`, s.
+    /// Mean period `T_m = T_on/2 + T_off/2` (4.6, App. D), [`RigParams::mean_period`], s.
     pub fn mean_period(&self) -> f64 {
-        let t = |k: f64| 2.0 * std::f64::consts::PI * (self.mass_kg / k).sqrt();
-        0.5 * (t(self.k_on_npm) + t(self.k_off_npm))
+        self.params().mean_period()
     }
 }
 
@@ -303,9 +292,11 @@ impl Default for MonitorConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct SafetyConfig {
     /// Coil state commanded on faults, timeouts and shutdown: off (de-energised) or on.
-    pub safe_coil: String,
+    #[serde(serialize_with = "word::write", deserialize_with = "word::safe_coil")]
+    pub safe_coil: CoilState,
     /// Coil state while idle, armed and settled: on (the rig's design stiffness) or off.
-    pub idle_coil: String,
+    #[serde(serialize_with = "word::write", deserialize_with = "word::idle_coil")]
+    pub idle_coil: CoilState,
     /// Samples stopping for this long command the safe state, ms (wall clock).
     pub sample_timeout_ms: u64,
 }
@@ -313,19 +304,10 @@ pub struct SafetyConfig {
 impl Default for SafetyConfig {
     fn default() -> Self {
         Self {
-            safe_coil: "off".into(),
-            idle_coil: "on".into(),
+            safe_coil: CoilState::Off,
+            idle_coil: CoilState::On,
             sample_timeout_ms: 50,
         }
-    }
-}
-
-impl SafetyConfig {
-    pub fn safe(&self) -> CoilState {
-        CoilState::parse(&self.safe_coil).unwrap_or(CoilState::Off)
-    }
-    pub fn idle(&self) -> CoilState {
-        CoilState::parse(&self.idle_coil).unwrap_or(CoilState::On)
     }
 }
 
@@ -333,7 +315,8 @@ impl SafetyConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
     /// combined (default), shock, residual, passive-on, passive-off.
-    pub mode: String,
+    #[serde(serialize_with = "word::write", deserialize_with = "word::mode")]
+    pub mode: Mode,
     /// Arm at start (otherwise wait for `rigctl arm`).
     pub start_armed: bool,
     /// After a settled shock, arm again once the rig has been quiet this long, s.
@@ -343,16 +326,37 @@ pub struct ControlConfig {
 impl Default for ControlConfig {
     fn default() -> Self {
         Self {
-            mode: "combined".into(),
+            mode: Mode::Combined,
             start_armed: false,
             rearm_after_s: 0.5,
         }
     }
 }
 
-impl ControlConfig {
-    pub fn mode(&self) -> Mode {
-        Mode::parse(&self.mode).unwrap_or(Mode::Combined)
+/// How the control thread waits for samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitMode {
+    /// Spin (lowest latency, a whole core).
+    Busy,
+    /// Sleep until the source's wake-up (the default).
+    Event,
+}
+
+impl WaitMode {
+    /// `busy` or `event` (the TOML and command-line spelling).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            WaitMode::Busy => "busy",
+            WaitMode::Event => "event",
+        }
+    }
+
+    pub fn parse(text: &str) -> Option<Self> {
+        match text {
+            "busy" => Some(WaitMode::Busy),
+            "event" => Some(WaitMode::Event),
+            _ => None,
+        }
     }
 }
 
@@ -376,7 +380,8 @@ pub struct TimingConfig {
     /// Expected sample rate, Hz (for buffers and the status; control uses sample time).
     pub rate_hz: f64,
     /// How the control thread waits for samples: busy (spin) or event (sleep on a wake-up).
-    pub wait: String,
+    #[serde(serialize_with = "word::write", deserialize_with = "word::wait")]
+    pub wait: WaitMode,
     /// CPU to pin the control thread to (-1: no pinning).
     pub cpu: i32,
     /// SCHED_FIFO priority of the control thread (0: normal scheduling). Not taken with
@@ -393,7 +398,7 @@ impl Default for TimingConfig {
     fn default() -> Self {
         Self {
             rate_hz: 10_000.0,
-            wait: "event".into(),
+            wait: WaitMode::Event,
             cpu: -1,
             // Event wake-up under SCHED_FIFO: p99 ~25 µs against ~0.4 ms without (README).
             fifo_priority: 50,
@@ -669,26 +674,11 @@ impl Config {
             1.0,
             "[1e-6, 1] m",
         )?;
-        for (key, v) in [
-            ("safety.safe_coil", &self.safety.safe_coil),
-            ("safety.idle_coil", &self.safety.idle_coil),
-        ] {
-            if CoilState::parse(v).is_none() {
-                return Err(out_of_range(key, format!("{v:?}"), "on or off"));
-            }
-        }
         if self.safety.sample_timeout_ms == 0 || self.safety.sample_timeout_ms > 60_000 {
             return Err(out_of_range(
                 "safety.sample_timeout_ms",
                 self.safety.sample_timeout_ms,
                 "[1, 60000] ms",
-            ));
-        }
-        if Mode::parse(&self.control.mode).is_none() {
-            return Err(out_of_range(
-                "control.mode",
-                format!("{:?}", self.control.mode),
-                "combined, shock, residual, passive-on or passive-off",
             ));
         }
         range(
@@ -706,13 +696,6 @@ impl Config {
             100_000.0,
             "[100, 100000] Hz",
         )?;
-        if !matches!(t.wait.as_str(), "busy" | "event") {
-            return Err(out_of_range(
-                "timing.wait",
-                format!("{:?}", t.wait),
-                "busy or event",
-            ));
-        }
         if t.cpu < -1 || t.cpu > 1023 {
             return Err(out_of_range(
                 "timing.cpu",
@@ -728,6 +711,76 @@ impl Config {
             ));
         }
         Ok(())
+    }
+}
+
+/// A setting written in the TOML as one lower-case word (`safety.safe_coil = "off"`): typed
+/// in memory, the same text in the file and in `rigd --print-config`.
+pub trait Word: Sized + Copy {
+    /// The words, for a refusal ("on or off").
+    const ALLOWED: &'static str;
+    fn word(self) -> &'static str;
+    fn from_word(text: &str) -> Option<Self>;
+}
+
+/// The words are the types' own names (`as_str`, `parse`).
+macro_rules! word {
+    ($($t:ty => $allowed:literal),+ $(,)?) => {$(
+        impl Word for $t {
+            const ALLOWED: &'static str = $allowed;
+            fn word(self) -> &'static str {
+                self.as_str()
+            }
+            fn from_word(text: &str) -> Option<Self> {
+                Self::parse(text)
+            }
+        }
+    )+};
+}
+
+word! {
+    CoilState => "on or off",
+    Mode => "combined, shock, residual, passive-on or passive-off",
+    WaitMode => "busy or event",
+}
+
+/// The setting `key` from its word (a command-line override, or the TOML through
+/// [`word`]); the refusal names the key, the value and the words allowed.
+pub fn parse_word<T: Word>(key: &str, text: &str) -> Result<T, ConfigError> {
+    T::from_word(text).ok_or_else(|| out_of_range(key, format!("{text:?}"), T::ALLOWED))
+}
+
+/// serde adapters of the [`Word`] settings, one per key so that a refusal names it.
+mod word {
+    use serde::de::Error;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    use super::{Mode, WaitMode, Word, parse_word};
+    use rig_protocol::CoilState;
+
+    pub fn write<S: Serializer, T: Word>(v: &T, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(v.word())
+    }
+
+    fn read<'de, D: Deserializer<'de>, T: Word>(d: D, key: &str) -> Result<T, D::Error> {
+        let text = String::deserialize(d)?;
+        parse_word(key, &text).map_err(D::Error::custom)
+    }
+
+    pub fn safe_coil<'de, D: Deserializer<'de>>(d: D) -> Result<CoilState, D::Error> {
+        read(d, "safety.safe_coil")
+    }
+
+    pub fn idle_coil<'de, D: Deserializer<'de>>(d: D) -> Result<CoilState, D::Error> {
+        read(d, "safety.idle_coil")
+    }
+
+    pub fn mode<'de, D: Deserializer<'de>>(d: D) -> Result<Mode, D::Error> {
+        read(d, "control.mode")
+    }
+
+    pub fn wait<'de, D: Deserializer<'de>>(d: D) -> Result<WaitMode, D::Error> {
+        read(d, "timing.wait")
     }
 }
 
@@ -863,7 +916,7 @@ mod tests {
         c.validate().unwrap();
         assert_eq!(c.rig.preset, "nylon-12v");
         assert!((c.rig.sigma() - 0.484).abs() < 1e-3);
-        assert_eq!(c.control.mode(), Mode::Combined);
+        assert_eq!(c.control.mode, Mode::Combined);
         // The printed configuration parses back to the same thing.
         assert_eq!(Config::from_toml(&c.to_toml()).unwrap(), c);
     }
@@ -894,6 +947,60 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("timing.wait"), "{e}");
+        let e = Config::from_toml("[control]\nmode = \"sideways\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("control.mode = \"sideways\" is out of range: combined, shock"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn word_settings_are_typed_and_written_as_before() {
+        let text = "[safety]\nsafe_coil = \"on\"\nidle_coil = \"off\"\n\
+                    [control]\nmode = \"passive-off\"\n[timing]\nwait = \"busy\"\n";
+        let c = Config::from_toml(text).unwrap();
+        assert_eq!(
+            (c.safety.safe_coil, c.safety.idle_coil),
+            (CoilState::On, CoilState::Off)
+        );
+        assert_eq!(c.control.mode, Mode::PassiveOff);
+        assert_eq!(c.timing.wait, WaitMode::Busy);
+        let printed = Config::default().to_toml();
+        for line in [
+            "safe_coil = \"off\"",
+            "idle_coil = \"on\"",
+            "mode = \"combined\"",
+            "wait = \"event\"",
+        ] {
+            assert!(printed.contains(line), "{line} in\n{printed}");
+        }
+        assert_eq!(
+            parse_word::<WaitMode>("timing.wait", "event"),
+            Ok(WaitMode::Event)
+        );
+        assert_eq!(
+            parse_word::<WaitMode>("timing.wait", "sleep")
+                .unwrap_err()
+                .to_string(),
+            "timing.wait = \"sleep\" is out of range: busy or event"
+        );
+    }
+
+    #[test]
+    fn the_rig_is_rig_models() {
+        let r = RigConfig::default();
+        let p = r.params();
+        assert_eq!(
+            (p.k_on_npm, p.k_off_npm, p.mass_kg),
+            (r.k_on_npm, r.k_off_npm, r.mass_kg)
+        );
+        assert!(
+            (p.zeta_on() - r.zeta_on).abs() < 1e-12 && (p.zeta_off() - r.zeta_off).abs() < 1e-12
+        );
+        assert_eq!(r.sigma(), p.sigma());
+        assert_eq!(r.mean_period(), p.mean_period());
     }
 
     #[test]

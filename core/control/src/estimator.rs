@@ -190,7 +190,7 @@ impl Observer {
 
     /// An observer tuned for the given sensor noise.
     pub fn with_noise(cfg: &Config, dt: f64, noise: Noise) -> Self {
-        let r = &cfg.rig;
+        let r = cfg.rig.params();
         let e = &cfg.estimator;
         let make = |on: bool| {
             let (k, c) = r.k_c(on);
@@ -357,6 +357,7 @@ impl Estimator {
     /// An estimator tuned for the given (measured) sensor noise.
     pub fn with_noise(cfg: &Config, dt: f64, noise: Noise) -> Self {
         let hp = cfg.estimator.highpass_hz;
+        let rig = cfg.rig.params();
         Self {
             kind: cfg.estimator.kind,
             observer: Observer::with_noise(cfg, dt, noise),
@@ -364,10 +365,10 @@ impl Estimator {
             base: DoubleIntegrator::new(hp, dt),
             rel_hp: HighPass::new(hp, dt),
             rel_vel: LeakyIntegrator::new(hp, dt),
-            accel_lp: LowPass::new(10.0 * cfg.rig.f_on_hz(), dt),
-            k_c_on: cfg.rig.k_c(true),
-            k_c_off: cfg.rig.k_c(false),
-            mass_kg: cfg.rig.mass_kg,
+            accel_lp: LowPass::new(10.0 * rig.f_on_hz(), dt),
+            k_c_on: rig.k_c(true),
+            k_c_off: rig.k_c(false),
+            mass_kg: rig.mass_kg,
             last: Estimate::default(),
             noise,
             dt,
@@ -498,7 +499,7 @@ mod tests {
         let cfg = config();
         let dt = 1e-4;
         let mut obs = Observer::new(&cfg, dt);
-        let (k, c) = cfg.rig.k_c(true);
+        let (k, c) = cfg.rig.params().k_c(true);
         let m = cfg.rig.mass_kg;
         let prop = Propagator::new(k, c, m, dt);
         let mut x = Vector2::new(1e-3, 0.0);

@@ -5,9 +5,9 @@
 use core::fmt::Write;
 
 use nalgebra::{Matrix2, Vector2};
-use rig_model::ResidualForm;
 use rig_model::laws::shock_stage_law;
 use rig_model::propagator::Propagator;
+use rig_model::{ResidualForm, RigParams};
 use rig_protocol::{
     CoilCommand, CoilState, CommandReason, Event, EventKind, FaultCode, Mode, PROTOCOL_VERSION,
     RigStatus, Stage, Telemetry, sample_flags, telemetry_flags,
@@ -194,6 +194,8 @@ impl Thresholds {
 /// The controller.
 pub struct Pipeline {
     cfg: Box<Config>,
+    /// The configured rig, as rig-model describes it.
+    rig: RigParams,
     dt_ns: u64,
     dt_checked: bool,
     est: Estimator,
@@ -283,9 +285,10 @@ const NOISE_SETTLE_AMPLITUDES: f64 = 4.0;
 /// The stability limit of the actuation delay for the configured rig (App. D, fig. E2), s:
 /// the largest delay at which the on-off law still removes energy (undamped, worst case).
 pub fn delay_limit_s(cfg: &Config) -> f64 {
-    let sigma = cfg.rig.sigma();
+    let rig = cfg.rig.params();
+    let sigma = rig.sigma();
     if sigma > 0.0 {
-        rig_model::studies::max_stable_delay_over_tm(sigma) * cfg.rig.mean_period()
+        rig_model::studies::max_stable_delay_over_tm(sigma) * rig.mean_period()
     } else {
         f64::INFINITY
     }
@@ -305,8 +308,9 @@ impl Pipeline {
         let dt = 1.0 / cfg.timing.rate_hz;
         let sigma = cfg.rig.sigma();
         let delay_limit_s = delay_limit_s(&cfg);
-        let idle_on = cfg.safety.idle() == CoilState::On;
+        let idle_on = cfg.safety.idle_coil == CoilState::On;
         let mut p = Self {
+            rig: cfg.rig.params(),
             dt_ns: (dt * 1e9).round() as u64,
             dt_checked: false,
             est: Estimator::new(&cfg, dt),
@@ -326,7 +330,7 @@ impl Pipeline {
             ),
             decay: LiveDecay::default(),
             stage: Stage::Idle,
-            mode: cfg.control.mode(),
+            mode: cfg.control.mode,
             armed: false,
             fault: FaultCode::None,
             stage_since_ns: 0,
@@ -354,7 +358,7 @@ impl Pipeline {
             events: 0,
             events_dropped: 0,
             cmd_seq: 0,
-            coil: cfg.safety.idle(),
+            coil: cfg.safety.idle_coil,
             last_command: CoilCommand::default(),
             delay_limit_s,
             zeta_eq_theory: rig_model::theory::zeta_eq(sigma),
@@ -387,10 +391,11 @@ impl Pipeline {
 
     /// Rebuilds what depends on the sample period and the run-time parameters.
     fn rebuild(&mut self, dt: f64) {
+        self.rig = self.cfg.rig.params();
         let c = &self.cfg;
         let m = c.rig.mass_kg;
-        let (k_on, c_on) = c.rig.k_c(true);
-        let (k_off, c_off) = c.rig.k_c(false);
+        let (k_on, c_on) = self.rig.k_c(true);
+        let (k_off, c_off) = self.rig.k_c(false);
         self.phi_on = Propagator::new(k_on, c_on, m, dt).phi;
         self.phi_off = Propagator::new(k_off, c_off, m, dt).phi;
         self.law = ResidualLaw::new(
@@ -498,7 +503,7 @@ impl Pipeline {
 
     fn latch_fault(&mut self, out: &mut Outcome, t_ns: u64, trip: Trip) {
         self.fault = trip.code;
-        let safe = self.cfg.safety.safe();
+        let safe = self.cfg.safety.safe_coil;
         self.coil = safe;
         let why = match trip.code {
             FaultCode::EnergyGrowth => {
@@ -689,7 +694,7 @@ impl Pipeline {
         self.last_command = out.command;
 
         // Live decay and telemetry.
-        let (k_act, _) = self.cfg.rig.k_c(acting);
+        let (k_act, _) = self.rig.k_c(acting);
         let m = self.cfg.rig.mass_kg;
         let energy = 0.5 * m * est.zd * est.zd + 0.5 * k_act * est.z * est.z;
         let omega = (k_act / m).sqrt();
@@ -887,9 +892,9 @@ impl Pipeline {
 
     fn hold_coil(&self) -> CoilState {
         match self.stage {
-            Stage::Fault => self.cfg.safety.safe(),
+            Stage::Fault => self.cfg.safety.safe_coil,
             Stage::Passive => self.passive_coil(),
-            _ => self.cfg.safety.idle(),
+            _ => self.cfg.safety.idle_coil,
         }
     }
 
@@ -897,7 +902,7 @@ impl Pipeline {
         let t = if self.decay.period_s > 0.0 {
             self.decay.period_s
         } else {
-            self.cfg.rig.mean_period()
+            self.rig.mean_period()
         };
         (t * 1e9) as u64
     }
@@ -1087,13 +1092,13 @@ impl Pipeline {
             self.latch_fault(out, t, trip);
         }
         let m = self.cfg.rig.mass_kg;
-        let (k_act, _) = self.cfg.rig.k_c(acting);
+        let (k_act, _) = self.rig.k_c(acting);
         let omega = (k_act / m).sqrt();
         let amp = est.amplitude(omega);
         let th = self.thresholds;
         match self.stage {
             Stage::Fault => {
-                self.coil = self.cfg.safety.safe();
+                self.coil = self.cfg.safety.safe_coil;
                 CommandReason::Fault
             }
             Stage::Passive => {
@@ -1101,11 +1106,11 @@ impl Pipeline {
                 CommandReason::Hold
             }
             Stage::Idle => {
-                self.coil = self.cfg.safety.idle();
+                self.coil = self.cfg.safety.idle_coil;
                 CommandReason::Hold
             }
             Stage::Armed => {
-                self.coil = self.cfg.safety.idle();
+                self.coil = self.cfg.safety.idle_coil;
                 let shock_modes = matches!(self.mode, Mode::Combined | Mode::Shock);
                 if shock_modes && self.zero.done && est.base_accel.abs() > th.onset_threshold_mps2 {
                     self.onset_ns = t;
@@ -1136,7 +1141,7 @@ impl Pipeline {
             Stage::Shock => self.shock(out, t, est, acting),
             Stage::Residual => self.residual(out, t, est, acting, amp, omega),
             Stage::Settled => {
-                self.coil = self.cfg.safety.idle();
+                self.coil = self.cfg.safety.idle_coil;
                 let quiet = amp < th.start_amplitude_m;
                 let waited = t.saturating_sub(self.stage_since_ns) as f64 * 1e-9
                     >= self.cfg.control.rearm_after_s;
@@ -1215,13 +1220,13 @@ impl Pipeline {
             match self.mode {
                 Mode::Combined => {
                     self.enter_residual(out, t, est, "pulse over: residual law");
-                    let (k_act, _) = self.cfg.rig.k_c(acting);
+                    let (k_act, _) = self.rig.k_c(acting);
                     let omega = (k_act / self.cfg.rig.mass_kg).sqrt();
                     let amp = est.amplitude(omega);
                     return self.residual(out, t, est, acting, amp, omega);
                 }
                 _ => {
-                    self.coil = self.cfg.safety.idle();
+                    self.coil = self.cfg.safety.idle_coil;
                     self.set_stage(out, Stage::Settled, t, "pulse over");
                 }
             }
@@ -1247,7 +1252,7 @@ impl Pipeline {
             let x = self
                 .delay
                 .predict(Vector2::new(z, zd), &self.phi_on, &self.phi_off);
-            let (k, c) = self.cfg.rig.k_c(self.law.is_on());
+            let (k, c) = self.rig.k_c(self.law.is_on());
             z = x[0];
             zd = x[1];
             a = -(k * z + c * zd) / m;
@@ -1257,7 +1262,7 @@ impl Pipeline {
         {
             // The observer's model acceleration: the measured one carries the full sensor
             // noise, which makes `ẍ·ẋ` chatter at small amplitudes.
-            let (k, c) = self.cfg.rig.k_c(acting);
+            let (k, c) = self.rig.k_c(acting);
             a = -(k * z + c * zd) / m;
         }
         let was_on = self.law.is_on();
@@ -1268,7 +1273,7 @@ impl Pipeline {
             // (settles) instead of letting the monitor call it a fault.
             let recent = self.monitor.recent_switches(t, self.period_ns());
             if recent + 2 >= self.cfg.monitor.max_switches_per_period {
-                self.coil = self.cfg.safety.idle();
+                self.coil = self.cfg.safety.idle_coil;
                 self.set_stage(
                     out,
                     Stage::Settled,
@@ -1280,7 +1285,7 @@ impl Pipeline {
         }
         self.coil = if on { CoilState::On } else { CoilState::Off };
         // Monitor the energy per half cycle.
-        let (k_act, _) = self.cfg.rig.k_c(acting);
+        let (k_act, _) = self.rig.k_c(acting);
         let energy = 0.5 * m * est.zd * est.zd + 0.5 * k_act * est.z * est.z;
         let band = (0.1 * amp).max(0.5 * stop);
         // Energy growth counts only where the motion is well above the estimate's noise:
@@ -1294,7 +1299,7 @@ impl Pipeline {
         if amp < stop {
             let since = *self.quiet_since.get_or_insert(t);
             if (t - since) as f64 * 1e-9 >= r.stop_hold_s {
-                self.coil = self.cfg.safety.idle();
+                self.coil = self.cfg.safety.idle_coil;
                 self.set_stage(
                     out,
                     Stage::Settled,
@@ -1307,7 +1312,7 @@ impl Pipeline {
             self.quiet_since = None;
         }
         if (t - self.stage_since_ns) as f64 * 1e-9 > r.max_duration_s {
-            self.coil = self.cfg.safety.idle();
+            self.coil = self.cfg.safety.idle_coil;
             self.set_stage(out, Stage::Settled, t, "residual.max_duration_s reached");
             return CommandReason::Hold;
         }
@@ -1356,7 +1361,7 @@ impl Pipeline {
                     self.stage,
                     Stage::Armed | Stage::Settled | Stage::Shock | Stage::Residual
                 ) {
-                    self.coil = self.cfg.safety.idle();
+                    self.coil = self.cfg.safety.idle_coil;
                     self.set_stage(out, Stage::Idle, t, "disarmed by the operator");
                 }
             }
@@ -1383,7 +1388,7 @@ impl Pipeline {
                     }
                     _ => {
                         let to = self.rest_stage();
-                        self.coil = self.cfg.safety.idle();
+                        self.coil = self.cfg.safety.idle_coil;
                         self.set_stage(out, to, t, "active mode");
                     }
                 }
@@ -1407,7 +1412,7 @@ impl Pipeline {
                     (0.0, 0.0),
                     format_args!("fault {f} reset by the operator"),
                 );
-                self.coil = self.cfg.safety.idle();
+                self.coil = self.cfg.safety.idle_coil;
                 let to = if matches!(self.mode, Mode::PassiveOn | Mode::PassiveOff) {
                     Stage::Passive
                 } else {
@@ -1453,7 +1458,7 @@ impl Pipeline {
     /// Returns whether a command was produced.
     pub fn samples_stopped(&mut self, out: &mut Outcome) -> bool {
         let ms = self.cfg.safety.sample_timeout_ms;
-        let (safe, last) = (self.cfg.safety.safe(), self.last_seq.unwrap_or(0));
+        let (safe, last) = (self.cfg.safety.safe_coil, self.last_seq.unwrap_or(0));
         self.go_stopped(
             out,
             ms as f64,
@@ -1467,7 +1472,7 @@ impl Pipeline {
     /// fresh sample.
     pub fn control_stalled(&mut self, out: &mut Outcome, gap_ms: f64) -> bool {
         let ms = self.cfg.safety.sample_timeout_ms;
-        let safe = self.cfg.safety.safe();
+        let safe = self.cfg.safety.safe_coil;
         self.go_stopped(
             out,
             gap_ms,
@@ -1484,7 +1489,7 @@ impl Pipeline {
             return false;
         }
         self.stopped = true;
-        self.coil = self.cfg.safety.safe();
+        self.coil = self.cfg.safety.safe_coil;
         let t = self.last_t_ns;
         self.event(
             out,
@@ -1500,7 +1505,7 @@ impl Pipeline {
 
     /// The safe-state command for shutdown (signal, panic) or a timeout.
     pub fn safe_command(&mut self, reason: CommandReason) -> CoilCommand {
-        let safe = self.cfg.safety.safe();
+        let safe = self.cfg.safety.safe_coil;
         self.cmd_seq += 1;
         let cmd = CoilCommand {
             seq: self.cmd_seq,
@@ -1533,7 +1538,7 @@ impl Pipeline {
             events: self.events,
             uptime_s: 0.0,
             sample_rate_hz: 1e9 / self.dt_ns as f64,
-            sigma: self.cfg.rig.sigma(),
+            sigma: self.rig.sigma(),
             zeta_eq_theory: self.zeta_eq_theory,
             zeta_eq_live: self.decay.zeta_eq,
             actuation_delay_s: self.delay_source_s(),

@@ -107,7 +107,7 @@ fn the_per_sample_path_allocates_nothing() {
     cfg.delay.actuation_delay_s = 0.005;
     cfg.delay.compensation = rig_control::config::Compensation::Predictive;
     cfg.residual.law = ResidualForm::AccelVel;
-    cfg.control.mode = Mode::Combined.as_str().into();
+    cfg.control.mode = Mode::Combined;
     let (allocs, _) = drive(cfg, pulse, &mut samples);
     assert_eq!(allocs, 0, "allocations with prediction");
 }

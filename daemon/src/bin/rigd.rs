@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use rig_control::config::{Config, RealtimePolicy};
+use rig_control::config::{Config, RealtimePolicy, parse_word};
 use rig_daemon::DaemonOptions;
 use rig_protocol::{Mode, RigName};
 use tracing_subscriber::EnvFilter;
@@ -74,13 +74,15 @@ fn load_config(cli: &Cli) -> Result<Config> {
         cfg.control.start_armed = true;
     }
     if let Some(m) = &cli.mode {
-        if Mode::parse(m).is_none() {
-            anyhow::bail!("--mode {m:?}: use combined, shock, residual, passive-on or passive-off");
-        }
-        cfg.control.mode = m.clone();
+        cfg.control.mode = Mode::parse(m).ok_or_else(|| {
+            anyhow::anyhow!(
+                "--mode {m:?}: use combined, shock, residual, passive-on or passive-off"
+            )
+        })?;
     }
     if let Some(w) = &cli.wait {
-        cfg.timing.wait = w.clone();
+        cfg.timing.wait =
+            parse_word("timing.wait", w).map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
     }
     if let Some(c) = cli.cpu {
         cfg.timing.cpu = c.into();

@@ -143,7 +143,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     scenario.build().context("demo scenario")?;
     let result = (|| -> Result<(Value, Value)> {
         let mut passive = Config::default();
-        passive.control.mode = "passive-on".into();
+        passive.control.mode = rig_protocol::Mode::PassiveOn;
         rig_protocol::say!(
             "demo: 1/2 passive rig (coils held on), {} pulse, τ/T = {}",
             a.pulse,
