@@ -13,7 +13,8 @@ use std::time::{Duration, Instant};
 use crossbeam::channel::{Receiver, Sender};
 use crossbeam::queue::ArrayQueue;
 use rig_control::config::{Config, WaitMode};
-use rig_control::{Operator, Outcome, Pipeline, Refusal, SampleIn};
+use rig_control::publish::{self, StatusTiming};
+use rig_control::{Command, Operator, Outcome, Pipeline, Refusal, SampleIn};
 use rig_protocol::{
     AccelSample, CoilCommand, CommandReason, Event, NodeOptions, RigName, RigStatus, Telemetry,
     create_node, mono_ns, open_topic, open_wakeup,
@@ -223,26 +224,23 @@ pub fn run(
     let mut last_turn = Instant::now();
     let timeout_ns = opt.sample_timeout.as_nanos() as u64;
 
-    let full_status = |pipe: &Pipeline, stats: &ComputeStats, rate_hz: f64| {
-        let mut st = pipe.status();
-        st.uptime_s = started.elapsed().as_secs_f64();
-        st.sample_rate_hz = rate_hz;
-        st.compute_p99_ns = stats.p99_ns;
-        st.compute_max_ns = stats.max_ns;
-        st.realtime = realtime_bits;
-        st
+    let full_status = |pipe: &Pipeline, stats: &ComputeStats, rate_hz: f64| -> RigStatus {
+        let timing = StatusTiming {
+            uptime_s: started.elapsed().as_secs_f64(),
+            sample_rate_hz: rate_hz,
+            compute_p99_ns: stats.p99_ns,
+            compute_max_ns: stats.max_ns,
+            realtime: realtime_bits,
+        };
+        publish::status(&pipe.status(), &timing)
     };
-    let send_cmd = |cmd: &CoilCommand| {
-        let mut c = *cmd;
-        c.publish_mono_ns = mono_ns();
-        let _ = coil_pub.send_copy(c);
+    let send_cmd = |cmd: &Command| {
+        let _ = coil_pub.send_copy(publish::command(cmd, mono_ns()));
         let _ = coil_notifier.notify();
     };
     let push_events = |out: &Outcome, shared: &RtShared| {
         for e in out.events() {
-            let mut e = *e;
-            e.mono_ns = mono_ns();
-            if ch.events.try_send(e).is_err() {
+            if ch.events.try_send(publish::event(e, mono_ns())).is_err() {
                 shared.events_dropped.fetch_add(1, Ordering::Relaxed);
             }
         }
@@ -331,9 +329,8 @@ pub fn run(
                 send_cmd(&out.command);
                 if !out.duplicate {
                     stats.add(compute);
-                    out.telemetry.compute_ns = compute;
-                    out.telemetry.sample_age_ns = recv.saturating_sub(s.publish_mono_ns);
-                    let _ = telemetry_pub.send_copy(out.telemetry);
+                    let age = recv.saturating_sub(s.publish_mono_ns);
+                    let _ = telemetry_pub.send_copy(publish::telemetry(&out.report, compute, age));
                     push_events(&out, &shared);
                     window_samples += 1;
                 }

@@ -91,19 +91,15 @@ pub fn run(
         };
         pipe.process(&s, &mut out);
         for e in out.events() {
-            if e.kind == EventKind::Fault as u32 && fault.is_none() {
-                fault = Some((
-                    e.t_ns as f64 * 1e-9,
-                    FaultCode::from_u32(e.code).unwrap_or(FaultCode::None),
-                    rig_protocol::read_text(&e.text),
-                ));
+            if e.kind == EventKind::Fault && fault.is_none() {
+                fault = Some((e.t_ns as f64 * 1e-9, e.code, e.text().to_owned()));
             }
         }
         if stages.last() != Some(&pipe.stage()) {
             stages.push(pipe.stage());
         }
         core.summary.commands_received += 1;
-        core.command(out.command.level, p.t_s);
+        core.command(out.command.level(), p.t_s);
     }
     let stats = core.plant().stats();
     let switches = stats.switches;

@@ -54,7 +54,7 @@ fn bench(c: &mut Criterion) {
                 pipe.process(black_box(&x), &mut out);
                 i += 1;
                 seq += 1;
-                black_box(out.command.level)
+                black_box(out.command.level())
             })
         });
     }

@@ -11,9 +11,14 @@
 //! Everything here is allocation-free after construction.
 
 use nalgebra::{Matrix2, RowVector2, Vector2};
+use rig_model::RigParams;
 use rig_model::propagator::Propagator;
 
 use crate::config::{Config, EstimatorKind};
+use crate::monitor::energy;
+
+/// Largest gap over which the estimate is carried on by prediction; beyond it is reset.
+const MAX_PREDICTED_GAP: u64 = 1000;
 
 /// The discrete pole `e^(−ω_c·dt)` of a first-order section with corner `corner_hz`.
 fn pole(corner_hz: f64, dt: f64) -> f64 {
@@ -316,10 +321,49 @@ pub struct Estimate {
 }
 
 impl Estimate {
+    /// At rest, before any sample.
+    pub const ZERO: Self = Self {
+        z: 0.0,
+        z_travel: 0.0,
+        zd: 0.0,
+        v: 0.0,
+        vd: 0.0,
+        xi: 0.0,
+        xid: 0.0,
+        base_accel: 0.0,
+        mass_accel: 0.0,
+    };
+
     /// Vibration amplitude `√(z² + (ż/ω)²)` at angular frequency `omega`, m.
     #[inline]
     pub fn amplitude(&self, omega: f64) -> f64 {
         (self.z * self.z + self.zd * self.zd / (omega * omega)).sqrt()
+    }
+}
+
+/// The vibration at one sample, under the stiffness acting.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Motion {
+    /// ω of the stiffness acting, rad/s.
+    pub omega: f64,
+    /// [`Estimate::amplitude`] at that ω, m.
+    pub amp: f64,
+    /// [`energy`] `V` (App. D), J.
+    pub energy: f64,
+}
+
+impl Motion {
+    /// For the estimate with the coils `on` (the stiffness acting) on `rig`.
+    #[inline]
+    pub fn of(est: &Estimate, rig: &RigParams, on: bool) -> Self {
+        let m = rig.mass_kg;
+        let (k, _) = rig.k_c(on);
+        let omega = (k / m).sqrt();
+        Self {
+            omega,
+            amp: est.amplitude(omega),
+            energy: energy(m, k, est.z, est.zd),
+        }
     }
 }
 
@@ -445,6 +489,20 @@ impl Estimator {
         self.last
     }
 
+    /// `gap` samples were lost: the estimate is carried on by the model over a short gap
+    /// (as for rejected samples), and restarted after a long one. Returns whether it was
+    /// carried on.
+    pub fn bridge(&mut self, gap: u64, coil_on: bool) -> bool {
+        if gap > MAX_PREDICTED_GAP {
+            self.reset();
+            return false;
+        }
+        for _ in 0..gap {
+            self.hold(coil_on);
+        }
+        true
+    }
+
     /// Restarts the integrators from rest (at a shock onset the rig was at rest, so the
     /// integration error accumulated before cannot bias the pulse's displacement). Both
     /// channels together: `z = v − ξ` needs the same history in both.
@@ -518,6 +576,37 @@ mod tests {
         // The spring force is measured directly: the error stays within a few µm (the
         // accelerometer noise is (m/k)·0.03 m/s² ≈ 2.4 µm per sample, filtered).
         assert!(worst < 5e-6, "worst error {worst}");
+    }
+
+    #[test]
+    fn a_short_gap_is_bridged_by_the_model_and_a_long_one_restarts() {
+        let cfg = config();
+        let mut est = Estimator::new(&cfg, 1e-4);
+        // A deflected spring: the mass accelerometer reads its force.
+        for _ in 0..2000 {
+            est.update(0.0, -12.4, true);
+        }
+        let before = est.last();
+        assert!(before.z > 5e-4, "{before:?}");
+        assert!(est.bridge(10, true));
+        assert_ne!(est.last(), before, "carried on by the model");
+        assert!(!est.bridge(1001, true));
+        assert_eq!(est.last(), Estimate::ZERO);
+    }
+
+    #[test]
+    fn the_motion_has_the_amplitude_and_energy_of_the_stiffness_acting() {
+        let rig = config().rig.params();
+        let est = Estimate {
+            z: 1e-3,
+            ..Default::default()
+        };
+        let on = Motion::of(&est, &rig, true);
+        let off = Motion::of(&est, &rig, false);
+        assert!((on.amp - 1e-3).abs() < 1e-15);
+        assert_eq!(on.omega, rig.omega_on());
+        assert_eq!(off.omega, rig.omega_off());
+        assert!(on.energy > off.energy, "the stiffer spring holds more");
     }
 
     #[test]

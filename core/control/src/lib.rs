@@ -1,14 +1,25 @@
 //! The controller pipeline of rigd, as pure code driven by sample time only.
 //!
-//! condition → estimate → stage machine → law → delay handling → monitor → command →
-//! telemetry, one call per sample, no allocation, no locks, no I/O.
+//! intake → condition → estimate → stage machine → law → delay handling → monitor →
+//! command → report, one call per sample, no allocation, no locks, no I/O. The pipeline
+//! returns the controller's own results ([`outcome`]); [`publish`] makes the `rig_protocol`
+//! payloads of them with the timing of the process that runs it.
 
+pub mod condition;
 pub mod config;
+pub mod delay;
 pub mod estimator;
+pub mod intake;
+pub mod law;
+pub mod monitor;
+pub mod outcome;
+pub mod pipeline;
+pub mod publish;
+pub mod residual;
+pub mod stages;
 
 pub use config::{Config, ConfigError};
-pub mod monitor;
-pub mod pipeline;
-pub mod residual;
-
-pub use pipeline::{Operator, Outcome, Pipeline, Refusal, SampleIn, delay_limit_s};
+pub use intake::SampleIn;
+pub use outcome::{Command, Counters, Event, Outcome, Report, Status};
+pub use pipeline::{Pipeline, delay_limit_s};
+pub use stages::{Operator, Refusal};

@@ -5,14 +5,40 @@
 
 use rig_protocol::FaultCode;
 
-/// A monitor verdict.
+use crate::config::MonitorConfig;
+
+/// The energy `V = ½ m ż² + ½ k z²` of the mass `m` on the stiffness `k` acting, at relative
+/// displacement `z` and velocity `ż`: the Lyapunov function of App. D, which the on-off law
+/// makes fall every half cycle, J.
+#[inline]
+pub fn energy(m: f64, k: f64, z: f64, zd: f64) -> f64 {
+    0.5 * m * zd * zd + 0.5 * k * z * z
+}
+
+/// A monitor verdict (or the conditioning's, for a run of invalid samples).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Trip {
     pub code: FaultCode,
-    /// Growth factor over the monitored half cycles, switches per period, or displacement.
+    /// Growth factor over the monitored half cycles, switches per period, displacement, or
+    /// invalid samples in a row.
     pub value: f64,
     /// The threshold that was crossed.
     pub limit: f64,
+}
+
+impl Trip {
+    /// What it means, for people.
+    pub fn why(&self) -> &'static str {
+        match self.code {
+            FaultCode::EnergyGrowth => {
+                "energy grew every half cycle (switching delay past the stability limit, or an inverted law)"
+            }
+            FaultCode::SwitchRate => "too many switches per period (chatter or delay)",
+            FaultCode::InvalidSamples => "too many invalid samples in a row",
+            FaultCode::Amplitude => "displacement left the rattle space",
+            _ => "fault",
+        }
+    }
 }
 
 const SWITCH_RING: usize = 64;
@@ -53,6 +79,23 @@ impl Monitor {
             n_switches: 0,
             last_half_cycle_energy: 0.0,
         }
+    }
+
+    pub fn for_config(c: &MonitorConfig) -> Self {
+        Self::new(
+            c.growth_half_cycles,
+            c.growth_ratio,
+            c.max_switches_per_period,
+            c.max_displacement_m,
+        )
+    }
+
+    /// New limits (run-time parameters); the history stays.
+    pub fn configure(&mut self, c: &MonitorConfig) {
+        self.growth_half_cycles = c.growth_half_cycles;
+        self.growth_ratio = c.growth_ratio;
+        self.max_switches_per_period = c.max_switches_per_period;
+        self.max_displacement_m = c.max_displacement_m;
     }
 
     /// Forgets the history (a new residual stage starts).
@@ -190,6 +233,18 @@ mod tests {
             assert!(m.half_cycle(z, e, 0.1, false).is_none());
             e *= 1.5;
         }
+    }
+
+    #[test]
+    fn the_energy_is_kinetic_plus_potential() {
+        assert_eq!(
+            energy(2.0, 8.0, 0.5, 3.0),
+            0.5 * 2.0 * 9.0 + 0.5 * 8.0 * 0.25
+        );
+        // A free undamped vibration keeps it: at the peak all potential, at zero all kinetic.
+        let (m, k, a): (f64, f64, f64) = (0.0753, 936.6, 1e-3);
+        let w = (k / m).sqrt();
+        assert!((energy(m, k, a, 0.0) - energy(m, k, 0.0, a * w)).abs() < 1e-15);
     }
 
     #[test]

@@ -1,7 +1,6 @@
-//! The residual stage: the on-off law (4.3 / 6.3) on estimates, with hysteresis, a minimum
-//! dwell time, delay handling by prediction, and the live decay estimate.
+//! The residual on-off law (4.3 / 6.3) on estimates, with hysteresis and a minimum dwell
+//! time, and the live decay estimate.
 
-use nalgebra::{Matrix2, Vector2};
 use rig_model::ResidualForm;
 use rig_model::laws::residual_switching_function;
 use rig_model::theory::equivalent_damping_4_13;
@@ -84,74 +83,6 @@ impl ResidualLaw {
     }
 }
 
-/// Capacity of the delay line: 0.1 s at 100 kHz.
-pub const DELAY_LINE: usize = 16_384;
-
-/// The coil states commanded over the last actuation delay, to know which stiffness acts
-/// now and to predict the state one delay ahead (App. D: switching late returns energy).
-#[derive(Debug, Clone)]
-pub struct DelayLine {
-    states: Box<[bool; DELAY_LINE]>,
-    head: usize,
-    /// Delay in samples.
-    d: usize,
-}
-
-impl DelayLine {
-    pub fn new(initial_on: bool, delay_samples: usize) -> Self {
-        Self {
-            states: Box::new([initial_on; DELAY_LINE]),
-            head: 0,
-            d: delay_samples.min(DELAY_LINE - 1),
-        }
-    }
-
-    pub fn set_delay(&mut self, delay_samples: usize) {
-        self.d = delay_samples.min(DELAY_LINE - 1);
-    }
-
-    pub fn delay(&self) -> usize {
-        self.d
-    }
-
-    /// Records the command of this sample.
-    #[inline]
-    pub fn push(&mut self, on: bool) {
-        self.head = (self.head + 1) % DELAY_LINE;
-        self.states[self.head] = on;
-    }
-
-    /// The command issued `k` samples ago (0 = the last pushed).
-    #[inline]
-    pub fn ago(&self, k: usize) -> bool {
-        self.states[(self.head + DELAY_LINE - (k % DELAY_LINE)) % DELAY_LINE]
-    }
-
-    /// The stiffness acting now: the command issued one delay ago.
-    #[inline]
-    pub fn acting(&self) -> bool {
-        self.ago(self.d)
-    }
-
-    /// Free vibration of `x = [z, ż]` over the next `d` samples with the stiffness that is
-    /// already commanded for each of them (`phi_on`, `phi_off`: one-sample transitions).
-    #[inline]
-    pub fn predict(
-        &self,
-        x: Vector2<f64>,
-        phi_on: &Matrix2<f64>,
-        phi_off: &Matrix2<f64>,
-    ) -> Vector2<f64> {
-        let mut x = x;
-        // Sample n+j is acted on by the command issued at n+j−d, i.e. d−j samples ago.
-        for j in 1..=self.d {
-            let on = self.ago(self.d - j);
-            x = if on { phi_on * x } else { phi_off * x };
-        }
-        x
-    }
-}
-
 /// Live decay estimate from successive positive peaks of the displacement.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct LiveDecay {
@@ -223,22 +154,6 @@ mod tests {
         law.noise_band_m = 1e-6;
         assert!(law.decide(0, 1e-5, -0.05e-5, 0.0, 1e-5, 1.0));
         assert!(!law.decide(1, 1e-5, -0.2e-5, 0.0, 1e-5, 1.0));
-    }
-
-    #[test]
-    fn delay_line_reports_the_acting_state_and_predicts() {
-        let mut dl = DelayLine::new(true, 3);
-        for on in [false, false, true, true] {
-            dl.push(on);
-        }
-        // pushed: F F T T (last); 3 samples ago = F
-        assert!(!dl.acting());
-        assert!(dl.ago(0));
-        let phi_on = Matrix2::new(0.0, 1.0, 1.0, 0.0);
-        let phi_off = Matrix2::identity();
-        // next 3 samples acted on by commands 2, 1, 0 ago: F, T, T
-        let x = dl.predict(Vector2::new(1.0, 2.0), &phi_on, &phi_off);
-        assert_eq!(x, Vector2::new(1.0, 2.0)); // identity, swap, swap
     }
 
     #[test]

@@ -112,25 +112,21 @@ fn run(cfg: Config, sc: Scenario, control: Option<Mode>) -> Run {
         };
         pipe.process(&s, &mut out);
         for e in out.events() {
-            if e.kind == EventKind::Fault as u32 {
-                r.faults.push((
-                    i,
-                    FaultCode::from_u32(e.code).unwrap(),
-                    rig_protocol::read_text(&e.text),
-                ));
+            if e.kind == EventKind::Fault {
+                r.faults.push((i, e.code, e.text().to_owned()));
             }
         }
-        plant.schedule().at(t + sc.plant_delay, out.command.level);
+        plant.schedule().at(t + sc.plant_delay, out.command.level());
         r.z.push(o.z);
-        r.z_est.push(out.telemetry.rel_disp_m);
+        r.z_est.push(out.report.estimate.z);
         r.max_abs_accel = r.max_abs_accel.max(o.vdd.abs());
         r.max_abs_disp = r.max_abs_disp.max(o.v.abs());
-        let st = Stage::from_u32(out.telemetry.stage).unwrap();
+        let st = out.report.stage;
         if r.stages.last() != Some(&st) {
             r.stages.push(st);
         }
-        r.coil.push(out.command.level > 0.5);
-        r.switches = out.telemetry.switch_count;
+        r.coil.push(out.command.level() > 0.5);
+        r.switches = out.report.counters.switches;
     }
     r
 }
@@ -449,12 +445,8 @@ fn a_source_that_starts_again_is_a_new_session_and_duplicates_are_still_answered
         mass_accel_mps2: -0.02,
         flags: sample_flags::COIL_ON,
     };
-    let texts = |o: &Outcome| -> Vec<String> {
-        o.events()
-            .iter()
-            .map(|e| rig_protocol::read_text(&e.text))
-            .collect()
-    };
+    let texts =
+        |o: &Outcome| -> Vec<String> { o.events().iter().map(|e| e.text().to_owned()).collect() };
     let mut zeroed = 0;
     for i in 0..2000u64 {
         pipe.process(&sample(i, i * 100_000), &mut out);
@@ -466,7 +458,7 @@ fn a_source_that_starts_again_is_a_new_session_and_duplicates_are_still_answered
     assert_eq!(zeroed, 1);
     // A lock-step resend of a recent sample: answered, nothing else.
     pipe.process(&sample(1990, 1990 * 100_000), &mut out);
-    assert!(out.duplicate && out.n_events == 0);
+    assert!(out.duplicate && out.events().is_empty());
     assert_eq!(out.command.answers_seq, 1990);
     // The source starts again from 0: a new session, conditioning again.
     pipe.process(&sample(0, 0), &mut out);

@@ -77,8 +77,8 @@ fn drive(cfg: Config, pulse: Pulse, samples: &mut Vec<SampleIn>) -> (u64, Vec<St
         let st = pipe.status();
         COUNTING.store(false, Ordering::Relaxed);
         allocs += ALLOCS.load(Ordering::Relaxed);
-        level = out.command.level;
-        let stage = Stage::from_u32(st.stage).unwrap();
+        level = out.command.level();
+        let stage = st.stage;
         if stages.last() != Some(&stage) {
             stages.push(stage);
         }

@@ -1,0 +1,844 @@
+//! The stage machine (DESIGN section 4, step 3): Idle → Armed → Shock → Residual → Settled,
+//! plus Passive and Fault. It decides the coil state each sample (the shock-stage schedule
+//! 3.3, the residual law 4.3 / 6.3, or what the stage holds), takes the operator's commands,
+//! and records every change of stage.
+
+use rig_model::RigParams;
+use rig_model::laws::shock_stage_law;
+use rig_protocol::{CoilState, CommandReason, EventKind, FaultCode, Mode, Stage};
+
+use crate::condition::Thresholds;
+use crate::config::{Config, SafetyConfig, ShockConfig};
+use crate::delay::Delay;
+use crate::estimator::{Estimate, Motion};
+use crate::law::Law;
+use crate::monitor::{Monitor, Trip};
+use crate::outcome::{At, Recorder, coil_state};
+
+/// An operator command, applied between samples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Operator {
+    Arm,
+    Disarm,
+    SetMode(Mode),
+    ResetFault,
+}
+
+/// Why an operator command was refused.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Refusal {
+    /// A shock is being handled (Shock or Residual stage).
+    Busy(Stage),
+    /// A fault is latched: reset it first.
+    Faulted(FaultCode),
+    /// Not possible now (the reason is for people).
+    NotAllowed(&'static str),
+}
+
+impl core::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Refusal::Busy(s) => write!(
+                f,
+                "refused: a shock is being handled (stage {s}); try again when it has settled"
+            ),
+            Refusal::Faulted(c) => write!(f, "refused: fault {c} is latched; `rigctl reset` first"),
+            Refusal::NotAllowed(why) => write!(f, "refused: {why}"),
+        }
+    }
+}
+
+/// The shortest pulse: its end is not looked for earlier, ns.
+const MIN_SHOCK_NS: u64 = 1_000_000;
+
+/// Below this many stop amplitudes, chatter is the noise's and the law settles; above it,
+/// it is the monitor's switch-rate fault.
+const NOISE_SETTLE_AMPLITUDES: f64 = 4.0;
+
+fn is_passive(mode: Mode) -> bool {
+    matches!(mode, Mode::PassiveOn | Mode::PassiveOff)
+}
+
+/// The base's pulse in the shock stage: its onset, its end and the maxima the end is
+/// judged by.
+#[derive(Debug, Clone, Copy, Default)]
+struct Pulse {
+    onset_ns: u64,
+    end_ns: Option<u64>,
+    max_xid: f64,
+    max_xidd: f64,
+}
+
+impl Pulse {
+    fn start(t_ns: u64, base_accel: f64) -> Self {
+        Self {
+            onset_ns: t_ns,
+            end_ns: None,
+            max_xid: 0.0,
+            max_xidd: base_accel.abs(),
+        }
+    }
+
+    /// One sample of the shock stage; `Some(too_long)` when the pulse ended now.
+    ///
+    /// The base is back at rest when its velocity and acceleration are both small against
+    /// their maxima in this shock. (The displacement is not used: integrated across the
+    /// acceleration jumps of a pulse it carries an error of the order of the threshold;
+    /// velocity and acceleration together already tell the end from the pulse's own zero
+    /// crossings, where one of them is at its largest.)
+    fn track(&mut self, t_ns: u64, est: &Estimate, c: &ShockConfig) -> Option<bool> {
+        self.max_xid = self.max_xid.max(est.xid.abs());
+        self.max_xidd = self.max_xidd.max(est.base_accel.abs());
+        if self.end_ns.is_some() {
+            return None;
+        }
+        let since = t_ns - self.onset_ns;
+        let f = c.end_fraction;
+        let at_rest = est.xid.abs() < f * self.max_xid && est.base_accel.abs() < f * self.max_xidd;
+        let too_long = since as f64 * 1e-9 > c.max_duration_s;
+        if (since >= MIN_SHOCK_NS && at_rest) || too_long {
+            self.end_ns = Some(t_ns);
+            return Some(too_long);
+        }
+        None
+    }
+
+    /// The pulse's duration τ so far as the schedule sees it: infinite until it ended, s.
+    fn tau_s(&self) -> f64 {
+        self.end_ns
+            .map_or(f64::INFINITY, |e| (e - self.onset_ns) as f64 * 1e-9)
+    }
+
+    /// The pulse ended at least `end_delay_s` (Δt2) ago.
+    fn over(&self, t_ns: u64, end_delay_s: f64) -> bool {
+        self.end_ns
+            .is_some_and(|end| (t_ns - end) as f64 * 1e-9 >= end_delay_s)
+    }
+}
+
+/// What one valid sample gives the stage machine.
+#[derive(Debug, Clone, Copy)]
+pub struct Sample<'a> {
+    pub t_ns: u64,
+    pub est: &'a Estimate,
+    pub motion: Motion,
+    /// The stiffness acting (coils on).
+    pub acting: bool,
+    /// The auto-zero is over: the estimates can be trusted.
+    pub zeroed: bool,
+}
+
+/// The parts the stage machine drives, and what it decides by.
+pub struct Parts<'a> {
+    pub cfg: &'a Config,
+    pub rig: &'a RigParams,
+    pub thresholds: &'a Thresholds,
+    pub law: &'a mut Law,
+    pub delay: &'a Delay,
+    pub monitor: &'a mut Monitor,
+    /// The vibration's period (live estimate, else the mean period), ns.
+    pub period_ns: u64,
+}
+
+/// What a sample made of the stages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Step {
+    pub reason: CommandReason,
+    /// A shock began (the estimator's integrators and the live decay start over).
+    pub onset: bool,
+    /// The law decided on the state predicted one delay ahead.
+    pub predicted: bool,
+}
+
+impl Step {
+    fn of(reason: CommandReason) -> Self {
+        Self {
+            reason,
+            onset: false,
+            predicted: false,
+        }
+    }
+}
+
+/// The stage, the mode, armed or not, the latched fault and the coil state commanded.
+#[derive(Debug, Clone)]
+pub struct StageMachine {
+    stage: Stage,
+    mode: Mode,
+    armed: bool,
+    fault: FaultCode,
+    since_ns: u64,
+    coil: CoilState,
+    /// `safety.idle_coil` and `safety.safe_coil`.
+    idle: CoilState,
+    safe: CoilState,
+    pulse: Pulse,
+    /// The residual amplitude is below the stop amplitude since.
+    quiet_since: Option<u64>,
+}
+
+impl StageMachine {
+    /// At start: passive in a passive mode, else armed if `control.start_armed`.
+    pub fn new(cfg: &Config) -> Self {
+        let mode = cfg.control.mode;
+        let mut s = Self {
+            stage: Stage::Idle,
+            mode,
+            armed: cfg.control.start_armed && !is_passive(mode),
+            fault: FaultCode::None,
+            since_ns: 0,
+            coil: cfg.safety.idle_coil,
+            idle: cfg.safety.idle_coil,
+            safe: cfg.safety.safe_coil,
+            pulse: Pulse::default(),
+            quiet_since: None,
+        };
+        if is_passive(mode) {
+            s.stage = Stage::Passive;
+            s.coil = s.passive_coil();
+        } else {
+            s.stage = s.rest_stage();
+        }
+        s
+    }
+
+    pub fn configure(&mut self, c: &SafetyConfig) {
+        self.idle = c.idle_coil;
+        self.safe = c.safe_coil;
+    }
+
+    pub fn stage(&self) -> Stage {
+        self.stage
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    pub fn fault(&self) -> FaultCode {
+        self.fault
+    }
+
+    /// The coil state commanded.
+    pub fn coil(&self) -> CoilState {
+        self.coil
+    }
+
+    /// A shock is being handled.
+    pub fn busy(&self) -> bool {
+        matches!(self.stage, Stage::Shock | Stage::Residual)
+    }
+
+    /// Where the controller waits for the next shock: Armed if armed, else Idle.
+    pub fn rest_stage(&self) -> Stage {
+        if self.armed {
+            Stage::Armed
+        } else {
+            Stage::Idle
+        }
+    }
+
+    fn passive_coil(&self) -> CoilState {
+        if self.mode == Mode::PassiveOff {
+            CoilState::Off
+        } else {
+            CoilState::On
+        }
+    }
+
+    /// What an event is stamped with now.
+    pub fn at(&self) -> At {
+        At {
+            from: self.stage,
+            to: self.stage,
+            coil: self.coil,
+        }
+    }
+
+    /// Records an event that is not a fault, stamped with the stage and coil now.
+    pub fn note(
+        &self,
+        rec: &mut Recorder<'_>,
+        kind: EventKind,
+        t_ns: u64,
+        values: (f64, f64),
+        text: core::fmt::Arguments<'_>,
+    ) {
+        rec.record(self.at(), kind, t_ns, FaultCode::None, values, text);
+    }
+
+    /// Moves to `to` and records the change (nothing when already there).
+    pub fn set_stage(&mut self, rec: &mut Recorder<'_>, to: Stage, t_ns: u64, why: &str) {
+        self.transition(rec, to, t_ns, 0.0, why);
+    }
+
+    /// The same, with the number that goes with the change (the base acceleration at an
+    /// onset).
+    fn transition(&mut self, rec: &mut Recorder<'_>, to: Stage, t_ns: u64, value: f64, why: &str) {
+        if to == self.stage {
+            return;
+        }
+        let from = self.stage;
+        let at = At { to, ..self.at() };
+        rec.record(
+            at,
+            EventKind::StageChange,
+            t_ns,
+            FaultCode::None,
+            (value, 0.0),
+            format_args!("{from} -> {to}: {why}"),
+        );
+        self.stage = to;
+        self.since_ns = t_ns;
+    }
+
+    /// The stage is over: coils as when idle, Settled.
+    fn settle(&mut self, rec: &mut Recorder<'_>, t_ns: u64, why: &str) {
+        self.coil = self.idle;
+        self.set_stage(rec, Stage::Settled, t_ns, why);
+    }
+
+    /// Latches a fault: the safe coil state until an operator resets it.
+    pub fn latch_fault(&mut self, rec: &mut Recorder<'_>, t_ns: u64, trip: Trip) {
+        self.fault = trip.code;
+        let safe = self.safe;
+        self.coil = safe;
+        rec.record(
+            self.at(),
+            EventKind::Fault,
+            t_ns,
+            trip.code,
+            (trip.value, trip.limit),
+            format_args!(
+                "{}: {}: {:.3} vs limit {:.3}; coils {safe}",
+                trip.code,
+                trip.why(),
+                trip.value,
+                trip.limit
+            ),
+        );
+        self.set_stage(rec, Stage::Fault, t_ns, "fault latched");
+    }
+
+    /// A shock or residual stage in progress is abandoned (its estimates are gone).
+    pub fn abandon(&mut self, rec: &mut Recorder<'_>, t_ns: u64, why: &str) {
+        if self.busy() {
+            let to = self.rest_stage();
+            self.set_stage(rec, to, t_ns, why);
+        }
+    }
+
+    /// The coils as the stage holds them when estimation starts again (a fault keeps the
+    /// safe state).
+    pub fn hold(&mut self) {
+        match self.stage {
+            Stage::Fault => {}
+            Stage::Passive => self.coil = self.passive_coil(),
+            _ => self.coil = self.idle,
+        }
+    }
+
+    /// The safe coil state, stage unchanged (samples stopped).
+    pub fn make_safe(&mut self) {
+        self.coil = self.safe;
+    }
+
+    /// One valid sample: sets the coil state, says why.
+    pub fn step(&mut self, rec: &mut Recorder<'_>, x: &Sample<'_>, p: &mut Parts<'_>) -> Step {
+        if self.busy()
+            && let Some(trip) = p.monitor.check_displacement(x.est.z_travel)
+        {
+            self.latch_fault(rec, x.t_ns, trip);
+        }
+        match self.stage {
+            Stage::Fault => {
+                self.coil = self.safe;
+                Step::of(CommandReason::Fault)
+            }
+            Stage::Passive => {
+                self.coil = self.passive_coil();
+                Step::of(CommandReason::Hold)
+            }
+            Stage::Idle => {
+                self.coil = self.idle;
+                Step::of(CommandReason::Hold)
+            }
+            Stage::Armed => self.armed_step(rec, x, p),
+            Stage::Shock => self.shock_step(rec, x, p),
+            Stage::Residual => self.residual_step(rec, x, p),
+            Stage::Settled => {
+                self.settled_step(rec, x, p);
+                Step::of(CommandReason::Hold)
+            }
+        }
+    }
+
+    /// Waiting: a base acceleration past the onset threshold starts the shock stage (shock
+    /// modes); any vibration above the start amplitude engages the law (residual and
+    /// combined: a tap on the mass, a knock through the frame, no base shock needed).
+    fn armed_step(&mut self, rec: &mut Recorder<'_>, x: &Sample<'_>, p: &mut Parts<'_>) -> Step {
+        self.coil = self.idle;
+        let th = p.thresholds;
+        let base = x.est.base_accel;
+        if matches!(self.mode, Mode::Combined | Mode::Shock)
+            && x.zeroed
+            && base.abs() > th.onset_threshold_mps2
+        {
+            self.pulse = Pulse::start(x.t_ns, base);
+            self.transition(rec, Stage::Shock, x.t_ns, base, "onset");
+            return Step {
+                onset: true,
+                ..self.shock_step(rec, x, p)
+            };
+        }
+        if matches!(self.mode, Mode::Residual | Mode::Combined)
+            && x.zeroed
+            && x.motion.amp > th.start_amplitude_m
+        {
+            self.enter_residual(rec, x, p, "vibration above the start amplitude");
+            return self.residual_step(rec, x, p);
+        }
+        Step::of(CommandReason::Hold)
+    }
+
+    /// The shock-stage schedule (3.3): off `Δt1` after the onset, on `Δt2` after the pulse;
+    /// then the residual law (combined) or settled.
+    fn shock_step(&mut self, rec: &mut Recorder<'_>, x: &Sample<'_>, p: &mut Parts<'_>) -> Step {
+        let c = &p.cfg.shock;
+        if let Some(too_long) = self.pulse.track(x.t_ns, x.est, c) {
+            let tau = self.pulse.tau_s();
+            rec.record(
+                self.at(),
+                EventKind::StageChange,
+                x.t_ns,
+                FaultCode::None,
+                (tau, 0.0),
+                format_args!(
+                    "pulse ended after {:.2} ms{}",
+                    tau * 1e3,
+                    if too_long {
+                        " (shock.max_duration_s reached)"
+                    } else {
+                        ""
+                    }
+                ),
+            );
+        }
+        let since_s = (x.t_ns - self.pulse.onset_ns) as f64 * 1e-9;
+        let on = shock_stage_law(since_s, self.pulse.tau_s(), c.onset_delay_s, c.end_delay_s);
+        self.coil = coil_state(on);
+        if self.pulse.over(x.t_ns, c.end_delay_s) {
+            if self.mode == Mode::Combined {
+                self.enter_residual(rec, x, p, "pulse over: residual law");
+                return self.residual_step(rec, x, p);
+            }
+            self.settle(rec, x.t_ns, "pulse over");
+        }
+        Step::of(CommandReason::ShockStage)
+    }
+
+    fn enter_residual(
+        &mut self,
+        rec: &mut Recorder<'_>,
+        x: &Sample<'_>,
+        p: &mut Parts<'_>,
+        why: &str,
+    ) {
+        p.monitor.reset();
+        self.quiet_since = None;
+        p.law.start(x.t_ns, x.est);
+        self.set_stage(rec, Stage::Residual, x.t_ns, why);
+    }
+
+    /// The residual law, watched by the monitor (energy per half cycle, App. D), until the
+    /// amplitude stays below the stop amplitude or the stage lasted too long.
+    fn residual_step(&mut self, rec: &mut Recorder<'_>, x: &Sample<'_>, p: &mut Parts<'_>) -> Step {
+        let r = &p.cfg.residual;
+        let d = p
+            .law
+            .decide(x.t_ns, x.est, x.acting, &x.motion, p.delay, p.rig);
+        let step = |reason| Step {
+            reason,
+            onset: false,
+            predicted: d.predicted,
+        };
+        let (t, amp) = (x.t_ns, x.motion.amp);
+        let stop = p.thresholds.stop_amplitude_m;
+        if d.switched && amp < NOISE_SETTLE_AMPLITUDES * stop {
+            // Switching faster than the law does, down near the noise: the law stops here
+            // (settles) instead of letting the monitor call it a fault.
+            let recent = p.monitor.recent_switches(t, p.period_ns);
+            if recent + 2 >= p.cfg.monitor.max_switches_per_period {
+                self.settle(
+                    rec,
+                    t,
+                    "switching on noise near the stop amplitude: settled",
+                );
+                return step(CommandReason::Hold);
+            }
+        }
+        self.coil = coil_state(d.on);
+        let band = (0.1 * amp).max(0.5 * stop);
+        // Energy growth counts only where the motion is well above the estimate's noise:
+        // near the stop amplitude noise alone makes half cycles "grow".
+        let significant = amp > 2.0 * stop;
+        if let Some(trip) = p
+            .monitor
+            .half_cycle(x.est.z, x.motion.energy, band, significant)
+        {
+            self.latch_fault(rec, t, trip);
+            return step(CommandReason::Fault);
+        }
+        if amp < stop {
+            let since = *self.quiet_since.get_or_insert(t);
+            if (t - since) as f64 * 1e-9 >= r.stop_hold_s {
+                self.settle(rec, t, "amplitude below residual.stop_amplitude_m");
+                return step(CommandReason::Hold);
+            }
+        } else {
+            self.quiet_since = None;
+        }
+        if (t - self.since_ns) as f64 * 1e-9 > r.max_duration_s {
+            self.settle(rec, t, "residual.max_duration_s reached");
+            return step(CommandReason::Hold);
+        }
+        step(CommandReason::Law)
+    }
+
+    /// Settled: armed again once the rig has been quiet for `control.rearm_after_s`.
+    fn settled_step(&mut self, rec: &mut Recorder<'_>, x: &Sample<'_>, p: &Parts<'_>) {
+        self.coil = self.idle;
+        let quiet = x.motion.amp < p.thresholds.start_amplitude_m;
+        let waited =
+            x.t_ns.saturating_sub(self.since_ns) as f64 * 1e-9 >= p.cfg.control.rearm_after_s;
+        if self.armed && quiet && waited {
+            self.set_stage(rec, Stage::Armed, x.t_ns, "re-armed after a quiet settle");
+        }
+    }
+
+    /// An operator command at sample time `t_ns` (of the last sample).
+    pub fn operator(
+        &mut self,
+        rec: &mut Recorder<'_>,
+        op: Operator,
+        t_ns: u64,
+    ) -> Result<(), Refusal> {
+        match op {
+            Operator::Arm => self.arm(rec, t_ns),
+            Operator::Disarm => {
+                self.disarm(rec, t_ns);
+                Ok(())
+            }
+            Operator::SetMode(mode) => self.set_mode(rec, mode, t_ns),
+            Operator::ResetFault => self.reset_fault(rec, t_ns),
+        }
+    }
+
+    /// Armed: the next shock (or vibration) is handled; refused in a fault or a passive mode.
+    fn arm(&mut self, rec: &mut Recorder<'_>, t_ns: u64) -> Result<(), Refusal> {
+        if self.stage == Stage::Fault {
+            return Err(Refusal::Faulted(self.fault));
+        }
+        if is_passive(self.mode) {
+            return Err(Refusal::NotAllowed(
+                "the mode is passive; choose combined, shock or residual first",
+            ));
+        }
+        self.armed = true;
+        let none = (0.0, 0.0);
+        self.note(rec, EventKind::Operator, t_ns, none, format_args!("armed"));
+        if matches!(self.stage, Stage::Idle | Stage::Settled) {
+            self.set_stage(rec, Stage::Armed, t_ns, "armed by the operator");
+        }
+        Ok(())
+    }
+
+    /// Disarmed: a shock in progress is let go, the coils held as when idle.
+    fn disarm(&mut self, rec: &mut Recorder<'_>, t_ns: u64) {
+        self.armed = false;
+        let none = (0.0, 0.0);
+        self.note(
+            rec,
+            EventKind::Operator,
+            t_ns,
+            none,
+            format_args!("disarmed"),
+        );
+        if matches!(self.stage, Stage::Armed | Stage::Settled) || self.busy() {
+            self.coil = self.idle;
+            self.set_stage(rec, Stage::Idle, t_ns, "disarmed by the operator");
+        }
+    }
+
+    /// Another mode, between shocks and without a fault.
+    fn set_mode(&mut self, rec: &mut Recorder<'_>, mode: Mode, t_ns: u64) -> Result<(), Refusal> {
+        if self.stage == Stage::Fault {
+            return Err(Refusal::Faulted(self.fault));
+        }
+        if self.busy() {
+            return Err(Refusal::Busy(self.stage));
+        }
+        self.mode = mode;
+        let values = (mode as u32 as f64, 0.0);
+        self.note(
+            rec,
+            EventKind::Config,
+            t_ns,
+            values,
+            format_args!("mode {mode}"),
+        );
+        if is_passive(mode) {
+            self.coil = self.passive_coil();
+            self.set_stage(rec, Stage::Passive, t_ns, "passive mode");
+        } else {
+            let to = self.rest_stage();
+            self.coil = self.idle;
+            self.set_stage(rec, to, t_ns, "active mode");
+        }
+        Ok(())
+    }
+
+    /// The operator's explicit reset of a latched fault: unarmed, passive or idle.
+    fn reset_fault(&mut self, rec: &mut Recorder<'_>, t_ns: u64) -> Result<(), Refusal> {
+        if self.stage != Stage::Fault {
+            return Err(Refusal::NotAllowed("no fault is latched"));
+        }
+        let f = self.fault;
+        self.fault = FaultCode::None;
+        self.armed = false;
+        self.note(
+            rec,
+            EventKind::Operator,
+            t_ns,
+            (0.0, 0.0),
+            format_args!("fault {f} reset by the operator"),
+        );
+        self.coil = self.idle;
+        let passive = is_passive(self.mode);
+        let to = if passive {
+            Stage::Passive
+        } else {
+            self.rest_stage()
+        };
+        self.set_stage(rec, to, t_ns, "fault reset");
+        if passive {
+            self.coil = self.passive_coil();
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::outcome::{Journal, Outcome};
+    use rig_model::Preset;
+
+    /// The stage machine with its parts, driven by hand-made estimates.
+    struct Bench {
+        sm: StageMachine,
+        cfg: Config,
+        rig: RigParams,
+        th: Thresholds,
+        law: Law,
+        delay: Delay,
+        monitor: Monitor,
+        journal: Journal,
+        out: Outcome,
+    }
+
+    impl Bench {
+        fn new(cfg: Config) -> Self {
+            let rig = Preset::Nylon12V.params();
+            let mut delay = Delay::new(&cfg.delay, true);
+            delay.configure(&cfg.delay, &rig, 1e-4);
+            Self {
+                sm: StageMachine::new(&cfg),
+                th: Thresholds::configured(&cfg),
+                law: Law::new(&cfg, 0.0),
+                monitor: Monitor::for_config(&cfg.monitor),
+                journal: Journal::default(),
+                out: Outcome::default(),
+                cfg,
+                rig,
+                delay,
+            }
+        }
+
+        fn op(&mut self, op: Operator) -> Result<(), Refusal> {
+            self.out.begin();
+            let mut rec = Recorder::new(&mut self.journal, &mut self.out, 0);
+            self.sm.operator(&mut rec, op, 0)
+        }
+
+        fn step(&mut self, t_ns: u64, est: Estimate) -> Step {
+            self.out.begin();
+            let mut rec = Recorder::new(&mut self.journal, &mut self.out, 0);
+            let x = Sample {
+                t_ns,
+                est: &est,
+                motion: Motion::of(&est, &self.rig, true),
+                acting: true,
+                zeroed: true,
+            };
+            let mut p = Parts {
+                cfg: &self.cfg,
+                rig: &self.rig,
+                thresholds: &self.th,
+                law: &mut self.law,
+                delay: &self.delay,
+                monitor: &mut self.monitor,
+                period_ns: 56_000_000,
+            };
+            self.sm.step(&mut rec, &x, &mut p)
+        }
+
+        fn texts(&self) -> Vec<String> {
+            self.out
+                .events()
+                .iter()
+                .map(|e| e.text().to_owned())
+                .collect()
+        }
+    }
+
+    fn base(accel: f64) -> Estimate {
+        Estimate {
+            base_accel: accel,
+            ..Default::default()
+        }
+    }
+
+    fn vibration(amp: f64, phase: f64) -> Estimate {
+        let w = Preset::Nylon12V.params().omega_on();
+        Estimate {
+            z: amp * phase.cos(),
+            z_travel: amp * phase.cos(),
+            zd: -amp * w * phase.sin(),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_start_is_passive_armed_or_idle_as_configured() {
+        let mut cfg = Config::default();
+        assert_eq!(StageMachine::new(&cfg).stage(), Stage::Idle);
+        cfg.control.start_armed = true;
+        assert_eq!(StageMachine::new(&cfg).stage(), Stage::Armed);
+        cfg.control.mode = Mode::PassiveOff;
+        let sm = StageMachine::new(&cfg);
+        assert_eq!(
+            (sm.stage(), sm.coil(), sm.armed()),
+            (Stage::Passive, CoilState::Off, false)
+        );
+    }
+
+    #[test]
+    fn a_shock_runs_the_schedule_then_the_residual_law_then_settles_and_rearms() {
+        let mut b = Bench::new(Config::default());
+        b.op(Operator::Arm).unwrap();
+        assert_eq!(b.texts(), ["armed", "idle -> armed: armed by the operator"]);
+        assert_eq!(b.step(0, base(0.5)).reason, CommandReason::Hold);
+        let pulse = Estimate {
+            xid: -0.1,
+            ..base(-30.0)
+        };
+        let s = b.step(1_000_000, pulse);
+        assert!(s.onset && s.reason == CommandReason::ShockStage, "{s:?}");
+        let onset = &b.out.events()[0];
+        assert_eq!(
+            (onset.stage_from, onset.stage_to),
+            (Stage::Armed, Stage::Shock)
+        );
+        assert_eq!(
+            onset.values,
+            (-30.0, 0.0),
+            "the base acceleration at the onset"
+        );
+        assert_eq!(b.sm.coil(), CoilState::Off, "Δt1 = 0: off at once");
+        // The base back at rest after 10 ms: the pulse ended, Δt2 = 0, the law takes over.
+        let s = b.step(11_000_000, vibration(1e-3, -0.5));
+        assert_eq!(b.texts()[0], "pulse ended after 10.00 ms");
+        assert_eq!(b.texts()[1], "shock -> residual: pulse over: residual law");
+        assert_eq!(s.reason, CommandReason::Law);
+        assert_eq!(b.sm.stage(), Stage::Residual);
+        // Quiet below the stop amplitude for stop_hold_s: settled, coils held on.
+        let t0 = 20_000_000;
+        for i in 0..=600u64 {
+            b.step(t0 + i * 100_000, vibration(1e-6, 0.0));
+        }
+        assert_eq!(b.sm.stage(), Stage::Settled);
+        assert_eq!(b.sm.coil(), CoilState::On);
+        // Quiet for rearm_after_s: armed again.
+        let t1 = t0 + 601 * 100_000 + 500_000_000;
+        b.step(t1, vibration(1e-6, 0.0));
+        assert_eq!(b.sm.stage(), Stage::Armed);
+    }
+
+    #[test]
+    fn residual_mode_engages_on_a_vibration_and_the_rattle_space_faults() {
+        let mut cfg = Config::default();
+        cfg.control.mode = Mode::Residual;
+        cfg.monitor.max_displacement_m = 2e-4;
+        let mut b = Bench::new(cfg);
+        b.op(Operator::Arm).unwrap();
+        assert_eq!(
+            b.step(0, base(50.0)).reason,
+            CommandReason::Hold,
+            "no shock stage"
+        );
+        b.step(100_000, vibration(1e-4, -0.3));
+        assert_eq!(b.sm.stage(), Stage::Residual);
+        b.step(200_000, vibration(3e-4, 0.0));
+        assert_eq!(b.sm.stage(), Stage::Fault);
+        assert_eq!(b.sm.coil(), CoilState::Off, "the safe state");
+        assert!(b.texts()[0].starts_with("amplitude: displacement left the rattle space"));
+        assert_eq!(b.step(300_000, base(0.0)).reason, CommandReason::Fault);
+    }
+
+    #[test]
+    fn operators_are_refused_while_busy_or_faulted_and_a_reset_rests_unarmed() {
+        let mut cfg = Config::default();
+        cfg.control.mode = Mode::Residual;
+        let mut b = Bench::new(cfg);
+        b.op(Operator::Arm).unwrap();
+        b.step(0, vibration(1e-4, -0.3));
+        assert_eq!(
+            b.op(Operator::SetMode(Mode::Shock)),
+            Err(Refusal::Busy(Stage::Residual))
+        );
+        assert_eq!(
+            b.op(Operator::ResetFault),
+            Err(Refusal::NotAllowed("no fault is latched"))
+        );
+        let mut rec = Recorder::new(&mut b.journal, &mut b.out, 0);
+        let trip = Trip {
+            code: FaultCode::SwitchRate,
+            value: 9.0,
+            limit: 8.0,
+        };
+        b.sm.latch_fault(&mut rec, 5, trip);
+        assert_eq!(
+            b.op(Operator::Arm),
+            Err(Refusal::Faulted(FaultCode::SwitchRate))
+        );
+        b.op(Operator::ResetFault).unwrap();
+        assert_eq!((b.sm.stage(), b.sm.armed()), (Stage::Idle, false));
+        assert_eq!(b.sm.coil(), CoilState::On);
+        b.op(Operator::SetMode(Mode::PassiveOff)).unwrap();
+        assert_eq!(
+            (b.sm.stage(), b.sm.coil()),
+            (Stage::Passive, CoilState::Off)
+        );
+        assert!(b.op(Operator::Arm).is_err(), "passive: choose a mode first");
+        b.op(Operator::SetMode(Mode::Combined)).unwrap();
+        assert_eq!(b.sm.stage(), Stage::Idle, "not armed: Idle");
+        b.op(Operator::Arm).unwrap();
+        b.op(Operator::Disarm).unwrap();
+        assert_eq!(b.sm.stage(), Stage::Idle);
+    }
+}
