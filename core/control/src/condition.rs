@@ -160,6 +160,7 @@ impl Conditioner {
     }
 
     /// A rejected sample: counted; the fault once `conditioning.max_invalid_run` came in a row.
+    #[inline]
     pub fn reject(&mut self, c: &ConditioningConfig) -> Option<Trip> {
         self.rejected += 1;
         self.invalid_run += 1;
@@ -171,6 +172,7 @@ impl Conditioner {
     }
 
     /// A valid sample ends a run of invalid ones.
+    #[inline]
     pub fn accept(&mut self) {
         self.invalid_run = 0;
     }
@@ -187,10 +189,12 @@ impl Conditioner {
     }
 
     /// The auto-zero is over (or off): the offsets are the ones to use.
+    #[inline]
     pub fn zeroed(&self) -> bool {
         self.zero.done
     }
 
+    #[inline]
     pub fn rejected(&self) -> u64 {
         self.rejected
     }
@@ -207,10 +211,15 @@ impl Conditioner {
     /// One valid sample for the auto-zero (while it runs), over windows of
     /// `conditioning.zero_window_s` at the sample period `period_ns`. The base moved when it
     /// left its mean by half the shock onset threshold, and by far more than its noise could.
+    #[inline]
     pub fn zero(&mut self, s: &SampleIn, cfg: &Config, period_ns: u64) -> Option<Zeroed> {
         if self.zero.done {
             return None;
         }
+        self.zero_window(s, cfg, period_ns)
+    }
+
+    fn zero_window(&mut self, s: &SampleIn, cfg: &Config, period_ns: u64) -> Option<Zeroed> {
         let z = &mut self.zero;
         z.add(s.base_accel_mps2, s.mass_accel_mps2);
         let window = (cfg.conditioning.zero_window_s * 1e9 / period_ns as f64) as u64;

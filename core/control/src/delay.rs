@@ -154,6 +154,7 @@ impl Delay {
 
     /// The actuation delay in use, s: the measured one once adopted (and
     /// `delay.use_measured`), else the configured one.
+    #[inline]
     pub fn in_use_s(&self) -> f64 {
         self.adopted_s
             .filter(|_| self.cfg.use_measured)
@@ -181,6 +182,7 @@ impl Delay {
     }
 
     /// The stiffness the commands made act now (no read-back: samples were lost).
+    #[inline]
     pub fn commanded_acting(&self) -> bool {
         self.line.acting()
     }
@@ -193,6 +195,7 @@ impl Delay {
 
     /// A switch to `on` was commanded at `t_ns`: its delay is measured when the read-back
     /// shows it.
+    #[inline]
     pub fn switched(&mut self, t_ns: u64, on: bool) {
         self.pending_switch = Some((t_ns, on));
     }
@@ -215,6 +218,7 @@ impl Delay {
     /// One sample's read-back (`flags`, at `t_ns`; sample period `dt`, s): the time from a
     /// switch command to the first sample that shows it is the actuation delay. Returns the
     /// delay when it is adopted for use (see [`Self::adopt`]).
+    #[inline]
     pub fn observe(&mut self, t_ns: u64, flags: u32, dt: f64) -> Option<f64> {
         let on = flags & sample_flags::COIL_ON != 0;
         self.readback_seen |= on;
@@ -223,7 +227,11 @@ impl Delay {
             return None;
         }
         self.pending_switch = None;
-        let d = t_ns.saturating_sub(t0) as f64 * 1e-9;
+        self.measured(t_ns.saturating_sub(t0) as f64 * 1e-9, dt)
+    }
+
+    /// A switch took `d` s to show: the median of the last ones is the delay measured.
+    fn measured(&mut self, d: f64, dt: f64) -> Option<f64> {
         self.delays[self.n_delays % DELAY_SAMPLES] = d;
         self.n_delays += 1;
         let n = self.n_delays.min(DELAY_SAMPLES);

@@ -352,17 +352,35 @@ pub struct Motion {
     pub energy: f64,
 }
 
-impl Motion {
-    /// For the estimate with the coils `on` (the stiffness acting) on `rig`.
-    #[inline]
-    pub fn of(est: &Estimate, rig: &RigParams, on: bool) -> Self {
+/// The rig's two springs as the motion needs them: `k` and `ω = √(k/m)` of each coil
+/// state, computed once per configuration rather than per sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Springs {
+    mass_kg: f64,
+    /// Indexed by the coil state: [off, on].
+    k: [f64; 2],
+    omega: [f64; 2],
+}
+
+impl Springs {
+    pub fn new(rig: &RigParams) -> Self {
         let m = rig.mass_kg;
-        let (k, _) = rig.k_c(on);
-        let omega = (k / m).sqrt();
+        let (k_off, k_on) = (rig.k_c(false).0, rig.k_c(true).0);
         Self {
+            mass_kg: m,
+            k: [k_off, k_on],
+            omega: [(k_off / m).sqrt(), (k_on / m).sqrt()],
+        }
+    }
+
+    /// The motion of the estimate with the coils `on` (the stiffness acting).
+    #[inline]
+    pub fn motion(&self, est: &Estimate, on: bool) -> Motion {
+        let (k, omega) = (self.k[on as usize], self.omega[on as usize]);
+        Motion {
             omega,
             amp: est.amplitude(omega),
-            energy: energy(m, k, est.z, est.zd),
+            energy: energy(self.mass_kg, k, est.z, est.zd),
         }
     }
 }
@@ -461,7 +479,7 @@ impl Estimator {
                 (v, vd, z, zd, v - xi)
             }
         };
-        self.last = Estimate {
+        let e = Estimate {
             z,
             z_travel,
             zd,
@@ -472,7 +490,8 @@ impl Estimator {
             base_accel,
             mass_accel,
         };
-        self.last
+        self.last = e;
+        e
     }
 
     /// A rejected sample: the observer predicts, the integrators hold.
@@ -601,8 +620,9 @@ mod tests {
             z: 1e-3,
             ..Default::default()
         };
-        let on = Motion::of(&est, &rig, true);
-        let off = Motion::of(&est, &rig, false);
+        let springs = Springs::new(&rig);
+        let on = springs.motion(&est, true);
+        let off = springs.motion(&est, false);
         assert!((on.amp - 1e-3).abs() < 1e-15);
         assert_eq!(on.omega, rig.omega_on());
         assert_eq!(off.omega, rig.omega_off());

@@ -65,6 +65,7 @@ impl Intake {
     /// Where `s` stands. A sequence number that went back with another time than its place
     /// implies is a source that started again (a new plant-sim, a board reset or
     /// power-cycled); rig-daq says so by a flag when it numbers a restarted board on.
+    #[inline]
     pub fn classify(&self, s: &SampleIn) -> Arrival {
         let Some(last) = self.last_seq else {
             return Arrival::Next;
@@ -94,6 +95,7 @@ impl Intake {
     }
 
     /// Samples lost before `seq` (counted), `None` for the first sample of a session.
+    #[inline]
     pub fn count_gap(&mut self, seq: u64) -> Option<u64> {
         let gap = seq - self.last_seq? - 1;
         self.lost += gap;
@@ -114,6 +116,7 @@ impl Intake {
     /// The first interval of a session without a gap, ending at `t_ns`, checked once: the
     /// source's period when it differs from the one in use by more than 1 %, which then is
     /// the one in use.
+    #[inline]
     pub fn check_period(&mut self, t_ns: u64) -> Option<u64> {
         if self.period_checked {
             return None;
@@ -132,6 +135,7 @@ impl Intake {
     }
 
     /// `s` is taken: it is the last sample now. Returns whether samples had stopped before it.
+    #[inline]
     pub fn take(&mut self, s: &SampleIn) -> bool {
         self.last_seq = Some(s.seq);
         self.last_t_ns = s.t_ns;
@@ -148,41 +152,50 @@ impl Intake {
         true
     }
 
+    #[inline]
     pub fn is_stopped(&self) -> bool {
         self.stopped
     }
 
     /// Samples arrive: one came, and they have not stopped since.
+    #[inline]
     pub fn flowing(&self) -> bool {
         !self.stopped && self.last_seq.is_some()
     }
 
+    #[inline]
     pub fn last_seq(&self) -> Option<u64> {
         self.last_seq
     }
 
     /// The sample events are stamped with: the last one taken, 0 at the start of a session.
+    #[inline]
     pub fn sample_seq(&self) -> u64 {
         self.last_seq.unwrap_or(0)
     }
 
+    #[inline]
     pub fn last_t_ns(&self) -> u64 {
         self.last_t_ns
     }
 
+    #[inline]
     pub fn period_ns(&self) -> u64 {
         self.period_ns
     }
 
     /// The sample period in use, s.
+    #[inline]
     pub fn period_s(&self) -> f64 {
         self.period_ns as f64 * 1e-9
     }
 
+    #[inline]
     pub fn samples(&self) -> u64 {
         self.samples
     }
 
+    #[inline]
     pub fn lost(&self) -> u64 {
         self.lost
     }

@@ -7,6 +7,8 @@ use rig_model::{ResidualForm, RigParams};
 
 use crate::config::{Compensation, Config, EstimatorKind};
 use crate::delay::Delay;
+#[cfg(test)]
+use crate::estimator::Springs;
 use crate::estimator::{Estimate, Motion};
 use crate::residual::ResidualLaw;
 
@@ -119,7 +121,7 @@ mod tests {
             zd: -1e-4 * w * phase.sin(),
             ..Default::default()
         };
-        (est, Motion::of(&est, rig, true))
+        (est, Springs::new(rig).motion(&est, true))
     }
 
     #[test]

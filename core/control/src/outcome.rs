@@ -36,17 +36,20 @@ impl Command {
     };
 
     /// The coil drive level: 1 on, 0 off.
+    #[inline]
     pub fn level(&self) -> f64 {
         on_level(self.state)
     }
 }
 
 /// The drive level of a coil state: 1 on, 0 off.
+#[inline]
 pub fn on_level(state: CoilState) -> f64 {
     if state == CoilState::On { 1.0 } else { 0.0 }
 }
 
 /// The coil state of an on-off decision.
+#[inline]
 pub fn coil_state(on: bool) -> CoilState {
     if on { CoilState::On } else { CoilState::Off }
 }
@@ -241,6 +244,7 @@ pub struct Events {
 }
 
 impl Events {
+    #[inline]
     pub fn as_slice(&self) -> &[Event] {
         &self.list[..self.n]
     }
@@ -278,11 +282,13 @@ impl Default for Outcome {
 }
 
 impl Outcome {
+    #[inline]
     pub fn events(&self) -> &[Event] {
         self.events.as_slice()
     }
 
     /// A new call: no events yet, not a duplicate.
+    #[inline]
     pub fn begin(&mut self) {
         self.events.n = 0;
         self.duplicate = false;
@@ -304,6 +310,7 @@ pub struct Journal {
 }
 
 impl Journal {
+    #[inline]
     pub fn issued(&self) -> u64 {
         self.issued
     }
@@ -318,6 +325,7 @@ pub struct Recorder<'a> {
 }
 
 impl<'a> Recorder<'a> {
+    #[inline]
     pub fn new(journal: &'a mut Journal, out: &'a mut Outcome, sample_seq: u64) -> Self {
         Self {
             journal,

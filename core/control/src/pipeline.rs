@@ -9,7 +9,7 @@ use rig_protocol::{CoilState, CommandReason, EventKind, FaultCode, Stage, teleme
 use crate::condition::{Conditioner, Thresholds, Zeroed};
 use crate::config::Config;
 use crate::delay::Delay;
-use crate::estimator::{Estimate, Estimator, Motion, Noise};
+use crate::estimator::{Estimate, Estimator, Motion, Noise, Springs};
 use crate::intake::{Arrival, Intake, SampleIn};
 use crate::law::Law;
 use crate::monitor::Monitor;
@@ -50,7 +50,7 @@ impl Commands {
         stage: Stage,
     ) -> Command {
         self.issued += 1;
-        self.last = Command {
+        let c = Command {
             seq: self.issued,
             answers_seq,
             sample_t_ns,
@@ -58,7 +58,8 @@ impl Commands {
             reason,
             stage,
         };
-        self.last
+        self.last = c;
+        c
     }
 }
 
@@ -66,6 +67,7 @@ impl Commands {
 pub struct Pipeline {
     cfg: Box<Config>,
     rig: RigParams,
+    springs: Springs,
     /// `T_m` of the rig (4.6): the vibration's period until the live decay measured one, s.
     mean_period_s: f64,
     intake: Intake,
@@ -95,6 +97,7 @@ impl Pipeline {
         let rig = cfg.rig.params();
         let mut p = Self {
             mean_period_s: rig.mean_period(),
+            springs: Springs::new(&rig),
             intake: Intake::new((dt * 1e9).round() as u64),
             cond: Conditioner::new(&cfg.conditioning),
             thresholds: Thresholds::configured(&cfg),
@@ -126,6 +129,7 @@ impl Pipeline {
         let c = &self.cfg;
         self.rig = c.rig.params();
         self.mean_period_s = self.rig.mean_period();
+        self.springs = Springs::new(&self.rig);
         self.delay.configure(&c.delay, &self.rig, dt);
         self.thresholds = match self.tuned_noise {
             Some(n) if c.estimator.adapt_noise => {
@@ -161,7 +165,7 @@ impl Pipeline {
         } else {
             self.reject(s, acting, out)
         };
-        let motion = Motion::of(&est, &self.rig, acting);
+        let motion = self.springs.motion(&est, acting);
         let reason = if valid {
             self.decide(s, &est, motion, acting, out)
         } else {
@@ -415,7 +419,8 @@ impl Pipeline {
             law: &mut self.law,
             delay: &self.delay,
             monitor: &mut self.monitor,
-            period_ns: period_ns(&self.decay, self.mean_period_s),
+            decay: &self.decay,
+            mean_period_s: self.mean_period_s,
         };
         let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
         let step = self.stages.step(&mut rec, &x, &mut parts);
@@ -449,7 +454,7 @@ impl Pipeline {
             if self.stages.stage() == Stage::Residual
                 && let Some(trip) = self
                     .monitor
-                    .switched(t, period_ns(&self.decay, self.mean_period_s))
+                    .switched(t, self.decay.period_ns_or(self.mean_period_s))
             {
                 let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
                 self.stages.latch_fault(&mut rec, t, trip);
@@ -667,15 +672,4 @@ impl Pipeline {
     pub fn measured_delay_s(&self) -> f64 {
         self.delay.measured_s()
     }
-}
-
-/// The vibration's period: the live decay's once it measured one, else the rig's mean
-/// period `mean_period_s`, ns.
-fn period_ns(decay: &LiveDecay, mean_period_s: f64) -> u64 {
-    let t = if decay.period_s > 0.0 {
-        decay.period_s
-    } else {
-        mean_period_s
-    };
-    (t * 1e9) as u64
 }

@@ -9,6 +9,7 @@ use rig_protocol::{CoilCommand, PROTOCOL_VERSION, RigStatus, Telemetry};
 use crate::outcome::{Command, Event, Report, Status, on_level};
 
 /// A coil command, published at `publish_mono_ns` (CLOCK_MONOTONIC).
+#[inline]
 pub fn command(c: &Command, publish_mono_ns: u64) -> CoilCommand {
     CoilCommand {
         seq: c.seq,
@@ -25,6 +26,7 @@ pub fn command(c: &Command, publish_mono_ns: u64) -> CoilCommand {
 
 /// A sample's telemetry: the pipeline took `compute_ns` for it, and it was `sample_age_ns`
 /// old when received.
+#[inline]
 pub fn telemetry(r: &Report, compute_ns: u64, sample_age_ns: u64) -> Telemetry {
     let e = &r.estimate;
     Telemetry {
@@ -57,6 +59,7 @@ pub fn telemetry(r: &Report, compute_ns: u64, sample_age_ns: u64) -> Telemetry {
 }
 
 /// An event, raised at `mono_ns` (CLOCK_MONOTONIC).
+#[inline]
 pub fn event(e: &Event, mono_ns: u64) -> rig_protocol::Event {
     rig_protocol::Event {
         seq: e.seq,
@@ -90,6 +93,7 @@ pub struct StatusTiming {
 }
 
 /// The status snapshot.
+#[inline]
 pub fn status(s: &Status, timing: &StatusTiming) -> RigStatus {
     RigStatus {
         last_seq: s.last_seq,

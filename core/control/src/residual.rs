@@ -95,6 +95,17 @@ pub struct LiveDecay {
 }
 
 impl LiveDecay {
+    /// The vibration's period: the one measured, else `mean_period_s` (the rig's `T_m`), ns.
+    #[inline]
+    pub fn period_ns_or(&self, mean_period_s: f64) -> u64 {
+        let t = if self.period_s > 0.0 {
+            self.period_s
+        } else {
+            mean_period_s
+        };
+        (t * 1e9) as u64
+    }
+
     pub fn reset(&mut self) {
         *self = Self::default();
     }

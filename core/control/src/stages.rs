@@ -14,6 +14,7 @@ use crate::estimator::{Estimate, Motion};
 use crate::law::Law;
 use crate::monitor::{Monitor, Trip};
 use crate::outcome::{At, Recorder, coil_state};
+use crate::residual::LiveDecay;
 
 /// An operator command, applied between samples.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -136,8 +137,10 @@ pub struct Parts<'a> {
     pub law: &'a mut Law,
     pub delay: &'a Delay,
     pub monitor: &'a mut Monitor,
-    /// The vibration's period (live estimate, else the mean period), ns.
-    pub period_ns: u64,
+    /// The live decay estimate (the vibration's period once it measured one).
+    pub decay: &'a LiveDecay,
+    /// The rig's mean period `T_m` (4.6), s.
+    pub mean_period_s: f64,
 }
 
 /// What a sample made of the stages.
@@ -207,28 +210,34 @@ impl StageMachine {
         self.safe = c.safe_coil;
     }
 
+    #[inline]
     pub fn stage(&self) -> Stage {
         self.stage
     }
 
+    #[inline]
     pub fn mode(&self) -> Mode {
         self.mode
     }
 
+    #[inline]
     pub fn armed(&self) -> bool {
         self.armed
     }
 
+    #[inline]
     pub fn fault(&self) -> FaultCode {
         self.fault
     }
 
     /// The coil state commanded.
+    #[inline]
     pub fn coil(&self) -> CoilState {
         self.coil
     }
 
     /// A shock is being handled.
+    #[inline]
     pub fn busy(&self) -> bool {
         matches!(self.stage, Stage::Shock | Stage::Residual)
     }
@@ -251,6 +260,7 @@ impl StageMachine {
     }
 
     /// What an event is stamped with now.
+    #[inline]
     pub fn at(&self) -> At {
         At {
             from: self.stage,
@@ -471,7 +481,8 @@ impl StageMachine {
         if d.switched && amp < NOISE_SETTLE_AMPLITUDES * stop {
             // Switching faster than the law does, down near the noise: the law stops here
             // (settles) instead of letting the monitor call it a fault.
-            let recent = p.monitor.recent_switches(t, p.period_ns);
+            let period_ns = p.decay.period_ns_or(p.mean_period_s);
+            let recent = p.monitor.recent_switches(t, period_ns);
             if recent + 2 >= p.cfg.monitor.max_switches_per_period {
                 self.settle(
                     rec,
@@ -635,6 +646,7 @@ impl StageMachine {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::estimator::Springs;
     use crate::outcome::{Journal, Outcome};
     use rig_model::Preset;
 
@@ -681,7 +693,7 @@ mod tests {
             let x = Sample {
                 t_ns,
                 est: &est,
-                motion: Motion::of(&est, &self.rig, true),
+                motion: Springs::new(&self.rig).motion(&est, true),
                 acting: true,
                 zeroed: true,
             };
@@ -692,7 +704,8 @@ mod tests {
                 law: &mut self.law,
                 delay: &self.delay,
                 monitor: &mut self.monitor,
-                period_ns: 56_000_000,
+                decay: &LiveDecay::default(),
+                mean_period_s: 0.056,
             };
             self.sm.step(&mut rec, &x, &mut p)
         }

@@ -270,6 +270,7 @@ impl RigParams {
     }
 
     /// Stiffness and damping of a coil state: `(k, c_on)` on, `(k − Δk, c_off)` off.
+    #[inline]
     pub fn k_c(&self, on: bool) -> (f64, f64) {
         if on {
             (self.k_on_npm, self.c_on_nspm)
