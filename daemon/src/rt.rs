@@ -18,8 +18,9 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
-use rig_control::config::Config;
-use rig_control::{Operator, Outcome, Pipeline, Refusal, SampleIn};
+use rig_control::config::{Config, WaitMode};
+use rig_control::publish::{self, StatusTiming};
+use rig_control::{Command, Operator, Outcome, Pipeline, Refusal, SampleIn};
 use rig_protocol::lifecycle::{
     Flow, OpenError, Task, exclusive_publisher, listener, node, notifier, publisher, subscriber,
 };
@@ -54,13 +55,6 @@ pub enum FromRt {
         returned: Box<Config>,
         status: RigStatus,
     },
-}
-
-/// How the control thread waits for samples.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum WaitMode {
-    Busy,
-    Event,
 }
 
 pub struct RtChannels {
@@ -218,27 +212,29 @@ impl RtTask {
     }
 
     fn full_status(&self) -> RigStatus {
-        let mut st = self.pipe.status();
-        st.uptime_s = self.started.elapsed().as_secs_f64();
-        st.sample_rate_hz = self.rate_hz;
-        st.compute_p99_ns = self.stats.p99_ns;
-        st.compute_max_ns = self.stats.max_ns;
-        st.realtime = self.realtime.flags;
-        st
+        let timing = StatusTiming {
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            sample_rate_hz: self.rate_hz,
+            compute_p99_ns: self.stats.p99_ns,
+            compute_max_ns: self.stats.max_ns,
+            realtime: self.realtime.flags,
+        };
+        publish::status(&self.pipe.status(), &timing)
     }
 
-    fn send_cmd(&self, cmd: &CoilCommand) {
-        let mut c = *cmd;
-        c.publish_mono_ns = mono_ns();
-        let _ = self.coil_pub.send_copy(c);
+    fn send_cmd(&self, cmd: &Command) {
+        let _ = self.coil_pub.send_copy(publish::command(cmd, mono_ns()));
         let _ = self.coil_notifier.notify();
     }
 
     fn push_events(&self) {
         for e in self.out.events() {
-            let mut e = *e;
-            e.mono_ns = mono_ns();
-            if self.ch.events.try_send(e).is_err() {
+            if self
+                .ch
+                .events
+                .try_send(publish::event(e, mono_ns()))
+                .is_err()
+            {
                 self.shared.events_dropped.fetch_add(1, Ordering::Relaxed);
             }
         }
@@ -354,9 +350,10 @@ impl RtTask {
         self.send_cmd(&self.out.command);
         if !self.out.duplicate {
             self.stats.add(compute);
-            self.out.telemetry.compute_ns = compute;
-            self.out.telemetry.sample_age_ns = recv.saturating_sub(s.publish_mono_ns);
-            let _ = self.telemetry_pub.send_copy(self.out.telemetry);
+            let age = recv.saturating_sub(s.publish_mono_ns);
+            let _ =
+                self.telemetry_pub
+                    .send_copy(publish::telemetry(&self.out.report, compute, age));
             self.push_events();
             self.window_samples += 1;
         }

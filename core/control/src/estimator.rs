@@ -11,9 +11,14 @@
 //! Everything here is allocation-free after construction.
 
 use nalgebra::{Matrix2, RowVector2, Vector2};
+use rig_model::RigParams;
 use rig_model::propagator::Propagator;
 
 use crate::config::{Config, EstimatorKind};
+use crate::monitor::energy;
+
+/// Largest gap over which the estimate is carried on by prediction; beyond it is reset.
+const MAX_PREDICTED_GAP: u64 = 1000;
 
 /// The discrete pole `e^(−ω_c·dt)` of a first-order section with corner `corner_hz`.
 fn pole(corner_hz: f64, dt: f64) -> f64 {
@@ -190,7 +195,7 @@ impl Observer {
 
     /// An observer tuned for the given sensor noise.
     pub fn with_noise(cfg: &Config, dt: f64, noise: Noise) -> Self {
-        let r = &cfg.rig;
+        let r = cfg.rig.params();
         let e = &cfg.estimator;
         let make = |on: bool| {
             let (k, c) = r.k_c(on);
@@ -316,10 +321,67 @@ pub struct Estimate {
 }
 
 impl Estimate {
+    /// At rest, before any sample.
+    pub const ZERO: Self = Self {
+        z: 0.0,
+        z_travel: 0.0,
+        zd: 0.0,
+        v: 0.0,
+        vd: 0.0,
+        xi: 0.0,
+        xid: 0.0,
+        base_accel: 0.0,
+        mass_accel: 0.0,
+    };
+
     /// Vibration amplitude `√(z² + (ż/ω)²)` at angular frequency `omega`, m.
     #[inline]
     pub fn amplitude(&self, omega: f64) -> f64 {
         (self.z * self.z + self.zd * self.zd / (omega * omega)).sqrt()
+    }
+}
+
+/// The vibration at one sample, under the stiffness acting.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Motion {
+    /// ω of the stiffness acting, rad/s.
+    pub omega: f64,
+    /// [`Estimate::amplitude`] at that ω, m.
+    pub amp: f64,
+    /// [`energy`] `V` (App. D), J.
+    pub energy: f64,
+}
+
+/// The rig's two springs as the motion needs them: `k` and `ω = √(k/m)` of each coil
+/// state, computed once per configuration rather than per sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Springs {
+    mass_kg: f64,
+    /// Indexed by the coil state: [off, on].
+    k: [f64; 2],
+    omega: [f64; 2],
+}
+
+impl Springs {
+    pub fn new(rig: &RigParams) -> Self {
+        let m = rig.mass_kg;
+        let (k_off, k_on) = (rig.k_c(false).0, rig.k_c(true).0);
+        Self {
+            mass_kg: m,
+            k: [k_off, k_on],
+            omega: [(k_off / m).sqrt(), (k_on / m).sqrt()],
+        }
+    }
+
+    /// The motion of the estimate with the coils `on` (the stiffness acting).
+    #[inline]
+    pub fn motion(&self, est: &Estimate, on: bool) -> Motion {
+        let (k, omega) = (self.k[on as usize], self.omega[on as usize]);
+        Motion {
+            omega,
+            amp: est.amplitude(omega),
+            energy: energy(self.mass_kg, k, est.z, est.zd),
+        }
     }
 }
 
@@ -357,6 +419,7 @@ impl Estimator {
     /// An estimator tuned for the given (measured) sensor noise.
     pub fn with_noise(cfg: &Config, dt: f64, noise: Noise) -> Self {
         let hp = cfg.estimator.highpass_hz;
+        let rig = cfg.rig.params();
         Self {
             kind: cfg.estimator.kind,
             observer: Observer::with_noise(cfg, dt, noise),
@@ -364,10 +427,10 @@ impl Estimator {
             base: DoubleIntegrator::new(hp, dt),
             rel_hp: HighPass::new(hp, dt),
             rel_vel: LeakyIntegrator::new(hp, dt),
-            accel_lp: LowPass::new(10.0 * cfg.rig.f_on_hz(), dt),
-            k_c_on: cfg.rig.k_c(true),
-            k_c_off: cfg.rig.k_c(false),
-            mass_kg: cfg.rig.mass_kg,
+            accel_lp: LowPass::new(10.0 * rig.f_on_hz(), dt),
+            k_c_on: rig.k_c(true),
+            k_c_off: rig.k_c(false),
+            mass_kg: rig.mass_kg,
             last: Estimate::default(),
             noise,
             dt,
@@ -416,7 +479,7 @@ impl Estimator {
                 (v, vd, z, zd, v - xi)
             }
         };
-        self.last = Estimate {
+        let e = Estimate {
             z,
             z_travel,
             zd,
@@ -427,7 +490,8 @@ impl Estimator {
             base_accel,
             mass_accel,
         };
-        self.last
+        self.last = e;
+        e
     }
 
     /// A rejected sample: the observer predicts, the integrators hold.
@@ -442,6 +506,20 @@ impl Estimator {
             self.last.vd = zd + self.last.xid;
         }
         self.last
+    }
+
+    /// `gap` samples were lost: the estimate is carried on by the model over a short gap
+    /// (as for rejected samples), and restarted after a long one. Returns whether it was
+    /// carried on.
+    pub fn bridge(&mut self, gap: u64, coil_on: bool) -> bool {
+        if gap > MAX_PREDICTED_GAP {
+            self.reset();
+            return false;
+        }
+        for _ in 0..gap {
+            self.hold(coil_on);
+        }
+        true
     }
 
     /// Restarts the integrators from rest (at a shock onset the rig was at rest, so the
@@ -498,7 +576,7 @@ mod tests {
         let cfg = config();
         let dt = 1e-4;
         let mut obs = Observer::new(&cfg, dt);
-        let (k, c) = cfg.rig.k_c(true);
+        let (k, c) = cfg.rig.params().k_c(true);
         let m = cfg.rig.mass_kg;
         let prop = Propagator::new(k, c, m, dt);
         let mut x = Vector2::new(1e-3, 0.0);
@@ -517,6 +595,38 @@ mod tests {
         // The spring force is measured directly: the error stays within a few µm (the
         // accelerometer noise is (m/k)·0.03 m/s² ≈ 2.4 µm per sample, filtered).
         assert!(worst < 5e-6, "worst error {worst}");
+    }
+
+    #[test]
+    fn a_short_gap_is_bridged_by_the_model_and_a_long_one_restarts() {
+        let cfg = config();
+        let mut est = Estimator::new(&cfg, 1e-4);
+        // A deflected spring: the mass accelerometer reads its force.
+        for _ in 0..2000 {
+            est.update(0.0, -12.4, true);
+        }
+        let before = est.last();
+        assert!(before.z > 5e-4, "{before:?}");
+        assert!(est.bridge(10, true));
+        assert_ne!(est.last(), before, "carried on by the model");
+        assert!(!est.bridge(1001, true));
+        assert_eq!(est.last(), Estimate::ZERO);
+    }
+
+    #[test]
+    fn the_motion_has_the_amplitude_and_energy_of_the_stiffness_acting() {
+        let rig = config().rig.params();
+        let est = Estimate {
+            z: 1e-3,
+            ..Default::default()
+        };
+        let springs = Springs::new(&rig);
+        let on = springs.motion(&est, true);
+        let off = springs.motion(&est, false);
+        assert!((on.amp - 1e-3).abs() < 1e-15);
+        assert_eq!(on.omega, rig.omega_on());
+        assert_eq!(off.omega, rig.omega_off());
+        assert!(on.energy > off.energy, "the stiffer spring holds more");
     }
 
     #[test]

@@ -77,8 +77,8 @@ fn drive(cfg: Config, pulse: Pulse, samples: &mut Vec<SampleIn>) -> (u64, Vec<St
         let st = pipe.status();
         COUNTING.store(false, Ordering::Relaxed);
         allocs += ALLOCS.load(Ordering::Relaxed);
-        level = out.command.level;
-        let stage = Stage::from_u32(st.stage).unwrap();
+        level = out.command.level();
+        let stage = st.stage;
         if stages.last() != Some(&stage) {
             stages.push(stage);
         }
@@ -107,7 +107,7 @@ fn the_per_sample_path_allocates_nothing() {
     cfg.delay.actuation_delay_s = 0.005;
     cfg.delay.compensation = rig_control::config::Compensation::Predictive;
     cfg.residual.law = ResidualForm::AccelVel;
-    cfg.control.mode = Mode::Combined.as_str().into();
+    cfg.control.mode = Mode::Combined;
     let (allocs, _) = drive(cfg, pulse, &mut samples);
     assert_eq!(allocs, 0, "allocations with prediction");
 }

@@ -79,7 +79,7 @@ impl DaqConfig {
 
     /// The coil state the board gets when rigd's commands stop and when rig-daq exits.
     pub fn safe_coil(&self) -> CoilState {
-        self.safety.safe()
+        self.safety.safe_coil
     }
 }
 
@@ -91,7 +91,7 @@ mod tests {
     #[test]
     fn rigd_s_whole_file_is_read_and_its_sections_ignored() {
         let mut rigd = Config::default();
-        rigd.safety.safe_coil = "on".into();
+        rigd.safety.safe_coil = CoilState::On;
         rigd.timing.realtime = RealtimePolicy::Off;
         rigd.calibration_mass.gain = 50.0;
         rigd.residual.hysteresis = 0.2;
