@@ -1,6 +1,9 @@
 //! `plant-sim sweep …`: the model studies as CSV on stdout, optionally drawn like the thesis's
 //! figures. Column names and flags are an interface users' scripts rely on.
 
+use crate::closed_loop::{Case, Row, Start, SweepBase, run_case};
+use rig_control::config::{Config, EstimatorKind};
+use rig_model::ResidualForm;
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -527,10 +530,77 @@ fn split_names(s: &str) -> Vec<String> {
         .collect()
 }
 
-fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
-    use crate::closed_loop::{Case, Start, SweepBase, run_case};
-    use rig_control::config::{Config, EstimatorKind};
-    use rig_model::ResidualForm;
+/// The closed-loop sweep's axes, checked: presets, estimators and residual laws.
+struct LoopAxes {
+    presets: Vec<String>,
+    estimators: Vec<EstimatorKind>,
+    laws: Vec<ResidualForm>,
+}
+
+impl LoopAxes {
+    fn parse(a: &ClosedLoopArgs) -> Result<Self> {
+        let mut presets = Vec::new();
+        for p in split_names(&a.preset) {
+            Preset::parse(&p)?;
+            presets.push(p);
+        }
+        let mut estimators = Vec::new();
+        for e in split_names(&a.estimator) {
+            estimators.push(match e.as_str() {
+                "observer" => EstimatorKind::Observer,
+                "integrator" => EstimatorKind::Integrator,
+                _ => bail!("--estimator {e:?}: use observer or integrator"),
+            });
+        }
+        let mut laws = Vec::new();
+        for l in split_names(&a.law) {
+            match ResidualForm::parse(&l) {
+                Some(f @ (ResidualForm::DispVel | ResidualForm::AccelVel)) => laws.push(f),
+                _ => bail!("--law {l:?}: use disp-vel or accel-vel"),
+            }
+        }
+        if let Some(d) = a.delay.0.iter().find(|d| !(0.0..=5.0).contains(*d)) {
+            bail!("--delay {d}: a fraction of the stability limit in [0, 5]");
+        }
+        if let Some(n) = a.noise.0.iter().find(|n| !(0.0..=1.0).contains(*n)) {
+            bail!("--noise {n}: g rms in [0, 1]");
+        }
+        if !(a.duration > 0.3 && a.duration <= 60.0) {
+            bail!("--duration {}: in (0.3, 60] s", a.duration);
+        }
+        Ok(Self {
+            presets,
+            estimators,
+            laws,
+        })
+    }
+
+    /// Every combination, with the noise and delay lists of the arguments.
+    fn cases(&self, a: &ClosedLoopArgs) -> Vec<Case> {
+        let mut cases = Vec::new();
+        for p in &self.presets {
+            for &e in &self.estimators {
+                for &l in &self.laws {
+                    for &n in &a.noise.0 {
+                        for &d in &a.delay.0 {
+                            cases.push(Case {
+                                preset: p.clone(),
+                                estimator: e,
+                                law: l,
+                                noise_g_rms: n,
+                                delay_over_limit: d,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        cases
+    }
+}
+
+/// The configuration, model choice, scenario and start of every case.
+fn loop_base(a: &ClosedLoopArgs) -> Result<SweepBase> {
     let mut config = match &a.config {
         Some(p) => {
             let text = std::fs::read_to_string(p)
@@ -549,36 +619,7 @@ fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
     };
     let mode = rig_protocol::Mode::parse(&a.mode)
         .with_context(|| format!("--mode {:?}: use combined, residual or shock", a.mode))?;
-    let mut presets = Vec::new();
-    for p in split_names(&a.preset) {
-        Preset::parse(&p)?;
-        presets.push(p);
-    }
-    let mut estimators = Vec::new();
-    for e in split_names(&a.estimator) {
-        estimators.push(match e.as_str() {
-            "observer" => EstimatorKind::Observer,
-            "integrator" => EstimatorKind::Integrator,
-            _ => bail!("--estimator {e:?}: use observer or integrator"),
-        });
-    }
-    let mut laws = Vec::new();
-    for l in split_names(&a.law) {
-        match ResidualForm::parse(&l) {
-            Some(f @ (ResidualForm::DispVel | ResidualForm::AccelVel)) => laws.push(f),
-            _ => bail!("--law {l:?}: use disp-vel or accel-vel"),
-        }
-    }
-    if let Some(d) = a.delay.0.iter().find(|d| !(0.0..=5.0).contains(*d)) {
-        bail!("--delay {d}: a fraction of the stability limit in [0, 5]");
-    }
-    if let Some(n) = a.noise.0.iter().find(|n| !(0.0..=1.0).contains(*n)) {
-        bail!("--noise {n}: g rms in [0, 1]");
-    }
-    if !(a.duration > 0.3 && a.duration <= 60.0) {
-        bail!("--duration {}: in (0.3, 60] s", a.duration);
-    }
-    let base = SweepBase {
+    Ok(SweepBase {
         scenario: crate::scenario::Scenario {
             pulse: a.pulse.clone(),
             duration_s: a.duration,
@@ -593,40 +634,39 @@ fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
             mode: Some(mode),
             arm: true,
         },
-    };
+    })
+}
+
+fn estimator_name(e: EstimatorKind) -> &'static str {
+    match e {
+        EstimatorKind::Observer => "observer",
+        EstimatorKind::Integrator => "integrator",
+    }
+}
+
+fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
+    let axes = LoopAxes::parse(&a)?;
+    let base = loop_base(&a)?;
     // Check the scenario once, so a bad pulse is one error, not one per case.
     base.scenario.build()?;
-    let mut cases = Vec::new();
-    for p in &presets {
-        for &e in &estimators {
-            for &l in &laws {
-                for &n in &a.noise.0 {
-                    for &d in &a.delay.0 {
-                        cases.push(Case {
-                            preset: p.clone(),
-                            estimator: e,
-                            law: l,
-                            noise_g_rms: n,
-                            delay_over_limit: d,
-                        });
-                    }
-                }
-            }
-        }
-    }
+    let cases = axes.cases(&a);
     let rows = par_map(&cases, |c| run_case(&base, c));
     let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
+    write_loop_csv(&rows)?;
+    if a.plot.plot.is_some() {
+        plot_loop(&a, &rows, &axes.presets[0])?;
+    }
+    Ok(())
+}
+
+fn write_loop_csv(rows: &[Row]) -> Result<()> {
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
     writeln!(
         out,
         "preset,model,estimator,law,noise_g_rms,delay_over_limit,delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s"
     )?;
-    let est_name = |e: EstimatorKind| match e {
-        EstimatorKind::Observer => "observer",
-        EstimatorKind::Integrator => "integrator",
-    };
-    for r in &rows {
+    for r in rows {
         let (fault, ft) = match &r.result.fault {
             Some((t, c, _)) => (c.to_string(), format!("{t:.4}")),
             None => ("none".into(), String::new()),
@@ -636,7 +676,7 @@ fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
             "{},{},{},{},{},{:.4},{:.6},{:.6},{},{},{},{},{},{:.6}",
             r.case.preset,
             r.model,
-            est_name(r.case.estimator),
+            estimator_name(r.case.estimator),
             r.case.law.name(),
             r.case.noise_g_rms,
             r.case.delay_over_limit,
@@ -651,53 +691,56 @@ fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
         )?;
     }
     out.flush()?;
-    if a.plot.plot.is_some() {
-        let mut p = Panel::new(
-            "closed loop: residual ζ against the unknown actuation delay",
-            "plant delay / App. D limit",
-            "residual ζ (true motion)",
-        );
-        // One series per configuration, in the order the rows come.
-        let mut series: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
-        for r in &rows {
-            let k = format!(
-                "{} {} {} {} g",
-                r.case.preset,
-                est_name(r.case.estimator),
-                r.case.law.name(),
-                r.case.noise_g_rms
-            );
-            // A faulted run ends passive: plot ζ 0 so that the fault shows.
-            let z = if r.result.fault.is_some() {
-                0.0
-            } else {
-                r.result.zeta.unwrap_or(0.0)
-            };
-            let point = (r.case.delay_over_limit, z);
-            match series.iter_mut().find(|(name, _)| *name == k) {
-                Some((_, pts)) => pts.push(point),
-                None => series.push((k, vec![point])),
-            }
-        }
-        for (k, pts) in series {
-            p = p.with(Series::line(k, pts));
-        }
-        // The no-delay theory: passive ζ + ζ_eq (4.13) for the first preset, and the limit.
-        let pr = Preset::parse(&presets[0])?;
-        let (zoff, zon) = pr.damping_ratios();
-        let theory = 0.5 * (zoff + zon) + rig_model::theory::zeta_eq(pr.params().sigma());
-        let xmax = a.delay.0.iter().cloned().fold(1.0, f64::max);
-        p = p.with(Series::dashed(
-            format!("theory, no delay ({theory:.3})"),
-            vec![(0.0, theory), (xmax, theory)],
-        ));
-        p = p.with(Series::dashed(
-            "App. D limit".to_string(),
-            vec![(1.0, 0.0), (1.0, theory * 1.2)],
-        ));
-        plot(&a.plot.plot, vec![p])?;
-    }
     Ok(())
+}
+
+/// Residual ζ against the delay, one series per configuration, with the no-delay theory of
+/// `first_preset` and the App. D limit.
+fn plot_loop(a: &ClosedLoopArgs, rows: &[Row], first_preset: &str) -> Result<()> {
+    let mut p = Panel::new(
+        "closed loop: residual ζ against the unknown actuation delay",
+        "plant delay / App. D limit",
+        "residual ζ (true motion)",
+    );
+    // One series per configuration, in the order the rows come.
+    let mut series: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    for r in rows {
+        let k = format!(
+            "{} {} {} {} g",
+            r.case.preset,
+            estimator_name(r.case.estimator),
+            r.case.law.name(),
+            r.case.noise_g_rms
+        );
+        // A faulted run ends passive: plot ζ 0 so that the fault shows.
+        let z = if r.result.fault.is_some() {
+            0.0
+        } else {
+            r.result.zeta.unwrap_or(0.0)
+        };
+        let point = (r.case.delay_over_limit, z);
+        match series.iter_mut().find(|(name, _)| *name == k) {
+            Some((_, pts)) => pts.push(point),
+            None => series.push((k, vec![point])),
+        }
+    }
+    for (k, pts) in series {
+        p = p.with(Series::line(k, pts));
+    }
+    // The no-delay theory: passive ζ + ζ_eq (4.13) for the first preset, and the limit.
+    let pr = Preset::parse(first_preset)?;
+    let (zoff, zon) = pr.damping_ratios();
+    let theory = 0.5 * (zoff + zon) + rig_model::theory::zeta_eq(pr.params().sigma());
+    let xmax = a.delay.0.iter().cloned().fold(1.0, f64::max);
+    p = p.with(Series::dashed(
+        format!("theory, no delay ({theory:.3})"),
+        vec![(0.0, theory), (xmax, theory)],
+    ));
+    p = p.with(Series::dashed(
+        "App. D limit".to_string(),
+        vec![(1.0, 0.0), (1.0, theory * 1.2)],
+    ));
+    plot(&a.plot.plot, vec![p])
 }
 
 #[cfg(test)]
