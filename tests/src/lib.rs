@@ -2,6 +2,8 @@
 //! own rig name (hence its own iceoryx2 prefix), stops every process it started (also when
 //! the test fails) and removes the rig's shared memory afterwards.
 
+pub mod ros2;
+
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::OnceLock;

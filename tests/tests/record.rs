@@ -81,6 +81,20 @@ fn sixty_seconds_of_10_khz_telemetry_lose_nothing_and_analyze_matches_the_plant(
             .contains("offsets measured")
     );
 
+    // Every channel as a ROS 2 tool reads it: names by rosidl's rules, every message decoded
+    // from the schema text alone (rig_tests::ros2), none left out.
+    let decoded = rig_tests::ros2::check_recording(&rig.path("run.mcap"))
+        .unwrap_or_else(|e| panic!("not a valid ROS 2 recording: {e}"));
+    eprintln!("decoded from the schemas: {decoded:?}");
+    for stream in ["accel", "telemetry", "truth", "coil", "events", "status"] {
+        let topic = format!("/{}/{stream}", rig.name);
+        assert_eq!(
+            decoded.get(&topic).copied(),
+            summary["streams"][stream]["messages"].as_u64(),
+            "{topic}"
+        );
+    }
+
     // Plots: valid PNG and SVG.
     for ext in ["png", "svg"] {
         let img = rig.path(&format!("run.{ext}"));
