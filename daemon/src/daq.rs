@@ -15,6 +15,7 @@ mod config;
 
 pub use config::{DaqConfig, DaqConfigError};
 
+use crate::notify::Notifier as ServiceNotifier;
 use std::convert::Infallible;
 use std::io::{Read, Write};
 use std::os::fd::AsRawFd;
@@ -398,6 +399,10 @@ struct DaqTask<'a> {
     last_log: Instant,
     logged_errors: u64,
     logged_gaps: u64,
+    /// systemd's notify protocol: READY=1 at the first turn, WATCHDOG=1 while the loop
+    /// turns, STOPPING=1 in `safe`.
+    notifier: ServiceNotifier,
+    notified_ready: bool,
 }
 
 impl<'a> DaqTask<'a> {
@@ -440,7 +445,29 @@ impl<'a> DaqTask<'a> {
             last_log: now,
             logged_errors: 0,
             logged_gaps: 0,
+            notifier: ServiceNotifier::from_env(),
+            notified_ready: false,
         })
+    }
+
+    /// Ready at the first turn (ports, port and real-time setup exist), then alive per turn,
+    /// with the board's link and what came over it as the status line (built only when due).
+    fn notify(&mut self) {
+        let connected = self.link.port.is_some() && self.stream.hello.is_some();
+        let frames = self.link.decoder.stats().frames_ok;
+        let connects = self.c.connects;
+        let status = move || {
+            format!(
+                "board {}, {frames} frames, {connects} connects",
+                if connected { "connected" } else { "away" }
+            )
+        };
+        if self.notified_ready {
+            self.notifier.tick(true, status);
+        } else {
+            self.notified_ready = true;
+            self.notifier.ready(&status());
+        }
     }
 
     /// The board is away: tries to open its port again every 100 ms.
@@ -690,6 +717,7 @@ impl Task for DaqTask<'_> {
     }
 
     fn process(&mut self) -> Result<Flow, Infallible> {
+        self.notify();
         if self.link.port.is_none() {
             self.reconnect();
             std::thread::sleep(Duration::from_millis(2));
@@ -718,6 +746,7 @@ impl Task for DaqTask<'_> {
 
     /// Leaving: the board gets the safe state, if it is still there.
     fn safe(mut self) -> Value {
+        self.notifier.stopping();
         if self.link.port.is_some() {
             let _ = self.link.write(&safe_command(self.safe));
             if let Some(p) = self.link.port.as_mut() {

@@ -2,6 +2,7 @@
 //! function that wires them together (used by the `rigd` binary and by the demo, `tests/demo`).
 
 pub mod daq;
+pub mod notify;
 pub mod rt;
 pub mod server;
 

@@ -73,6 +73,10 @@ pub struct RtShared {
     pub heartbeat_mono_ns: std::sync::atomic::AtomicU64,
     /// Samples skipped because they were older than the sample timeout when received.
     pub stale_skipped: std::sync::atomic::AtomicU64,
+    /// The stage (`rig_protocol::Stage` as u32) and the sample rate (f64 bits) of the last
+    /// status, for the service manager's status line.
+    pub stage: std::sync::atomic::AtomicU32,
+    pub rate_hz_bits: std::sync::atomic::AtomicU64,
 }
 
 /// Compute-time statistics: a fixed histogram of 10 ns buckets up to 100 µs per window.
@@ -396,7 +400,12 @@ impl RtTask {
         }
         if self.last_status.elapsed() >= Duration::from_millis(100) {
             self.last_status = Instant::now();
-            self.ch.status.force_push(self.full_status());
+            let status = self.full_status();
+            self.shared.stage.store(status.stage, Ordering::Relaxed);
+            self.shared
+                .rate_hz_bits
+                .store(status.sample_rate_hz.to_bits(), Ordering::Relaxed);
+            self.ch.status.force_push(status);
         }
     }
 }

@@ -8,8 +8,9 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Parser;
 use rig_control::config::{Config, RealtimePolicy, parse_word};
+use rig_daemon::notify::Notifier;
 use rig_daemon::{Daemon, DaemonOptions};
-use rig_protocol::{Mode, RigName};
+use rig_protocol::{Mode, RigName, Stage};
 use tracing_subscriber::EnvFilter;
 
 #[derive(Debug, Parser)]
@@ -169,7 +170,16 @@ fn run(cli: Cli) -> Result<i32> {
     tracing::info!(
         "rigd running on rig {rig}; Ctrl-C or SIGTERM stops it (coils to the safe state)"
     );
-    supervise(&daemon, &stop, sample_timeout);
+    let mut notifier = Notifier::from_env();
+    notifier.ready(&service_status(&daemon));
+    if let Some(w) = notifier.watchdog() {
+        tracing::info!(
+            "systemd watchdog {:.0} ms: pinged while the control loop turns",
+            w.as_secs_f64() * 1e3
+        );
+    }
+    supervise(&daemon, &stop, sample_timeout, &mut notifier);
+    notifier.stopping();
     stop.store(true, Ordering::Relaxed);
     let result = daemon.join();
     match result {
@@ -188,7 +198,12 @@ fn run(cli: Cli) -> Result<i32> {
 /// anything while it is stuck, but its silence is what the downstream watchdogs (rig-daq, the
 /// board, plant-sim) act on; here it is reported, and the thread itself goes safe when it
 /// runs again.
-fn supervise(daemon: &Daemon, stop: &AtomicBool, sample_timeout: Duration) {
+fn supervise(
+    daemon: &Daemon,
+    stop: &AtomicBool,
+    sample_timeout: Duration,
+    notifier: &mut Notifier,
+) {
     let mut stuck_since: Option<Duration> = None;
     let mut stale_reported = 0;
     while !stop.load(Ordering::Relaxed) && !daemon.is_finished() {
@@ -197,7 +212,9 @@ fn supervise(daemon: &Daemon, stop: &AtomicBool, sample_timeout: Duration) {
             break;
         }
         let silence = daemon.control_silence();
-        if silence > sample_timeout.max(Duration::from_millis(20)) {
+        let stuck = silence > sample_timeout.max(Duration::from_millis(20));
+        notifier.tick(!stuck, || service_status(daemon));
+        if stuck {
             if stuck_since.is_none() {
                 tracing::error!(
                     "the control thread has not run for {:.0} ms: no commands go out, so the \
@@ -222,6 +239,14 @@ fn supervise(daemon: &Daemon, stop: &AtomicBool, sample_timeout: Duration) {
             stale_reported = stale;
         }
     }
+}
+
+/// The service manager's status line: the controller's stage and sample rate.
+fn service_status(daemon: &Daemon) -> String {
+    let stage =
+        Stage::from_u32(daemon.shared.stage.load(Ordering::Relaxed)).map_or("?", |s| s.as_str());
+    let rate = f64::from_bits(daemon.shared.rate_hz_bits.load(Ordering::Relaxed));
+    format!("stage {stage}, {rate:.0} samples/s")
 }
 
 fn main() {
