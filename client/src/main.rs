@@ -20,7 +20,7 @@ use rig_protocol::{
     about = "Terminal client of the switchable-stiffness rig: monitor, operate, record, plot, analyse",
     long_about = "rigctl talks to rigd over iceoryx2 (<rig>/control, /telemetry, /events, ...).\n\
         Operator commands answer within a second and say clearly when rigd is not running or \
-        refuses (and why). Recordings are MCAP (PlotJuggler, Foxglove and rerun open them)."
+        refuses (and why). Recordings are ROS 2 MCAP (ros2msg schemas, CDR messages)."
 )]
 struct Cli {
     #[command(subcommand)]

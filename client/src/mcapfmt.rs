@@ -3,7 +3,8 @@
 //! Every message is the payload's own bytes behind the 4-byte CDR encapsulation header
 //! (little-endian): the `#[repr(C)]` layouts have every field aligned to its size and no
 //! padding, which is exactly ROS 2 CDR. So the channels declare a `ros2msg` schema with
-//! `cdr` encoding, and PlotJuggler, Foxglove and rerun decode them without any plugin, while
+//! `cdr` encoding: ROS 2 readers decode them without a plugin (checked with the MCAP
+//! project's `mcap-ros2-support`, and by `rig_tests::ros2` from the schema texts alone), while
 //! rigctl reads them back with a single copy.
 
 use std::collections::BTreeMap;
