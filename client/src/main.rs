@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use clap::{Args, Parser, Subcommand};
+use clap::{Parser, Subcommand};
 use iceoryx2::prelude::PortFactory;
 use rig_client::ctl::{Ctl, parse_value};
 use rig_client::{analyze, export, monitor, plot, record, status_json, status_text};
@@ -23,15 +23,12 @@ use rig_protocol::{
         refuses (and why). Recordings are ROS 2 MCAP (ros2msg schemas, CDR messages)."
 )]
 struct Cli {
+    /// Rig name (the services are <rig>/...); before or after the subcommand, or from the
+    /// RIG environment variable.
+    #[arg(long, global = true, env = "RIG", default_value = "rig")]
+    rig: String,
     #[command(subcommand)]
     command: Cmd,
-}
-
-#[derive(Debug, Args, Clone)]
-struct RigArg {
-    /// Rig name (the services are <rig>/...).
-    #[arg(long, default_value = "rig")]
-    rig: String,
 }
 
 #[derive(Debug, Subcommand)]
@@ -39,55 +36,30 @@ enum Cmd {
     /// Live dashboard of one rig (--plain: one line per interval, for scripts).
     Monitor {
         #[command(flatten)]
-        rig: RigArg,
-        #[command(flatten)]
         opts: monitor::MonitorArgs,
     },
     /// rigd's state: stage, mode, coils, counters, damping, delay margin, timing.
     Status {
-        #[command(flatten)]
-        rig: RigArg,
         #[arg(long)]
         json: bool,
     },
     /// Arm the controller: the next shock is handled.
-    Arm {
-        #[command(flatten)]
-        rig: RigArg,
-    },
+    Arm {},
     /// Disarm: coils to the idle state, shocks are not handled.
-    Disarm {
-        #[command(flatten)]
-        rig: RigArg,
-    },
+    Disarm {},
     /// Clear a latched fault (coils stay in the safe state until then).
-    Reset {
-        #[command(flatten)]
-        rig: RigArg,
-    },
+    Reset {},
     /// Operating mode: combined, shock, residual, passive-on, passive-off.
-    Mode {
-        #[command(flatten)]
-        rig: RigArg,
-        mode: String,
-    },
+    Mode { mode: String },
     /// Change a parameter at run time: KEY=VALUE (refused while a shock is handled).
     Set {
-        #[command(flatten)]
-        rig: RigArg,
         /// e.g. residual.hysteresis=0.03, residual.law=accel-vel, delay.compensation=predictive
         assignment: String,
     },
     /// Read a run-time parameter.
-    Get {
-        #[command(flatten)]
-        rig: RigArg,
-        key: String,
-    },
+    Get { key: String },
     /// Stage changes, switches, alarms and faults, with the recent history.
     Events {
-        #[command(flatten)]
-        rig: RigArg,
         /// Keep printing new events until Ctrl-C.
         #[arg(long)]
         follow: bool,
@@ -98,14 +70,9 @@ enum Cmd {
     /// Remove the rig's stale shared memory and iceoryx2 files (what crashed processes and
     /// manual runs leave in /dev/shm and /tmp/iceoryx2). Refuses while any process of the
     /// rig is alive.
-    Clean {
-        #[command(flatten)]
-        rig: RigArg,
-    },
+    Clean {},
     /// Record samples, telemetry, coil commands, events (and simulator truth) to MCAP.
     Record {
-        #[command(flatten)]
-        rig: RigArg,
         #[command(flatten)]
         opts: record::RecordArgs,
     },
@@ -128,8 +95,8 @@ enum Cmd {
     Analyze(analyze::AnalyzeArgs),
 }
 
-fn rig_name(r: &RigArg) -> Result<RigName> {
-    Ok(RigName::new(&r.rig)?)
+fn rig_name(r: &str) -> Result<RigName> {
+    Ok(RigName::new(r)?)
 }
 
 fn print_response(msg: &str) {
@@ -203,63 +170,59 @@ fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Cmd::Monitor { rig, opts } => monitor::run(&rig_name(&rig)?, &opts),
-        Cmd::Status { rig, json } => {
-            let r = Ctl::connect(&rig_name(&rig)?)?.op(ControlOp::GetStatus)?;
+        Cmd::Monitor { opts } => monitor::run(&rig_name(&cli.rig)?, &opts),
+        Cmd::Status { json } => {
+            let r = Ctl::connect(&rig_name(&cli.rig)?)?.op(ControlOp::GetStatus)?;
             if json {
                 println!(
                     "{}",
-                    serde_json::to_string_pretty(&status_json(&rig.rig, &r.status))?
+                    serde_json::to_string_pretty(&status_json(&cli.rig, &r.status))?
                 );
             } else {
-                print!("{}", status_text(&rig.rig, &r.status));
+                print!("{}", status_text(&cli.rig, &r.status));
             }
             Ok(())
         }
-        Cmd::Arm { rig } => {
-            let r = Ctl::connect(&rig_name(&rig)?)?.op(ControlOp::Arm)?;
+        Cmd::Arm {} => {
+            let r = Ctl::connect(&rig_name(&cli.rig)?)?.op(ControlOp::Arm)?;
             print_response(&read_text(&r.message));
             Ok(())
         }
-        Cmd::Disarm { rig } => {
-            let r = Ctl::connect(&rig_name(&rig)?)?.op(ControlOp::Disarm)?;
+        Cmd::Disarm {} => {
+            let r = Ctl::connect(&rig_name(&cli.rig)?)?.op(ControlOp::Disarm)?;
             print_response(&read_text(&r.message));
             Ok(())
         }
-        Cmd::Reset { rig } => {
-            let r = Ctl::connect(&rig_name(&rig)?)?.op(ControlOp::ResetFault)?;
+        Cmd::Reset {} => {
+            let r = Ctl::connect(&rig_name(&cli.rig)?)?.op(ControlOp::ResetFault)?;
             print_response(&read_text(&r.message));
             Ok(())
         }
-        Cmd::Mode { rig, mode } => {
+        Cmd::Mode { mode } => {
             let m = Mode::parse(&mode).with_context(|| {
                 format!("mode {mode:?}: use combined, shock, residual, passive-on or passive-off")
             })?;
-            let r = Ctl::connect(&rig_name(&rig)?)?.set_mode(m)?;
+            let r = Ctl::connect(&rig_name(&cli.rig)?)?.set_mode(m)?;
             print_response(&read_text(&r.message));
             Ok(())
         }
-        Cmd::Set { rig, assignment } => {
+        Cmd::Set { assignment } => {
             let (key, value) = assignment
                 .split_once('=')
                 .with_context(|| format!("{assignment:?}: write KEY=VALUE"))?;
             let v = parse_value(key.trim(), value.trim())?;
-            let r = Ctl::connect(&rig_name(&rig)?)?.set(key.trim(), v)?;
+            let r = Ctl::connect(&rig_name(&cli.rig)?)?.set(key.trim(), v)?;
             print_response(&read_text(&r.message));
             Ok(())
         }
-        Cmd::Get { rig, key } => {
-            let r = Ctl::connect(&rig_name(&rig)?)?.get(&key)?;
+        Cmd::Get { key } => {
+            let r = Ctl::connect(&rig_name(&cli.rig)?)?.get(&key)?;
             println!("{key} = {}", r.value);
             Ok(())
         }
-        Cmd::Events {
-            rig,
-            follow,
-            alarms,
-        } => events(&rig_name(&rig)?, follow, alarms),
-        Cmd::Clean { rig } => clean(&rig_name(&rig)?),
-        Cmd::Record { rig, opts } => record::run(&rig_name(&rig)?, &opts),
+        Cmd::Events { follow, alarms } => events(&rig_name(&cli.rig)?, follow, alarms),
+        Cmd::Clean {} => clean(&rig_name(&cli.rig)?),
+        Cmd::Record { opts } => record::run(&rig_name(&cli.rig)?, &opts),
         Cmd::Export { file, csv } => export::run(&file, &csv),
         Cmd::Plot { file, out } => plot::run(&file, &out),
         Cmd::Analyze(a) => analyze::run(&a),

@@ -362,3 +362,27 @@ fn clean_refuses_a_live_rig_and_removes_everything_of_a_dead_one() {
     let left = leftovers(&rig.prefix);
     assert!(left.is_empty(), "left behind: {left:?}");
 }
+
+#[test]
+fn the_rig_is_named_before_or_after_the_subcommand_or_by_the_environment() {
+    let name = "nosuchrig";
+    let forms: [(&[&str], Option<&str>); 3] = [
+        (&["--rig", name, "status"], None),
+        (&["status", "--rig", name], None),
+        (&["status"], Some(name)),
+    ];
+    for (args, env) in forms {
+        let mut cmd = std::process::Command::new(rig_tests::bin("rigctl"));
+        cmd.args(args).env_remove("RIG");
+        if let Some(v) = env {
+            cmd.env("RIG", v);
+        }
+        let out = rig_tests::run_with_timeout(cmd, std::time::Duration::from_secs(30));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(
+            stderr.contains(&format!("rigd is not running on rig \"{name}\"")),
+            "{args:?} {env:?}: {stderr}"
+        );
+    }
+}
