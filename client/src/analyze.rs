@@ -283,6 +283,28 @@ pub fn run(a: &AnalyzeArgs) -> Result<()> {
     Ok(())
 }
 
+/// A displacement in the unit that reads best: mm from 1 mm up, µm below.
+fn disp_text(v: &Value) -> String {
+    match v.as_f64() {
+        Some(x) if x.abs() >= 1e-3 => format!("{:.3} mm", x * 1e3),
+        Some(x) => format!("{:.1} µm", x * 1e6),
+        None => "-".into(),
+    }
+}
+
+/// An acceleration in m/s² and in g (9.80665 m/s²).
+fn accel_text(v: &Value) -> String {
+    v.as_f64().map_or("-".into(), |a| {
+        format!("{a:.3} m/s² ({:.3} g)", a / rig_model::sensor::G)
+    })
+}
+
+/// A duration in ms.
+fn ms_text(v: &Value) -> String {
+    v.as_f64()
+        .map_or("-".into(), |t| format!("{:.1} ms", t * 1e3))
+}
+
 fn print_text(v: &Value) {
     let f = |v: &Value| v.as_f64().map_or("-".to_string(), |x| format!("{x:.6}"));
     if let Some(on) = v.get("coils_on") {
@@ -317,22 +339,22 @@ fn print_text(v: &Value) {
         f(&s["sample_rate_hz"])
     );
     println!(
-        "  base pulse: peak {} m/s², shock stage {} s",
-        f(&s["pulse"]["peak_base_accel_mps2"]),
-        f(&s["pulse"]["shock_stage_s"])
+        "  base pulse: peak {}, shock stage {}",
+        accel_text(&s["pulse"]["peak_base_accel_mps2"]),
+        ms_text(&s["pulse"]["shock_stage_s"])
     );
     println!(
-        "  maximax: abs accel {} m/s² (measured), abs disp {} m, rel disp {} m (estimated)",
-        f(&m["measured_abs_accel_mps2"]),
-        f(&m["estimated_abs_disp_m"]),
-        f(&m["estimated_rel_disp_m"])
+        "  maximax: abs accel {} (measured), abs disp {}, rel disp {} (estimated)",
+        accel_text(&m["measured_abs_accel_mps2"]),
+        disp_text(&m["estimated_abs_disp_m"]),
+        disp_text(&m["estimated_rel_disp_m"])
     );
     if m.get("true_abs_accel_mps2").is_some() {
         println!(
-            "  maximax (simulator truth): abs accel {} m/s², abs disp {} m, rel disp {} m",
-            f(&m["true_abs_accel_mps2"]),
-            f(&m["true_abs_disp_m"]),
-            f(&m["true_rel_disp_m"])
+            "  maximax (simulator truth): abs accel {}, abs disp {}, rel disp {}",
+            accel_text(&m["true_abs_accel_mps2"]),
+            disp_text(&m["true_abs_disp_m"]),
+            disp_text(&m["true_rel_disp_m"])
         );
     }
     let r = &s["residual"];
@@ -345,9 +367,23 @@ fn print_text(v: &Value) {
     );
     let p = &s["srs"]["peak"];
     println!(
-        "  SRS (ζ = {}): peak {} m/s² at {} Hz",
+        "  SRS (ζ = {}): peak {} at {:.2} Hz",
         f(&s["srs"]["zeta"]),
-        f(&p["maximax_mps2"]),
-        f(&p["frequency_hz"])
+        accel_text(&p["maximax_mps2"]),
+        p["frequency_hz"].as_f64().unwrap_or(f64::NAN)
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn engineering_units() {
+        assert_eq!(disp_text(&json!(0.000342)), "342.0 µm");
+        assert_eq!(disp_text(&json!(0.0123)), "12.300 mm");
+        assert_eq!(disp_text(&Value::Null), "-");
+        assert_eq!(accel_text(&json!(14.981898)), "14.982 m/s² (1.528 g)");
+        assert_eq!(ms_text(&json!(0.025)), "25.0 ms");
+    }
 }
