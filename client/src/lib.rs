@@ -3,6 +3,7 @@
 
 pub mod analyze;
 pub mod ctl;
+pub mod doctor;
 pub mod export;
 pub mod mcapfmt;
 pub mod monitor;

@@ -7,7 +7,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use iceoryx2::prelude::PortFactory;
 use rig_client::ctl::{Ctl, parse_value};
-use rig_client::{analyze, export, monitor, plot, record, status_json, status_text};
+use rig_client::{analyze, doctor, export, monitor, plot, record, status_json, status_text};
 use rig_protocol::{
     ControlOp, Event, EventKind, Mode, NodeOptions, RigName, Stage, create_node, open_topic,
     read_text,
@@ -89,6 +89,17 @@ enum Cmd {
         /// Output image (.png or .svg).
         #[arg(short, long, value_name = "FILE")]
         out: PathBuf,
+    },
+    /// Is this PC fit for a rig? Real-time permissions, memory locking, RT throttling,
+    /// isolated CPUs, frequency governor, clock source, stale resources of the rig, the
+    /// board's serial port (--port), and rigd. Exit 0 when every check passes, 1 otherwise.
+    Doctor {
+        /// The board's serial port to check access to, e.g. /dev/ttyACM0.
+        #[arg(long)]
+        port: Option<String>,
+        /// {"checks": [{"name", "ok", "detail", "fix"}], "verdict"}.
+        #[arg(long)]
+        json: bool,
     },
     /// Analyse recordings: maximax, residual ζ_eq, SRS of the base pulse; with --on/--off
     /// broadband recordings, transmissibility, natural frequencies, damping and σ (5.1).
@@ -226,6 +237,12 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Export { file, csv } => export::run(&file, &csv),
         Cmd::Plot { file, out } => plot::run(&file, &out),
         Cmd::Analyze(a) => analyze::run(&a),
+        Cmd::Doctor { port, json } => {
+            if !doctor::run(&rig_name(&cli.rig)?, port.as_deref(), json)? {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
     }
 }
 

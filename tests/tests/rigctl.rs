@@ -386,3 +386,84 @@ fn the_rig_is_named_before_or_after_the_subcommand_or_by_the_environment() {
         );
     }
 }
+
+#[test]
+fn doctor_names_what_the_pc_lacks_and_finds_a_crashed_rigd() {
+    let mut rig = Rig::new("doctor");
+    let d = rig.rigd(&[]);
+    let doctor = |rig: &Rig| {
+        let out = rig.rigctl(&["doctor", "--json", "--port", "/dev/no-such-board"]);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("doctor JSON");
+        let checks: std::collections::BTreeMap<String, serde_json::Value> = v["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| (c["name"].as_str().unwrap().to_owned(), c.clone()))
+            .collect();
+        (
+            out.status.code(),
+            checks,
+            v["verdict"].as_str().unwrap().to_owned(),
+        )
+    };
+    let (code, checks, verdict) = doctor(&rig);
+    let names: Vec<&str> = checks.keys().map(String::as_str).collect();
+    assert_eq!(
+        names,
+        [
+            "clock_source",
+            "cpu_governor",
+            "isolated_cpus",
+            "memlock",
+            "rigd",
+            "rt_priority",
+            "rt_throttling",
+            "serial_port",
+            "stale_resources"
+        ]
+    );
+    // The missing board fails, with its fix; so the exit code says "not fit".
+    assert_eq!(code, Some(1));
+    assert_eq!(checks["serial_port"]["ok"], false);
+    assert!(
+        checks["serial_port"]["fix"]
+            .as_str()
+            .unwrap()
+            .contains("dialout")
+    );
+    assert!(verdict.contains("serial_port"), "{verdict}");
+    assert_eq!(checks["rigd"]["ok"], true, "{:?}", checks["rigd"]);
+    assert!(
+        checks["rigd"]["detail"]
+            .as_str()
+            .unwrap()
+            .contains("stage idle")
+    );
+    assert_eq!(checks["stale_resources"]["ok"], true);
+    // Every failed check says how to fix it.
+    for (name, c) in &checks {
+        assert_eq!(
+            c["ok"] == false,
+            !c["fix"].as_str().unwrap().is_empty(),
+            "{name}"
+        );
+    }
+
+    // rigd killed: its node is left behind and nothing answers.
+    rig.proc(d).signal(libc::SIGKILL);
+    rig.wait(d, Duration::from_secs(5));
+    let (_, checks, verdict) = doctor(&rig);
+    assert_eq!(checks["rigd"]["ok"], false);
+    assert_eq!(
+        checks["stale_resources"]["ok"], false,
+        "{:?}",
+        checks["stale_resources"]
+    );
+    assert!(
+        checks["stale_resources"]["fix"]
+            .as_str()
+            .unwrap()
+            .contains("rigctl clean"),
+        "{verdict}"
+    );
+}
