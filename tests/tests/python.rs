@@ -65,3 +65,99 @@ fn python_payload_layouts_are_the_rust_layouts() {
     // The stored streams are the payloads' own suffixes.
     assert!(STREAMS.iter().any(|s| s.suffix == Telemetry::SUFFIX));
 }
+
+/// A virtual environment with iceoryx2's Python binding of the version rigd is built with
+/// (from Cargo.lock), made once under the target directory.
+fn python_with_iceoryx2() -> std::path::PathBuf {
+    let lock =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../Cargo.lock")).unwrap();
+    let key = "name = \"iceoryx2\"\nversion = \"";
+    let at = lock.find(key).expect("iceoryx2 in Cargo.lock") + key.len();
+    let version = lock[at..].split('"').next().unwrap().to_owned();
+    let target = rig_tests::bin("rigd")
+        .parent()
+        .and_then(|p| p.parent())
+        .unwrap()
+        .to_path_buf();
+    let venv = target.join(format!("py-iceoryx2-{version}"));
+    let python = venv.join("bin/python");
+    let has_binding = |py: &std::path::Path| {
+        Command::new(py)
+            .args(["-c", "import iceoryx2"])
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !has_binding(&python) {
+        let ok = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&venv)
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(ok, "python3 -m venv {} failed", venv.display());
+        let out = Command::new(venv.join("bin/pip"))
+            .args(["install", "--quiet", &format!("iceoryx2=={version}")])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "pip install iceoryx2=={version}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    python
+}
+
+#[test]
+fn the_python_example_reads_a_live_rigd_s_telemetry_and_events() {
+    let python = python_with_iceoryx2();
+    let mut rig = rig_tests::Rig::new("pytel");
+    rig.rigd(&[]);
+    let name = rig.name.clone();
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../client/python");
+    let mut child = Command::new(&python)
+        .current_dir(dir)
+        .args([
+            "rig_telemetry.py",
+            "--rig",
+            &name,
+            "--seconds",
+            "6",
+            "--json",
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start rig_telemetry.py");
+    // Start the samples only once it has subscribed, so that it can see every one.
+    let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut stderr, &mut line).unwrap();
+    if !line.contains("subscribed") {
+        let _ = child.kill();
+        panic!("rig_telemetry.py did not subscribe: {line}");
+    }
+    let p = rig.plant(&["--pulse", "impulse", "--duration", "2", "--json"]);
+    assert!(
+        rig.wait(p, std::time::Duration::from_secs(60)).success(),
+        "{}",
+        rig.logs()
+    );
+    let samples = rig.proc(p).json()["samples_sent"].as_u64().unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "rig_telemetry.py failed");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("its JSON");
+    eprintln!("rig_telemetry.py: {v}");
+    let received = v["received"].as_u64().unwrap();
+    let gaps = v["gaps"].as_u64().unwrap();
+    // From the first sample on, every one rigd answered is received or counted as missing.
+    assert_eq!(v["first_seq"], 0, "{v}");
+    assert_eq!(received + gaps, samples, "{v}");
+    assert!(received * 10 >= samples * 9, "{v}");
+    let events = v["events"].as_array().unwrap();
+    assert!(
+        events
+            .iter()
+            .any(|e| e.as_str().unwrap().starts_with("offsets measured")),
+        "{v}"
+    );
+}
