@@ -165,7 +165,9 @@ fn srs_json(series: &BaseSeries, a: &AnalyzeArgs) -> Result<Value> {
 fn maximax_json(accel: &[AccelSample], tel: &[Telemetry], truth: &[SimTruth]) -> Value {
     let max_abs = |v: &mut dyn Iterator<Item = f64>| v.map(f64::abs).fold(0.0, f64::max);
     let mut out = json!({
-        "measured_abs_accel_mps2": if accel.is_empty() { Value::Null } else { json!(max_abs(&mut accel.iter().map(|s| s.mass_accel_mps2))) },
+        // The measured channel may hold a corrupt sample: maximax reports NaN rather than
+        // a finite maximum that hides it.
+        "measured_abs_accel_mps2": if accel.is_empty() { Value::Null } else { json!(maximax(&accel.iter().map(|s| s.mass_accel_mps2).collect::<Vec<_>>())) },
         "estimated_abs_disp_m": if tel.is_empty() { Value::Null } else { json!(max_abs(&mut tel.iter().map(|t| t.mass_disp_m))) },
         "estimated_rel_disp_m": if tel.is_empty() { Value::Null } else { json!(max_abs(&mut tel.iter().map(|t| t.rel_disp_m))) },
     });

@@ -153,7 +153,18 @@ fn clock_source() -> Check {
 }
 
 fn stale_resources(rig: &RigName) -> Check {
-    let nodes = rig_protocol::rig_nodes(rig, false).unwrap_or_default();
+    let fix = format!("rigctl clean --rig {rig} (refuses while a process of the rig is alive)");
+    let nodes = match rig_protocol::rig_nodes(rig, false) {
+        Ok(n) => n,
+        Err(e) => {
+            return check(
+                "stale_resources",
+                false,
+                format!("cannot list the nodes: {e}"),
+                &fix,
+            );
+        }
+    };
     let dead = nodes.iter().filter(|n| !n.alive).count();
     check(
         "stale_resources",
@@ -162,7 +173,7 @@ fn stale_resources(rig: &RigName) -> Check {
             "rig {rig}: {} live node(s), {dead} dead node(s) of crashed processes",
             nodes.len() - dead
         ),
-        &format!("rigctl clean --rig {rig} (refuses while a process of the rig is alive)"),
+        &fix,
     )
 }
 

@@ -453,6 +453,10 @@ impl<'a> DaqTask<'a> {
     /// Ready at the first turn (ports, port and real-time setup exist), then alive per turn,
     /// with the board's link and what came over it as the status line (built only when due).
     fn notify(&mut self) {
+        // Outside systemd nothing to do: this runs every turn of the forwarding loop.
+        if !self.notifier.enabled() {
+            return;
+        }
         let connected = self.link.port.is_some() && self.stream.hello.is_some();
         let frames = self.link.decoder.stats().frames_ok;
         let connects = self.c.connects;

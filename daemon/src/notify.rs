@@ -35,6 +35,11 @@ impl Notifier {
         }
     }
 
+    /// Under a service manager (`NOTIFY_SOCKET` set).
+    pub fn enabled(&self) -> bool {
+        self.enabled
+    }
+
     pub fn watchdog(&self) -> Option<Duration> {
         self.ping_every.map(|d| d * 2)
     }

@@ -114,7 +114,7 @@ fn the_python_example_reads_a_live_rigd_s_telemetry_and_events() {
     rig.rigd(&[]);
     let name = rig.name.clone();
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../client/python");
-    let mut child = Command::new(&python)
+    let child = Command::new(&python)
         .current_dir(dir)
         .args([
             "rig_telemetry.py",
@@ -129,11 +129,13 @@ fn the_python_example_reads_a_live_rigd_s_telemetry_and_events() {
         .spawn()
         .expect("start rig_telemetry.py");
     // Start the samples only once it has subscribed, so that it can see every one.
-    let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
+    // Stopped by the test also when it fails: the reader is killed when this guard drops.
+    let mut child = KillOnDrop(Some(child));
+    let running = child.0.as_mut().unwrap();
+    let mut stderr = std::io::BufReader::new(running.stderr.take().unwrap());
     let mut line = String::new();
     std::io::BufRead::read_line(&mut stderr, &mut line).unwrap();
     if !line.contains("subscribed") {
-        let _ = child.kill();
         panic!("rig_telemetry.py did not subscribe: {line}");
     }
     let p = rig.plant(&["--pulse", "impulse", "--duration", "2", "--json"]);
@@ -143,7 +145,7 @@ fn the_python_example_reads_a_live_rigd_s_telemetry_and_events() {
         rig.logs()
     );
     let samples = rig.proc(p).json()["samples_sent"].as_u64().unwrap();
-    let out = child.wait_with_output().unwrap();
+    let out = child.0.take().unwrap().wait_with_output().unwrap();
     assert!(out.status.success(), "rig_telemetry.py failed");
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("its JSON");
     eprintln!("rig_telemetry.py: {v}");
@@ -160,4 +162,16 @@ fn the_python_example_reads_a_live_rigd_s_telemetry_and_events() {
             .any(|e| e.as_str().unwrap().starts_with("offsets measured")),
         "{v}"
     );
+}
+
+/// A child process outside the harness's own, killed and reaped when dropped.
+struct KillOnDrop(Option<std::process::Child>);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
 }
