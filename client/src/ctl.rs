@@ -150,3 +150,100 @@ pub fn parse_value(key: &str, value: &str) -> Result<f64> {
         .filter(|v| v.is_finite())
         .ok_or_else(|| anyhow!("{key}={value}: the value must be a number"))
 }
+
+/// An operator command: what `rigctl arm|disarm|reset|mode|set|get` send, and what a Foxglove
+/// client may call through `rigctl serve --allow-control`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Operator {
+    Arm,
+    Disarm,
+    Reset,
+    Mode(Mode),
+    Set { key: String, value: f64 },
+    Get { key: String },
+}
+
+impl Operator {
+    /// `command` as rigctl's subcommand names it, `arg` as typed after it (`mode residual`,
+    /// `set residual.hysteresis=0.03`, `get residual.law`).
+    pub fn parse(command: &str, arg: Option<&str>) -> Result<Self> {
+        let need = |what: &str| {
+            arg.map(str::trim)
+                .filter(|a| !a.is_empty())
+                .ok_or_else(|| anyhow!("{command}: give {what}"))
+        };
+        Ok(match command {
+            "arm" => Self::Arm,
+            "disarm" => Self::Disarm,
+            "reset" => Self::Reset,
+            "mode" => {
+                let m = need("a mode")?;
+                Self::Mode(Mode::parse(m).ok_or_else(|| {
+                    anyhow!("mode {m:?}: use combined, shock, residual, passive-on or passive-off")
+                })?)
+            }
+            "set" => {
+                let a = need("KEY=VALUE")?;
+                let (key, value) = a
+                    .split_once('=')
+                    .ok_or_else(|| anyhow!("{a:?}: write KEY=VALUE"))?;
+                let key = key.trim().to_string();
+                let value = parse_value(&key, value.trim())?;
+                Self::Set { key, value }
+            }
+            "get" => Self::Get {
+                key: need("a KEY")?.to_string(),
+            },
+            other => bail!("unknown command {other:?}: use arm, disarm, reset, mode, set or get"),
+        })
+    }
+
+    /// Sends the command; rigd's answer as the line rigctl prints.
+    pub fn send(&self, ctl: &mut Ctl) -> Result<String> {
+        Ok(match self {
+            Self::Arm => read_text(&ctl.op(ControlOp::Arm)?.message),
+            Self::Disarm => read_text(&ctl.op(ControlOp::Disarm)?.message),
+            Self::Reset => read_text(&ctl.op(ControlOp::ResetFault)?.message),
+            Self::Mode(m) => read_text(&ctl.set_mode(*m)?.message),
+            Self::Set { key, value } => read_text(&ctl.set(key, *value)?.message),
+            Self::Get { key } => format!("{key} = {}", ctl.get(key)?.value),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn operator_commands_parse_like_the_subcommands() {
+        assert_eq!(Operator::parse("arm", None).unwrap(), Operator::Arm);
+        assert_eq!(
+            Operator::parse("mode", Some("residual")).unwrap(),
+            Operator::Mode(Mode::Residual)
+        );
+        assert_eq!(
+            Operator::parse("set", Some("residual.law=accel-vel")).unwrap(),
+            Operator::Set {
+                key: "residual.law".into(),
+                value: 1.0
+            }
+        );
+        assert_eq!(
+            Operator::parse("get", Some(" residual.hysteresis ")).unwrap(),
+            Operator::Get {
+                key: "residual.hysteresis".into()
+            }
+        );
+        for (c, a, why) in [
+            ("mode", None, "give a mode"),
+            ("mode", Some("fast"), "use combined"),
+            ("set", Some("residual.hysteresis"), "KEY=VALUE"),
+            ("set", Some("residual.hysteresis=inf"), "must be a number"),
+            ("launch", None, "unknown command"),
+        ] {
+            let e = Operator::parse(c, a).unwrap_err().to_string();
+            assert!(e.contains(why), "{c} {a:?}: {e}");
+        }
+    }
+}

@@ -6,11 +6,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use iceoryx2::prelude::PortFactory;
-use rig_client::ctl::{Ctl, parse_value};
-use rig_client::{analyze, doctor, export, monitor, plot, record, status_json, status_text};
+use rig_client::ctl::{Ctl, Operator};
+use rig_client::{analyze, doctor, export, monitor, plot, record, serve, status_json, status_text};
 use rig_protocol::{
-    ControlOp, Event, EventKind, Mode, NodeOptions, RigName, Stage, create_node, open_topic,
-    read_text,
+    ControlOp, Event, EventKind, NodeOptions, RigName, Stage, create_node, open_topic, read_text,
 };
 
 #[derive(Debug, Parser)]
@@ -76,6 +75,11 @@ enum Cmd {
         #[command(flatten)]
         opts: record::RecordArgs,
     },
+    /// Serve the rig live to Foxglove (WebSocket): samples, coil commands, telemetry, events,
+    /// status, simulator truth and board status, with the recordings' ROS 2 schemas.
+    /// Read-only unless --allow-control. Open it in Foxglove: Open connection → Foxglove
+    /// WebSocket → ws://HOST:PORT.
+    Serve(serve::ServeArgs),
     /// Export an MCAP recording to CSV files (one per stream).
     Export {
         file: PathBuf,
@@ -110,8 +114,11 @@ fn rig_name(r: &str) -> Result<RigName> {
     Ok(RigName::new(r)?)
 }
 
-fn print_response(msg: &str) {
-    println!("{msg}");
+/// An operator command: parsed first (a typing error is not rigd's), then sent.
+fn operator(rig: &str, command: &str, arg: Option<&str>) -> Result<()> {
+    let op = Operator::parse(command, arg)?;
+    println!("{}", op.send(&mut Ctl::connect(&rig_name(rig)?)?)?);
+    Ok(())
 }
 
 fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
@@ -194,46 +201,16 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Cmd::Arm {} => {
-            let r = Ctl::connect(&rig_name(&cli.rig)?)?.op(ControlOp::Arm)?;
-            print_response(&read_text(&r.message));
-            Ok(())
-        }
-        Cmd::Disarm {} => {
-            let r = Ctl::connect(&rig_name(&cli.rig)?)?.op(ControlOp::Disarm)?;
-            print_response(&read_text(&r.message));
-            Ok(())
-        }
-        Cmd::Reset {} => {
-            let r = Ctl::connect(&rig_name(&cli.rig)?)?.op(ControlOp::ResetFault)?;
-            print_response(&read_text(&r.message));
-            Ok(())
-        }
-        Cmd::Mode { mode } => {
-            let m = Mode::parse(&mode).with_context(|| {
-                format!("mode {mode:?}: use combined, shock, residual, passive-on or passive-off")
-            })?;
-            let r = Ctl::connect(&rig_name(&cli.rig)?)?.set_mode(m)?;
-            print_response(&read_text(&r.message));
-            Ok(())
-        }
-        Cmd::Set { assignment } => {
-            let (key, value) = assignment
-                .split_once('=')
-                .with_context(|| format!("{assignment:?}: write KEY=VALUE"))?;
-            let v = parse_value(key.trim(), value.trim())?;
-            let r = Ctl::connect(&rig_name(&cli.rig)?)?.set(key.trim(), v)?;
-            print_response(&read_text(&r.message));
-            Ok(())
-        }
-        Cmd::Get { key } => {
-            let r = Ctl::connect(&rig_name(&cli.rig)?)?.get(&key)?;
-            println!("{key} = {}", r.value);
-            Ok(())
-        }
+        Cmd::Arm {} => operator(&cli.rig, "arm", None),
+        Cmd::Disarm {} => operator(&cli.rig, "disarm", None),
+        Cmd::Reset {} => operator(&cli.rig, "reset", None),
+        Cmd::Mode { mode } => operator(&cli.rig, "mode", Some(&mode)),
+        Cmd::Set { assignment } => operator(&cli.rig, "set", Some(&assignment)),
+        Cmd::Get { key } => operator(&cli.rig, "get", Some(&key)),
         Cmd::Events { follow, alarms } => events(&rig_name(&cli.rig)?, follow, alarms),
         Cmd::Clean {} => clean(&rig_name(&cli.rig)?),
         Cmd::Record { opts } => record::run(&rig_name(&cli.rig)?, &opts),
+        Cmd::Serve(a) => serve::run(&rig_name(&cli.rig)?, &a),
         Cmd::Export { file, csv } => export::run(&file, &csv),
         Cmd::Plot { file, out } => plot::run(&file, &out),
         Cmd::Analyze(a) => analyze::run(&a),

@@ -51,14 +51,22 @@ const MAX_MSG: usize = 4 + max(
     ),
 );
 
-/// One message on its way from the reader to the writer: fixed size, no allocation.
+/// One message on its way from the reader to the writer: fixed size, no allocation. `data`
+/// holds the CDR encoding of the recordings (header and payload), `stream` indexes
+/// [`mcapfmt::STREAMS`].
 #[derive(Clone, Copy)]
-struct Msg {
-    stream: usize,
-    log_time: u64,
-    publish_time: u64,
-    len: usize,
-    data: [u8; MAX_MSG],
+pub(crate) struct Msg {
+    pub stream: usize,
+    pub log_time: u64,
+    pub publish_time: u64,
+    pub len: usize,
+    pub data: [u8; MAX_MSG],
+}
+
+impl Msg {
+    pub fn cdr(&self) -> &[u8] {
+        &self.data[..self.len]
+    }
 }
 
 impl Msg {
@@ -149,7 +157,7 @@ impl StreamCount {
 /// Sequence numbers this far back are a restart, not a reordering (rigd's own window).
 const DUPLICATE_WINDOW: u64 = 1024;
 
-const NAMES: [&str; 7] = [
+pub(crate) const NAMES: [&str; 7] = [
     "accel",
     "coil",
     "telemetry",
@@ -161,7 +169,7 @@ const NAMES: [&str; 7] = [
 
 /// The recorder's reader as a [`Task`]: drains every subscriber into the writer's queue,
 /// counting each stream's messages, gaps, restarts and silences.
-struct Reader {
+pub(crate) struct Reader {
     accel: Subscriber<ipc::Service, AccelSample, ()>,
     coil: Subscriber<ipc::Service, CoilCommand, ()>,
     tele: Subscriber<ipc::Service, Telemetry, ()>,
@@ -187,8 +195,13 @@ fn recorder_subscriber<T: Topic>(
 }
 
 impl Reader {
-    fn open(rig: &RigName, tx: Sender<Msg>, silences: Sender<Silence>) -> Result<Self, OpenError> {
-        let node = node(rig, "rigctl-record")?;
+    fn open(
+        rig: &RigName,
+        node_name: &str,
+        tx: Sender<Msg>,
+        silences: Sender<Silence>,
+    ) -> Result<Self, OpenError> {
+        let node = node(rig, node_name)?;
         Ok(Self {
             accel: recorder_subscriber(&node, 0)?,
             coil: recorder_subscriber(&node, 0)?,
@@ -364,7 +377,7 @@ fn write_messages(
                     publish_time: m.publish_time,
                 };
                 sequence[m.stream] = sequence[m.stream].wrapping_add(1);
-                w.write_to_known_channel(&header, &m.data[..m.len])?;
+                w.write_to_known_channel(&header, m.cdr())?;
                 out.messages += 1;
             }
             Err(RecvTimeoutError::Timeout) => {}
@@ -425,6 +438,41 @@ fn write_metadata(
     Ok(total_gaps)
 }
 
+/// Every stream of a rig, as the reader thread delivers it: what `record` writes and `serve`
+/// forwards.
+pub(crate) struct Feed {
+    pub reader: lifecycle::Running<Reader>,
+    pub messages: Receiver<Msg>,
+    pub silences: Receiver<Silence>,
+}
+
+impl Feed {
+    /// Starts the reader thread (node `node_name`) that runs until `stop`.
+    pub fn start(rig: &RigName, node_name: &str, stop: Arc<AtomicBool>) -> Result<Self> {
+        let (tx, messages) = bounded::<Msg>(1 << 18);
+        let (stx, silences) = bounded::<Silence>(4096);
+        let (rig, node_name) = (rig.clone(), node_name.to_string());
+        let thread = format!("{node_name}-reader");
+        let (reader, ()) = lifecycle::spawn(&thread, stop, move || {
+            Reader::open(&rig, &node_name, tx, stx)
+        })?;
+        Ok(Self {
+            reader,
+            messages,
+            silences,
+        })
+    }
+
+    /// Waits for the reader (after `stop`): every stream's counters.
+    pub fn join(reader: lifecycle::Running<Reader>) -> Result<[StreamCount; 7]> {
+        match reader.join() {
+            Ok(Ok(counts)) => Ok(counts),
+            Ok(Err(never)) => match never {},
+            Err(_) => Err(anyhow!("the reader thread panicked")),
+        }
+    }
+}
+
 pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
     let (mut w, channels) = create_file(rig, &a.out)?;
     let stop = Arc::new(AtomicBool::new(false));
@@ -432,12 +480,11 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         let s = stop.clone();
         let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
     }
-    let (tx, rx) = bounded::<Msg>(1 << 18);
-    let (stx, srx) = bounded::<Silence>(4096);
-    let rrig = rig.clone();
-    let (reader, ()) = lifecycle::spawn("record-reader", stop.clone(), move || {
-        Reader::open(&rrig, tx, stx)
-    })?;
+    let Feed {
+        reader,
+        messages: rx,
+        silences: srx,
+    } = Feed::start(rig, "rigctl-record", stop.clone())?;
     rig_protocol::say!(
         "rigctl: recording rig {} to {}{}",
         rig.as_str(),
@@ -447,11 +494,7 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
     );
     let started = Instant::now();
     let written = write_messages(&mut w, &channels, &rx, &srx, &stop, a.duration)?;
-    let counts = match reader.join() {
-        Ok(Ok(counts)) => counts,
-        Ok(Err(never)) => match never {},
-        Err(_) => return Err(anyhow!("the recorder thread panicked")),
-    };
+    let counts = Feed::join(reader)?;
     let elapsed = started.elapsed().as_secs_f64();
     let silences = &written.silences;
     let total_gaps = write_metadata(&mut w, rig, elapsed, &counts, silences)?;

@@ -36,7 +36,7 @@ fn normal_deps(package: &str) -> Vec<String> {
 }
 
 #[test]
-fn rigd_and_rig_daq_link_no_simulator_ui_recording_or_plotting() {
+fn rigd_and_rig_daq_link_no_simulator_ui_recording_plotting_or_bridge() {
     let deps = normal_deps("rig-daemon");
     assert!(deps.contains(&"iceoryx2".to_owned()), "{deps:?}");
     for banned in [
@@ -51,6 +51,9 @@ fn rigd_and_rig_daq_link_no_simulator_ui_recording_or_plotting() {
         "zstd",
         "plotters",
         "png",
+        // The Foxglove bridge is rigctl's; rigd must not carry an async runtime.
+        "foxglove",
+        "tokio",
     ] {
         assert!(
             !deps.iter().any(|d| d == banned),
