@@ -111,7 +111,7 @@ fn the_units_pass_systemd_analyze_verify() {
     let units = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/systemd");
     let bin_dir = bin("rigd").parent().unwrap().to_str().unwrap().to_owned();
     let mut paths = Vec::new();
-    for unit in ["rigd", "rig-daq"] {
+    for unit in ["rigd", "rig-daq", "rig-foxglove"] {
         let text = std::fs::read_to_string(format!("{units}/{unit}@.service")).unwrap();
         // The units name the installed binaries; here they are the ones just built.
         let text = text.replace("/usr/local/bin", &bin_dir);
