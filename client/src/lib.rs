@@ -9,6 +9,7 @@ pub mod mcapfmt;
 pub mod monitor;
 pub mod plot;
 pub mod record;
+pub mod replay;
 pub mod serve;
 
 use rig_protocol::realtime::flags as rt;

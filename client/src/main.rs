@@ -7,7 +7,9 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use iceoryx2::prelude::PortFactory;
 use rig_client::ctl::{Ctl, Operator};
-use rig_client::{analyze, doctor, export, monitor, plot, record, serve, status_json, status_text};
+use rig_client::{
+    analyze, doctor, export, monitor, plot, record, replay, serve, status_json, status_text,
+};
 use rig_protocol::{
     ControlOp, Event, EventKind, NodeOptions, RigName, Stage, create_node, open_topic, read_text,
 };
@@ -80,6 +82,11 @@ enum Cmd {
     /// Read-only unless --allow-control. Open it in Foxglove: Open connection → Foxglove
     /// WebSocket → ws://HOST:PORT.
     Serve(serve::ServeArgs),
+    /// Replay a recording's samples through a running rigd in lock-step (rigctl is the
+    /// source) and compare its commands with the recorded ones (--check: exit 1 on any
+    /// mismatch). A fresh rigd with the same configuration gives the same commands, bit for
+    /// bit; one with another configuration shows what it would have done on this data.
+    Replay(replay::ReplayArgs),
     /// Export an MCAP recording to CSV files (one per stream).
     Export {
         file: PathBuf,
@@ -211,6 +218,12 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Clean {} => clean(&rig_name(&cli.rig)?),
         Cmd::Record { opts } => record::run(&rig_name(&cli.rig)?, &opts),
         Cmd::Serve(a) => serve::run(&rig_name(&cli.rig)?, &a),
+        Cmd::Replay(a) => {
+            if !replay::run(&rig_name(&cli.rig)?, &a)? {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
         Cmd::Export { file, csv } => export::run(&file, &csv),
         Cmd::Plot { file, out } => plot::run(&file, &out),
         Cmd::Analyze(a) => analyze::run(&a),

@@ -1,0 +1,514 @@
+//! `rigctl replay`: a recording's samples through a running rigd, bit for bit. rigctl is the
+//! source: it publishes the recorded `<rig>/accel` samples (their own sequence numbers, sample
+//! times and flags) in lock-step, each once rigd has answered the one before, and collects
+//! rigd's commands. The pipeline decides from sample time only, so the same configuration
+//! gives the same commands; a changed one shows what the change would have done on real data.
+//! Where the recorded rigd saw its samples stop (a wall-clock timeout), the replay stops
+//! them as long, so that rigd sees what it saw.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use rig_protocol::lifecycle::{listener, node, notifier, subscriber};
+use rig_protocol::service::ACCEL_BUFFER;
+use rig_protocol::{
+    AccelSample, CoilCommand, CoilState, CommandReason, ControlOp, Event, EventKind, RigName,
+    RigNode, RigStatus, Stage, create_source_publisher, mono_ns, open_topic,
+};
+use serde_json::{Value, json};
+
+use crate::ctl::Ctl;
+use crate::mcapfmt::Recording;
+
+#[derive(Debug, clap::Args, Clone)]
+pub struct ReplayArgs {
+    /// The recording (`rigctl record`); it should start before the source did, so that rigd
+    /// measures its offsets on the same samples.
+    pub file: PathBuf,
+    /// Compare rigd's commands with the recorded ones, sample by sample (state, level and
+    /// reason per answered sample); exit 1 on any mismatch.
+    #[arg(long)]
+    pub check: bool,
+    /// Write one CSV row per sample: seq, the recorded and the replayed command.
+    #[arg(long, value_name = "FILE")]
+    pub answers: Option<PathBuf>,
+    /// Print the report as JSON ({"samples", "compared", "mismatches", "first_mismatch",
+    /// "switching", "zeta_eq_live", ...}).
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What rigd answered a sample with (the first command for it that is not a timeout or
+/// shutdown command, which answer no sample).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Answer {
+    pub state: u32,
+    pub level: f64,
+    pub reason: u32,
+    pub stage: u32,
+}
+
+impl Answer {
+    fn of(c: &CoilCommand) -> Self {
+        Self {
+            state: c.state,
+            level: c.level,
+            reason: c.reason,
+            stage: c.stage,
+        }
+    }
+
+    fn json(&self) -> Value {
+        json!({
+            "state": CoilState::from_u32(self.state).map_or("?", CoilState::as_str),
+            "level": self.level,
+            "reason": CommandReason::from_u32(self.reason).map_or("?", CommandReason::as_str),
+            "stage": Stage::from_u32(self.stage).map_or("?", Stage::as_str),
+        })
+    }
+}
+
+/// Commands that answer a sample (not the safe state of a timeout, a shutdown or a lost board).
+fn answers_a_sample(c: &CoilCommand) -> bool {
+    !matches!(
+        CommandReason::from_u32(c.reason),
+        Some(CommandReason::SampleTimeout | CommandReason::Shutdown | CommandReason::SourceLost)
+    )
+}
+
+/// Answers per sample sequence number, the first one of each.
+pub fn answers(commands: &[CoilCommand]) -> BTreeMap<u64, Answer> {
+    let mut out = BTreeMap::new();
+    for c in commands.iter().filter(|c| answers_a_sample(c)) {
+        out.entry(c.answers_seq).or_insert_with(|| Answer::of(c));
+    }
+    out
+}
+
+/// The comparison of two runs' answers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    /// Samples answered in both.
+    pub compared: u64,
+    pub mismatches: u64,
+    /// (seq, recorded, replayed) of the first mismatch.
+    pub first: Option<(u64, Answer, Answer)>,
+    /// Samples answered in one run only.
+    pub unanswered: u64,
+}
+
+/// Sample by sample: state, reason and level (bit for bit) of the answer.
+pub fn compare(recorded: &BTreeMap<u64, Answer>, replayed: &BTreeMap<u64, Answer>) -> Comparison {
+    let mut c = Comparison {
+        compared: 0,
+        mismatches: 0,
+        first: None,
+        unanswered: 0,
+    };
+    for (seq, r) in recorded {
+        let Some(p) = replayed.get(seq) else {
+            c.unanswered += 1;
+            continue;
+        };
+        c.compared += 1;
+        let same =
+            r.state == p.state && r.reason == p.reason && r.level.to_bits() == p.level.to_bits();
+        if !same {
+            c.mismatches += 1;
+            c.first.get_or_insert((*seq, *r, *p));
+        }
+    }
+    c.unanswered += replayed
+        .keys()
+        .filter(|s| !recorded.contains_key(s))
+        .count() as u64;
+    c
+}
+
+/// How a run switched: coil state changes, the fraction of answers with the coils on, and
+/// the shocks handled (entries into the shock stage).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Switching {
+    pub switches: u64,
+    pub on_fraction: f64,
+    pub shocks: u64,
+}
+
+pub fn switching(answers: &BTreeMap<u64, Answer>) -> Switching {
+    let (mut switches, mut on, mut shocks) = (0u64, 0u64, 0u64);
+    let mut last: Option<&Answer> = None;
+    for a in answers.values() {
+        if let Some(l) = last {
+            switches += u64::from(l.state != a.state);
+            shocks += u64::from(a.stage == Stage::Shock as u32 && l.stage != a.stage);
+        }
+        on += u64::from(a.state == CoilState::On as u32);
+        last = Some(a);
+    }
+    Switching {
+        switches,
+        on_fraction: if answers.is_empty() {
+            0.0
+        } else {
+            on as f64 / answers.len() as f64
+        },
+        shocks,
+    }
+}
+
+/// Where the recorded rigd saw its samples stop: after which sample, for how long (ms).
+fn recorded_stops(events: &[Event]) -> BTreeMap<u64, f64> {
+    events
+        .iter()
+        .filter(|e| EventKind::from_u32(e.kind) == Some(EventKind::SamplesStopped))
+        .map(|e| (e.sample_seq, e.value_a))
+        .collect()
+}
+
+/// rigd must answer each sample within this; a resend goes out after `RESEND`.
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+const RESEND: Duration = Duration::from_millis(200);
+
+/// The replay's source: the ports plant-sim uses.
+struct Source {
+    accel: Publisher<ipc::Service, AccelSample, ()>,
+    wake: Notifier<ipc::Service>,
+    coil: Subscriber<ipc::Service, CoilCommand, ()>,
+    coil_wake: Listener<ipc::Service>,
+    _node: RigNode,
+    got: Vec<CoilCommand>,
+}
+
+impl Source {
+    fn open(rig: &RigName) -> Result<Self> {
+        let node = node(rig, "rigctl-replay")?;
+        let accel = create_source_publisher(&node).with_context(|| {
+            format!("cannot be the source of rig {rig} (is plant-sim or rig-daq running on it?)")
+        })?;
+        let coil_topic = open_topic::<CoilCommand>(&node)?;
+        if coil_topic.dynamic_config().number_of_publishers() == 0 {
+            bail!(
+                "rigd is not running on rig {:?} (nobody publishes {rig}/coil); start a fresh \
+                 `rigd --rig {}` with the configuration to try",
+                rig.as_str(),
+                rig.as_str()
+            );
+        }
+        Ok(Self {
+            accel,
+            wake: notifier::<AccelSample>(&node)?,
+            coil: subscriber::<CoilCommand>(&node, ACCEL_BUFFER, None)?,
+            coil_wake: listener::<CoilCommand>(&node)?,
+            _node: node,
+            got: Vec::new(),
+        })
+    }
+
+    fn send(&self, mut s: AccelSample) -> Result<()> {
+        s.publish_mono_ns = mono_ns();
+        self.accel
+            .send_copy(s)
+            .map_err(|e| anyhow!("cannot publish sample {}: {e:?}", s.seq))?;
+        let _ = self.wake.notify();
+        Ok(())
+    }
+
+    /// Takes rigd's commands until `done` says so (true) or the timeout (false); resends
+    /// `sample` meanwhile when `resend`.
+    fn until(
+        &mut self,
+        sample: &AccelSample,
+        stop: &AtomicBool,
+        resend: bool,
+        done: impl Fn(&CoilCommand) -> bool,
+    ) -> Result<bool> {
+        let (start, mut sent) = (Instant::now(), Instant::now());
+        loop {
+            let mut finished = false;
+            while let Ok(Some(c)) = self.coil.receive() {
+                finished |= done(&c);
+                self.got.push(*c);
+            }
+            if finished || stop.load(Ordering::Relaxed) {
+                return Ok(true);
+            }
+            if start.elapsed() > ANSWER_TIMEOUT {
+                return Ok(false);
+            }
+            if resend && sent.elapsed() > RESEND {
+                self.send(*sample)?;
+                sent = Instant::now();
+            }
+            let _ = self.coil_wake.timed_wait(|_| {}, Duration::from_millis(5));
+        }
+    }
+}
+
+/// Publishes every sample in lock-step, with the recorded sample stops; returns rigd's
+/// commands.
+fn drive(
+    rig: &RigName,
+    samples: &[AccelSample],
+    stops: &BTreeMap<u64, f64>,
+    stop: &AtomicBool,
+) -> Result<Vec<CoilCommand>> {
+    let mut src = Source::open(rig)?;
+    for s in samples {
+        if stop.load(Ordering::Relaxed) {
+            bail!("interrupted");
+        }
+        src.send(*s)?;
+        if !src.until(s, stop, true, |c| {
+            c.answers_seq >= s.seq && answers_a_sample(c)
+        })? {
+            bail!(
+                "rigd did not answer sample {} within {ANSWER_TIMEOUT:?} (stopped, faulted or \
+                 stuck? see rigctl status)",
+                s.seq
+            );
+        }
+        if let Some(ms) = stops.get(&s.seq) {
+            // As long a silence as rigd saw (its timeout is wall clock), then its timeout
+            // command, so that the next sample finds it stopped, as it did.
+            std::thread::sleep(Duration::from_secs_f64(ms.clamp(0.0, 60_000.0) * 1e-3));
+            let timed_out = src.until(s, stop, false, |c| {
+                c.reason == CommandReason::SampleTimeout as u32
+            })?;
+            if !timed_out {
+                rig_protocol::say!(
+                    "rigctl replay: the recorded rigd saw its samples stop after seq {} ({ms:.0} \
+                     ms); this rigd did not (a shorter silence than its sample timeout): the \
+                     decisions after it may differ",
+                    s.seq
+                );
+            }
+        }
+    }
+    // The commands still on their way.
+    std::thread::sleep(Duration::from_millis(50));
+    while let Ok(Some(c)) = src.coil.receive() {
+        src.got.push(*c);
+    }
+    Ok(src.got)
+}
+
+fn write_answers(
+    path: &std::path::Path,
+    rec: &BTreeMap<u64, Answer>,
+    rep: &BTreeMap<u64, Answer>,
+) -> Result<()> {
+    let f =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    writeln!(
+        w,
+        "seq,recorded_state,recorded_level,recorded_reason,replayed_state,replayed_level,replayed_reason"
+    )?;
+    let cell = |a: Option<&Answer>| {
+        a.map_or(",,".into(), |a| {
+            format!("{},{},{}", a.state, a.level, a.reason)
+        })
+    };
+    let seqs: std::collections::BTreeSet<u64> = rec.keys().chain(rep.keys()).copied().collect();
+    for s in seqs {
+        writeln!(w, "{s},{},{}", cell(rec.get(&s)), cell(rep.get(&s)))?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+fn switching_json(s: &Switching) -> Value {
+    json!({"switches": s.switches, "on_fraction": s.on_fraction, "shocks": s.shocks})
+}
+
+pub fn run(rig: &RigName, a: &ReplayArgs) -> Result<bool> {
+    let recording = Recording::load(&a.file)?;
+    let samples = recording.decoded::<AccelSample>();
+    if samples.is_empty() {
+        bail!(
+            "{} has no {}/accel samples to replay",
+            a.file.display(),
+            recording.rig
+        );
+    }
+    let recorded = answers(&recording.decoded::<CoilCommand>());
+    let stops = recorded_stops(&recording.decoded::<Event>());
+    let mut ctl = Ctl::connect(rig)?;
+    let before = ctl.op(ControlOp::GetStatus)?.status;
+    if before.samples > 0 {
+        rig_protocol::say!(
+            "rigctl replay: rigd on rig {rig} has already seen {} samples: a fresh rigd gives \
+             the recorded decisions (its offsets and estimates start from the recording's)",
+            before.samples
+        );
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
+    }
+    let started = Instant::now();
+    let replayed = answers(&drive(rig, &samples, &stops, &stop)?);
+    let elapsed = started.elapsed().as_secs_f64();
+    let after: RigStatus = ctl.op(ControlOp::GetStatus)?.status;
+    let recorded_status = recording.decoded::<RigStatus>().last().copied();
+    let c = compare(&recorded, &replayed);
+    if let Some(path) = &a.answers {
+        write_answers(path, &recorded, &replayed)?;
+    }
+    let lost = samples
+        .last()
+        .map_or(0, |l| l.seq.saturating_sub(samples[0].seq) + 1)
+        - samples.len() as u64;
+    let report = json!({
+        "file": a.file.display().to_string(),
+        "rig": rig.as_str(),
+        "samples": samples.len(),
+        "recording_gaps": lost,
+        "sample_stops": stops.len(),
+        "compared": c.compared,
+        "mismatches": c.mismatches,
+        "unanswered": c.unanswered,
+        "first_mismatch": c.first.map(|(seq, r, p)| json!({
+            "seq": seq, "recorded": r.json(), "replayed": p.json()})),
+        "switching": {"recorded": switching_json(&switching(&recorded)),
+                      "replayed": switching_json(&switching(&replayed))},
+        "zeta_eq_live": {"recorded": recorded_status.map(|s| s.zeta_eq_live),
+                         "replayed": after.zeta_eq_live},
+        "lost_samples": {"recorded": recorded_status.map(|s| s.lost_samples),
+                         "replayed": after.lost_samples},
+        "seconds": elapsed,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", report_text(&report));
+    }
+    Ok(!a.check || (c.mismatches == 0 && c.unanswered == 0))
+}
+
+fn report_text(r: &Value) -> String {
+    let sw = |w: &str| {
+        let s = &r["switching"][w];
+        format!(
+            "{} switches, coils on {:.1} % of samples, {} shock(s)",
+            s["switches"],
+            s["on_fraction"].as_f64().unwrap_or(0.0) * 100.0,
+            s["shocks"]
+        )
+    };
+    let first = match &r["first_mismatch"] {
+        Value::Null => String::new(),
+        m => format!(
+            "first mismatch at seq {}: recorded {} {} ({}), replayed {} {} ({})\n",
+            m["seq"],
+            m["recorded"]["state"].as_str().unwrap_or("?"),
+            m["recorded"]["level"],
+            m["recorded"]["reason"].as_str().unwrap_or("?"),
+            m["replayed"]["state"].as_str().unwrap_or("?"),
+            m["replayed"]["level"],
+            m["replayed"]["reason"].as_str().unwrap_or("?"),
+        ),
+    };
+    format!(
+        "replayed {} samples of {} in {:.2} s ({} recorded gap(s), {} sample stop(s) reproduced)\n\
+         compared {}: {} mismatch(es), {} answered in one run only\n{first}\
+         recorded: {}\nreplayed: {}\nζ_eq live: recorded {}, replayed {}\n",
+        r["samples"],
+        r["file"].as_str().unwrap_or("?"),
+        r["seconds"].as_f64().unwrap_or(0.0),
+        r["recording_gaps"],
+        r["sample_stops"],
+        r["compared"],
+        r["mismatches"],
+        r["unanswered"],
+        sw("recorded"),
+        sw("replayed"),
+        r["zeta_eq_live"]["recorded"],
+        r["zeta_eq_live"]["replayed"],
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cmd(answers_seq: u64, state: CoilState, reason: CommandReason, stage: Stage) -> CoilCommand {
+        CoilCommand {
+            answers_seq,
+            level: if state == CoilState::On { 1.0 } else { 0.0 },
+            state: state as u32,
+            reason: reason as u32,
+            stage: stage as u32,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn answers_are_the_first_per_sample_and_ignore_timeouts() {
+        use CoilState::*;
+        let cmds = [
+            cmd(0, On, CommandReason::Hold, Stage::Armed),
+            cmd(1, Off, CommandReason::ShockStage, Stage::Shock),
+            cmd(1, On, CommandReason::SampleTimeout, Stage::Shock),
+            // A resend's second answer does not replace the first.
+            cmd(1, On, CommandReason::ShockStage, Stage::Shock),
+            cmd(2, On, CommandReason::Law, Stage::Residual),
+        ];
+        let a = answers(&cmds);
+        assert_eq!(a.len(), 3);
+        assert_eq!(a[&1].state, Off as u32);
+        let s = switching(&a);
+        assert_eq!((s.switches, s.shocks), (2, 1));
+        assert!((s.on_fraction - 2.0 / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn comparison_is_bit_for_bit_and_names_the_first_mismatch() {
+        use CoilState::*;
+        let rec = answers(&[
+            cmd(5, On, CommandReason::Hold, Stage::Armed),
+            cmd(6, Off, CommandReason::Law, Stage::Residual),
+            cmd(7, On, CommandReason::Law, Stage::Residual),
+        ]);
+        let same = compare(&rec, &rec.clone());
+        assert_eq!((same.compared, same.mismatches, same.unanswered), (3, 0, 0));
+        let mut rep = rec.clone();
+        rep.get_mut(&6).unwrap().level = f64::from_bits(0.0f64.to_bits() + 1);
+        rep.get_mut(&7).unwrap().state = Off as u32;
+        rep.remove(&5);
+        rep.insert(8, rec[&7]);
+        let c = compare(&rec, &rep);
+        assert_eq!((c.compared, c.mismatches, c.unanswered), (2, 2, 2));
+        assert_eq!(c.first.unwrap().0, 6);
+    }
+
+    #[test]
+    fn recorded_sample_stops_come_from_the_events() {
+        let e = |kind: EventKind, seq: u64, ms: f64| Event {
+            kind: kind as u32,
+            sample_seq: seq,
+            value_a: ms,
+            ..Default::default()
+        };
+        let stops = recorded_stops(&[
+            e(EventKind::SamplesStopped, 900, 50.0),
+            e(EventKind::Alarm, 950, 3.0),
+            e(EventKind::SamplesStopped, 4000, 120.0),
+        ]);
+        assert_eq!(
+            stops.into_iter().collect::<Vec<_>>(),
+            [(900, 50.0), (4000, 120.0)]
+        );
+    }
+}
