@@ -383,3 +383,53 @@ fn with_allow_control_a_foxglove_client_operates_the_rig_and_is_refused_with_rea
     rig.proc(srv).signal(libc::SIGINT);
     assert!(rig.wait(srv, Duration::from_secs(10)).success());
 }
+
+#[test]
+fn the_bridge_starts_before_rigd_and_keeps_serving_across_a_rigd_crash_and_restart() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let mut rig = Rig::new("foxglovecrash");
+    // The bridge first: the services do not exist yet.
+    let (srv, port) = serve(&mut rig, &["--decimate", "10"]);
+    let mut c = Fox::connect(port);
+    let tele = c
+        .channels
+        .keys()
+        .find(|t| t.ends_with("/telemetry"))
+        .unwrap()
+        .clone();
+    let schema = c.schema(&tele);
+    c.subscribe(1, &tele);
+    let seq_of = |c: &mut Fox| field(&schema.decode(&c.next_data().1).unwrap(), "seq");
+    let d = rig.rigd(&[]);
+    let _plant = rig.plant(&["--duration", "30"]);
+    let before = seq_of(&mut c);
+    rig.proc(d).signal(libc::SIGKILL);
+    rig.wait(d, Duration::from_secs(5));
+    std::thread::sleep(Duration::from_millis(500));
+    rig.rigd(&[]);
+    // The new rigd's telemetry comes through the same subscription. Telemetry's seq is the
+    // sample's: the plant ran on without a controller for 0.5 s, so the first row of the new
+    // rigd comes after a jump of thousands of samples.
+    let start = Instant::now();
+    let (mut last, mut jump, mut after) = (before, None, 0);
+    while after < 100 {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "no telemetry of the new rigd: {}",
+            rig.logs()
+        );
+        let seq = seq_of(&mut c);
+        if jump.is_none() && seq - last > 4000.0 {
+            jump = Some((last, seq));
+        }
+        after += u32::from(jump.is_some());
+        last = seq;
+    }
+    eprintln!("telemetry seq {before} before the crash, {jump:?} across the restart");
+    assert!(rig.proc(srv).is_running(), "{}", rig.logs());
+    assert!(
+        rig.proc(srv).stderr_text().contains("was silent for"),
+        "the bridge says the stream went quiet: {}",
+        rig.logs()
+    );
+}
