@@ -7,6 +7,7 @@
 
 pub mod condition;
 pub mod config;
+pub mod decayfit;
 pub mod delay;
 pub mod estimator;
 pub mod intake;

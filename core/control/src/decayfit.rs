@@ -1,0 +1,427 @@
+//! The rig identified from one switched free decay: the residual stage's decay is a free
+//! vibration at `(ω_on, ζ_on)` while the coils are on and at `(ω_off, ζ_off)` while they are
+//! off, with the displacement and velocity continuous across the switches. Fitting the whole
+//! decay with these four numbers and the initial state (six in all, against one pair of
+//! free numbers per stretch when the stretches are fitted apart) is what makes one decay
+//! enough: the mass acceleration `y = −ω²x − 2ζω ẋ` of the model, propagated exactly between
+//! samples, against the measured one. The initial state enters linearly (variable
+//! projection); the four others by Levenberg–Marquardt from the quarter-period durations.
+//! Off the control thread: it allocates and takes milliseconds.
+
+/// One state's natural frequency (rad/s) and damping ratio.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateParams {
+    pub omega: f64,
+    pub zeta: f64,
+}
+
+/// The fit of a decay.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DecayFit {
+    pub on: StateParams,
+    pub off: StateParams,
+    /// One standard deviation of (ω_on, ζ_on, ω_off, ζ_off).
+    pub sd: [f64; 4],
+    /// RMS of the residual, m/s² (the sensor noise when the model holds).
+    pub rms_residual: f64,
+    /// Stretches of each state in the decay (on, off).
+    pub stretches: (u32, u32),
+    pub samples: usize,
+}
+
+impl DecayFit {
+    /// σ = 1 − (ω_off/ω_on)² (5.1) and its standard deviation.
+    pub fn sigma(&self) -> (f64, f64) {
+        let r = self.off.omega / self.on.omega;
+        let d_on = 2.0 * r * r / self.on.omega * self.sd[0];
+        let d_off = 2.0 * r / self.on.omega * self.sd[2];
+        (1.0 - r * r, d_on.hypot(d_off))
+    }
+}
+
+/// Exact transition over `dt` of `ẍ + 2ζω ẋ + ω² x = 0` (under-damped).
+fn transition(p: StateParams, dt: f64) -> [[f64; 2]; 2] {
+    let a = p.zeta * p.omega;
+    let wd = p.omega * (1.0 - p.zeta * p.zeta).max(1e-12).sqrt();
+    let (s, c, e) = ((wd * dt).sin(), (wd * dt).cos(), (-a * dt).exp());
+    [
+        [e * (c + a / wd * s), e * s / wd],
+        [-e * p.omega * p.omega / wd * s, e * (c - a / wd * s)],
+    ]
+}
+
+fn mat_mul(a: &[[f64; 2]; 2], b: &[[f64; 2]; 2]) -> [[f64; 2]; 2] {
+    core::array::from_fn(|i| core::array::from_fn(|j| a[i][0] * b[0][j] + a[i][1] * b[1][j]))
+}
+
+/// The measured decay: per sample, whether the coils were on at the rig during it, and the
+/// mass acceleration at its end (m/s²).
+#[derive(Debug, Clone, Copy)]
+pub struct Decay<'a> {
+    pub on: &'a [bool],
+    pub accel: &'a [f64],
+    pub dt: f64,
+}
+
+impl Decay<'_> {
+    /// The residuals of the model `q = (ω_on, ζ_on, ω_off, ζ_off)` with the best initial
+    /// state into `r`; returns their sum of squares.
+    fn residuals(&self, q: &[f64; 4], r: &mut Vec<f64>) -> f64 {
+        let states = [
+            StateParams {
+                omega: q[2],
+                zeta: q[3],
+            },
+            StateParams {
+                omega: q[0],
+                zeta: q[1],
+            },
+        ];
+        let phi = states.map(|s| transition(s, self.dt));
+        let c = states.map(|s| [-s.omega * s.omega, -2.0 * s.zeta * s.omega]);
+        // Rows of the map from the initial state to each observation.
+        let mut x = [[1.0, 0.0], [0.0, 1.0]];
+        let mut rows = Vec::with_capacity(self.accel.len());
+        let (mut ata, mut atb) = ([[0.0; 2]; 2], [0.0; 2]);
+        for (&on, &y) in self.on.iter().zip(self.accel) {
+            let k = usize::from(on);
+            x = mat_mul(&phi[k], &x);
+            let m = [
+                c[k][0] * x[0][0] + c[k][1] * x[1][0],
+                c[k][0] * x[0][1] + c[k][1] * x[1][1],
+            ];
+            for i in 0..2 {
+                for j in 0..2 {
+                    ata[i][j] += m[i] * m[j];
+                }
+                atb[i] += m[i] * y;
+            }
+            rows.push(m);
+        }
+        let det = ata[0][0] * ata[1][1] - ata[0][1] * ata[1][0];
+        let x0 = if det.abs() > 0.0 {
+            [
+                (ata[1][1] * atb[0] - ata[0][1] * atb[1]) / det,
+                (ata[0][0] * atb[1] - ata[1][0] * atb[0]) / det,
+            ]
+        } else {
+            [0.0, 0.0]
+        };
+        r.clear();
+        let mut rss = 0.0;
+        for (m, &y) in rows.iter().zip(self.accel) {
+            let e = y - (m[0] * x0[0] + m[1] * x0[1]);
+            rss += e * e;
+            r.push(e);
+        }
+        rss
+    }
+
+    /// Stretches of each state (on, off) and the median duration of each, s.
+    fn stretches(&self) -> ((u32, u32), [Option<f64>; 2]) {
+        let mut lens: [Vec<usize>; 2] = [Vec::new(), Vec::new()];
+        let mut i = 0;
+        while i < self.on.len() {
+            let j = self.on[i..]
+                .iter()
+                .position(|&s| s != self.on[i])
+                .map_or(self.on.len(), |p| i + p);
+            // The first and last stretches are cut by the decay's ends.
+            if i > 0 && j < self.on.len() {
+                lens[usize::from(self.on[i])].push(j - i);
+            }
+            i = j;
+        }
+        let median = |v: &mut Vec<usize>| {
+            v.sort_unstable();
+            (!v.is_empty()).then(|| v[v.len() / 2] as f64 * self.dt)
+        };
+        let counts = (lens[1].len() as u32, lens[0].len() as u32);
+        let [mut off, mut on] = lens;
+        (counts, [median(&mut on), median(&mut off)])
+    }
+}
+
+/// Solves the 4×4 system `a x = b` by Gaussian elimination with partial pivoting.
+fn solve4(mut a: [[f64; 4]; 4], mut b: [f64; 4]) -> Option<[f64; 4]> {
+    for col in 0..4 {
+        let piv = (col..4).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
+        if a[piv][col].abs() < 1e-300 {
+            return None;
+        }
+        a.swap(col, piv);
+        b.swap(col, piv);
+        let pivot_row = a[col];
+        for row in col + 1..4 {
+            let f = a[row][col] / pivot_row[col];
+            for (v, p) in a[row].iter_mut().zip(pivot_row).skip(col) {
+                *v -= f * p;
+            }
+            b[row] -= f * b[col];
+        }
+    }
+    let mut x = [0.0; 4];
+    for row in (0..4).rev() {
+        let s: f64 = (row + 1..4).map(|k| a[row][k] * x[k]).sum();
+        x[row] = (b[row] - s) / a[row][row];
+    }
+    Some(x)
+}
+
+/// Levenberg–Marquardt from `q`; returns the parameters, their covariance scale and the rss.
+fn refine(d: &Decay, mut q: [f64; 4]) -> Option<([f64; 4], [[f64; 4]; 4], f64)> {
+    let (mut r, mut rp) = (Vec::new(), Vec::new());
+    let mut rss = d.residuals(&q, &mut r);
+    let mut lambda = 1e-3;
+    let mut jac: Vec<[f64; 4]> = vec![[0.0; 4]; r.len()];
+    let mut last = [[0.0; 4]; 4];
+    for _ in 0..60 {
+        for k in 0..4 {
+            let h = if k % 2 == 0 { 1e-6 * q[k] } else { 1e-6 };
+            let mut qk = q;
+            qk[k] += h;
+            d.residuals(&qk, &mut rp);
+            for (j, (a, b)) in rp.iter().zip(&r).enumerate() {
+                jac[j][k] = (a - b) / h;
+            }
+        }
+        let (mut jtj, mut jtr) = ([[0.0; 4]; 4], [0.0; 4]);
+        for (row, e) in jac.iter().zip(&r) {
+            for i in 0..4 {
+                for j in 0..4 {
+                    jtj[i][j] += row[i] * row[j];
+                }
+                jtr[i] -= row[i] * e;
+            }
+        }
+        last = jtj;
+        let mut improved = false;
+        for _ in 0..10 {
+            let mut a = jtj;
+            for (i, row) in a.iter_mut().enumerate() {
+                row[i] *= 1.0 + lambda;
+            }
+            let step = solve4(a, jtr)?;
+            let mut qn = q;
+            for i in 0..4 {
+                qn[i] += step[i];
+            }
+            qn[1] = qn[1].clamp(-0.5, 0.9);
+            qn[3] = qn[3].clamp(-0.5, 0.9);
+            if qn[0] <= 0.0 || qn[2] <= 0.0 {
+                lambda *= 10.0;
+                continue;
+            }
+            let rn = d.residuals(&qn, &mut rp);
+            if rn < rss {
+                let small = step
+                    .iter()
+                    .zip(&qn)
+                    .all(|(s, v)| s.abs() <= 1e-10 * v.abs().max(1e-3));
+                q = qn;
+                rss = rn;
+                core::mem::swap(&mut r, &mut rp);
+                lambda = (lambda * 0.3).max(1e-12);
+                improved = true;
+                if small {
+                    return Some((q, jtj, rss));
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            return Some((q, jtj, rss));
+        }
+    }
+    Some((q, last, rss))
+}
+
+/// Fits a decay; `model`: the configured rig's (ω_on, ζ_on, ω_off, ζ_off), a second start.
+/// None when the decay has too few stretches of either state or the fit fails.
+pub fn fit(d: &Decay, model: Option<[f64; 4]>) -> Option<DecayFit> {
+    if d.on.len() != d.accel.len() || d.accel.len() < 16 {
+        return None;
+    }
+    let (stretches, medians) = d.stretches();
+    if stretches.0 < 2 || stretches.1 < 2 {
+        return None;
+    }
+    // The quarter-cycle law switches at the extremes and zero crossings: each stretch is
+    // about a quarter period of its state.
+    let from_data = [
+        core::f64::consts::FRAC_PI_2 / medians[0]?,
+        0.03,
+        core::f64::consts::FRAC_PI_2 / medians[1]?,
+        0.03,
+    ];
+    let starts = [Some(from_data), model];
+    let best = starts
+        .iter()
+        .flatten()
+        .filter_map(|&q| refine(d, q))
+        .min_by(|a, b| a.2.total_cmp(&b.2))?;
+    let (q, jtj, rss) = best;
+    let n = d.accel.len();
+    let s2 = rss / (n - 6) as f64;
+    let mut sd = [0.0; 4];
+    for (k, v) in sd.iter_mut().enumerate() {
+        let mut e = [0.0; 4];
+        e[k] = 1.0;
+        *v = (s2 * solve4(jtj, e)?[k]).max(0.0).sqrt();
+    }
+    Some(DecayFit {
+        on: StateParams {
+            omega: q[0],
+            zeta: q[1],
+        },
+        off: StateParams {
+            omega: q[2],
+            zeta: q[3],
+        },
+        sd,
+        rms_residual: s2.sqrt(),
+        stretches,
+        samples: n,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_model::params::Preset;
+    use rig_model::sensor::Rng;
+
+    /// A free decay from the mass's velocity `v0`, switched by the quarter-cycle law (coils
+    /// on while moving away from rest, 4.3) on the true state, exact between samples, with
+    /// white noise on the measured acceleration.
+    fn switched_decay(
+        p: &rig_model::RigParams,
+        rate: f64,
+        v0: f64,
+        noise: f64,
+        s: f64,
+        seed: u64,
+    ) -> (Vec<bool>, Vec<f64>) {
+        let dt = 1.0 / rate;
+        let mk = |on: bool| {
+            let (k, c) = p.k_c(on);
+            let w = (k / p.mass_kg).sqrt();
+            StateParams {
+                omega: w,
+                zeta: c / (2.0 * (k * p.mass_kg).sqrt()),
+            }
+        };
+        let (son, soff) = (mk(true), mk(false));
+        let (pon, poff) = (transition(son, dt), transition(soff, dt));
+        let (mut x, mut v) = (0.0f64, v0);
+        let mut rng = Rng::new(seed);
+        let (mut on_v, mut acc) = (Vec::new(), Vec::new());
+        for _ in 0..(s * rate) as usize {
+            let on = x * v > 0.0;
+            let (ph, sp) = if on { (&pon, son) } else { (&poff, soff) };
+            (x, v) = (ph[0][0] * x + ph[0][1] * v, ph[1][0] * x + ph[1][1] * v);
+            on_v.push(on);
+            acc.push(
+                -sp.omega * sp.omega * x - 2.0 * sp.zeta * sp.omega * v + noise * rng.gaussian(),
+            );
+        }
+        (on_v, acc)
+    }
+
+    #[test]
+    fn one_impulse_decay_identifies_every_preset_at_the_default_noise() {
+        let tau = core::f64::consts::TAU;
+        for preset in [
+            Preset::Nylon12V,
+            Preset::Nylon18V,
+            Preset::Titanium12V,
+            Preset::Titanium18V,
+        ] {
+            let p = preset.params();
+            for seed in 1..=5 {
+                // plant-sim's impulse (0.05 m/s), rigd's measured noise (0.029 m/s² rms).
+                let (on, acc) = switched_decay(&p, 10_000.0, 0.05, 0.029, 1.0, seed);
+                let d = Decay {
+                    on: &on,
+                    accel: &acc,
+                    dt: 1e-4,
+                };
+                let f = fit(&d, None).unwrap();
+                let (sigma, sigma_sd) = f.sigma();
+                let (f_on, f_off) = (f.on.omega / tau, f.off.omega / tau);
+                let (t_on, t_off) = (p.omega_on() / tau, p.omega_off() / tau);
+                if seed == 1 {
+                    eprintln!(
+                        "{preset:?}: f_on {f_on:.3} ({t_on:.3}) ±{:.3}, f_off {f_off:.3} ({t_off:.3}) ±{:.3}, ζ {:.4}/{:.4} ({:.4}/{:.4}), σ {sigma:.4} ({:.4}) ±{sigma_sd:.4}, rms {:.4}, {:?}",
+                        f.sd[0] / tau,
+                        f.sd[2] / tau,
+                        f.on.zeta,
+                        f.off.zeta,
+                        p.zeta_on(),
+                        p.zeta_off(),
+                        p.sigma(),
+                        f.rms_residual,
+                        f.stretches
+                    );
+                }
+                assert!(
+                    (f_on / t_on - 1.0).abs() < 0.02,
+                    "{preset:?} seed {seed}: f_on {f_on}"
+                );
+                assert!(
+                    (f_off / t_off - 1.0).abs() < 0.02,
+                    "{preset:?} seed {seed}: f_off {f_off}"
+                );
+                assert!(
+                    (sigma - p.sigma()).abs() < 0.03,
+                    "{preset:?} seed {seed}: σ {sigma}"
+                );
+                assert!(
+                    (f.rms_residual / 0.029 - 1.0).abs() < 0.1,
+                    "the residual is the noise"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_decay_without_both_states_or_too_short_is_not_fitted() {
+        let p = Preset::Nylon12V.params();
+        let (on, acc) = switched_decay(&p, 10_000.0, 0.05, 0.029, 1.0, 1);
+        let held = vec![true; on.len()];
+        assert!(
+            fit(
+                &Decay {
+                    on: &held,
+                    accel: &acc,
+                    dt: 1e-4
+                },
+                None
+            )
+            .is_none()
+        );
+        assert!(
+            fit(
+                &Decay {
+                    on: &on[..10],
+                    accel: &acc[..10],
+                    dt: 1e-4
+                },
+                None
+            )
+            .is_none()
+        );
+        assert!(
+            fit(
+                &Decay {
+                    on: &on,
+                    accel: &acc[..100],
+                    dt: 1e-4
+                },
+                None
+            )
+            .is_none()
+        );
+    }
+}
