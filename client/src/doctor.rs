@@ -238,9 +238,30 @@ pub fn checks(rig: &RigName, port: Option<&str>) -> Vec<Check> {
     all
 }
 
-/// Prints the checks (text or JSON); true when all passed.
-pub fn run(rig: &RigName, port: Option<&str>, as_json: bool) -> Result<bool> {
-    let all = checks(rig, port);
+/// Prints the checks (text or JSON), with the latency qualification of `qualify` seconds
+/// against the rig configured in `config` (rigd's TOML; its defaults without one) when asked
+/// for; true when all passed.
+pub fn run(
+    rig: &RigName,
+    port: Option<&str>,
+    as_json: bool,
+    qualify: Option<f64>,
+    config: Option<&Path>,
+) -> Result<bool> {
+    let mut all = checks(rig, port);
+    let qualification = match qualify {
+        Some(seconds) => {
+            let cfg = crate::qualify::load_config(config)?;
+            rig_protocol::say!(
+                "rigctl doctor: qualifying this machine's latency for {seconds} s at {:.0} Hz",
+                cfg.timing.rate_hz
+            );
+            let q = crate::qualify::run(seconds, &cfg)?;
+            all.push(q.check());
+            Some(q)
+        }
+        None => None,
+    };
     let failed: Vec<&str> = all.iter().filter(|c| !c.ok).map(|c| c.name).collect();
     let verdict = if failed.is_empty() {
         "fit for a rig".to_string()
@@ -252,21 +273,25 @@ pub fn run(rig: &RigName, port: Option<&str>, as_json: bool) -> Result<bool> {
             .iter()
             .map(|c| json!({"name": c.name, "ok": c.ok, "detail": c.detail, "fix": c.fix}))
             .collect();
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&json!({"checks": checks, "verdict": verdict}))?
-        );
+        let mut out = json!({"checks": checks, "verdict": verdict});
+        if let Some(q) = &qualification {
+            out["qualification"] = q.json();
+        }
+        println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         for c in &all {
             println!(
-                "{} {:<16} {}",
+                "{} {:<21} {}",
                 if c.ok { "ok  " } else { "FAIL" },
                 c.name,
                 c.detail
             );
             if !c.ok {
-                println!("     {:<16} fix: {}", "", c.fix);
+                println!("     {:<21} fix: {}", "", c.fix);
             }
+        }
+        if let Some(q) = &qualification {
+            print!("{}", q.text());
         }
         println!("verdict: {verdict}");
     }

@@ -8,6 +8,7 @@ pub mod export;
 pub mod mcapfmt;
 pub mod monitor;
 pub mod plot;
+pub mod qualify;
 pub mod record;
 
 use rig_protocol::realtime::flags as rt;

@@ -92,14 +92,28 @@ enum Cmd {
     },
     /// Is this PC fit for a rig? Real-time permissions, memory locking, RT throttling,
     /// isolated CPUs, frequency governor, clock source, stale resources of the rig, the
-    /// board's serial port (--port), and rigd. Exit 0 when every check passes, 1 otherwise.
+    /// board's serial port (--port), and rigd; with --qualify, a latency qualification of
+    /// the machine. Exit 0 when every check passes, 1 otherwise.
     Doctor {
         /// The board's serial port to check access to, e.g. /dev/ttyACM0.
         #[arg(long)]
         port: Option<String>,
-        /// {"checks": [{"name", "ok", "detail", "fix"}], "verdict"}.
+        /// {"checks": [{"name", "ok", "detail", "fix"}], "verdict"}, and with --qualify
+        /// "qualification": {p50_us, p99_us, p999_us, max_us, late, samples, ...}.
         #[arg(long)]
         json: bool,
+        /// Qualify this machine's latency for SECONDS (0 < SECONDS ≤ 3600), like LinuxCNC's
+        /// latency-test: samples paced at the rig's rate to an echo with rigd's real-time
+        /// options, on a private rig removed afterwards. Passes when at most 0.1 % of the
+        /// commands come back after the next sample was due (the shock stage) and the worst
+        /// round trip plus the actuation delay stays under 50 % of the App. D delay limit
+        /// (the residual law).
+        #[arg(long, value_name = "SECONDS", value_parser = rig_client::qualify::parse_seconds)]
+        qualify: Option<f64>,
+        /// rigd's configuration (TOML) whose rate, delay limit and real-time options the
+        /// qualification uses; rigd's defaults without it.
+        #[arg(long, value_name = "FILE", requires = "qualify")]
+        config: Option<PathBuf>,
     },
     /// Analyse recordings: maximax, residual ζ_eq, SRS of the base pulse; with --on/--off
     /// broadband recordings, transmissibility, natural frequencies, damping and σ (5.1).
@@ -237,8 +251,14 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Export { file, csv } => export::run(&file, &csv),
         Cmd::Plot { file, out } => plot::run(&file, &out),
         Cmd::Analyze(a) => analyze::run(&a),
-        Cmd::Doctor { port, json } => {
-            if !doctor::run(&rig_name(&cli.rig)?, port.as_deref(), json)? {
+        Cmd::Doctor {
+            port,
+            json,
+            qualify,
+            config,
+        } => {
+            let rig = rig_name(&cli.rig)?;
+            if !doctor::run(&rig, port.as_deref(), json, qualify, config.as_deref())? {
                 std::process::exit(1);
             }
             Ok(())

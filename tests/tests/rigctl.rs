@@ -467,3 +467,101 @@ fn doctor_names_what_the_pc_lacks_and_finds_a_crashed_rigd() {
         "{verdict}"
     );
 }
+
+/// Files of iceoryx2 prefix `prefix` in /dev/shm and /tmp/iceoryx2 (recursively).
+fn resources_of(prefix: &str) -> Vec<String> {
+    fn walk(dir: &std::path::Path, prefix: &str, found: &mut Vec<String>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let path = e.path();
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                found.push(path.display().to_string());
+            } else if path.is_dir() {
+                walk(&path, prefix, found);
+            }
+        }
+    }
+    let mut found = Vec::new();
+    for root in ["/dev/shm", "/tmp/iceoryx2"] {
+        walk(std::path::Path::new(root), prefix, &mut found);
+    }
+    found
+}
+
+#[test]
+fn doctor_qualifies_the_latency_on_a_private_rig_and_removes_it() {
+    let rig = Rig::new("qualify");
+    let out = rig.rigctl(&["doctor", "--qualify", "1", "--json"]);
+    let (_, stderr) = text(&out);
+    // The verdict is this machine's: pass or fail, but a verdict (not an error, code 2+).
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("doctor JSON");
+    let check = v["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "latency_qualification")
+        .expect("the qualification's check")
+        .clone();
+    let ok = check["ok"].as_bool().unwrap();
+    assert_eq!(ok, check["fix"].as_str().unwrap().is_empty(), "{check}");
+    assert!(
+        check["detail"].as_str().unwrap().contains("p99.9"),
+        "{check}"
+    );
+    if !ok {
+        assert!(
+            v["verdict"]
+                .as_str()
+                .unwrap()
+                .contains("latency_qualification")
+        );
+    }
+    let q = &v["qualification"];
+    let f = |k: &str| {
+        let x = q[k].as_f64().unwrap_or_else(|| panic!("{k} in {q}"));
+        assert!(x.is_finite(), "{k} = {x}");
+        x
+    };
+    assert_eq!(f("sample_rate_hz"), 10_000.0, "rigd's default rate");
+    // One sample per due time, a late wake-up catches up: exactly rate × seconds, the
+    // 0.25 s warm-up apart.
+    assert_eq!(q["samples"].as_u64(), Some(10_000), "{q}");
+    // The echo's buffer holds 100 ms of samples: only a longer stall loses answers.
+    let answered = q["answered"].as_u64().unwrap();
+    assert!(answered >= 9_000, "{q}");
+    assert!(q["late"].as_u64().unwrap() <= 10_000);
+    let (p50, p99, p999, max) = (f("p50_us"), f("p99_us"), f("p999_us"), f("max_us"));
+    assert!(
+        0.0 < p50 && p50 <= p99 && p99 <= p999 && p999 <= max,
+        "{p50} {p99} {p999} {max}"
+    );
+    // Through two threads' wake-ups and the transport, well below a second.
+    assert!(max < 1e6, "{max}");
+    // rigd's default configuration (nylon 12 V): the limit rigd's status reports (> 5 ms).
+    assert!(f("delay_limit_ms") > 5.0, "{q}");
+    assert_eq!(q["ok"].as_bool(), Some(ok));
+    // Its private rig is gone with every file.
+    let private = q["rig"].as_str().unwrap();
+    assert!(private.starts_with("qualify-"), "{private}");
+    let left = resources_of(&format!("rig_{private}_"));
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
+fn doctor_refuses_a_qualification_length_that_is_not_one() {
+    let rig = Rig::new("qualifybad");
+    for bad in ["0", "-1", "3601", "inf", "NaN", "ten"] {
+        let out = rig.rigctl(&["doctor", &format!("--qualify={bad}")]);
+        let (stdout, stderr) = text(&out);
+        assert_eq!(out.status.code(), Some(2), "{bad}: {stdout}{stderr}");
+        assert!(
+            stderr.contains("--qualify") && stderr.contains("seconds")
+                || stderr.contains("at most 3600 s"),
+            "{bad}: {stderr}"
+        );
+        assert!(stdout.is_empty(), "{bad}: nothing checked: {stdout}");
+    }
+}
