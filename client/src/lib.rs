@@ -10,6 +10,7 @@ pub mod monitor;
 pub mod plot;
 pub mod qualify;
 pub mod record;
+pub mod trigger;
 
 use rig_protocol::realtime::flags as rt;
 use rig_protocol::{CoilState, FaultCode, Mode, RigStatus, Stage};

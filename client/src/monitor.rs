@@ -15,6 +15,8 @@ use rig_protocol::{
     Telemetry, Topic, create_node, open_topic, read_text,
 };
 
+use crate::trigger::{Row, Shot, Trigger};
+
 #[derive(Debug, clap::Args, Clone)]
 pub struct MonitorArgs {
     /// One text line per interval instead of the dashboard (automatic when stdout is not a
@@ -108,6 +110,62 @@ impl Envelope {
     }
 }
 
+/// The last triggered window as drawn: its summary, when it happened, its envelopes.
+struct ShotView {
+    shot: Shot,
+    /// Wall clock of the onset, UTC.
+    wall: String,
+    base: Envelope,
+    mass: Envelope,
+    disp: Envelope,
+}
+
+impl ShotView {
+    /// Built once per completed window (not per frame).
+    fn new(shot: Shot, rows: &[Row], wall: String, columns: usize) -> Self {
+        // A little wider than the window: its first bucket never falls out.
+        let span = (shot.end_t_ns.saturating_sub(shot.start_t_ns) as f64 * 1e-9).max(1e-3) * 1.01;
+        let mut v = Self {
+            shot,
+            wall,
+            base: Envelope::new(span, columns),
+            mass: Envelope::new(span, columns),
+            disp: Envelope::new(span, columns),
+        };
+        for r in rows {
+            v.base.push(r.t_ns, r.base_accel_mps2);
+            v.mass.push(r.t_ns, r.mass_accel_mps2);
+            v.disp.push(r.t_ns, r.rel_disp_m * 1e3);
+        }
+        v
+    }
+}
+
+/// `HH:MM:SS UTC` of `now` minus `ago_s`.
+fn utc_hms(now: std::time::SystemTime, ago_s: f64) -> String {
+    let t = now
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+        - ago_s;
+    let s = t.max(0.0) as u64 % 86_400;
+    format!("{:02}:{:02}:{:02} UTC", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// The plain line of a completed window.
+pub fn shot_line(s: &Shot, wall: &str) -> String {
+    format!(
+        "shock window: onset t={:.4}s ({wall}) duration={:.3}s end={} peak_base_mps2={:.3} \
+         peak_mass_mps2={:.3} peak_disp_mm={:.4} rows={}",
+        s.onset_t_ns as f64 * 1e-9,
+        s.duration_s(),
+        s.end.as_str(),
+        s.peak_base_mps2,
+        s.peak_mass_mps2,
+        s.peak_disp_m * 1e3,
+        s.rows
+    )
+}
+
 /// What the monitor knows.
 struct State {
     base: Envelope,
@@ -127,6 +185,11 @@ struct State {
     age_p99_us: f64,
     /// When telemetry last arrived.
     last_seen: Option<Instant>,
+    trigger: Trigger,
+    shot: Option<ShotView>,
+    /// A window completed since the plain loop last printed one (its line).
+    completed: Option<String>,
+    columns: usize,
 }
 
 impl State {
@@ -148,6 +211,10 @@ impl State {
             rate: 0.0,
             age_p99_us: 0.0,
             last_seen: None,
+            trigger: Trigger::monitor(),
+            shot: None,
+            completed: None,
+            columns,
         }
     }
 
@@ -173,6 +240,17 @@ impl State {
             self.ages.push(t.sample_age_ns);
         }
         self.last = Some(*t);
+        if let Some(shot) = self.trigger.push(Row::of(t))
+            && let Some((_, rows)) = self.trigger.last()
+        {
+            // The telemetry is about real time: the onset was the window's length ago.
+            let wall = utc_hms(
+                std::time::SystemTime::now(),
+                shot.end_t_ns.saturating_sub(shot.onset_t_ns) as f64 * 1e-9,
+            );
+            self.completed = Some(shot_line(&shot, &wall));
+            self.shot = Some(ShotView::new(shot, rows, wall, self.columns));
+        }
     }
 
     fn roll(&mut self, elapsed: f64) {
@@ -350,6 +428,13 @@ pub fn run_with_stop(
         }
         while !done(&started) {
             poll(&mut st)?;
+            if let Some(line) = st.completed.take() {
+                use std::io::Write;
+                let mut out = std::io::stdout().lock();
+                if writeln!(out, "{line}").and_then(|_| out.flush()).is_err() {
+                    return Ok(());
+                }
+            }
             if window.elapsed().as_secs_f64() >= a.interval {
                 st.roll(window.elapsed().as_secs_f64());
                 window = Instant::now();
@@ -476,16 +561,32 @@ fn draw(f: &mut ratatui::Frame, rig: &RigName, a: &MonitorArgs, st: &State, note
         rows[0],
     );
     let w = a.window;
-    let base = ("base acceleration", "m/s²", Color::Cyan);
-    draw_chart(f, &st.base, base, w, rows[1]);
-    let mass = ("mass acceleration", "m/s²", Color::Yellow);
-    draw_chart(f, &st.mass, mass, w, rows[2]);
-    let disp = ("estimated displacement v − ξ", "mm", Color::Green);
-    draw_chart(f, &st.disp, disp, w, rows[3]);
+    let channels = [
+        ("base acceleration", "m/s²", Color::Cyan),
+        ("mass acceleration", "m/s²", Color::Yellow),
+        ("estimated displacement v − ξ", "mm", Color::Green),
+    ];
+    let live = [&st.base, &st.mass, &st.disp];
+    let shot = st.shot.as_ref().map(|v| [&v.base, &v.mass, &v.disp]);
+    let titles = shot_titles(st.shot.as_ref().map(|v| (&v.shot, v.wall.as_str())));
+    for (i, (name, unit, color)) in channels.into_iter().enumerate() {
+        // The live window on the left, the last shock beside it (a scope's single shot).
+        let cols = Layout::horizontal([Constraint::Percentage(60), Constraint::Percentage(40)])
+            .split(rows[i + 1]);
+        let title = format!(" {name} [{unit}], last {w} s ");
+        draw_chart(f, live[i], &title, color, cols[0]);
+        match shot {
+            Some(envs) => draw_chart(f, envs[i], &titles[i], color, cols[1]),
+            None => f.render_widget(
+                Paragraph::new(titles[i].as_str()).block(Block::bordered()),
+                cols[1],
+            ),
+        }
+    }
     let bottom =
         Layout::horizontal([Constraint::Percentage(35), Constraint::Percentage(65)]).split(rows[4]);
-    let energy = ("energy V", "mJ", Color::Magenta);
-    draw_chart(f, &st.energy, energy, w, bottom[0]);
+    let energy = format!(" energy V [mJ], last {w} s ");
+    draw_chart(f, &st.energy, &energy, Color::Magenta, bottom[0]);
     let items: Vec<String> = st
         .events
         .iter()
@@ -538,12 +639,39 @@ fn header_lines(st: &State, note: &str) -> Vec<ratatui::text::Line<'static>> {
     ]
 }
 
-/// One strip chart of the last `window_s` seconds: (title, unit, colour).
+/// The titles of the last shock's three charts (base, mass, displacement), or what the
+/// trigger waits for.
+fn shot_titles(shot: Option<(&Shot, &str)>) -> [String; 3] {
+    match shot {
+        Some((s, wall)) => [
+            format!(
+                " last shock t={:.3} s ({wall}), {:.2} s to {}, peak {:.2} m/s² ",
+                s.onset_t_ns as f64 * 1e-9,
+                s.duration_s(),
+                s.end.as_str(),
+                s.peak_base_mps2
+            ),
+            format!(" last shock: mass, peak {:.2} m/s² ", s.peak_mass_mps2),
+            format!(" last shock: v − ξ, peak {:.3} mm ", s.peak_disp_m * 1e3),
+        ],
+        None => [
+            " last shock: none yet ".into(),
+            format!(
+                " triggers on the shock stage: {} s before its onset to its settle (≤ {} s) ",
+                crate::trigger::PRE_S,
+                crate::trigger::MAX_S
+            ),
+            String::new(),
+        ],
+    }
+}
+
+/// One strip chart of `env` under `title`.
 fn draw_chart(
     f: &mut ratatui::Frame,
     env: &Envelope,
-    (title, unit, color): (&str, &str, ratatui::style::Color),
-    window_s: f64,
+    title: &str,
+    color: ratatui::style::Color,
     area: ratatui::layout::Rect,
 ) {
     use ratatui::style::Style;
@@ -560,7 +688,7 @@ fn draw_chart(
         .style(Style::default().fg(color))
         .data(&pts);
     let c = Chart::new(vec![ds])
-        .block(Block::bordered().title(format!(" {title} [{unit}], last {window_s} s ")))
+        .block(Block::bordered().title(title.to_owned()))
         .x_axis(
             Axis::default()
                 .bounds([t0, t1])
@@ -599,5 +727,47 @@ mod tests {
         // Older buckets fall out of the window.
         e.push(5_000_000_000, 0.0);
         assert_eq!(e.points().len() / 2, 10);
+    }
+
+    #[test]
+    fn a_completed_shock_has_its_line_and_its_charts() {
+        let mut st = State::new(2.0, 240);
+        let mut t = Telemetry::default();
+        for (i, stage) in (0..20_000u64).map(|i| {
+            let s = match i {
+                0..5_000 => Stage::Armed,
+                5_000..5_300 => Stage::Shock,
+                5_300..12_000 => Stage::Residual,
+                _ => Stage::Settled,
+            };
+            (i, s)
+        }) {
+            t.seq = i;
+            t.t_ns = i * 100_000;
+            t.stage = stage as u32;
+            t.base_accel_mps2 = if stage == Stage::Shock { 12.5 } else { 0.1 };
+            t.rel_disp_m = if stage == Stage::Residual { -3e-4 } else { 0.0 };
+            st.telemetry(&t);
+        }
+        let line = st.completed.take().expect("one window completed");
+        assert!(
+            line.starts_with("shock window: onset t=0.5000s ("),
+            "{line}"
+        );
+        assert!(line.contains("duration=0.700s end=settled"), "{line}");
+        assert!(line.contains("peak_base_mps2=12.500"), "{line}");
+        assert!(line.contains("peak_disp_mm=0.3000"), "{line}");
+        let v = st.shot.as_ref().unwrap();
+        // The envelope spans the window, margin included, and keeps the peak.
+        let (t0, t1) = v.base.time_bounds();
+        assert!(t0 <= 0.4 && t1 >= 1.2, "{t0} {t1}");
+        assert_eq!(v.base.bounds().1, 12.5);
+        assert!(shot_titles(Some((&v.shot, &v.wall)))[0].contains("0.70 s to settled"));
+    }
+
+    #[test]
+    fn the_wall_clock_is_utc_of_the_onset() {
+        let t = std::time::UNIX_EPOCH + Duration::from_secs(86_400 * 3 + 3_723);
+        assert_eq!(utc_hms(t, 3.0), "01:02:00 UTC");
     }
 }

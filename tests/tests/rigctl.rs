@@ -132,7 +132,7 @@ fn parameters_and_modes_are_refused_while_a_shock_is_handled() {
 }
 
 #[test]
-fn plain_monitor_prints_one_line_per_interval() {
+fn plain_monitor_prints_one_line_per_interval_and_the_shock_it_caught() {
     let mut rig = Rig::new("monitor");
     rig.rigd(&["--arm"]);
     let name = rig.name.clone();
@@ -147,10 +147,16 @@ fn plain_monitor_prints_one_line_per_interval() {
             "--interval",
             "0.5",
             "--duration",
-            "2.2",
+            "3.5",
         ],
         &[],
     );
+    // The shock only after the monitor is listening (its first line): the trigger sees it.
+    let start = Instant::now();
+    while rig.proc(m).stdout_text().is_empty() {
+        assert!(start.elapsed() < Duration::from_secs(10), "{}", rig.logs());
+        std::thread::sleep(Duration::from_millis(10));
+    }
     rig.plant(&[
         "--pulse",
         "versed-sine",
@@ -161,8 +167,9 @@ fn plain_monitor_prints_one_line_per_interval() {
     ]);
     rig.wait(m, Duration::from_secs(20));
     let out = rig.proc(m).stdout_text();
-    let lines: Vec<&str> = out.lines().collect();
-    assert!(lines.len() >= 3, "{out}");
+    let (shots, lines): (Vec<&str>, Vec<&str>) =
+        out.lines().partition(|l| l.starts_with("shock window:"));
+    assert!(lines.len() >= 5, "{out}");
     for l in &lines {
         assert!(
             l.contains("stage=") && l.contains("rate=") && l.contains("lost="),
@@ -176,6 +183,26 @@ fn plain_monitor_prints_one_line_per_interval() {
             .any(|l| l.contains("rate=99") || l.contains("rate=100")),
         "{out}"
     );
+    // One pulse, one window: from the onset (the pulse starts at the plant's 0.2 s, the
+    // controller detects it within its onset delay) to the settle.
+    assert_eq!(shots.len(), 1, "{out}");
+    let field = |k: &str| -> f64 {
+        let v = shots[0]
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix(k))
+            .unwrap_or_else(|| panic!("{k} in {}", shots[0]));
+        v.trim_end_matches('s').parse().unwrap()
+    };
+    let onset = field("t=");
+    assert!((0.2..0.25).contains(&onset), "{}", shots[0]);
+    assert!(shots[0].contains("end=settled"), "{}", shots[0]);
+    let duration = field("duration=");
+    assert!(0.05 < duration && duration < 5.0, "{}", shots[0]);
+    // The versed-sine's peak base acceleration ξc/2·(2π/τ)²: 16 m/s² for ξc 0.5 mm and
+    // τ = 0.44 T_on of the nylon 12 V preset; sensor noise and sampling move it little.
+    let peak = field("peak_base_mps2=");
+    assert!((12.0..20.0).contains(&peak), "{}", shots[0]);
+    assert!(field("peak_disp_mm=") > 0.0);
 }
 
 #[test]
