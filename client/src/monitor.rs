@@ -578,7 +578,9 @@ fn draw(f: &mut ratatui::Frame, rig: &RigName, a: &MonitorArgs, st: &State, note
         match shot {
             Some(envs) => draw_chart(f, envs[i], &titles[i], color, cols[1]),
             None => f.render_widget(
-                Paragraph::new(titles[i].as_str()).block(Block::bordered()),
+                Paragraph::new(titles[i].as_str())
+                    .wrap(ratatui::widgets::Wrap { trim: true })
+                    .block(Block::bordered()),
                 cols[1],
             ),
         }
@@ -645,14 +647,17 @@ fn shot_titles(shot: Option<(&Shot, &str)>) -> [String; 3] {
     match shot {
         Some((s, wall)) => [
             format!(
-                " last shock t={:.3} s ({wall}), {:.2} s to {}, peak {:.2} m/s² ",
+                " last shock t={:.3} s ({wall}), peak {:.2} m/s² ",
                 s.onset_t_ns as f64 * 1e-9,
-                s.duration_s(),
-                s.end.as_str(),
                 s.peak_base_mps2
             ),
-            format!(" last shock: mass, peak {:.2} m/s² ", s.peak_mass_mps2),
-            format!(" last shock: v − ξ, peak {:.3} mm ", s.peak_disp_m * 1e3),
+            format!(
+                " {:.2} s to {}, peak {:.2} m/s² ",
+                s.duration_s(),
+                s.end.as_str(),
+                s.peak_mass_mps2
+            ),
+            format!(" last shock, peak {:.3} mm ", s.peak_disp_m * 1e3),
         ],
         None => [
             " last shock: none yet ".into(),
@@ -762,7 +767,60 @@ mod tests {
         let (t0, t1) = v.base.time_bounds();
         assert!(t0 <= 0.4 && t1 >= 1.2, "{t0} {t1}");
         assert_eq!(v.base.bounds().1, 12.5);
-        assert!(shot_titles(Some((&v.shot, &v.wall)))[0].contains("0.70 s to settled"));
+        assert!(shot_titles(Some((&v.shot, &v.wall)))[1].contains("0.70 s to settled"));
+    }
+
+    /// The dashboard drawn on a 150×40 terminal: the last shock's charts beside the live ones.
+    #[test]
+    fn the_dashboard_shows_the_last_shock_beside_the_live_charts() {
+        use ratatui::{Terminal, backend::TestBackend};
+        let a = MonitorArgs {
+            plain: false,
+            interval: 1.0,
+            duration: None,
+            window: 2.0,
+        };
+        let rig = RigName::new("bench").unwrap();
+        let screen = |st: &State| {
+            let mut term = Terminal::new(TestBackend::new(150, 40)).unwrap();
+            term.draw(|f| draw(f, &rig, &a, st, "q quit")).unwrap();
+            let buf = term.backend().buffer().clone();
+            (0..buf.area.height)
+                .map(|y| {
+                    (0..buf.area.width)
+                        .map(|x| buf[(x, y)].symbol().to_string())
+                        .collect::<String>()
+                })
+                .collect::<Vec<_>>()
+                .join("\n")
+        };
+        let mut st = State::new(2.0, 240);
+        assert!(screen(&st).contains("last shock: none yet"));
+        let mut t = Telemetry::default();
+        for i in 0..20_000u64 {
+            t.t_ns = i * 100_000;
+            let shock = (5_000..5_300).contains(&i);
+            t.stage = if shock {
+                Stage::Shock
+            } else if i < 5_000 {
+                Stage::Armed
+            } else {
+                Stage::Settled
+            } as u32;
+            t.base_accel_mps2 = if shock { 16.1 } else { 0.0 };
+            st.telemetry(&t);
+        }
+        let text = screen(&st);
+        if std::env::var_os("MONITOR_SCREEN").is_some() {
+            println!("{text}");
+        }
+        assert!(text.contains("last shock t=0.500 s"), "{text}");
+        assert!(text.contains(" UTC), peak 16.10 "), "{text}");
+        assert!(text.contains(" 0.03 s to settled, peak 0.00 "), "{text}");
+        assert!(
+            text.contains("base acceleration [m/s²], last 2 s"),
+            "{text}"
+        );
     }
 
     #[test]

@@ -217,8 +217,9 @@ pub struct Qualification {
     pub wake_p99_us: f64,
     pub wake_max_us: f64,
     pub needs: Needs,
-    /// How the echo ran (its real-time report).
+    /// How the echo and the pacer ran (their real-time reports).
     pub echo_rt: String,
+    pub pacer_rt: String,
     pub wait: &'static str,
     /// The private rig it ran on (its resources are gone when [`run`] returns).
     pub rig: String,
@@ -275,6 +276,7 @@ pub fn judge(m: &Measured, needs: &Needs, seconds: f64) -> Qualification {
         wake_max_us: us(m.wake_up.max_ns()),
         needs: *needs,
         echo_rt: String::new(),
+        pacer_rt: String::new(),
         wait: "",
         rig: String::new(),
         ok,
@@ -304,6 +306,7 @@ impl Qualification {
             "delay_limit_fraction_allowed": DELAY_LIMIT_FRACTION,
             "wait": self.wait,
             "echo_realtime": self.echo_rt,
+            "pacer_realtime": self.pacer_rt,
             "rig": self.rig,
             "ok": self.ok,
             "verdict": self.verdict,
@@ -338,8 +341,8 @@ impl Qualification {
             ),
         );
         s += &format!(
-            "{:<12} {:>9} {:>9.1} {:>9} {:>10.1}  (how late the pacer woke for each sample)\n",
-            "wake-up", "", self.wake_p99_us, "", self.wake_max_us
+            "{:<12} {:>9} {:>9.1} {:>9} {:>10.1}  (how late the pacer woke for each sample; {})\n",
+            "wake-up", "", self.wake_p99_us, "", self.wake_max_us, self.pacer_rt
         );
         s += &format!(
             "limits: one sample period {:.0} µs; {:.0} % of the App. D delay limit {:.3} ms = \
@@ -655,7 +658,9 @@ pub fn run(seconds: f64, cfg: &Config) -> Result<Qualification> {
     let pacer = lifecycle::spawn("qualify-pacer", stop.clone(), move || {
         Pacer::open(&rig, &needs, seconds)
     });
-    let measured = pacer.map_err(anyhow::Error::from).and_then(|(p, _)| {
+    let mut pacer_rt = String::new();
+    let measured = pacer.map_err(anyhow::Error::from).and_then(|(p, rt)| {
+        pacer_rt = rt;
         p.join()
             .map_err(|_| anyhow!("the qualification's pacer panicked"))?
             .map_err(|e| anyhow!("the qualification's pacer failed: {e}"))
@@ -674,6 +679,7 @@ pub fn run(seconds: f64, cfg: &Config) -> Result<Qualification> {
     }
     let mut q = judge(&measured, &needs, seconds);
     q.echo_rt = echo_rt;
+    q.pacer_rt = pacer_rt;
     q.wait = cfg.timing.wait.as_str();
     q.rig = private.rig.to_string();
     drop(private);
