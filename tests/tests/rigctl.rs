@@ -258,6 +258,11 @@ fn monitor_on_a_terminal_ends_when_it_goes_away_and_on_every_signal() {
                 libc::_exit(127);
             }
         }
+        // forkpty's master is inherited across exec: a process another test starts now
+        // (doctor --qualify runs for seconds) would hold the terminal open after this test
+        // closes it, and the monitor would never see it go away.
+        // SAFETY: fcntl on the descriptor forkpty just returned.
+        unsafe { libc::fcntl(master, libc::F_SETFD, libc::FD_CLOEXEC) };
         // The terminal's other end reads everything (a full pty would block the monitor).
         let hang_up = Arc::new(AtomicBool::new(false));
         let h = hang_up.clone();
