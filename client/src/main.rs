@@ -33,7 +33,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
-    /// Live dashboard of one rig (--plain: one line per interval, for scripts).
+    /// Live dashboard of one rig with its last shock beside it (--plain: one line per interval
+    /// and one per shock, for scripts).
     Monitor {
         #[command(flatten)]
         opts: monitor::MonitorArgs,

@@ -583,6 +583,32 @@ fn doctor_qualifies_the_latency_on_a_private_rig_and_removes_it() {
 }
 
 #[test]
+fn an_interrupted_qualification_removes_its_private_rig() {
+    let mut rig = Rig::new("qualifyterm");
+    let name = rig.name.clone();
+    let q = rig.spawn(
+        "doctor",
+        "rigctl",
+        &["doctor", "--rig", &name, "--qualify", "60"],
+        &[],
+    );
+    let prefix = format!("rig_qualify-{}_", rig.proc(q).pid());
+    let start = Instant::now();
+    while resources_of(&prefix).is_empty() {
+        assert!(start.elapsed() < Duration::from_secs(10), "{}", rig.logs());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    rig.proc(q).signal(libc::SIGTERM);
+    let st = rig.wait(q, Duration::from_secs(10));
+    assert_eq!(st.code(), Some(1), "{}", rig.logs());
+    let err = rig.proc(q).stderr_text();
+    assert!(err.contains("qualification interrupted after"), "{err}");
+    let left = resources_of(&prefix);
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
 fn doctor_refuses_a_qualification_length_that_is_not_one() {
     let rig = Rig::new("qualifybad");
     for bad in ["0", "-1", "3601", "inf", "NaN", "ten"] {
