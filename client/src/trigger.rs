@@ -142,8 +142,10 @@ impl Trigger {
 
     /// Takes one row; the summary when it completed a window.
     pub fn push(&mut self, r: Row) -> Option<Shot> {
-        let entered_shock =
-            r.stage == Stage::Shock as u32 && self.last_stage != Some(Stage::Shock as u32);
+        // An edge seen, as a scope triggers: a monitor started in the middle of a shock
+        // waits for the next one (what it would show has no onset).
+        let entered_shock = r.stage == Stage::Shock as u32
+            && self.last_stage.is_some_and(|s| s != Stage::Shock as u32);
         self.last_stage = Some(r.stage);
         let done = match self.onset {
             // The source started again (a new session): that capture is void.
@@ -309,7 +311,8 @@ mod tests {
         assert_eq!(t.frozen.capacity(), cap);
         // At a rate above the one sized for, the full buffer ends the window.
         let mut t = Trigger::new(1_000.0, 0.05, 1.0);
-        let s = feed(&mut t, &rows(0, 2000, Stage::Shock, 1.0));
+        feed(&mut t, &rows(0, 1, Stage::Armed, 0.0));
+        let s = feed(&mut t, &rows(1, 2000, Stage::Shock, 1.0));
         assert_eq!(s.len(), 1);
         assert_eq!(s[0].end, End::MaxLength);
         assert_eq!(s[0].rows, t.capture.capacity());
@@ -317,8 +320,19 @@ mod tests {
     }
 
     #[test]
+    fn a_shock_under_way_when_the_monitor_starts_does_not_trigger() {
+        let mut t = Trigger::new(10_000.0, 0.05, 5.0);
+        feed(&mut t, &rows(0, 10, Stage::Shock, 5.0));
+        assert!(!t.capturing());
+        assert!(feed(&mut t, &rows(10, 10, Stage::Settled, 0.0)).is_empty());
+        feed(&mut t, &rows(20, 10, Stage::Shock, 5.0));
+        assert!(t.capturing(), "the next onset does");
+    }
+
+    #[test]
     fn a_restarted_source_voids_the_capture() {
         let mut t = Trigger::new(10_000.0, 0.05, 5.0);
+        feed(&mut t, &rows(990, 10, Stage::Armed, 0.0));
         feed(&mut t, &rows(1000, 10, Stage::Shock, 5.0));
         assert!(t.capturing());
         feed(&mut t, &rows(0, 10, Stage::Armed, 0.0));
