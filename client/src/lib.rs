@@ -10,6 +10,8 @@ pub mod monitor;
 pub mod plot;
 pub mod qualify;
 pub mod record;
+pub mod replay;
+pub mod serve;
 pub mod trigger;
 
 use rig_protocol::realtime::flags as rt;
