@@ -8,9 +8,11 @@ pub mod export;
 pub mod mcapfmt;
 pub mod monitor;
 pub mod plot;
+pub mod qualify;
 pub mod record;
 pub mod replay;
 pub mod serve;
+pub mod trigger;
 
 use rig_protocol::realtime::flags as rt;
 use rig_protocol::{CoilState, FaultCode, Mode, RigStatus, Stage};

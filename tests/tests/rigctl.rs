@@ -132,7 +132,7 @@ fn parameters_and_modes_are_refused_while_a_shock_is_handled() {
 }
 
 #[test]
-fn plain_monitor_prints_one_line_per_interval() {
+fn plain_monitor_prints_one_line_per_interval_and_the_shock_it_caught() {
     let mut rig = Rig::new("monitor");
     rig.rigd(&["--arm"]);
     let name = rig.name.clone();
@@ -147,10 +147,16 @@ fn plain_monitor_prints_one_line_per_interval() {
             "--interval",
             "0.5",
             "--duration",
-            "2.2",
+            "3.5",
         ],
         &[],
     );
+    // The shock only after the monitor is listening (its first line): the trigger sees it.
+    let start = Instant::now();
+    while rig.proc(m).stdout_text().is_empty() {
+        assert!(start.elapsed() < Duration::from_secs(10), "{}", rig.logs());
+        std::thread::sleep(Duration::from_millis(10));
+    }
     rig.plant(&[
         "--pulse",
         "versed-sine",
@@ -161,8 +167,9 @@ fn plain_monitor_prints_one_line_per_interval() {
     ]);
     rig.wait(m, Duration::from_secs(20));
     let out = rig.proc(m).stdout_text();
-    let lines: Vec<&str> = out.lines().collect();
-    assert!(lines.len() >= 3, "{out}");
+    let (shots, lines): (Vec<&str>, Vec<&str>) =
+        out.lines().partition(|l| l.starts_with("shock window:"));
+    assert!(lines.len() >= 5, "{out}");
     for l in &lines {
         assert!(
             l.contains("stage=") && l.contains("rate=") && l.contains("lost="),
@@ -176,6 +183,26 @@ fn plain_monitor_prints_one_line_per_interval() {
             .any(|l| l.contains("rate=99") || l.contains("rate=100")),
         "{out}"
     );
+    // One pulse, one window: from the onset (the pulse starts at the plant's 0.2 s, the
+    // controller detects it within its onset delay) to the settle.
+    assert_eq!(shots.len(), 1, "{out}");
+    let field = |k: &str| -> f64 {
+        let v = shots[0]
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix(k))
+            .unwrap_or_else(|| panic!("{k} in {}", shots[0]));
+        v.trim_end_matches('s').parse().unwrap()
+    };
+    let onset = field("t=");
+    assert!((0.2..0.25).contains(&onset), "{}", shots[0]);
+    assert!(shots[0].contains("end=settled"), "{}", shots[0]);
+    let duration = field("duration=");
+    assert!(0.05 < duration && duration < 5.0, "{}", shots[0]);
+    // The versed-sine's peak base acceleration ξc/2·(2π/τ)²: 16 m/s² for ξc 0.5 mm and
+    // τ = 0.44 T_on of the nylon 12 V preset; sensor noise and sampling move it little.
+    let peak = field("peak_base_mps2=");
+    assert!((12.0..20.0).contains(&peak), "{}", shots[0]);
+    assert!(field("peak_disp_mm=") > 0.0);
 }
 
 #[test]
@@ -231,6 +258,11 @@ fn monitor_on_a_terminal_ends_when_it_goes_away_and_on_every_signal() {
                 libc::_exit(127);
             }
         }
+        // forkpty's master is inherited across exec: a process another test starts now
+        // (doctor --qualify runs for seconds) would hold the terminal open after this test
+        // closes it, and the monitor would never see it go away.
+        // SAFETY: fcntl on the descriptor forkpty just returned.
+        unsafe { libc::fcntl(master, libc::F_SETFD, libc::FD_CLOEXEC) };
         // The terminal's other end reads everything (a full pty would block the monitor).
         let hang_up = Arc::new(AtomicBool::new(false));
         let h = hang_up.clone();
@@ -466,4 +498,128 @@ fn doctor_names_what_the_pc_lacks_and_finds_a_crashed_rigd() {
             .contains("rigctl clean"),
         "{verdict}"
     );
+}
+
+/// Files of iceoryx2 prefix `prefix` in /dev/shm and /tmp/iceoryx2 (recursively).
+fn resources_of(prefix: &str) -> Vec<String> {
+    fn walk(dir: &std::path::Path, prefix: &str, found: &mut Vec<String>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let path = e.path();
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                found.push(path.display().to_string());
+            } else if path.is_dir() {
+                walk(&path, prefix, found);
+            }
+        }
+    }
+    let mut found = Vec::new();
+    for root in ["/dev/shm", "/tmp/iceoryx2"] {
+        walk(std::path::Path::new(root), prefix, &mut found);
+    }
+    found
+}
+
+#[test]
+fn doctor_qualifies_the_latency_on_a_private_rig_and_removes_it() {
+    let rig = Rig::new("qualify");
+    let out = rig.rigctl(&["doctor", "--qualify", "1", "--json"]);
+    let (_, stderr) = text(&out);
+    // The verdict is this machine's: pass or fail, but a verdict (not an error, code 2+).
+    assert!(matches!(out.status.code(), Some(0 | 1)), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("doctor JSON");
+    let check = v["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == "latency_qualification")
+        .expect("the qualification's check")
+        .clone();
+    let ok = check["ok"].as_bool().unwrap();
+    assert_eq!(ok, check["fix"].as_str().unwrap().is_empty(), "{check}");
+    assert!(
+        check["detail"].as_str().unwrap().contains("p99.9"),
+        "{check}"
+    );
+    if !ok {
+        assert!(
+            v["verdict"]
+                .as_str()
+                .unwrap()
+                .contains("latency_qualification")
+        );
+    }
+    let q = &v["qualification"];
+    let f = |k: &str| {
+        let x = q[k].as_f64().unwrap_or_else(|| panic!("{k} in {q}"));
+        assert!(x.is_finite(), "{k} = {x}");
+        x
+    };
+    assert_eq!(f("sample_rate_hz"), 10_000.0, "rigd's default rate");
+    // One sample per due time, a late wake-up catches up: exactly rate × seconds, the
+    // 0.25 s warm-up apart.
+    assert_eq!(q["samples"].as_u64(), Some(10_000), "{q}");
+    // The echo's buffer holds 100 ms of samples: only a longer stall loses answers.
+    let answered = q["answered"].as_u64().unwrap();
+    assert!(answered >= 9_000, "{q}");
+    assert!(q["late"].as_u64().unwrap() <= 10_000);
+    let (p50, p99, p999, max) = (f("p50_us"), f("p99_us"), f("p999_us"), f("max_us"));
+    assert!(
+        0.0 < p50 && p50 <= p99 && p99 <= p999 && p999 <= max,
+        "{p50} {p99} {p999} {max}"
+    );
+    // Through two threads' wake-ups and the transport, well below a second.
+    assert!(max < 1e6, "{max}");
+    // rigd's default configuration (nylon 12 V): the limit rigd's status reports (> 5 ms).
+    assert!(f("delay_limit_ms") > 5.0, "{q}");
+    assert_eq!(q["ok"].as_bool(), Some(ok));
+    // Its private rig is gone with every file.
+    let private = q["rig"].as_str().unwrap();
+    assert!(private.starts_with("qualify-"), "{private}");
+    let left = resources_of(&format!("rig_{private}_"));
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
+fn an_interrupted_qualification_removes_its_private_rig() {
+    let mut rig = Rig::new("qualifyterm");
+    let name = rig.name.clone();
+    let q = rig.spawn(
+        "doctor",
+        "rigctl",
+        &["doctor", "--rig", &name, "--qualify", "60"],
+        &[],
+    );
+    let prefix = format!("rig_qualify-{}_", rig.proc(q).pid());
+    let start = Instant::now();
+    while resources_of(&prefix).is_empty() {
+        assert!(start.elapsed() < Duration::from_secs(10), "{}", rig.logs());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    rig.proc(q).signal(libc::SIGTERM);
+    let st = rig.wait(q, Duration::from_secs(10));
+    assert_eq!(st.code(), Some(1), "{}", rig.logs());
+    let err = rig.proc(q).stderr_text();
+    assert!(err.contains("qualification interrupted after"), "{err}");
+    let left = resources_of(&prefix);
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
+fn doctor_refuses_a_qualification_length_that_is_not_one() {
+    let rig = Rig::new("qualifybad");
+    for bad in ["0", "-1", "3601", "inf", "NaN", "ten"] {
+        let out = rig.rigctl(&["doctor", &format!("--qualify={bad}")]);
+        let (stdout, stderr) = text(&out);
+        assert_eq!(out.status.code(), Some(2), "{bad}: {stdout}{stderr}");
+        assert!(
+            stderr.contains("--qualify") && stderr.contains("seconds")
+                || stderr.contains("at most 3600 s"),
+            "{bad}: {stderr}"
+        );
+        assert!(stdout.is_empty(), "{bad}: nothing checked: {stdout}");
+    }
 }
