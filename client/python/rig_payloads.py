@@ -14,7 +14,7 @@ EVENT_TEXT_LEN = 128
 
 
 class AccelSample(ctypes.Structure):
-    """rig.AccelSample.v1"""
+    """rig.AccelSample.v2"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("t_ns", ctypes.c_uint64),
@@ -27,7 +27,7 @@ class AccelSample(ctypes.Structure):
 
 
 class CoilCommand(ctypes.Structure):
-    """rig.CoilCommand.v1"""
+    """rig.CoilCommand.v2"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("answers_seq", ctypes.c_uint64),
@@ -42,7 +42,7 @@ class CoilCommand(ctypes.Structure):
 
 
 class Telemetry(ctypes.Structure):
-    """rig.Telemetry.v1"""
+    """rig.Telemetry.v2"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("t_ns", ctypes.c_uint64),
@@ -69,11 +69,12 @@ class Telemetry(ctypes.Structure):
         ("mode", ctypes.c_uint32),
         ("flags", ctypes.c_uint32),
         ("fault", ctypes.c_uint32),
+        ("coil_temperature_c", ctypes.c_double),
     ]
 
 
 class Event(ctypes.Structure):
-    """rig.Event.v1"""
+    """rig.Event.v2"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("sample_seq", ctypes.c_uint64),
@@ -92,7 +93,7 @@ class Event(ctypes.Structure):
 
 
 class RigStatus(ctypes.Structure):
-    """rig.RigStatus.v1"""
+    """rig.RigStatus.v2"""
     _fields_ = [
         ("last_seq", ctypes.c_uint64),
         ("last_t_ns", ctypes.c_uint64),
@@ -119,11 +120,28 @@ class RigStatus(ctypes.Structure):
         ("fault", ctypes.c_uint32),
         ("samples_flowing", ctypes.c_uint32),
         ("realtime", ctypes.c_uint32),
+        ("ident_f_on_hz", ctypes.c_double),
+        ("ident_f_off_hz", ctypes.c_double),
+        ("ident_sigma", ctypes.c_double),
+        ("ident_zeta_on", ctypes.c_double),
+        ("ident_zeta_off", ctypes.c_double),
+        ("ident_zeta_eq", ctypes.c_double),
+        ("ident_f_on_sd_hz", ctypes.c_double),
+        ("ident_f_off_sd_hz", ctypes.c_double),
+        ("ident_sigma_sd", ctypes.c_double),
+        ("ident_switch_offset_s", ctypes.c_double),
+        ("coil_temperature_c", ctypes.c_double),
+        ("coil_power_w", ctypes.c_double),
+        ("ident_samples", ctypes.c_uint64),
+        ("ident_decays", ctypes.c_uint32),
+        ("ident_flags", ctypes.c_uint32),
+        ("thermal_state", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
     ]
 
 
 class SimTruth(ctypes.Structure):
-    """rig.SimTruth.v1"""
+    """rig.SimTruth.v2"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("t_ns", ctypes.c_uint64),
@@ -146,7 +164,7 @@ class SimTruth(ctypes.Structure):
 
 
 class DaqStatus(ctypes.Structure):
-    """rig.DaqStatus.v1"""
+    """rig.DaqStatus.v2"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("mono_ns", ctypes.c_uint64),

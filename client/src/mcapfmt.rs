@@ -79,7 +79,8 @@ pub const TELEMETRY: Stream = Stream {
         mass_vel_mps: F64, base_disp_m: F64, base_vel_mps: F64, rel_disp_m: F64, energy_j: F64,
         decay_ratio: F64, zeta_eq: F64, period_s: F64, coil_level: F64, compute_ns: U64,
         sample_age_ns: U64, switch_count: U64, lost_samples: U64, rejected_samples: U64,
-        version: U32, stage: U32, coil_state: U32, mode: U32, flags: U32, fault: U32),
+        version: U32, stage: U32, coil_state: U32, mode: U32, flags: U32, fault: U32,
+        coil_temperature_c: F64),
     size: size_of::<Telemetry>(),
 };
 
@@ -99,7 +100,12 @@ pub const STATUS: Stream = Stream {
         switch_count: U64, events: U64, uptime_s: F64, sample_rate_hz: F64, sigma: F64,
         zeta_eq_theory: F64, zeta_eq_live: F64, actuation_delay_s: F64, delay_limit_s: F64, measured_delay_s: F64,
         compute_p99_ns: U64, compute_max_ns: U64, version: U32, stage: U32, mode: U32,
-        coil_state: U32, armed: U32, fault: U32, samples_flowing: U32, realtime: U32),
+        coil_state: U32, armed: U32, fault: U32, samples_flowing: U32, realtime: U32,
+        ident_f_on_hz: F64, ident_f_off_hz: F64, ident_sigma: F64, ident_zeta_on: F64,
+        ident_zeta_off: F64, ident_zeta_eq: F64, ident_f_on_sd_hz: F64, ident_f_off_sd_hz: F64,
+        ident_sigma_sd: F64, ident_switch_offset_s: F64, coil_temperature_c: F64,
+        coil_power_w: F64, ident_samples: U64, ident_decays: U32, ident_flags: U32,
+        thermal_state: U32, reserved: U32),
     size: size_of::<RigStatus>(),
 };
 

@@ -9,7 +9,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the shared-memory payload layouts. Every payload carries it in `version`.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Fixed-capacity, NUL-padded UTF-8 text inside a payload.
 ///
@@ -240,7 +240,7 @@ pub mod sample_flags {
 
 /// One accelerometer sample: `<rig>/accel`, source (rig-daq or plant-sim) → rigd.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.AccelSample.v1")]
+#[type_name("rig.AccelSample.v2")]
 #[repr(C)]
 pub struct AccelSample {
     /// Sample sequence number from the source; consecutive samples differ by one.
@@ -261,7 +261,7 @@ pub struct AccelSample {
 
 /// One coil command: `<rig>/coil`, rigd → source. Exactly one publisher per rig.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.CoilCommand.v1")]
+#[type_name("rig.CoilCommand.v2")]
 #[repr(C)]
 pub struct CoilCommand {
     /// Command sequence number (rigd's counter).
@@ -284,6 +284,14 @@ pub struct CoilCommand {
     pub stage: u32,
 }
 
+/// Identification flags (`RigStatus::ident_flags`).
+pub mod ident_flags {
+    /// The identified rig leaves the configured model by more than `identify.margin`.
+    pub const MODEL_MISMATCH: u32 = 1 << 0;
+    /// The last decay could not be fitted (too short, one state only, no convergence).
+    pub const LAST_FIT_FAILED: u32 = 1 << 1;
+}
+
 /// Telemetry flags (`Telemetry::flags`).
 pub mod telemetry_flags {
     /// The sample was rejected by conditioning (NaN or saturated); estimates were held.
@@ -298,7 +306,7 @@ pub mod telemetry_flags {
 
 /// Per-sample controller state: `<rig>/telemetry`, rigd → rigctl and recorders.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.Telemetry.v1")]
+#[type_name("rig.Telemetry.v2")]
 #[repr(C)]
 pub struct Telemetry {
     /// Sequence number of the sample this row describes.
@@ -351,6 +359,8 @@ pub struct Telemetry {
     pub flags: u32,
     /// [`FaultCode`] latched (0 = none).
     pub fault: u32,
+    /// Estimated coil winding temperature (the thermal model of `[coil]`), °C.
+    pub coil_temperature_c: f64,
 }
 
 /// Capacity of [`Event::text`], bytes.
@@ -358,7 +368,7 @@ pub const EVENT_TEXT_LEN: usize = 128;
 
 /// A stage change, switch, alarm or fault: `<rig>/events` (with history), rigd → rigctl.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rig.Event.v1")]
+#[type_name("rig.Event.v2")]
 #[repr(C)]
 pub struct Event {
     /// Event sequence number (rigd's counter, from 0).
@@ -411,7 +421,7 @@ impl Default for Event {
 
 /// Snapshot of the controller: `<rig>/status` (history 1) and inside every [`ControlResponse`].
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.RigStatus.v1")]
+#[type_name("rig.RigStatus.v2")]
 #[repr(C)]
 pub struct RigStatus {
     /// Sequence number of the last sample processed.
@@ -466,6 +476,41 @@ pub struct RigStatus {
     /// What the control thread got of its real-time options: [`crate::realtime::flags`]
     /// (this was padding before; 0 from an older rigd means "not reported").
     pub realtime: u32,
+    /// Online identification from the residual decays (0 until identified): natural
+    /// frequency with the coils on, Hz.
+    pub ident_f_on_hz: f64,
+    /// Natural frequency with the coils off, Hz.
+    pub ident_f_off_hz: f64,
+    /// Stiffness ratio σ = 1 − (f_off/f_on)² (5.1) of the identified frequencies.
+    pub ident_sigma: f64,
+    /// Damping ratio with the coils on.
+    pub ident_zeta_on: f64,
+    /// Damping ratio with the coils off.
+    pub ident_zeta_off: f64,
+    /// Theoretical residual-law `ζ_eq` (4.13) for the identified σ.
+    pub ident_zeta_eq: f64,
+    /// One standard deviation of `ident_f_on_hz`, Hz.
+    pub ident_f_on_sd_hz: f64,
+    /// One standard deviation of `ident_f_off_hz`, Hz.
+    pub ident_f_off_sd_hz: f64,
+    /// One standard deviation of `ident_sigma`.
+    pub ident_sigma_sd: f64,
+    /// How much later the coils switched than the actuation delay in use says, s.
+    pub ident_switch_offset_s: f64,
+    /// Estimated coil winding temperature (the thermal model of `[coil]`), °C.
+    pub coil_temperature_c: f64,
+    /// Electrical power in the coils at the commanded level, W.
+    pub coil_power_w: f64,
+    /// Samples in the decays the identification used.
+    pub ident_samples: u64,
+    /// Decays the identification used.
+    pub ident_decays: u32,
+    /// Bit set of [`ident_flags`].
+    pub ident_flags: u32,
+    /// Thermal guard: 0 normal, 1 above the warning, 2 above the maximum (fault latched).
+    pub thermal_state: u32,
+    /// Zero; keeps the payload a multiple of 8 bytes.
+    pub reserved: u32,
 }
 
 /// Capacity of [`ControlRequest::key`], bytes.
@@ -475,7 +520,7 @@ pub const CONTROL_MESSAGE_LEN: usize = 160;
 
 /// An operator command: `<rig>/control` request, rigctl → rigd.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rig.ControlRequest.v1")]
+#[type_name("rig.ControlRequest.v2")]
 #[repr(C)]
 pub struct ControlRequest {
     /// Client-chosen id, echoed in the response.
@@ -511,7 +556,7 @@ impl ControlRequest {
 
 /// The answer to a [`ControlRequest`]: `<rig>/control` response, rigd → rigctl.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rig.ControlResponse.v1")]
+#[type_name("rig.ControlResponse.v2")]
 #[repr(C)]
 pub struct ControlResponse {
     /// The request's id.
@@ -543,7 +588,7 @@ impl Default for ControlResponse {
 
 /// Simulator ground truth for one sample: `<rig>/truth`, plant-sim → tests and rigctl.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.SimTruth.v1")]
+#[type_name("rig.SimTruth.v2")]
 #[repr(C)]
 pub struct SimTruth {
     /// Sequence number of the sample published at the same instant.
@@ -584,7 +629,7 @@ pub struct SimTruth {
 
 /// Serial link counters of rig-daq: `<rig>/daq_status` (history 1), rig-daq → rigctl, tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.DaqStatus.v1")]
+#[type_name("rig.DaqStatus.v2")]
 #[repr(C)]
 pub struct DaqStatus {
     /// Status message counter.
@@ -653,7 +698,7 @@ mod tests {
 
     #[test]
     fn telemetry_layout() {
-        assert_eq!(size_of::<Telemetry>(), 176);
+        assert_eq!(size_of::<Telemetry>(), 184);
         assert_eq!(align_of::<Telemetry>(), 8);
         assert_eq!(offset_of!(Telemetry, base_accel_mps2), 16);
         assert_eq!(offset_of!(Telemetry, mass_disp_m), 32);
@@ -668,6 +713,7 @@ mod tests {
         assert_eq!(offset_of!(Telemetry, mode), 164);
         assert_eq!(offset_of!(Telemetry, flags), 168);
         assert_eq!(offset_of!(Telemetry, fault), 172);
+        assert_eq!(offset_of!(Telemetry, coil_temperature_c), 176);
     }
 
     #[test]
@@ -684,7 +730,13 @@ mod tests {
 
     #[test]
     fn status_and_control_layout() {
-        assert_eq!(size_of::<RigStatus>(), 168);
+        assert_eq!(size_of::<RigStatus>(), 288);
+        assert_eq!(offset_of!(RigStatus, realtime), 164);
+        assert_eq!(offset_of!(RigStatus, ident_f_on_hz), 168);
+        assert_eq!(offset_of!(RigStatus, coil_temperature_c), 248);
+        assert_eq!(offset_of!(RigStatus, ident_samples), 264);
+        assert_eq!(offset_of!(RigStatus, ident_decays), 272);
+        assert_eq!(offset_of!(RigStatus, reserved), 284);
         assert_eq!(offset_of!(RigStatus, uptime_s), 56);
         assert_eq!(offset_of!(RigStatus, measured_delay_s), 112);
         assert_eq!(offset_of!(RigStatus, compute_p99_ns), 120);
@@ -693,11 +745,11 @@ mod tests {
         assert_eq!(size_of::<ControlRequest>(), 80);
         assert_eq!(offset_of!(ControlRequest, op), 20);
         assert_eq!(offset_of!(ControlRequest, key), 32);
-        assert_eq!(size_of::<ControlResponse>(), 352);
+        assert_eq!(size_of::<ControlResponse>(), 472);
         assert_eq!(offset_of!(ControlResponse, status), 16);
-        assert_eq!(offset_of!(ControlResponse, version), 184);
-        assert_eq!(offset_of!(ControlResponse, error), 188);
-        assert_eq!(offset_of!(ControlResponse, message), 192);
+        assert_eq!(offset_of!(ControlResponse, version), 304);
+        assert_eq!(offset_of!(ControlResponse, error), 308);
+        assert_eq!(offset_of!(ControlResponse, message), 312);
     }
 
     #[test]

@@ -87,6 +87,8 @@ pub struct Report {
     pub fault: FaultCode,
     /// `rig_protocol::telemetry_flags`.
     pub flags: u32,
+    /// The coil winding temperature of the thermal model, °C.
+    pub coil_temperature_c: f64,
 }
 
 impl Report {
@@ -111,6 +113,7 @@ impl Report {
         mode: Mode::Combined,
         fault: FaultCode::None,
         flags: 0,
+        coil_temperature_c: 0.0,
     };
 }
 
@@ -128,6 +131,42 @@ pub struct Status {
     pub armed: bool,
     pub fault: FaultCode,
     pub samples_flowing: bool,
+    pub identified: Identified,
+    pub thermal: Thermal,
+}
+
+/// The rig as the residual decays identify it (all zero until a decay was fitted).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Identified {
+    pub f_on_hz: f64,
+    pub f_off_hz: f64,
+    /// σ = 1 − (f_off/f_on)² (5.1).
+    pub sigma: f64,
+    pub zeta_on: f64,
+    pub zeta_off: f64,
+    /// ζ_eq (4.13) for the identified σ.
+    pub zeta_eq: f64,
+    /// One standard deviation of f_on, f_off, σ.
+    pub f_on_sd_hz: f64,
+    pub f_off_sd_hz: f64,
+    pub sigma_sd: f64,
+    /// The coils switched this much later than the delay in use says, s.
+    pub switch_offset_s: f64,
+    pub samples: u64,
+    pub decays: u32,
+    /// `rig_protocol::ident_flags`.
+    pub flags: u32,
+}
+
+/// The coils' thermal state.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Thermal {
+    /// Winding temperature of the model, °C.
+    pub temperature_c: f64,
+    /// Electrical power at the commanded level, W.
+    pub power_w: f64,
+    /// 0 normal, 1 above the warning, 2 above the maximum.
+    pub state: u32,
 }
 
 /// The stiffness ratio and the equivalent damping it gives.

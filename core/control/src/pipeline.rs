@@ -14,7 +14,8 @@ use crate::intake::{Arrival, Intake, SampleIn};
 use crate::law::Law;
 use crate::monitor::Monitor;
 use crate::outcome::{
-    Command, Counters, Damping, Delays, Journal, Outcome, Recorder, Report, Status,
+    Command, Counters, Damping, Delays, Identified, Journal, Outcome, Recorder, Report, Status,
+    Thermal,
 };
 use crate::residual::LiveDecay;
 use crate::stages::{Operator, Parts, Refusal, Sample, StageMachine};
@@ -87,6 +88,10 @@ pub struct Pipeline {
     predicted: bool,
     delay_limit_s: f64,
     zeta_eq_theory: f64,
+    /// The last identification of the rig from its residual decays.
+    identified: Identified,
+    /// The coils' thermal state.
+    thermal: Thermal,
 }
 
 impl Pipeline {
@@ -117,6 +122,8 @@ impl Pipeline {
             predicted: false,
             delay_limit_s: delay_limit_s(&cfg),
             zeta_eq_theory: rig_model::theory::zeta_eq(rig.sigma()),
+            identified: Identified::default(),
+            thermal: Thermal::default(),
             rig,
             cfg: Box::new(cfg),
         };
@@ -508,6 +515,7 @@ impl Pipeline {
             mode: self.stages.mode(),
             fault: self.stages.fault(),
             flags,
+            coil_temperature_c: self.thermal.temperature_c,
         };
     }
 
@@ -640,6 +648,8 @@ impl Pipeline {
             armed: self.stages.armed(),
             fault: self.stages.fault(),
             samples_flowing: self.intake.flowing(),
+            identified: self.identified,
+            thermal: self.thermal,
         }
     }
 

@@ -55,6 +55,7 @@ pub fn telemetry(r: &Report, compute_ns: u64, sample_age_ns: u64) -> Telemetry {
         mode: r.mode as u32,
         flags: r.flags,
         fault: r.fault as u32,
+        coil_temperature_c: r.coil_temperature_c,
     }
 }
 
@@ -121,6 +122,23 @@ pub fn status(s: &Status, timing: &StatusTiming) -> RigStatus {
         fault: s.fault as u32,
         samples_flowing: s.samples_flowing as u32,
         realtime: timing.realtime,
+        ident_f_on_hz: s.identified.f_on_hz,
+        ident_f_off_hz: s.identified.f_off_hz,
+        ident_sigma: s.identified.sigma,
+        ident_zeta_on: s.identified.zeta_on,
+        ident_zeta_off: s.identified.zeta_off,
+        ident_zeta_eq: s.identified.zeta_eq,
+        ident_f_on_sd_hz: s.identified.f_on_sd_hz,
+        ident_f_off_sd_hz: s.identified.f_off_sd_hz,
+        ident_sigma_sd: s.identified.sigma_sd,
+        ident_switch_offset_s: s.identified.switch_offset_s,
+        coil_temperature_c: s.thermal.temperature_c,
+        coil_power_w: s.thermal.power_w,
+        ident_samples: s.identified.samples,
+        ident_decays: s.identified.decays,
+        ident_flags: s.identified.flags,
+        thermal_state: s.thermal.state,
+        reserved: 0,
     }
 }
 
