@@ -15,7 +15,7 @@ pub mod serve;
 pub mod trigger;
 
 use rig_protocol::realtime::flags as rt;
-use rig_protocol::{CoilState, FaultCode, Mode, RigStatus, Stage};
+use rig_protocol::{CoilState, FaultCode, Mode, RigStatus, Stage, ident_flags};
 use serde_json::{Value, json};
 
 fn name<T: Copy>(v: Option<T>, f: fn(T) -> &'static str) -> &'static str {
@@ -62,7 +62,38 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         s.compute_max_ns as f64 / 1e3,
         s.uptime_s,
         realtime_text(s.realtime)
-    )
+    ) + &identified_text(s)
+}
+
+/// The online identification's line (and the mismatch), empty until a decay was fitted.
+fn identified_text(s: &RigStatus) -> String {
+    if s.ident_decays == 0 {
+        return "identified: not yet (after the first residual decay)\n".into();
+    }
+    let mut t = format!(
+        "identified ({} decay(s), {} samples): f_on {:.2} ± {:.2} Hz, f_off {:.2} ± {:.2} Hz, \
+         σ {:.3} ± {:.3}, ζ on {:.3} off {:.3}, ζ_eq {:.3}; coils switch {:+.2} ms from the delay in use\n",
+        s.ident_decays,
+        s.ident_samples,
+        s.ident_f_on_hz,
+        s.ident_f_on_sd_hz,
+        s.ident_f_off_hz,
+        s.ident_f_off_sd_hz,
+        s.ident_sigma,
+        s.ident_sigma_sd,
+        s.ident_zeta_on,
+        s.ident_zeta_off,
+        s.ident_zeta_eq,
+        s.ident_switch_offset_s * 1e3,
+    );
+    if s.ident_flags & ident_flags::MODEL_MISMATCH != 0 {
+        t += &format!(
+            "MODEL MISMATCH: the rig is not the configured one (σ {:.3} configured); the \
+             suggested [rig] settings are in the model-mismatch event (rigctl events --alarms)\n",
+            s.sigma
+        );
+    }
+    t
 }
 
 fn realtime_text(bits: u32) -> String {
@@ -99,6 +130,22 @@ pub fn status_json(rig: &str, s: &RigStatus) -> Value {
         "compute_p99_ns": s.compute_p99_ns,
         "compute_max_ns": s.compute_max_ns,
         "uptime_s": s.uptime_s,
+        "identified": if s.ident_decays == 0 { Value::Null } else { json!({
+            "f_on_hz": s.ident_f_on_hz,
+            "f_off_hz": s.ident_f_off_hz,
+            "sigma": s.ident_sigma,
+            "zeta_on": s.ident_zeta_on,
+            "zeta_off": s.ident_zeta_off,
+            "zeta_eq": s.ident_zeta_eq,
+            "f_on_sd_hz": s.ident_f_on_sd_hz,
+            "f_off_sd_hz": s.ident_f_off_sd_hz,
+            "sigma_sd": s.ident_sigma_sd,
+            "switch_offset_s": s.ident_switch_offset_s,
+            "samples": s.ident_samples,
+            "decays": s.ident_decays,
+            "model_mismatch": s.ident_flags & ident_flags::MODEL_MISMATCH != 0,
+            "last_fit_failed": s.ident_flags & ident_flags::LAST_FIT_FAILED != 0,
+        })},
         "realtime": {
             "fifo": s.realtime & rt::FIFO != 0,
             "memory_locked": s.realtime & rt::MEMORY_LOCKED != 0,

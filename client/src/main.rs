@@ -177,7 +177,12 @@ fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
             if alarms
                 && !matches!(
                     kind,
-                    Some(EventKind::Fault | EventKind::Alarm | EventKind::SamplesStopped)
+                    Some(
+                        EventKind::Fault
+                            | EventKind::Alarm
+                            | EventKind::SamplesStopped
+                            | EventKind::ModelMismatch
+                    )
                 )
             {
                 continue;

@@ -2,6 +2,7 @@
 //! function that wires them together (used by the `rigd` binary and by the demo, `tests/demo`).
 
 pub mod daq;
+pub mod ident;
 pub mod notify;
 pub mod rt;
 pub mod server;
@@ -32,6 +33,7 @@ pub struct Daemon {
     pub rt_report: String,
     rt: Running<rt::RtTask>,
     server: Running<server::ServerTask>,
+    ident: Running<ident::IdentTask>,
 }
 
 /// Starts the control thread and the server; returns once both have created their ports,
@@ -41,7 +43,13 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
     let status = Arc::new(ArrayQueue::new(1));
     let (req_tx, req_rx) = bounded(16);
     let (resp_tx, resp_rx) = bounded(16);
+    let (feed_tx, feed_rx) = bounded(ident::FEED_QUEUE);
+    let (fits_tx, fits_rx) = bounded(8);
     let shared = Arc::new(rt::RtShared::default());
+    let model = rig_control::identify::model_of(&cfg.rig.params());
+    let (ident, ()) = lifecycle::spawn("rigd-identify", stop.clone(), move || {
+        Ok(ident::IdentTask::new(feed_rx, fits_tx, model))
+    })?;
 
     let rt_opts = rt::RtOptions {
         rig: opt.rig.clone(),
@@ -55,6 +63,8 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         status: status.clone(),
         requests: req_rx,
         responses: resp_tx,
+        ident_feed: feed_tx,
+        ident_fits: fits_rx,
     };
     let (rt_cfg, rt_shared) = (cfg.clone(), shared.clone());
     let (rt, report) = lifecycle::spawn("rigd-control", stop.clone(), move || {
@@ -85,6 +95,7 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         rt_report: report.one_line(),
         rt,
         server,
+        ident,
     })
 }
 
@@ -95,6 +106,7 @@ impl Daemon {
         let rt = self.rt.join();
         self.stop.store(true, Ordering::Relaxed);
         let _ = self.server.join();
+        let _ = self.ident.join();
         match rt {
             Ok(Ok(())) => Ok(()),
             Ok(Err(never)) => match never {},

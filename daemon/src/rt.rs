@@ -19,6 +19,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use rig_control::config::{Config, WaitMode};
+use rig_control::decayfit::DecayFit;
+use rig_control::identify::Feed;
 use rig_control::publish::{self, StatusTiming};
 use rig_control::{Command, Operator, Outcome, Pipeline, Refusal, SampleIn};
 use rig_protocol::lifecycle::{
@@ -62,6 +64,9 @@ pub struct RtChannels {
     pub status: Arc<ArrayQueue<RigStatus>>,
     pub requests: Receiver<ToRt>,
     pub responses: Sender<FromRt>,
+    /// The samples of the residual decays to the identification thread, its fits back.
+    pub ident_feed: Sender<Feed>,
+    pub ident_fits: Receiver<Option<DecayFit>>,
 }
 
 /// Counters the control thread shares (read by the server for logs and the demo).
@@ -167,6 +172,8 @@ pub struct RtTask {
     last_sample: Instant,
     last_turn: Instant,
     timeout_ns: u64,
+    /// A feed could not be queued: the identification must drop the decay under way.
+    ident_abort: bool,
 }
 
 impl RtTask {
@@ -212,6 +219,7 @@ impl RtTask {
             last_status: now - Duration::from_secs(1),
             last_sample: now,
             last_turn: now,
+            ident_abort: false,
         })
     }
 
@@ -360,6 +368,28 @@ impl RtTask {
                     .send_copy(publish::telemetry(&self.out.report, compute, age));
             self.push_events();
             self.window_samples += 1;
+            self.feed_identification();
+        }
+    }
+
+    /// The sample's part of a residual decay to the identification thread (never waits).
+    fn feed_identification(&mut self) {
+        let f = self.out.ident;
+        if f == Feed::None {
+            return;
+        }
+        if self.ident_abort {
+            self.ident_abort = self.ch.ident_feed.try_send(Feed::Abort).is_err();
+        } else if self.ch.ident_feed.try_send(f).is_err() {
+            self.ident_abort = true;
+        }
+    }
+
+    /// The identification thread's fits, between samples.
+    fn take_fits(&mut self) {
+        while let Ok(fit) = self.ch.ident_fits.try_recv() {
+            self.pipe.identified(fit.as_ref(), &mut self.out);
+            self.push_events();
         }
     }
 
@@ -423,6 +453,7 @@ impl Task for RtTask {
     fn process(&mut self) -> Result<Flow, Infallible> {
         self.check_stall();
         self.serve_requests();
+        self.take_fits();
         if self.take_samples() == 0 {
             self.idle();
         }

@@ -162,6 +162,12 @@ u32_enum! {
         Lifecycle = 7 => "lifecycle",
         /// An operator command (arm, disarm, reset).
         Operator = 8 => "operator",
+        /// A residual decay identified the rig (`value_a` f_on Hz, `value_b` f_off Hz).
+        Identified = 9 => "identified",
+        /// The identified rig left the configured model by more than `monitor.model_margin`
+        /// (`value_a`, `value_b`: relative deviation of f_on, f_off); the text suggests the
+        /// `[rig]` settings.
+        ModelMismatch = 10 => "model-mismatch",
     }
 }
 

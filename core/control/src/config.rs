@@ -275,6 +275,10 @@ pub struct MonitorConfig {
     pub max_switches_per_period: u32,
     /// Estimated displacement beyond this latches a fault (rattle space), m.
     pub max_displacement_m: f64,
+    /// An identified natural frequency (either coil state) further than this share from the
+    /// configured rig's raises a model-mismatch event (a wire broke, a coil failed, the mass
+    /// changed); 0.05 is well above the identification's own error (0.1-1 %).
+    pub model_margin: f64,
 }
 
 impl Default for MonitorConfig {
@@ -284,6 +288,7 @@ impl Default for MonitorConfig {
             growth_ratio: 1.02,
             max_switches_per_period: 8,
             max_displacement_m: 5e-3,
+            model_margin: 0.05,
         }
     }
 }
@@ -674,6 +679,13 @@ impl Config {
             1.0,
             "[1e-6, 1] m",
         )?;
+        range(
+            "monitor.model_margin",
+            m.model_margin,
+            0.005,
+            1.0,
+            "[0.005, 1]",
+        )?;
         if self.safety.sample_timeout_ms == 0 || self.safety.sample_timeout_ms > 60_000 {
             return Err(out_of_range(
                 "safety.sample_timeout_ms",
@@ -821,6 +833,7 @@ pub const RUNTIME_KEYS: &[&str] = &[
     "monitor.growth_half_cycles",
     "monitor.growth_ratio",
     "monitor.max_switches_per_period",
+    "monitor.model_margin",
     "control.rearm_after_s",
 ];
 
@@ -849,6 +862,7 @@ impl Config {
             "monitor.growth_half_cycles" => self.monitor.growth_half_cycles as f64,
             "monitor.growth_ratio" => self.monitor.growth_ratio,
             "monitor.max_switches_per_period" => self.monitor.max_switches_per_period as f64,
+            "monitor.model_margin" => self.monitor.model_margin,
             "control.rearm_after_s" => self.control.rearm_after_s,
             _ => return Err(ConfigError::UnknownKey(key.into())),
         })
@@ -898,6 +912,7 @@ impl Config {
             "monitor.growth_half_cycles" => c.monitor.growth_half_cycles = int(value)?,
             "monitor.growth_ratio" => c.monitor.growth_ratio = value,
             "monitor.max_switches_per_period" => c.monitor.max_switches_per_period = int(value)?,
+            "monitor.model_margin" => c.monitor.model_margin = value,
             "control.rearm_after_s" => c.control.rearm_after_s = value,
             _ => return Err(ConfigError::UnknownKey(key.into())),
         }

@@ -10,6 +10,7 @@ pub mod config;
 pub mod decayfit;
 pub mod delay;
 pub mod estimator;
+pub mod identify;
 pub mod intake;
 pub mod law;
 pub mod monitor;
@@ -21,6 +22,6 @@ pub mod stages;
 
 pub use config::{Config, ConfigError};
 pub use intake::SampleIn;
-pub use outcome::{Command, Counters, Event, Outcome, Report, Status};
+pub use outcome::{Command, Counters, Event, Identified, Outcome, Report, Status, Thermal};
 pub use pipeline::{Pipeline, delay_limit_s};
 pub use stages::{Operator, Refusal};

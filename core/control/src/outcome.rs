@@ -307,6 +307,8 @@ pub struct Outcome {
     /// The sample repeated one already processed (a lock-step resend): only the command is
     /// sent again, nothing else happened.
     pub duplicate: bool,
+    /// What the sample gives the online identification (the shell forwards it).
+    pub ident: crate::identify::Feed,
 }
 
 impl Default for Outcome {
@@ -316,6 +318,7 @@ impl Default for Outcome {
             report: Report::NONE,
             events: Events::default(),
             duplicate: false,
+            ident: crate::identify::Feed::None,
         }
     }
 }
@@ -331,6 +334,7 @@ impl Outcome {
     pub fn begin(&mut self) {
         self.events.n = 0;
         self.duplicate = false;
+        self.ident = crate::identify::Feed::None;
     }
 }
 

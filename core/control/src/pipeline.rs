@@ -4,12 +4,16 @@
 //! no I/O after construction.
 
 use rig_model::RigParams;
-use rig_protocol::{CoilState, CommandReason, EventKind, FaultCode, Stage, telemetry_flags};
+use rig_protocol::{
+    CoilState, CommandReason, EventKind, FaultCode, Stage, ident_flags, telemetry_flags,
+};
 
 use crate::condition::{Conditioner, Thresholds, Zeroed};
 use crate::config::Config;
+use crate::decayfit::DecayFit;
 use crate::delay::Delay;
 use crate::estimator::{Estimate, Estimator, Motion, Noise, Springs};
+use crate::identify::Splitter;
 use crate::intake::{Arrival, Intake, SampleIn};
 use crate::law::Law;
 use crate::monitor::Monitor;
@@ -90,9 +94,14 @@ pub struct Pipeline {
     zeta_eq_theory: f64,
     /// The last identification of the rig from its residual decays.
     identified: Identified,
+    /// Which samples make a residual decay for the identification.
+    splitter: Splitter,
     /// The coils' thermal state.
     thermal: Thermal,
 }
+
+/// Residual decays longer than this are identified in parts, s.
+const MAX_DECAY_S: f64 = 5.0;
 
 impl Pipeline {
     /// A controller for a validated configuration. The stability limit of the delay for the
@@ -123,6 +132,7 @@ impl Pipeline {
             delay_limit_s: delay_limit_s(&cfg),
             zeta_eq_theory: rig_model::theory::zeta_eq(rig.sigma()),
             identified: Identified::default(),
+            splitter: Splitter::new(cfg.timing.rate_hz, MAX_DECAY_S),
             thermal: Thermal::default(),
             rig,
             cfg: Box::new(cfg),
@@ -180,6 +190,89 @@ impl Pipeline {
         };
         self.command(s, &est, reason, out);
         self.report(s, &est, motion, self.flags(gap, !valid), out);
+        let free = valid && !gap && self.stages.stage() == Stage::Residual;
+        let dt = self.intake.period_s();
+        out.ident = self.splitter.feed(free, Some(acting), est.mass_accel, dt);
+    }
+
+    /// The configured rig's `(ω_on, ζ_on, ω_off, ζ_off)`: a start for the identification.
+    pub fn model(&self) -> [f64; 4] {
+        crate::identify::model_of(&self.rig)
+    }
+
+    /// A residual decay was fitted (None: it could not be): the identification in the status,
+    /// an `identified` event, and a `model-mismatch` event when the rig left the configured
+    /// model by more than `monitor.model_margin` (with the `[rig]` settings it suggests).
+    /// Between samples, like an operator command.
+    pub fn identified(&mut self, fit: Option<&DecayFit>, out: &mut Outcome) {
+        out.begin();
+        let Some(f) = fit else {
+            self.identified.flags |= ident_flags::LAST_FIT_FAILED;
+            return;
+        };
+        let tau = core::f64::consts::TAU;
+        let (sigma, sigma_sd) = f.sigma();
+        let was_mismatched = self.identified.flags & ident_flags::MODEL_MISMATCH != 0;
+        let mut id = Identified {
+            f_on_hz: f.on.omega / tau,
+            f_off_hz: f.off.omega / tau,
+            sigma,
+            zeta_on: f.on.zeta,
+            zeta_off: f.off.zeta,
+            zeta_eq: rig_model::theory::zeta_eq(sigma),
+            f_on_sd_hz: f.sd[0] / tau,
+            f_off_sd_hz: f.sd[2] / tau,
+            sigma_sd,
+            switch_offset_s: f.switch_offset_s,
+            samples: self.identified.samples + f.samples as u64,
+            decays: self.identified.decays + 1,
+            flags: 0,
+        };
+        let t = self.intake.last_t_ns();
+        let none = FaultCode::None;
+        self.record(
+            out,
+            EventKind::Identified,
+            t,
+            none,
+            (id.f_on_hz, id.f_off_hz),
+            format_args!(
+                "identified: f_on {:.2}±{:.2} Hz, f_off {:.2}±{:.2} Hz, σ {:.3}, ζ {:.3}/{:.3}",
+                id.f_on_hz,
+                id.f_on_sd_hz,
+                id.f_off_hz,
+                id.f_off_sd_hz,
+                sigma,
+                f.on.zeta,
+                f.off.zeta
+            ),
+        );
+        let d_on = f.on.omega / self.rig.omega_on() - 1.0;
+        let d_off = f.off.omega / self.rig.omega_off() - 1.0;
+        if d_on.abs().max(d_off.abs()) > self.cfg.monitor.model_margin {
+            id.flags |= ident_flags::MODEL_MISMATCH;
+            if !was_mismatched {
+                let m = self.cfg.rig.mass_kg;
+                self.record(
+                    out,
+                    EventKind::ModelMismatch,
+                    t,
+                    none,
+                    (d_on, d_off),
+                    format_args!(
+                        "f_on {:+.1} %, f_off {:+.1} % off the model: [rig] k_on_npm = {:.1}, \
+                         k_off_npm = {:.1}, zeta_on = {:.3}, zeta_off = {:.3}",
+                        100.0 * d_on,
+                        100.0 * d_off,
+                        m * f.on.omega * f.on.omega,
+                        m * f.off.omega * f.off.omega,
+                        f.on.zeta,
+                        f.off.zeta
+                    ),
+                );
+            }
+        }
+        self.identified = id;
     }
 
     /// Records an event stamped with the stage and coil now, for the last sample taken.

@@ -484,3 +484,131 @@ fn a_source_that_starts_again_is_a_new_session_and_duplicates_are_still_answered
     assert_eq!(zeroed, 2, "auto-zero again in the new session");
     assert_eq!(pipe.status().last_seq, 999);
 }
+
+/// Online identification (issue 14): the pipeline's feed through the collector, the fit back
+/// into the pipeline, as rigd's identification thread does; plant, sensors and noise as
+/// above. Returns the status's identification and the mismatch events' texts.
+fn identify_online(
+    configured: Preset,
+    plant_preset: Preset,
+) -> (rig_control::Identified, Vec<String>) {
+    use rig_control::config::RigConfig;
+    use rig_control::identify::Collector;
+    let cfg = Config {
+        rig: RigConfig::from_preset(configured),
+        ..Default::default()
+    };
+    // A hammer tap on the mass (plant-sim's `--pulse impulse`): its force is not part of a
+    // free decay, and the stretches it acts in must not be fitted as one.
+    let tap = Pulse::Hammer {
+        velocity_mps: 0.05,
+        width_s: 1e-3,
+    };
+    let mut plant = Plant::new(plant_preset.params(), tap, 0.1, 1.0);
+    let mut mass = Accelerometer::new(SensorParams::mass_default(), 11);
+    let mut base = Accelerometer::new(SensorParams::base_default(), 12);
+    let mut pipe = Pipeline::new(cfg);
+    let (mut out, mut between) = (Outcome::default(), Outcome::default());
+    pipe.operator(Operator::Arm, &mut out).unwrap();
+    let mut collector = Collector::default();
+    let mut mismatches = Vec::new();
+    for i in 0..(2.0 * RATE) as u64 {
+        let t = i as f64 / RATE;
+        plant.advance_to(t);
+        let o = plant.observe();
+        let s = SampleIn {
+            seq: i,
+            t_ns: (t * 1e9).round() as u64,
+            base_accel_mps2: base.measure(o.base.accel_mps2).accel_mps2,
+            mass_accel_mps2: mass.measure(o.vdd).accel_mps2,
+            flags: sample_flags::SIMULATED
+                | if o.coil_on() {
+                    sample_flags::COIL_ON
+                } else {
+                    0
+                },
+        };
+        pipe.process(&s, &mut out);
+        plant.schedule().at(t, out.command.level());
+        if let Some(fit) = collector.push(out.ident, Some(pipe.model())) {
+            pipe.identified(fit.as_ref(), &mut between);
+            for e in between.events() {
+                if e.kind == EventKind::ModelMismatch {
+                    mismatches.push(e.text().to_owned());
+                }
+            }
+        }
+    }
+    (pipe.status().identified, mismatches)
+}
+
+#[test]
+fn one_impulse_s_residual_decay_identifies_every_preset_online() {
+    for preset in [
+        Preset::Nylon12V,
+        Preset::Nylon18V,
+        Preset::Titanium12V,
+        Preset::Titanium18V,
+    ] {
+        let (id, mismatches) = identify_online(preset, preset);
+        let p = preset.params();
+        let tau = std::f64::consts::TAU;
+        let (f_on, f_off) = (p.omega_on() / tau, p.omega_off() / tau);
+        eprintln!(
+            "{preset:?}: f_on {:.3} ({f_on:.3}) ±{:.3}, f_off {:.3} ({f_off:.3}) ±{:.3}, σ {:.4} ({:.4}), ζ {:.4}/{:.4} ({:.4}/{:.4}), offset {:.2} ms, {} decay(s), {} samples",
+            id.f_on_hz,
+            id.f_on_sd_hz,
+            id.f_off_hz,
+            id.f_off_sd_hz,
+            id.sigma,
+            p.sigma(),
+            id.zeta_on,
+            id.zeta_off,
+            p.zeta_on(),
+            p.zeta_off(),
+            id.switch_offset_s * 1e3,
+            id.decays,
+            id.samples
+        );
+        assert!(id.decays >= 1, "{preset:?}: no decay identified");
+        assert!((id.f_on_hz / f_on - 1.0).abs() < 0.02, "{preset:?} f_on");
+        assert!((id.f_off_hz / f_off - 1.0).abs() < 0.02, "{preset:?} f_off");
+        assert!((id.sigma - p.sigma()).abs() < 0.03, "{preset:?} σ");
+        assert!(mismatches.is_empty(), "{preset:?}: {mismatches:?}");
+    }
+}
+
+#[test]
+fn a_rig_that_is_not_the_configured_one_raises_a_model_mismatch_with_the_settings_to_use() {
+    // Configured nylon 12 V, the rig titanium 12 V (f_on +21 %, f_off +38 %).
+    let (id, mismatches) = identify_online(Preset::Nylon12V, Preset::Titanium12V);
+    assert_ne!(
+        id.flags & rig_protocol::ident_flags::MODEL_MISMATCH,
+        0,
+        "{id:?}"
+    );
+    assert_eq!(
+        mismatches.len(),
+        1,
+        "raised once, not per decay: {mismatches:?}"
+    );
+    let t = Preset::Titanium12V.params();
+    let k_on = format!("k_on_npm = {:.0}", t.k_on_npm);
+    eprintln!("{}", mismatches[0]);
+    assert!(
+        mismatches[0].contains("[rig] k_on_npm = "),
+        "{}",
+        mismatches[0]
+    );
+    // The suggested k_on within 2 % of the true one (the frequency's error, doubled).
+    let suggested: f64 = mismatches[0]
+        .split("k_on_npm = ")
+        .nth(1)
+        .and_then(|s| s.split(',').next())
+        .and_then(|s| s.trim().parse().ok())
+        .unwrap();
+    assert!(
+        (suggested / t.k_on_npm - 1.0).abs() < 0.04,
+        "{suggested} vs {k_on}"
+    );
+}

@@ -1,0 +1,155 @@
+//! The online identification's two halves. On the control thread, per sample and without
+//! allocating: whether the sample belongs to a residual decay, with the coil state acting at
+//! the rig (the read-back, or the command one actuation delay ago); the result is a [`Feed`]
+//! the shell hands to another thread. There, a [`Collector`] gathers each decay and
+//! fits it ([`crate::decayfit`]); the fit comes back to [`crate::Pipeline::identified`].
+
+use rig_model::RigParams;
+
+use crate::decayfit::{self, Decay, DecayFit};
+
+/// A rig's `(ω_on, ζ_on, ω_off, ζ_off)`: a start for the fit.
+pub fn model_of(r: &RigParams) -> [f64; 4] {
+    [r.omega_on(), r.zeta_on(), r.omega_off(), r.zeta_off()]
+}
+
+/// What one sample gives the identification.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Feed {
+    /// Not part of a decay.
+    #[default]
+    None,
+    /// A sample of the decay under way: the coils on at the rig during the interval before
+    /// it, and its conditioned mass acceleration, m/s².
+    Sample { on: bool, mass_accel: f64 },
+    /// The decay ended with the sample before (the stage left the residual law, a sample was
+    /// invalid or lost, the decay grew too long): fit it, samples `dt_s` apart.
+    End { dt_s: f64 },
+    /// Part of the decay was lost on its way (a full queue): drop it unfitted.
+    Abort,
+}
+
+/// Switches of the residual law before a decay is taken: what started it (a tap's force on
+/// the mass, the end of a shock) acts in the first stretch, which is no free vibration.
+const SKIP_SWITCHES: u32 = 2;
+
+/// Splits the samples into decays: the residual law acting, every sample valid and in order,
+/// from its second switch on.
+#[derive(Debug, Clone)]
+pub struct Splitter {
+    len: usize,
+    max_len: usize,
+    /// The residual run under way: its last coil state and its switches so far.
+    last_on: Option<bool>,
+    switches: u32,
+}
+
+impl Splitter {
+    /// Decays longer than `max_s` at `rate_hz` are fitted in parts.
+    pub fn new(rate_hz: f64, max_s: f64) -> Self {
+        Self {
+            len: 0,
+            max_len: (rate_hz * max_s).max(16.0) as usize,
+            last_on: None,
+            switches: 0,
+        }
+    }
+
+    /// One sample: `usable` when the residual law acted on a valid sample with no gap
+    /// before it, `on` the state at the rig (None: not known).
+    pub fn feed(&mut self, usable: bool, on: Option<bool>, mass_accel: f64, dt_s: f64) -> Feed {
+        let Some(on) = on.filter(|_| usable) else {
+            (self.last_on, self.switches) = (None, 0);
+            return self.end(dt_s);
+        };
+        if self.last_on.is_some_and(|l| l != on) {
+            self.switches += 1;
+        }
+        self.last_on = Some(on);
+        if self.switches < SKIP_SWITCHES {
+            return Feed::None;
+        }
+        if self.len < self.max_len {
+            self.len += 1;
+            Feed::Sample { on, mass_accel }
+        } else {
+            self.end(dt_s)
+        }
+    }
+
+    fn end(&mut self, dt_s: f64) -> Feed {
+        if self.len == 0 {
+            return Feed::None;
+        }
+        self.len = 0;
+        Feed::End { dt_s }
+    }
+}
+
+/// Gathers the decays off the control thread and fits each one.
+#[derive(Debug, Default)]
+pub struct Collector {
+    on: Vec<bool>,
+    accel: Vec<f64>,
+}
+
+impl Collector {
+    /// Takes one feed; at the end of a decay, its fit (None: it could not be fitted).
+    /// `model`: the configured rig's (ω_on, ζ_on, ω_off, ζ_off), a second start.
+    pub fn push(&mut self, f: Feed, model: Option<[f64; 4]>) -> Option<Option<DecayFit>> {
+        match f {
+            Feed::None => None,
+            Feed::Sample { on, mass_accel } => {
+                self.on.push(on);
+                self.accel.push(mass_accel);
+                None
+            }
+            Feed::Abort => {
+                self.on.clear();
+                self.accel.clear();
+                None
+            }
+            Feed::End { dt_s } => {
+                let d = Decay {
+                    on: &self.on,
+                    accel: &self.accel,
+                    dt: dt_s,
+                };
+                let fit = decayfit::fit(&d, model);
+                self.on.clear();
+                self.accel.clear();
+                Some(fit)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decays_start_at_the_law_s_second_switch_and_end_when_it_stops_or_they_grow_long() {
+        let mut s = Splitter::new(1000.0, 0.03); // at most 30 samples
+        let mut feed = |usable, on| s.feed(usable, on, 1.0, 1e-3);
+        assert_eq!(feed(false, Some(true)), Feed::None);
+        // Two switches pass before the decay is taken.
+        for on in [true, true, false, false] {
+            assert_eq!(feed(true, Some(on)), Feed::None);
+        }
+        assert!(matches!(
+            feed(true, Some(true)),
+            Feed::Sample { on: true, .. }
+        ));
+        assert!(matches!(feed(true, Some(true)), Feed::Sample { .. }));
+        assert_eq!(feed(true, None), Feed::End { dt_s: 1e-3 });
+        assert_eq!(feed(false, None), Feed::None);
+        for on in [false, true] {
+            assert_eq!(feed(true, Some(on)), Feed::None);
+        }
+        let feeds: Vec<Feed> = (0..32).map(|_| feed(true, Some(false))).collect();
+        assert!(feeds[..30].iter().all(|f| matches!(f, Feed::Sample { .. })));
+        assert_eq!(feeds[30], Feed::End { dt_s: 1e-3 });
+        assert!(matches!(feeds[31], Feed::Sample { .. }));
+    }
+}
