@@ -115,17 +115,15 @@ impl Intake {
 
     /// The first interval of a session without a gap, ending at `t_ns`, checked once: the
     /// source's period when it differs from the one in use by more than 1 %, which then is
-    /// the one in use.
+    /// the one in use. Time that did not advance measures nothing.
     #[inline]
     pub fn check_period(&mut self, t_ns: u64) -> Option<u64> {
         if self.period_checked {
             return None;
         }
         self.period_checked = true;
-        let interval = t_ns - self.last_t_ns;
-        if interval == 0 {
-            return None;
-        }
+        // Time that stood still or went back is no interval (it wrapped to ~584 years).
+        let interval = t_ns.checked_sub(self.last_t_ns).filter(|&i| i > 0)?;
         let ratio = interval as f64 / self.period_ns as f64;
         if (ratio - 1.0).abs() <= 0.01 {
             return None;
@@ -222,6 +220,21 @@ mod tests {
             intake.check_period(i * DT);
             intake.take(&sample(i, i * DT));
         }
+    }
+
+    /// Found by the fuzz target pipeline_samples: the next sample of a session stamped
+    /// before the first one made `t_ns - last_t_ns` overflow (a panic with overflow checks,
+    /// a period of ~584 years in use without).
+    #[test]
+    fn a_first_interval_going_back_in_time_keeps_the_period() {
+        let mut intake = Intake::new(DT);
+        assert_eq!(intake.classify(&sample(0, 5 * DT)), Arrival::Next);
+        assert_eq!(intake.count_gap(0), None);
+        intake.take(&sample(0, 5 * DT));
+        assert_eq!(intake.classify(&sample(1, 2 * DT)), Arrival::Next);
+        assert_eq!(intake.count_gap(1), Some(0));
+        assert_eq!(intake.check_period(2 * DT), None);
+        assert_eq!(intake.period_ns(), DT);
     }
 
     #[test]
