@@ -249,65 +249,72 @@ impl Recording {
     pub fn load(path: &std::path::Path) -> Result<Self> {
         let bytes =
             std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let mut messages: BTreeMap<&'static str, Vec<Vec<u8>>> = BTreeMap::new();
-        let mut rig = String::new();
-        // A recorder that was killed leaves its last chunk unwritten and no footer: what it
-        // did write is still read, up to where the file ends.
-        let stream = match mcap::MessageStream::new(&bytes) {
-            Ok(s) => s,
-            Err(_) => mcap::MessageStream::new_with_options(
-                &bytes,
-                mcap::read::Options::IgnoreEndMagic.into(),
-            )
-            .with_context(|| format!("{} is not an MCAP file", path.display()))?,
+        Self::from_bytes(&bytes, &path.display().to_string())
+    }
+
+    /// [`Recording::load`] of a file already in memory; `name` labels the messages (the
+    /// fuzz target `mcap_reader` feeds it arbitrary bytes).
+    ///
+    /// A recorder that was killed leaves its last chunk unwritten and no footer: what it did
+    /// write is still read, up to where the file ends. No record may make the reader
+    /// allocate more than the file holds: chunks decompress to at most the file's length,
+    /// and a record whose length fields do not fit inside it is damage (the mcap crate would
+    /// reserve a string's declared length, up to 4 GiB, before reading it).
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
+        let mut rec = Self {
+            rig: String::new(),
+            messages: BTreeMap::new(),
+            metadata: BTreeMap::new(),
         };
-        for (read, m) in stream.enumerate() {
-            let m = match m {
-                Ok(m) => m,
+        let mut topics = BTreeMap::new();
+        let mut read = 0usize;
+        let mut records = Records::new(bytes);
+        while let Some(record) = records.next_record() {
+            let record = match record.and_then(|r| rec.take(&mut topics, r)) {
+                Ok(r) => r,
                 Err(e) if read > 0 => {
                     rig_protocol::say!(
-                        "rigctl: {} ends early after {read} messages ({e}): the recorder did not finish it",
-                        path.display()
+                        "rigctl: {name} ends early after {read} messages ({e}): the recorder did not finish it"
                     );
                     break;
                 }
-                Err(e) => {
-                    return Err(anyhow::Error::new(e)
-                        .context(format!("{}: damaged message", path.display())));
-                }
+                Err(e) => return Err(e.context(format!("{name}: not an MCAP recording"))),
             };
-            if let Some(s) = Stream::of_topic(&m.channel.topic) {
-                if rig.is_empty() {
-                    rig = m
-                        .channel
-                        .topic
-                        .trim_start_matches('/')
-                        .split('/')
-                        .next()
-                        .unwrap_or_default()
-                        .to_string();
-                }
-                messages
-                    .entry(s.suffix)
-                    .or_default()
-                    .push(m.data.into_owned());
-            }
+            read += record as usize;
         }
-        let mut metadata = BTreeMap::new();
-        if let Ok(summary) = mcap::Summary::read(&bytes)
-            && let Some(summary) = summary
-        {
-            for idx in &summary.metadata_indexes {
-                if let Ok(md) = mcap::read::metadata(&bytes, idx) {
-                    metadata.extend(md.metadata);
-                }
+        Ok(rec)
+    }
+
+    /// Files one record: channels name topics, messages of the rig's streams are kept,
+    /// metadata is collected. Returns whether it was a message.
+    fn take(
+        &mut self,
+        topics: &mut BTreeMap<u16, String>,
+        record: mcap::records::Record<'_>,
+    ) -> Result<bool> {
+        use mcap::records::Record;
+        match record {
+            Record::Channel(c) => {
+                topics.insert(c.id, c.topic);
             }
+            Record::Metadata(m) => self.metadata.extend(m.metadata),
+            Record::Message { header, data } => {
+                let topic = topics
+                    .get(&header.channel_id)
+                    .with_context(|| format!("message on unknown channel {}", header.channel_id))?;
+                if let Some(s) = Stream::of_topic(topic) {
+                    if self.rig.is_empty() {
+                        let rig = topic.trim_start_matches('/').split('/').next();
+                        self.rig = rig.unwrap_or_default().to_string();
+                    }
+                    let list = self.messages.entry(s.suffix).or_default();
+                    list.push(data.into_owned());
+                }
+                return Ok(true);
+            }
+            _ => {}
         }
-        Ok(Self {
-            rig,
-            messages,
-            metadata,
-        })
+        Ok(false)
     }
 
     /// The payloads of one stream.
@@ -319,9 +326,145 @@ impl Recording {
     }
 }
 
+/// The records of an MCAP file in memory, chunks decompressed (the mcap crate's sans-I/O
+/// reader, bounded by the file's length), each checked by [`fields_fit`] before parsing.
+struct Records<'a> {
+    reader: mcap::sans_io::LinearReader,
+    rest: &'a [u8],
+}
+
+impl<'a> Records<'a> {
+    fn new(bytes: &'a [u8]) -> Self {
+        let options = mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_record_length_limit(bytes.len());
+        Self {
+            reader: mcap::sans_io::LinearReader::new_with_options(options),
+            rest: bytes,
+        }
+    }
+
+    fn next_record(&mut self) -> Option<Result<mcap::records::Record<'static>>> {
+        use mcap::sans_io::LinearReadEvent;
+        loop {
+            match self.reader.next_event()? {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let n = need.min(self.rest.len());
+                    self.reader.insert(n).copy_from_slice(&self.rest[..n]);
+                    self.reader.notify_read(n);
+                    self.rest = &self.rest[n..];
+                }
+                Ok(LinearReadEvent::Record { data, opcode }) => {
+                    if !fields_fit(opcode, data) {
+                        return Some(Err(anyhow::anyhow!(
+                            "record {opcode:#04x} of {} bytes with a length field beyond its end",
+                            data.len()
+                        )));
+                    }
+                    let parsed = mcap::parse_record(opcode, data).map(|r| r.into_owned());
+                    return Some(parsed.map_err(anyhow::Error::new));
+                }
+                Err(e) => return Some(Err(anyhow::Error::new(e))),
+            }
+        }
+    }
+}
+
+/// A record field, as far as the length checks need the layouts (MCAP specification).
+#[derive(Clone, Copy)]
+enum Field {
+    Fixed(usize),
+    /// u32 length, UTF-8.
+    Str,
+    /// u32 or u64 length, bytes.
+    Bytes32,
+    Bytes64,
+    /// u32 length of key-value string pairs.
+    StrMap,
+    /// u32 length of fixed-size entries.
+    Array,
+}
+
+fn layout(opcode: u8) -> &'static [Field] {
+    use Field::*;
+    match opcode {
+        0x01 => &[Str, Str],                                   // header
+        0x03 => &[Fixed(2), Str, Str, Bytes32],                // schema
+        0x04 => &[Fixed(4), Str, Str, StrMap],                 // channel
+        0x06 => &[Fixed(28), Str, Bytes64],                    // chunk
+        0x07 => &[Fixed(2), Array],                            // message index
+        0x08 => &[Fixed(32), Array, Fixed(8), Str, Fixed(16)], // chunk index
+        0x09 => &[Fixed(16), Str, Str, Bytes64, Fixed(4)],     // attachment
+        0x0A => &[Fixed(40), Str, Str],                        // attachment index
+        0x0B => &[Fixed(42), Array],                           // statistics
+        0x0C => &[Str, StrMap],                                // metadata
+        0x0D => &[Fixed(16), Str],                             // metadata index
+        _ => &[], // fixed fields, or the rest of the record (message data)
+    }
+}
+
+/// Splits `n` bytes off the front of `body`.
+fn skip<'a>(body: &mut &'a [u8], n: usize) -> Option<&'a [u8]> {
+    let (head, tail) = (body.get(..n)?, body.get(n..)?);
+    *body = tail;
+    Some(head)
+}
+
+/// A u32- or u64-prefixed run of bytes that lies inside `body`.
+fn prefixed<'a>(body: &mut &'a [u8], wide: bool) -> Option<&'a [u8]> {
+    let len = if wide {
+        u64::from_le_bytes(skip(body, 8)?.try_into().ok()?)
+    } else {
+        u64::from(u32::from_le_bytes(skip(body, 4)?.try_into().ok()?))
+    };
+    skip(body, usize::try_from(len).ok()?)
+}
+
+/// Whether every length field of the record lies inside it.
+fn fields_fit(opcode: u8, mut body: &[u8]) -> bool {
+    layout(opcode).iter().all(|f| match *f {
+        Field::Fixed(n) => skip(&mut body, n).is_some(),
+        Field::Str | Field::Bytes32 | Field::Array => prefixed(&mut body, false).is_some(),
+        Field::Bytes64 => prefixed(&mut body, true).is_some(),
+        Field::StrMap => prefixed(&mut body, false).is_some_and(|mut map| {
+            while !map.is_empty() {
+                if prefixed(&mut map, false).is_none() || prefixed(&mut map, false).is_none() {
+                    return false;
+                }
+            }
+            true
+        }),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by the fuzz target mcap_reader: a header record whose profile string claims
+    /// 4 GiB made the mcap crate reserve them; now it is a damaged file, refused.
+    #[test]
+    fn a_string_longer_than_its_record_is_damage_not_an_allocation() {
+        let mut file = b"\x89MCAP0\r\n".to_vec();
+        file.push(0x01); // header record
+        file.extend_from_slice(&8u64.to_le_bytes());
+        file.extend_from_slice(&u32::MAX.to_le_bytes()); // profile: "4 GiB"
+        file.extend_from_slice(&0u32.to_le_bytes()); // library: ""
+        let Err(e) = Recording::from_bytes(&file, "evil.mcap") else {
+            panic!("accepted");
+        };
+        assert!(
+            format!("{e:#}").contains("length field beyond its end"),
+            "{e:#}"
+        );
+        // The same header with an honest profile is read (an empty recording).
+        let end = file.len();
+        file[17..21].copy_from_slice(&0u32.to_le_bytes());
+        file[9..17].copy_from_slice(&8u64.to_le_bytes());
+        assert!(Recording::from_bytes(&file[..end], "ok.mcap").is_ok());
+        assert!(fields_fit(0x01, &file[17..25]));
+        assert!(!fields_fit(0x04, &[0; 5]));
+    }
 
     #[test]
     fn stream_layouts_match_the_payloads() {

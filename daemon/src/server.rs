@@ -65,12 +65,107 @@ fn response(
     r
 }
 
-fn refusal_code(r: &Refusal) -> ControlError {
+/// The response code of the control thread's refusal.
+pub fn refusal_code(r: &Refusal) -> ControlError {
     match r {
         Refusal::Busy(_) => ControlError::Busy,
         Refusal::Faulted(_) => ControlError::Faulted,
         Refusal::NotAllowed(_) => ControlError::NotAllowed,
     }
+}
+
+/// What a control request asks of rigd once its fields are checked against the protocol
+/// and the configuration in force: what the control thread must do is typed, anything
+/// malformed is refused before it gets there.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Request {
+    /// The latest status.
+    Status,
+    /// A run-time parameter's current value.
+    Get { key: String, value: f64 },
+    /// An operator command for the control thread.
+    Operate(Operator),
+    /// A parameter change: the whole new configuration, already validated.
+    Set {
+        key: String,
+        value: f64,
+        config: Box<Config>,
+    },
+}
+
+/// A request refused by [`decode_request`]: the response's code, value and message.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rejection {
+    pub code: ControlError,
+    pub value: f64,
+    pub message: String,
+}
+
+fn reject(code: ControlError, value: f64, message: String) -> Rejection {
+    Rejection {
+        code,
+        value,
+        message,
+    }
+}
+
+/// Checks a request's version, operation, mode and key, and a parameter change against
+/// `mirror` (the configuration in force). Pure: the fuzz target `control_request` drives a
+/// `Pipeline` with it the way the server and the control thread do.
+pub fn decode_request(req: &ControlRequest, mirror: &Config) -> Result<Request, Rejection> {
+    use ControlError as E;
+    if req.version != PROTOCOL_VERSION {
+        return Err(reject(
+            E::Version,
+            0.0,
+            format!(
+                "protocol version {} not supported (rigd speaks {PROTOCOL_VERSION})",
+                req.version
+            ),
+        ));
+    }
+    let Some(op) = ControlOp::from_u32(req.op) else {
+        return Err(reject(
+            E::UnknownOp,
+            0.0,
+            format!("unknown operation {}", req.op),
+        ));
+    };
+    Ok(match op {
+        ControlOp::GetStatus => Request::Status,
+        ControlOp::GetParam => {
+            let key = read_text(&req.key);
+            let value = mirror
+                .get(&key)
+                .map_err(|e| reject(E::UnknownKey, 0.0, e.to_string()))?;
+            Request::Get { key, value }
+        }
+        ControlOp::Arm => Request::Operate(Operator::Arm),
+        ControlOp::Disarm => Request::Operate(Operator::Disarm),
+        ControlOp::ResetFault => Request::Operate(Operator::ResetFault),
+        ControlOp::SetMode => match Mode::from_u32(req.mode) {
+            Some(m) => Request::Operate(Operator::SetMode(m)),
+            None => {
+                let why = format!("unknown mode {}", req.mode);
+                return Err(reject(E::BadMode, 0.0, why));
+            }
+        },
+        ControlOp::SetParam => {
+            let (key, value) = (read_text(&req.key), req.value);
+            let config = mirror.with(&key, value).map_err(|e| {
+                let code = match e {
+                    ConfigError::UnknownKey(_) => E::UnknownKey,
+                    _ => E::OutOfRange,
+                };
+                reject(code, value, e.to_string())
+            })?;
+            Request::Set {
+                key,
+                value,
+                config: Box::new(config),
+            }
+        }
+    })
 }
 
 /// The server as a [`Task`]: its ports, the configuration it mirrors (for `get` and `set`)
@@ -205,51 +300,21 @@ impl ServerTask {
     fn answer(&mut self, req: &ControlRequest) -> ControlResponse {
         let id = req.request_id;
         let latest = self.latest;
-        if req.version != PROTOCOL_VERSION {
-            return response(
-                id,
-                ControlError::Version,
-                latest,
-                0.0,
-                &format!(
-                    "protocol version {} not supported (rigd speaks {PROTOCOL_VERSION})",
-                    req.version
-                ),
-            );
-        }
-        match ControlOp::from_u32(req.op) {
-            None => response(
-                id,
-                ControlError::UnknownOp,
-                latest,
-                0.0,
-                &format!("unknown operation {}", req.op),
-            ),
-            Some(ControlOp::GetStatus) => {
+        match decode_request(req, &self.mirror) {
+            Err(r) => response(id, r.code, latest, r.value, &r.message),
+            Ok(Request::Status) => {
                 let st = Stage::from_u32(latest.stage).map_or("?", |s| s.as_str());
                 response(id, ControlError::Ok, latest, 0.0, &format!("stage {st}"))
             }
-            Some(ControlOp::GetParam) => {
-                let key = read_text(&req.key);
-                match self.mirror.get(&key) {
-                    Ok(v) => response(id, ControlError::Ok, latest, v, &format!("{key} = {v}")),
-                    Err(e) => response(id, ControlError::UnknownKey, latest, 0.0, &e.to_string()),
-                }
-            }
-            Some(ControlOp::Arm) => self.operate(id, Operator::Arm),
-            Some(ControlOp::Disarm) => self.operate(id, Operator::Disarm),
-            Some(ControlOp::ResetFault) => self.operate(id, Operator::ResetFault),
-            Some(ControlOp::SetMode) => match Mode::from_u32(req.mode) {
-                Some(m) => self.operate(id, Operator::SetMode(m)),
-                None => response(
-                    id,
-                    ControlError::BadMode,
-                    latest,
-                    0.0,
-                    &format!("unknown mode {}", req.mode),
-                ),
-            },
-            Some(ControlOp::SetParam) => self.set_param(id, &read_text(&req.key), req.value),
+            Ok(Request::Get { key, value }) => response(
+                id,
+                ControlError::Ok,
+                latest,
+                value,
+                &format!("{key} = {value}"),
+            ),
+            Ok(Request::Operate(op)) => self.operate(id, op),
+            Ok(Request::Set { key, value, config }) => self.set_param(id, &key, value, config),
         }
     }
 
@@ -282,23 +347,11 @@ impl ServerTask {
         }
     }
 
-    /// A parameter change: checked against the mirror, swapped in by the control thread.
-    fn set_param(&mut self, id: u64, key: &str, value: f64) -> ControlResponse {
-        let new = match self.mirror.with(key, value) {
-            Ok(new) => new,
-            Err(e) => {
-                let code = match e {
-                    ConfigError::UnknownKey(_) => ControlError::UnknownKey,
-                    _ => ControlError::OutOfRange,
-                };
-                return response(id, code, self.latest, value, &e.to_string());
-            }
-        };
-        let copy = new.clone();
-        match self.ask_rt(|rid| ToRt::Config {
-            id: rid,
-            cfg: Box::new(new),
-        }) {
+    /// A parameter change (checked against the mirror by [`decode_request`]), swapped in by
+    /// the control thread.
+    fn set_param(&mut self, id: u64, key: &str, value: f64, new: Box<Config>) -> ControlResponse {
+        let copy = (*new).clone();
+        match self.ask_rt(|rid| ToRt::Config { id: rid, cfg: new }) {
             Some(FromRt::Applied { old, status, .. }) => {
                 // The old configuration is dropped here, not on the control thread.
                 drop(old);

@@ -375,6 +375,13 @@ impl Scenario {
 fn load_csv(path: &Path, scale: f64) -> Result<Pulse> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read pulse file {}", path.display()))?;
+    parse_pulse_csv(&text, &path.display().to_string(), scale)
+}
+
+/// The pulse of `--pulse csv:FILE` from the file's text (`name` labels the errors):
+/// `t_s,base_accel_mps2` rows, uniformly spaced, an optional header, `#` comments; the
+/// accelerations are multiplied by `scale`.
+pub fn parse_pulse_csv(text: &str, name: &str, scale: f64) -> Result<Pulse> {
     let mut t = Vec::new();
     let mut a = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -385,11 +392,7 @@ fn load_csv(path: &Path, scale: f64) -> Result<Pulse> {
         let mut cols = line.split(',');
         let (c0, c1) = (cols.next(), cols.next());
         let (Some(c0), Some(c1)) = (c0, c1) else {
-            bail!(
-                "{}:{}: need two columns t_s,base_accel_mps2",
-                path.display(),
-                i + 1
-            );
+            bail!("{}:{}: need two columns t_s,base_accel_mps2", name, i + 1);
         };
         match (c0.trim().parse::<f64>(), c1.trim().parse::<f64>()) {
             (Ok(x), Ok(y)) if x.is_finite() && y.is_finite() => {
@@ -397,33 +400,55 @@ fn load_csv(path: &Path, scale: f64) -> Result<Pulse> {
                 a.push(y * scale);
             }
             _ if t.is_empty() && i == 0 => continue, // header
-            _ => bail!("{}:{}: not two numbers: {line:?}", path.display(), i + 1),
+            _ => bail!("{}:{}: not two numbers: {line:?}", name, i + 1),
         }
     }
     if t.len() < 2 {
-        bail!("{}: need at least two samples", path.display());
+        bail!("{}: need at least two samples", name);
     }
     let dt = t[1] - t[0];
     if dt <= 0.0 {
-        bail!("{}: times must increase", path.display());
+        bail!("{}: times must increase", name);
     }
     for w in t.windows(2) {
         if ((w[1] - w[0]) / dt - 1.0).abs() > 1e-3 {
             bail!(
                 "{}: samples must be uniformly spaced (found steps {} and {} s)",
-                path.display(),
+                name,
                 dt,
                 w[1] - w[0]
             );
         }
     }
     let span = dt * (t.len() - 1) as f64;
-    Ok(Pulse::Tabulated(Tabulated::from_accel(dt, a, span, true)))
+    let pulse = Tabulated::from_accel(dt, a, span, true);
+    if !(span.is_finite() && pulse.is_finite()) {
+        bail!("{name}: the base motion of this pulse overflows (accelerations or times too large)");
+    }
+    Ok(Pulse::Tabulated(pulse))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The fuzz target pulse_csv's invariant (an accepted pulse is finite) failed on these:
+    /// finite but huge values were accepted while the integrated base motion overflowed to
+    /// ±inf (and the simulation with it).
+    #[test]
+    fn a_pulse_csv_whose_motion_overflows_is_refused() {
+        for text in [
+            "0,1e308\n1e300,1e308\n",
+            "0,1e200\n1e200,-1e200\n2e200,1e200\n",
+        ] {
+            let Err(e) = parse_pulse_csv(text, "big.csv", 1.0) else {
+                panic!("accepted");
+            };
+            assert!(e.to_string().contains("overflows"), "{e}");
+        }
+        let ok = parse_pulse_csv("t_s,a\n0,1\n0.001,-1\n0.002,0\n", "ok.csv", 1.0).unwrap();
+        assert!(ok.peak_accel().is_finite() && ok.peak_accel() > 0.0);
+    }
 
     #[test]
     fn faults_parse() {

@@ -30,6 +30,7 @@ fn out_of_range(key: &str, value: impl ToString, allowed: &str) -> ConfigError {
 
 /// The rig as the controller models it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct RigConfig {
     /// Preset the values below came from (informative).
@@ -91,6 +92,7 @@ impl Default for RigConfig {
 
 /// Conditioning of the samples.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct ConditioningConfig {
     /// Measure the sensor offsets over the first samples while the rig is at rest.
@@ -121,6 +123,7 @@ impl Default for ConditioningConfig {
 
 /// How the mass's absolute displacement and velocity are estimated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(rename_all = "kebab-case")]
 pub enum EstimatorKind {
     /// Kalman filter on the rig model with the known piecewise stiffness (default).
@@ -130,6 +133,7 @@ pub enum EstimatorKind {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
     pub kind: EstimatorKind,
@@ -159,6 +163,7 @@ impl Default for EstimatorConfig {
 
 /// Shock stage (3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct ShockConfig {
     /// Base acceleration that marks the onset of a shock, m/s².
@@ -188,6 +193,7 @@ impl Default for ShockConfig {
 
 /// Residual stage (4.3 / 6.3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct ResidualConfig {
     /// disp-vel (4.3), accel-vel (6.3), or inverted (E4, for testing the monitor only).
@@ -231,6 +237,7 @@ impl Default for ResidualConfig {
 
 /// Delay compensation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(rename_all = "kebab-case")]
 pub enum Compensation {
     None,
@@ -239,6 +246,7 @@ pub enum Compensation {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct DelayConfig {
     /// Command → stiffness delay (transport, driver, coil L/R), s.
@@ -265,6 +273,7 @@ impl Default for DelayConfig {
 
 /// The instability monitor (App. D).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct MonitorConfig {
     /// Growth of the energy over this many consecutive half cycles latches a fault.
@@ -289,6 +298,7 @@ impl Default for MonitorConfig {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct SafetyConfig {
     /// Coil state commanded on faults, timeouts and shutdown: off (de-energised) or on.
@@ -312,6 +322,7 @@ impl Default for SafetyConfig {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
     /// combined (default), shock, residual, passive-on, passive-off.
@@ -335,6 +346,7 @@ impl Default for ControlConfig {
 
 /// How the control thread waits for samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 pub enum WaitMode {
     /// Spin (lowest latency, a whole core).
     Busy,
@@ -362,6 +374,7 @@ impl WaitMode {
 
 /// Whether the control thread asks for its real-time options.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(rename_all = "kebab-case")]
 pub enum RealtimePolicy {
     /// Ask; where the system refuses, run on with normal scheduling and say so in the log
@@ -375,6 +388,7 @@ pub enum RealtimePolicy {
 
 /// Real-time options of the control thread.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct TimingConfig {
     /// Expected sample rate, Hz (for buffers and the status; control uses sample time).
@@ -447,6 +461,7 @@ impl TimingConfig {
 
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub rig: RigConfig,
@@ -499,8 +514,8 @@ impl Config {
     /// Checks every value; the error names the key, the value and the allowed range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let r = &self.rig;
-        range("rig.mass_kg", r.mass_kg, 1e-4, 1e3, "(0.0001, 1000] kg")?;
-        range("rig.k_on_npm", r.k_on_npm, 1e-3, 1e9, "(0.001, 1e9] N/m")?;
+        range("rig.mass_kg", r.mass_kg, 1e-4, 1e3, "[0.0001, 1000] kg")?;
+        range("rig.k_on_npm", r.k_on_npm, 1e-3, 1e9, "[0.001, 1e9] N/m")?;
         if !(r.k_off_npm > 0.0 && r.k_off_npm <= r.k_on_npm) {
             return Err(out_of_range(
                 "rig.k_off_npm",

@@ -304,7 +304,7 @@ pub struct At {
 }
 
 /// The pipeline's count of the events it issued (their numbering).
-#[derive(Debug, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct Journal {
     issued: u64,
 }

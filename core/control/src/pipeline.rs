@@ -63,7 +63,9 @@ impl Commands {
     }
 }
 
-/// The controller.
+/// The controller. A clone carries on independently from the same state (the fuzz targets
+/// start every input from a clone instead of paying `new`'s delay-limit study each time).
+#[derive(Clone)]
 pub struct Pipeline {
     cfg: Box<Config>,
     rig: RigParams,

@@ -6,6 +6,7 @@
 
 /// Which form of the residual on-off law.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(rename_all = "kebab-case")]
 pub enum ResidualForm {
     /// `k` while `v·v̇ ≥ 0` (4.3): needs displacement and velocity.

@@ -309,6 +309,13 @@ impl Tabulated {
         self.dt_s * (self.accel.len().saturating_sub(1)) as f64
     }
 
+    /// Whether the record and its integrated motion are finite: huge accelerations or time
+    /// steps overflow the integrals (a NaN would also hide from the peaks, which skip it).
+    pub fn is_finite(&self) -> bool {
+        let all = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        self.dt_s.is_finite() && all(&self.accel) && all(&self.vel) && all(&self.disp)
+    }
+
     fn at(&self, t: f64) -> BaseMotion {
         let n = self.accel.len();
         if t < 0.0 || n == 0 {

@@ -11,6 +11,7 @@ pub const G: f64 = 9.80665;
 
 /// One channel's calibration: what the host needs to turn ADC counts into m/s².
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields)]
 pub struct Calibration {
     /// Accelerometer sensitivity, mV/g (PCB 352C22: 9.36 on the mass, 9.90 on the base).
