@@ -93,7 +93,8 @@ impl Pulse {
         if self.end_ns.is_some() {
             return None;
         }
-        let since = t_ns - self.onset_ns;
+        // Sample time that went back (a source's clock stepping) counts as no time passed.
+        let since = t_ns.saturating_sub(self.onset_ns);
         let f = c.end_fraction;
         let at_rest = est.xid.abs() < f * self.max_xid && est.base_accel.abs() < f * self.max_xidd;
         let too_long = since as f64 * 1e-9 > c.max_duration_s;
@@ -646,6 +647,19 @@ impl StageMachine {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by the fuzz targets pipeline_samples and control_request: a sample stamped
+    /// before the shock's onset made `t_ns - onset_ns` overflow (a panic with overflow
+    /// checks; without, ~584 years: the shock ended at once as "too long").
+    #[test]
+    fn a_shock_sample_before_the_onset_is_not_too_long() {
+        let mut p = Pulse::start(5_000_000, 20.0);
+        let est = Estimate {
+            base_accel: 20.0,
+            ..Estimate::ZERO
+        };
+        assert_eq!(p.track(1_000_000, &est, &ShockConfig::default()), None);
+    }
     use crate::estimator::Springs;
     use crate::outcome::{Journal, Outcome};
     use rig_model::Preset;
