@@ -107,14 +107,15 @@ impl Pulse {
 
     /// The pulse's duration τ so far as the schedule sees it: infinite until it ended, s.
     fn tau_s(&self) -> f64 {
-        self.end_ns
-            .map_or(f64::INFINITY, |e| (e - self.onset_ns) as f64 * 1e-9)
+        self.end_ns.map_or(f64::INFINITY, |e| {
+            (e.saturating_sub(self.onset_ns)) as f64 * 1e-9
+        })
     }
 
     /// The pulse ended at least `end_delay_s` (Δt2) ago.
     fn over(&self, t_ns: u64, end_delay_s: f64) -> bool {
         self.end_ns
-            .is_some_and(|end| (t_ns - end) as f64 * 1e-9 >= end_delay_s)
+            .is_some_and(|end| (t_ns.saturating_sub(end)) as f64 * 1e-9 >= end_delay_s)
     }
 }
 
@@ -439,7 +440,7 @@ impl StageMachine {
                 ),
             );
         }
-        let since_s = (x.t_ns - self.pulse.onset_ns) as f64 * 1e-9;
+        let since_s = (x.t_ns.saturating_sub(self.pulse.onset_ns)) as f64 * 1e-9;
         let on = shock_stage_law(since_s, self.pulse.tau_s(), c.onset_delay_s, c.end_delay_s);
         self.coil = coil_state(on);
         if self.pulse.over(x.t_ns, c.end_delay_s) {
@@ -514,7 +515,7 @@ impl StageMachine {
         } else {
             self.quiet_since = None;
         }
-        if (t - self.since_ns) as f64 * 1e-9 > r.max_duration_s {
+        if (t.saturating_sub(self.since_ns)) as f64 * 1e-9 > r.max_duration_s {
             self.settle(rec, t, "residual.max_duration_s reached");
             return step(CommandReason::Hold);
         }
