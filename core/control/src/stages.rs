@@ -93,7 +93,8 @@ impl Pulse {
         if self.end_ns.is_some() {
             return None;
         }
-        let since = t_ns - self.onset_ns;
+        // Sample time that went back (a source's clock stepping) counts as no time passed.
+        let since = t_ns.saturating_sub(self.onset_ns);
         let f = c.end_fraction;
         let at_rest = est.xid.abs() < f * self.max_xid && est.base_accel.abs() < f * self.max_xidd;
         let too_long = since as f64 * 1e-9 > c.max_duration_s;
@@ -106,14 +107,15 @@ impl Pulse {
 
     /// The pulse's duration τ so far as the schedule sees it: infinite until it ended, s.
     fn tau_s(&self) -> f64 {
-        self.end_ns
-            .map_or(f64::INFINITY, |e| (e - self.onset_ns) as f64 * 1e-9)
+        self.end_ns.map_or(f64::INFINITY, |e| {
+            (e.saturating_sub(self.onset_ns)) as f64 * 1e-9
+        })
     }
 
     /// The pulse ended at least `end_delay_s` (Δt2) ago.
     fn over(&self, t_ns: u64, end_delay_s: f64) -> bool {
         self.end_ns
-            .is_some_and(|end| (t_ns - end) as f64 * 1e-9 >= end_delay_s)
+            .is_some_and(|end| (t_ns.saturating_sub(end)) as f64 * 1e-9 >= end_delay_s)
     }
 }
 
@@ -438,7 +440,7 @@ impl StageMachine {
                 ),
             );
         }
-        let since_s = (x.t_ns - self.pulse.onset_ns) as f64 * 1e-9;
+        let since_s = (x.t_ns.saturating_sub(self.pulse.onset_ns)) as f64 * 1e-9;
         let on = shock_stage_law(since_s, self.pulse.tau_s(), c.onset_delay_s, c.end_delay_s);
         self.coil = coil_state(on);
         if self.pulse.over(x.t_ns, c.end_delay_s) {
@@ -513,7 +515,7 @@ impl StageMachine {
         } else {
             self.quiet_since = None;
         }
-        if (t - self.since_ns) as f64 * 1e-9 > r.max_duration_s {
+        if (t.saturating_sub(self.since_ns)) as f64 * 1e-9 > r.max_duration_s {
             self.settle(rec, t, "residual.max_duration_s reached");
             return step(CommandReason::Hold);
         }
@@ -646,6 +648,19 @@ impl StageMachine {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Found by the fuzz targets pipeline_samples and control_request: a sample stamped
+    /// before the shock's onset made `t_ns - onset_ns` overflow (a panic with overflow
+    /// checks; without, ~584 years: the shock ended at once as "too long").
+    #[test]
+    fn a_shock_sample_before_the_onset_is_not_too_long() {
+        let mut p = Pulse::start(5_000_000, 20.0);
+        let est = Estimate {
+            base_accel: 20.0,
+            ..Estimate::ZERO
+        };
+        assert_eq!(p.track(1_000_000, &est, &ShockConfig::default()), None);
+    }
     use crate::estimator::Springs;
     use crate::outcome::{Journal, Outcome};
     use rig_model::Preset;
