@@ -69,7 +69,7 @@ fn refusal_code(r: &Refusal) -> ControlError {
     match r {
         Refusal::Busy(_) => ControlError::Busy,
         Refusal::Faulted(_) => ControlError::Faulted,
-        Refusal::NotAllowed(_) => ControlError::NotAllowed,
+        Refusal::NotAllowed(_) | Refusal::Hot { .. } => ControlError::NotAllowed,
     }
 }
 

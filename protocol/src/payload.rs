@@ -183,6 +183,9 @@ u32_enum! {
         Panic = 6 => "panic",
         /// The estimated displacement left the configured rattle space.
         Amplitude = 7 => "amplitude",
+        /// A coil winding's modelled temperature passed `coil.max_temperature_c` (or, as an
+        /// alarm, `coil.warn_temperature_c`); the coils are de-energised.
+        Thermal = 8 => "thermal",
     }
 }
 

@@ -333,6 +333,109 @@ impl Default for ControlConfig {
     }
 }
 
+/// The coils and their thermal guard (issue 14, [`crate::thermal`]).
+///
+/// Defaults: the thesis's rig at 12 V (nylon-12v, the default preset; set 18 for the 18 V
+/// presets). `resistance_ohm` is one coil's: rig-model's 18.82 Ω (6.5) is the two in
+/// parallel, so taken per coil the model assumes twice the power a coil really takes (7.7
+/// W at 12 V, 17 W at 18 V, as the issue counts): it errs hot. `R_th` 6 K/W and `τ` 300 s
+/// (a heat capacity of 50 J/K, some 120 g of copper and iron) are a small bobbin in still
+/// air on an aluminium frame; held on, the winding settles at 71 °C at 12 V and would
+/// reach 128 °C at 18 V. The limits are for class B (130 °C) insulation with a 25 K
+/// allowance for the hot spot above the mean winding temperature the model gives: maximum
+/// 105 °C, warning 90 °C.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CoilConfig {
+    /// Supply voltage at level 1, V.
+    pub supply_v: f64,
+    /// Resistance of one coil, Ω.
+    pub resistance_ohm: f64,
+    /// Thermal resistance winding to ambient, K/W.
+    pub thermal_resistance_k_per_w: f64,
+    /// Thermal time constant `R_th·C` of a winding, s.
+    pub thermal_time_constant_s: f64,
+    /// Ambient temperature (and the windings' at start), °C.
+    pub ambient_c: f64,
+    /// Above this the coils are de-energised and a `thermal` fault latches, °C.
+    pub max_temperature_c: f64,
+    /// Above this an alarm is raised, and `rigctl reset` of the thermal fault waits for
+    /// the windings to cool below it, °C.
+    pub warn_temperature_c: f64,
+}
+
+impl Default for CoilConfig {
+    fn default() -> Self {
+        Self {
+            supply_v: 12.0,
+            resistance_ohm: rig_model::params::RIG_COIL_RESISTANCE_OHM,
+            thermal_resistance_k_per_w: 6.0,
+            thermal_time_constant_s: 300.0,
+            ambient_c: 25.0,
+            max_temperature_c: 105.0,
+            warn_temperature_c: 90.0,
+        }
+    }
+}
+
+impl CoilConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        range("coil.supply_v", self.supply_v, 0.1, 24.0, "[0.1, 24] V")?;
+        let r = self.resistance_ohm;
+        range("coil.resistance_ohm", r, 0.1, 1e4, "[0.1, 1e4] Ω")?;
+        range(
+            "coil.thermal_resistance_k_per_w",
+            self.thermal_resistance_k_per_w,
+            0.01,
+            1000.0,
+            "[0.01, 1000] K/W",
+        )?;
+        range(
+            "coil.thermal_time_constant_s",
+            self.thermal_time_constant_s,
+            0.1,
+            1e5,
+            "[0.1, 1e5] s",
+        )?;
+        range(
+            "coil.ambient_c",
+            self.ambient_c,
+            -40.0,
+            60.0,
+            "[-40, 60] °C",
+        )?;
+        range(
+            "coil.warn_temperature_c",
+            self.warn_temperature_c,
+            -40.0,
+            200.0,
+            "[-40, 200] °C",
+        )?;
+        if self.warn_temperature_c <= self.ambient_c {
+            return Err(out_of_range(
+                "coil.warn_temperature_c",
+                self.warn_temperature_c,
+                "must be above coil.ambient_c",
+            ));
+        }
+        range(
+            "coil.max_temperature_c",
+            self.max_temperature_c,
+            0.0,
+            200.0,
+            "[0, 200] °C (class H insulation is 180 °C)",
+        )?;
+        if self.max_temperature_c <= self.warn_temperature_c {
+            return Err(out_of_range(
+                "coil.max_temperature_c",
+                self.max_temperature_c,
+                "must be above coil.warn_temperature_c",
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// How the control thread waits for samples.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum WaitMode {
@@ -463,6 +566,7 @@ pub struct Config {
     pub safety: SafetyConfig,
     pub control: ControlConfig,
     pub timing: TimingConfig,
+    pub coil: CoilConfig,
 }
 
 impl Default for Config {
@@ -480,6 +584,7 @@ impl Default for Config {
             safety: SafetyConfig::default(),
             control: ControlConfig::default(),
             timing: TimingConfig::default(),
+            coil: CoilConfig::default(),
         }
     }
 }
@@ -710,7 +815,7 @@ impl Config {
                 "[0, 99] (0 = normal scheduling)",
             ));
         }
-        Ok(())
+        self.coil.validate()
     }
 }
 
@@ -953,6 +1058,47 @@ mod tests {
         assert!(
             e.contains("control.mode = \"sideways\" is out of range: combined, shock"),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn coil_settings_are_validated_by_name() {
+        let e = |text: &str| Config::from_toml(text).unwrap_err().to_string();
+        assert_eq!(
+            e("[coil]\nwarn_temperature_c = 110.0\n"),
+            "coil.max_temperature_c = 105 is out of range: must be above coil.warn_temperature_c"
+        );
+        assert_eq!(
+            e("[coil]\nambient_c = 95.0\n"),
+            "coil.ambient_c = 95 is out of range: [-40, 60] °C"
+        );
+        assert_eq!(
+            e("[coil]\nambient_c = 50.0\nwarn_temperature_c = 45.0\n"),
+            "coil.warn_temperature_c = 45 is out of range: must be above coil.ambient_c"
+        );
+        assert!(e("[coil]\nsupply_v = 30.0\n").starts_with("coil.supply_v = 30"));
+        assert!(e("[coil]\nresistance_ohm = 0.0\n").starts_with("coil.resistance_ohm = 0"));
+        assert!(
+            e("[coil]\nthermal_time_constant_s = 0.0\n")
+                .starts_with("coil.thermal_time_constant_s = 0")
+        );
+        assert!(
+            e("[coil]\nthermal_resistance_k_per_w = -1.0\n")
+                .starts_with("coil.thermal_resistance_k_per_w = -1")
+        );
+        assert!(e("[coil]\nmax_temperature_c = 250.0\n").contains("class H"));
+        assert!(e("[coil]\nsupply = 12.0\n").contains("supply"));
+        let c =
+            Config::from_toml("[coil]\nsupply_v = 18.0\nthermal_time_constant_s = 2.0\n").unwrap();
+        assert_eq!(
+            (c.coil.supply_v, c.coil.thermal_time_constant_s),
+            (18.0, 2.0)
+        );
+        assert_eq!(c.coil.resistance_ohm, 18.82);
+        assert!(
+            Config::default()
+                .to_toml()
+                .contains("[coil]\nsupply_v = 12.0")
         );
     }
 

@@ -18,6 +18,7 @@ pub mod pipeline;
 pub mod publish;
 pub mod residual;
 pub mod stages;
+pub mod thermal;
 
 pub use config::{Config, ConfigError};
 pub use intake::SampleIn;

@@ -36,6 +36,7 @@ impl Trip {
             FaultCode::SwitchRate => "too many switches per period (chatter or delay)",
             FaultCode::InvalidSamples => "too many invalid samples in a row",
             FaultCode::Amplitude => "displacement left the rattle space",
+            FaultCode::Thermal => "coil winding above its maximum temperature (°C)",
             _ => "fault",
         }
     }

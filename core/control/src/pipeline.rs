@@ -12,13 +12,13 @@ use crate::delay::Delay;
 use crate::estimator::{Estimate, Estimator, Motion, Noise, Springs};
 use crate::intake::{Arrival, Intake, SampleIn};
 use crate::law::Law;
-use crate::monitor::Monitor;
+use crate::monitor::{Monitor, Trip};
 use crate::outcome::{
     Command, Counters, Damping, Delays, Identified, Journal, Outcome, Recorder, Report, Status,
-    Thermal,
 };
 use crate::residual::LiveDecay;
 use crate::stages::{Operator, Parts, Refusal, Sample, StageMachine};
+use crate::thermal::{Crossing, ThermalGuard};
 
 /// The stability limit of the actuation delay for the configured rig (App. D, fig. E2), s:
 /// the largest delay at which the on-off law still removes energy (undamped, worst case).
@@ -30,6 +30,12 @@ pub fn delay_limit_s(cfg: &Config) -> f64 {
     } else {
         f64::INFINITY
     }
+}
+
+/// The longest interval the thermal model integrates at one level, s: after the sample
+/// timeout the watchdog made the coils safe, what they did in a longer gap is not known.
+fn thermal_max_dt_s(cfg: &Config) -> f64 {
+    cfg.safety.sample_timeout_ms as f64 * 1e-3
 }
 
 /// The commands issued: their count, the last one (answered again to a duplicate), and how
@@ -90,8 +96,8 @@ pub struct Pipeline {
     zeta_eq_theory: f64,
     /// The last identification of the rig from its residual decays.
     identified: Identified,
-    /// The coils' thermal state.
-    thermal: Thermal,
+    /// The coils' thermal model and its limits.
+    thermal: ThermalGuard,
 }
 
 impl Pipeline {
@@ -123,7 +129,7 @@ impl Pipeline {
             delay_limit_s: delay_limit_s(&cfg),
             zeta_eq_theory: rig_model::theory::zeta_eq(rig.sigma()),
             identified: Identified::default(),
-            thermal: Thermal::default(),
+            thermal: ThermalGuard::new(&cfg.coil, thermal_max_dt_s(&cfg)),
             rig,
             cfg: Box::new(cfg),
         };
@@ -150,6 +156,7 @@ impl Pipeline {
         self.law = Law::new(c, noise_band);
         self.monitor.configure(&c.monitor);
         self.stages.configure(&c.safety);
+        self.thermal.configure(&c.coil, thermal_max_dt_s(c));
     }
 
     /// Processes one sample into `out`.
@@ -178,6 +185,7 @@ impl Pipeline {
         } else {
             CommandReason::InvalidSample
         };
+        self.guard_coils(s, out);
         self.command(s, &est, reason, out);
         self.report(s, &est, motion, self.flags(gap, !valid), out);
     }
@@ -441,6 +449,40 @@ impl Pipeline {
         step.reason
     }
 
+    /// The thermal guard (issue 14): the windings heated by the level held since the last
+    /// sample. Past the warning an alarm, which changes no decision; past the maximum the
+    /// thermal fault, coils off whatever the stage (a shock mid-pulse included).
+    fn guard_coils(&mut self, s: &SampleIn, out: &mut Outcome) {
+        let crossing = self.thermal.advance(s.t_ns, self.commands.last.level());
+        let (t, warn, max) = (
+            self.thermal.temperature_c(),
+            self.thermal.warn_c,
+            self.thermal.max_c,
+        );
+        match crossing {
+            Crossing::None => {}
+            Crossing::Warning => self.record(
+                out,
+                EventKind::Alarm,
+                s.t_ns,
+                FaultCode::Thermal,
+                (t, warn),
+                format_args!(
+                    "coils at {t:.1} °C, above the warning {warn:.1} °C (maximum {max:.1} °C)"
+                ),
+            ),
+            Crossing::Maximum => {
+                let trip = Trip {
+                    code: FaultCode::Thermal,
+                    value: t,
+                    limit: max,
+                };
+                let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
+                self.stages.latch_fault(&mut rec, s.t_ns, trip);
+            }
+        }
+    }
+
     /// The coil command for the sample. A change of the coil state is a switch: an event,
     /// its delay measured from the read-back, and in the residual stage counted by the
     /// monitor (chatter latches a fault, and the command is the safe state).
@@ -515,7 +557,7 @@ impl Pipeline {
             mode: self.stages.mode(),
             fault: self.stages.fault(),
             flags,
-            coil_temperature_c: self.thermal.temperature_c,
+            coil_temperature_c: self.thermal.temperature_c(),
         };
     }
 
@@ -532,10 +574,20 @@ impl Pipeline {
     /// An operator command, applied between samples (at the last sample's time).
     pub fn operator(&mut self, op: Operator, out: &mut Outcome) -> Result<(), Refusal> {
         out.begin();
+        let thermal_fault = self.stages.fault() == FaultCode::Thermal;
+        if op == Operator::ResetFault && thermal_fault && !self.thermal.cooled() {
+            return Err(Refusal::Hot {
+                temperature_c: self.thermal.temperature_c(),
+                warn_c: self.thermal.warn_c,
+            });
+        }
         let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
         self.stages
             .operator(&mut rec, op, self.intake.last_t_ns())?;
         if op == Operator::ResetFault {
+            if thermal_fault {
+                self.thermal.reset();
+            }
             self.est.reset();
             self.monitor.reset();
             self.decay.reset();
@@ -573,7 +625,7 @@ impl Pipeline {
     /// Returns whether a command was produced.
     pub fn samples_stopped(&mut self, out: &mut Outcome) -> bool {
         let ms = self.cfg.safety.sample_timeout_ms;
-        let (safe, last) = (self.cfg.safety.safe_coil, self.intake.sample_seq());
+        let (safe, last) = (self.stages.safe_coil(), self.intake.sample_seq());
         self.go_stopped(
             out,
             ms as f64,
@@ -587,7 +639,7 @@ impl Pipeline {
     /// fresh sample.
     pub fn control_stalled(&mut self, out: &mut Outcome, gap_ms: f64) -> bool {
         let ms = self.cfg.safety.sample_timeout_ms;
-        let safe = self.cfg.safety.safe_coil;
+        let safe = self.stages.safe_coil();
         self.go_stopped(
             out,
             gap_ms,
@@ -615,7 +667,7 @@ impl Pipeline {
         self.commands.issue(
             self.intake.sample_seq(),
             self.intake.last_t_ns(),
-            self.cfg.safety.safe_coil,
+            self.stages.safe_coil(),
             reason,
             self.stages.stage(),
         )
@@ -649,7 +701,7 @@ impl Pipeline {
             fault: self.stages.fault(),
             samples_flowing: self.intake.flowing(),
             identified: self.identified,
-            thermal: self.thermal,
+            thermal: self.thermal.status(),
         }
     }
 

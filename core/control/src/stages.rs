@@ -34,6 +34,8 @@ pub enum Refusal {
     Faulted(FaultCode),
     /// Not possible now (the reason is for people).
     NotAllowed(&'static str),
+    /// The thermal fault cannot be reset while the coils are above the warning, °C.
+    Hot { temperature_c: f64, warn_c: f64 },
 }
 
 impl core::fmt::Display for Refusal {
@@ -45,6 +47,13 @@ impl core::fmt::Display for Refusal {
             ),
             Refusal::Faulted(c) => write!(f, "refused: fault {c} is latched; `rigctl reset` first"),
             Refusal::NotAllowed(why) => write!(f, "refused: {why}"),
+            Refusal::Hot {
+                temperature_c,
+                warn_c,
+            } => write!(
+                f,
+                "refused: coils at {temperature_c:.0} °C, above the warning {warn_c:.0} °C: wait until they cool"
+            ),
         }
     }
 }
@@ -315,7 +324,7 @@ impl StageMachine {
     /// Latches a fault: the safe coil state until an operator resets it.
     pub fn latch_fault(&mut self, rec: &mut Recorder<'_>, t_ns: u64, trip: Trip) {
         self.fault = trip.code;
-        let safe = self.safe;
+        let safe = self.safe_coil();
         self.coil = safe;
         rec.record(
             self.at(),
@@ -354,7 +363,17 @@ impl StageMachine {
 
     /// The safe coil state, stage unchanged (samples stopped).
     pub fn make_safe(&mut self) {
-        self.coil = self.safe;
+        self.coil = self.safe_coil();
+    }
+
+    /// The configured safe state; de-energised under a thermal fault whatever it is (hot
+    /// coils must not be powered).
+    pub fn safe_coil(&self) -> CoilState {
+        if self.fault == FaultCode::Thermal {
+            CoilState::Off
+        } else {
+            self.safe
+        }
     }
 
     /// One valid sample: sets the coil state, says why.
@@ -366,7 +385,7 @@ impl StageMachine {
         }
         match self.stage {
             Stage::Fault => {
-                self.coil = self.safe;
+                self.coil = self.safe_coil();
                 Step::of(CommandReason::Fault)
             }
             Stage::Passive => {
