@@ -38,6 +38,7 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
          samples {} ({:.1} Hz){}, lost {}, rejected {}, switches {}, events {}\n\
          σ {:.3}, ζ_eq theory {:.3}, live {:.3}\n\
          actuation delay in use {:.2} ms ({margin} the stability limit {:.2} ms), measured from the coil read-back {:.2} ms\n\
+         coil temperature {}, {:.2} W per coil\n\
          compute p99 {:.2} µs, max {:.2} µs, uptime {:.1} s\n\
          control thread: {}\n",
         if s.armed != 0 { "yes" } else { "no" },
@@ -58,11 +59,34 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         s.actuation_delay_s * 1e3,
         s.delay_limit_s * 1e3,
         s.measured_delay_s * 1e3,
+        thermal_text(s.coil_temperature_c, s.thermal_state),
+        s.coil_power_w,
         s.compute_p99_ns as f64 / 1e3,
         s.compute_max_ns as f64 / 1e3,
         s.uptime_s,
         realtime_text(s.realtime)
     )
+}
+
+/// The thermal guard's state (`RigStatus.thermal_state`) in a word.
+pub fn thermal_state_name(state: u32) -> &'static str {
+    match state {
+        0 => "normal",
+        1 => "warning",
+        2 => "maximum",
+        _ => "?",
+    }
+}
+
+/// The coils' modelled temperature with what the guard makes of it, for people.
+pub fn thermal_text(temperature_c: f64, state: u32) -> String {
+    let what = match state {
+        0 => "",
+        1 => " (above the warning)",
+        2 => " (above the maximum: coils off until cooled and reset)",
+        _ => " (unknown thermal state)",
+    };
+    format!("{temperature_c:.1} °C{what}")
 }
 
 fn realtime_text(bits: u32) -> String {
@@ -96,6 +120,11 @@ pub fn status_json(rig: &str, s: &RigStatus) -> Value {
         "actuation_delay_s": s.actuation_delay_s,
         "delay_limit_s": s.delay_limit_s,
         "measured_delay_s": s.measured_delay_s,
+        "thermal": {
+            "temperature_c": s.coil_temperature_c,
+            "power_w": s.coil_power_w,
+            "state": thermal_state_name(s.thermal_state),
+        },
         "compute_p99_ns": s.compute_p99_ns,
         "compute_max_ns": s.compute_max_ns,
         "uptime_s": s.uptime_s,
@@ -109,4 +138,34 @@ pub fn status_json(rig: &str, s: &RigStatus) -> Value {
             "text": realtime_text(s.realtime),
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_status_says_the_coil_temperature_and_the_guards_state() {
+        let s = RigStatus {
+            coil_temperature_c: 106.04,
+            coil_power_w: 17.22,
+            thermal_state: 2,
+            fault: FaultCode::Thermal as u32,
+            ..RigStatus::default()
+        };
+        let text = status_text("bench", &s);
+        assert!(text.contains("fault thermal"), "{text}");
+        assert!(
+            text.contains(
+                "coil temperature 106.0 °C (above the maximum: coils off until cooled and reset), 17.22 W per coil"
+            ),
+            "{text}"
+        );
+        let j = status_json("bench", &s);
+        assert_eq!(j["thermal"]["state"], "maximum");
+        assert_eq!(j["thermal"]["temperature_c"], 106.04);
+        assert_eq!(j["fault"], "thermal");
+        assert_eq!(thermal_text(70.94, 0), "70.9 °C");
+        assert_eq!(thermal_state_name(1), "warning");
+    }
 }

@@ -298,10 +298,11 @@ impl State {
             .last
             .map_or((0.0, 0.0), |t| (t.mass_disp_m, t.energy_j));
         format!(
-            "t={:.3}s stage={stage} mode={mode} coil={coil} fault={fault} rate={:.0}Hz lost={lost} \
-             skipped={} switches={switches} zeta_eq={zeta:.3} disp_mm={:.4} energy_mJ={:.4} \
-             compute_p99_us={:.2} age_p99_us={:.1}",
+            "t={:.3}s stage={stage} mode={mode} coil={coil} coil_c={:.1} fault={fault} rate={:.0}Hz \
+             lost={lost} skipped={} switches={switches} zeta_eq={zeta:.3} disp_mm={:.4} \
+             energy_mJ={:.4} compute_p99_us={:.2} age_p99_us={:.1}",
             self.last.map_or(0.0, |t| t.t_ns as f64 * 1e-9),
+            self.last.map_or(0.0, |t| t.coil_temperature_c),
             self.rate,
             self.skipped,
             disp * 1e3,
@@ -617,9 +618,10 @@ fn header_lines(st: &State, note: &str) -> Vec<ratatui::text::Line<'static>> {
     };
     vec![
         Line::from(format!(
-            "stage {stage:<9} mode {:<11} armed {:<3} coils {coil:<3}  switches {:<6} ζ_eq live {:.3} (theory {:.3})  decay/cycle {:.3}",
+            "stage {stage:<9} mode {:<11} armed {:<3} coils {coil:<3} {:>5.1} °C  switches {:<6} ζ_eq live {:.3} (theory {:.3})  decay/cycle {:.3}",
             Mode::from_u32(s.mode).map_or("?", |v| v.as_str()),
             if s.armed != 0 { "yes" } else { "no" },
+            st.last.map_or(s.coil_temperature_c, |t| t.coil_temperature_c),
             s.switch_count,
             s.zeta_eq_live,
             s.zeta_eq_theory,
@@ -637,8 +639,23 @@ fn header_lines(st: &State, note: &str) -> Vec<ratatui::text::Line<'static>> {
             s.actuation_delay_s * 1e3,
             s.delay_limit_s * 1e3,
         )),
-        Line::styled(format!("fault {}   {note}", fault.as_str()), fault_style),
+        Line::styled(
+            format!("fault {}   {}{note}", fault.as_str(), thermal_note(&s)),
+            fault_style,
+        ),
     ]
+}
+
+/// The thermal guard's word for the fault line once the coils are above the warning.
+fn thermal_note(s: &RigStatus) -> String {
+    if s.thermal_state == 0 {
+        String::new()
+    } else {
+        format!(
+            "coils {}   ",
+            crate::thermal_text(s.coil_temperature_c, s.thermal_state)
+        )
+    }
 }
 
 /// The titles of the last shock's three charts (base, mass, displacement), or what the
@@ -820,6 +837,37 @@ mod tests {
         assert!(
             text.contains("base acceleration [m/s²], last 2 s"),
             "{text}"
+        );
+    }
+
+    #[test]
+    fn the_header_shows_the_coil_temperature_and_the_guard_above_the_warning() {
+        let mut st = State::new(2.0, 240);
+        let text = |st: &State| {
+            header_lines(st, "")
+                .iter()
+                .map(|l| l.to_string())
+                .collect::<Vec<_>>()
+        };
+        let mut t = Telemetry::default();
+        t.coil_temperature_c = 71.04;
+        st.telemetry(&t);
+        st.status = Some(RigStatus {
+            coil_temperature_c: 70.9,
+            ..RigStatus::default()
+        });
+        let lines = text(&st);
+        assert!(lines[0].contains(" 71.0 °C"), "{lines:?}");
+        assert!(!lines[2].contains("°C"), "{lines:?}");
+        st.status = Some(RigStatus {
+            coil_temperature_c: 97.25,
+            thermal_state: 1,
+            ..RigStatus::default()
+        });
+        let lines = text(&st);
+        assert!(
+            lines[2].contains("coils 97.2 °C (above the warning)"),
+            "{lines:?}"
         );
     }
 
