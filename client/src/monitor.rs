@@ -621,7 +621,8 @@ fn header_lines(st: &State, note: &str) -> Vec<ratatui::text::Line<'static>> {
             "stage {stage:<9} mode {:<11} armed {:<3} coils {coil:<3} {:>5.1} °C  switches {:<6} ζ_eq live {:.3} (theory {:.3})  decay/cycle {:.3}",
             Mode::from_u32(s.mode).map_or("?", |v| v.as_str()),
             if s.armed != 0 { "yes" } else { "no" },
-            st.last.map_or(s.coil_temperature_c, |t| t.coil_temperature_c),
+            st.last
+                .map_or(s.coil_temperature_c, |t| t.coil_temperature_c),
             s.switch_count,
             s.zeta_eq_live,
             s.zeta_eq_theory,
