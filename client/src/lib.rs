@@ -83,7 +83,9 @@ pub fn thermal_text(temperature_c: f64, state: u32) -> String {
     let what = match state {
         0 => "",
         1 => " (above the warning)",
-        2 => " (above the maximum: coils off until cooled and reset)",
+        2 => {
+            " (past the maximum: thermal fault, coils off until cooled below the warning and reset)"
+        }
         _ => " (unknown thermal state)",
     };
     format!("{temperature_c:.1} °C{what}")
@@ -157,7 +159,7 @@ mod tests {
         assert!(text.contains("fault thermal"), "{text}");
         assert!(
             text.contains(
-                "coil temperature 106.0 °C (above the maximum: coils off until cooled and reset), 17.22 W per coil"
+                "coil temperature 106.0 °C (past the maximum: thermal fault, coils off until cooled below the warning and reset), 17.22 W per coil"
             ),
             "{text}"
         );

@@ -510,7 +510,8 @@ pub struct RigStatus {
     pub ident_decays: u32,
     /// Bit set of [`ident_flags`].
     pub ident_flags: u32,
-    /// Thermal guard: 0 normal, 1 above the warning, 2 above the maximum (fault latched).
+    /// Thermal guard: 0 normal, 1 above the warning, 2 the maximum was passed (the thermal
+    /// fault is latched until reset).
     pub thermal_state: u32,
     /// Zero; keeps the payload a multiple of 8 bytes.
     pub reserved: u32,

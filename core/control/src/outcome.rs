@@ -165,7 +165,7 @@ pub struct Thermal {
     pub temperature_c: f64,
     /// Electrical power at the commanded level, W.
     pub power_w: f64,
-    /// 0 normal, 1 above the warning, 2 above the maximum.
+    /// 0 normal, 1 above the warning, 2 the maximum was passed (thermal fault until reset).
     pub state: u32,
 }
 

@@ -9,7 +9,7 @@ use rig_control::config::Config;
 use rig_control::{Operator, Outcome, Pipeline, SampleIn};
 use rig_model::ResidualForm;
 use rig_model::{Plant, Preset, Pulse};
-use rig_protocol::{Mode, Stage};
+use rig_protocol::{FaultCode, Mode, Stage};
 
 struct Counting;
 
@@ -43,7 +43,12 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-fn drive(cfg: Config, pulse: Pulse, samples: &mut Vec<SampleIn>) -> (u64, Vec<Stage>) {
+/// The allocations counted, the stages passed and the faults latched.
+fn drive(
+    cfg: Config,
+    pulse: Pulse,
+    samples: &mut Vec<SampleIn>,
+) -> (u64, Vec<Stage>, Vec<FaultCode>) {
     // Produce the samples first (the plant model may allocate), then count only the pipeline.
     let rig = Preset::Nylon12V.params();
     let mut plant = Plant::new(rig, pulse, 0.1, 1.0);
@@ -51,6 +56,7 @@ fn drive(cfg: Config, pulse: Pulse, samples: &mut Vec<SampleIn>) -> (u64, Vec<St
     let mut out = Outcome::default();
     pipe.operator(Operator::Arm, &mut out).unwrap();
     let mut stages = Vec::with_capacity(64);
+    let mut faults = Vec::with_capacity(64);
     let mut level = 1.0;
     samples.clear();
     // Closed loop needs the commands, so the plant runs inside; its allocations are
@@ -78,12 +84,15 @@ fn drive(cfg: Config, pulse: Pulse, samples: &mut Vec<SampleIn>) -> (u64, Vec<St
         COUNTING.store(false, Ordering::Relaxed);
         allocs += ALLOCS.load(Ordering::Relaxed);
         level = out.command.level();
+        if st.fault != FaultCode::None && faults.last() != Some(&st.fault) {
+            faults.push(st.fault);
+        }
         let stage = st.stage;
         if stages.last() != Some(&stage) {
             stages.push(stage);
         }
     }
-    (allocs, stages)
+    (allocs, stages, faults)
 }
 
 #[test]
@@ -94,7 +103,7 @@ fn the_per_sample_path_allocates_nothing() {
         tau_s: 0.44 * rig.period_on(),
     };
     let mut samples = Vec::new();
-    let (allocs, stages) = drive(Config::default(), pulse.clone(), &mut samples);
+    let (allocs, stages, _) = drive(Config::default(), pulse.clone(), &mut samples);
     assert!(
         stages.contains(&Stage::Shock) && stages.contains(&Stage::Residual),
         "{stages:?}"
@@ -108,6 +117,14 @@ fn the_per_sample_path_allocates_nothing() {
     cfg.delay.compensation = rig_control::config::Compensation::Predictive;
     cfg.residual.law = ResidualForm::AccelVel;
     cfg.control.mode = Mode::Combined;
-    let (allocs, _) = drive(cfg, pulse, &mut samples);
+    let (allocs, _, _) = drive(cfg, pulse.clone(), &mut samples);
     assert_eq!(allocs, 0, "allocations with prediction");
+
+    // The thermal guard's warning and fault (a 0.1 s time constant at 18 V: 0.15 s).
+    let mut cfg = Config::default();
+    cfg.coil.supply_v = 18.0;
+    cfg.coil.thermal_time_constant_s = 0.1;
+    let (allocs, _, faults) = drive(cfg, pulse, &mut samples);
+    assert_eq!(faults.first(), Some(&FaultCode::Thermal), "{faults:?}");
+    assert_eq!(allocs, 0, "allocations with the thermal guard tripping");
 }
