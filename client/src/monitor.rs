@@ -850,9 +850,10 @@ mod tests {
                 .map(|l| l.to_string())
                 .collect::<Vec<_>>()
         };
-        let mut t = Telemetry::default();
-        t.coil_temperature_c = 71.04;
-        st.telemetry(&t);
+        st.telemetry(&Telemetry {
+            coil_temperature_c: 71.04,
+            ..Telemetry::default()
+        });
         st.status = Some(RigStatus {
             coil_temperature_c: 70.9,
             ..RigStatus::default()

@@ -84,11 +84,13 @@ impl Loop {
 }
 
 fn fast_coils(safe_coil: CoilState, mode: Mode) -> Config {
-    let mut cfg = Config::default();
-    cfg.coil = CoilConfig {
-        supply_v: 18.0,
-        thermal_time_constant_s: 2.0,
-        ..CoilConfig::default()
+    let mut cfg = Config {
+        coil: CoilConfig {
+            supply_v: 18.0,
+            thermal_time_constant_s: 2.0,
+            ..CoilConfig::default()
+        },
+        ..Config::default()
     };
     cfg.safety.safe_coil = safe_coil;
     cfg.control.mode = mode;
