@@ -33,6 +33,15 @@ fn status(rig: &Rig) -> Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// `rigctl status --json` says this fault, coil state and thermal state; the temperature.
+fn expect_status(rig: &Rig, [fault, coil, thermal]: [&str; 3]) -> f64 {
+    eprintln!("{}", text(&rig.rigctl(&["status"])).0);
+    let s = status(rig);
+    let got = [&s["fault"], &s["coil"], &s["thermal"]["state"]].map(|v| v.as_str());
+    assert_eq!(got, [Some(fault), Some(coil), Some(thermal)], "{s}");
+    s["thermal"]["temperature_c"].as_f64().unwrap()
+}
+
 /// Runs the plant at rest (no pulse) for `seconds` of sample time; its summary.
 fn plant(rig: &mut Rig, seconds: &str) -> Value {
     let i = rig.plant(&[
@@ -74,14 +83,7 @@ fn held_on_coils_warn_and_fault_at_the_model_times_and_reset_waits_until_cooled(
     let last = tr.last().expect("a coil transition");
     assert_eq!(last[1].as_bool(), Some(false), "{tr:?}");
 
-    let s = status(&rig);
-    eprintln!("{}", text(&rig.rigctl(&["status"])).0);
-    assert_eq!(
-        (s["fault"].as_str(), s["coil"].as_str()),
-        (Some("thermal"), Some("off"))
-    );
-    assert_eq!(s["thermal"]["state"], "maximum");
-    let hot = s["thermal"]["temperature_c"].as_f64().unwrap();
+    let hot = expect_status(&rig, ["thermal", "off", "maximum"]);
     assert!(hot > 90.0 && hot < 105.0, "{hot}");
 
     let refused = rig.rigctl(&["reset"]);
@@ -99,11 +101,5 @@ fn held_on_coils_warn_and_fault_at_the_model_times_and_reset_waits_until_cooled(
     assert!(cool < 90.0, "{cool}");
     let accepted = rig.rigctl(&["reset"]);
     assert!(accepted.status.success(), "{:?}", text(&accepted));
-    let s = status(&rig);
-    eprintln!("after the reset:\n{}", text(&rig.rigctl(&["status"])).0);
-    assert_eq!(
-        (s["fault"].as_str(), s["coil"].as_str()),
-        (Some("none"), Some("on"))
-    );
-    assert_eq!(s["thermal"]["state"], "normal");
+    expect_status(&rig, ["none", "on", "normal"]);
 }

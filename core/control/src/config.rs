@@ -411,13 +411,8 @@ impl CoilConfig {
             200.0,
             "[-40, 200] °C",
         )?;
-        if self.warn_temperature_c <= self.ambient_c {
-            return Err(out_of_range(
-                "coil.warn_temperature_c",
-                self.warn_temperature_c,
-                "must be above coil.ambient_c",
-            ));
-        }
+        let warn = ("coil.warn_temperature_c", self.warn_temperature_c);
+        above(warn, ("coil.ambient_c", self.ambient_c))?;
         range(
             "coil.max_temperature_c",
             self.max_temperature_c,
@@ -425,14 +420,7 @@ impl CoilConfig {
             200.0,
             "[0, 200] °C (class H insulation is 180 °C)",
         )?;
-        if self.max_temperature_c <= self.warn_temperature_c {
-            return Err(out_of_range(
-                "coil.max_temperature_c",
-                self.max_temperature_c,
-                "must be above coil.warn_temperature_c",
-            ));
-        }
-        Ok(())
+        above(("coil.max_temperature_c", self.max_temperature_c), warn)
     }
 }
 
@@ -897,6 +885,15 @@ fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
         Ok(())
     } else {
         Err(out_of_range(key, v, "must be finite"))
+    }
+}
+
+/// The setting `(key, v)` must be above the setting `(key_lo, lo)`.
+fn above((key, v): (&str, f64), (key_lo, lo): (&str, f64)) -> Result<(), ConfigError> {
+    if v > lo {
+        Ok(())
+    } else {
+        Err(out_of_range(key, v, &format!("must be above {key_lo}")))
     }
 }
 
