@@ -190,6 +190,9 @@ u32_enum! {
         Panic = 6 => "panic",
         /// The estimated displacement left the configured rattle space.
         Amplitude = 7 => "amplitude",
+        /// A coil winding's modelled temperature passed `coil.max_temperature_c` (or, as an
+        /// alarm, `coil.warn_temperature_c`); the coils are de-energised.
+        Thermal = 8 => "thermal",
     }
 }
 
@@ -514,7 +517,8 @@ pub struct RigStatus {
     pub ident_decays: u32,
     /// Bit set of [`ident_flags`].
     pub ident_flags: u32,
-    /// Thermal guard: 0 normal, 1 above the warning, 2 above the maximum (fault latched).
+    /// Thermal guard: 0 normal, 1 above the warning, 2 the maximum was passed (the thermal
+    /// fault is latched until reset).
     pub thermal_state: u32,
     /// Zero; keeps the payload a multiple of 8 bytes.
     pub reserved: u32,

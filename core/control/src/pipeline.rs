@@ -16,13 +16,13 @@ use crate::estimator::{Estimate, Estimator, Motion, Noise, Springs};
 use crate::identify::Splitter;
 use crate::intake::{Arrival, Intake, SampleIn};
 use crate::law::Law;
-use crate::monitor::Monitor;
+use crate::monitor::{Monitor, Trip};
 use crate::outcome::{
     Command, Counters, Damping, Delays, Identified, Journal, Outcome, Recorder, Report, Status,
-    Thermal,
 };
 use crate::residual::LiveDecay;
 use crate::stages::{Operator, Parts, Refusal, Sample, StageMachine};
+use crate::thermal::{Crossing, ThermalGuard};
 
 /// The stability limit of the actuation delay for the configured rig (App. D, fig. E2), s:
 /// the largest delay at which the on-off law still removes energy (undamped, worst case).
@@ -34,6 +34,12 @@ pub fn delay_limit_s(cfg: &Config) -> f64 {
     } else {
         f64::INFINITY
     }
+}
+
+/// The longest interval the thermal model integrates at one level, s: after the sample
+/// timeout the watchdog made the coils safe, what they did in a longer gap is not known.
+fn thermal_max_dt_s(cfg: &Config) -> f64 {
+    cfg.safety.sample_timeout_ms as f64 * 1e-3
 }
 
 /// The commands issued: their count, the last one (answered again to a duplicate), and how
@@ -98,8 +104,8 @@ pub struct Pipeline {
     identified: Identified,
     /// Which samples make a residual decay for the identification.
     splitter: Splitter,
-    /// The coils' thermal state.
-    thermal: Thermal,
+    /// The coils' thermal model and its limits.
+    thermal: ThermalGuard,
 }
 
 /// Residual decays longer than this are identified in parts, s.
@@ -135,7 +141,7 @@ impl Pipeline {
             zeta_eq_theory: rig_model::theory::zeta_eq(rig.sigma()),
             identified: Identified::default(),
             splitter: Splitter::new(cfg.timing.rate_hz, MAX_DECAY_S),
-            thermal: Thermal::default(),
+            thermal: ThermalGuard::new(&cfg.coil, thermal_max_dt_s(&cfg)),
             rig,
             cfg: Box::new(cfg),
         };
@@ -162,6 +168,7 @@ impl Pipeline {
         self.law = Law::new(c, noise_band);
         self.monitor.configure(&c.monitor);
         self.stages.configure(&c.safety);
+        self.thermal.configure(&c.coil, thermal_max_dt_s(c));
     }
 
     /// Processes one sample into `out`.
@@ -190,6 +197,7 @@ impl Pipeline {
         } else {
             CommandReason::InvalidSample
         };
+        self.guard_coils(s, out);
         self.command(s, &est, reason, out);
         self.report(s, &est, motion, self.flags(gap, !valid), out);
         let free = valid && !gap && self.stages.stage() == Stage::Residual;
@@ -536,6 +544,40 @@ impl Pipeline {
         step.reason
     }
 
+    /// The thermal guard (issue 14): the windings heated by the level held since the last
+    /// sample. Past the warning an alarm, which changes no decision; past the maximum the
+    /// thermal fault, coils off whatever the stage (a shock mid-pulse included).
+    fn guard_coils(&mut self, s: &SampleIn, out: &mut Outcome) {
+        let crossing = self.thermal.advance(s.t_ns, self.commands.last.level());
+        let (t, warn, max) = (
+            self.thermal.temperature_c(),
+            self.thermal.warn_c,
+            self.thermal.max_c,
+        );
+        match crossing {
+            Crossing::None => {}
+            Crossing::Warning => self.record(
+                out,
+                EventKind::Alarm,
+                s.t_ns,
+                FaultCode::Thermal,
+                (t, warn),
+                format_args!(
+                    "coils at {t:.1} °C, above the warning {warn:.1} °C (maximum {max:.1} °C)"
+                ),
+            ),
+            Crossing::Maximum => {
+                let trip = Trip {
+                    code: FaultCode::Thermal,
+                    value: t,
+                    limit: max,
+                };
+                let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
+                self.stages.latch_fault(&mut rec, s.t_ns, trip);
+            }
+        }
+    }
+
     /// The coil command for the sample. A change of the coil state is a switch: an event,
     /// its delay measured from the read-back, and in the residual stage counted by the
     /// monitor (chatter latches a fault, and the command is the safe state).
@@ -610,7 +652,7 @@ impl Pipeline {
             mode: self.stages.mode(),
             fault: self.stages.fault(),
             flags,
-            coil_temperature_c: self.thermal.temperature_c,
+            coil_temperature_c: self.thermal.temperature_c(),
         };
     }
 
@@ -627,10 +669,20 @@ impl Pipeline {
     /// An operator command, applied between samples (at the last sample's time).
     pub fn operator(&mut self, op: Operator, out: &mut Outcome) -> Result<(), Refusal> {
         out.begin();
+        let thermal_fault = self.stages.fault() == FaultCode::Thermal;
+        if op == Operator::ResetFault && thermal_fault && !self.thermal.cooled() {
+            return Err(Refusal::Hot {
+                temperature_c: self.thermal.temperature_c(),
+                warn_c: self.thermal.warn_c,
+            });
+        }
         let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
         self.stages
             .operator(&mut rec, op, self.intake.last_t_ns())?;
         if op == Operator::ResetFault {
+            if thermal_fault {
+                self.thermal.reset();
+            }
             self.est.reset();
             self.monitor.reset();
             self.decay.reset();
@@ -668,7 +720,7 @@ impl Pipeline {
     /// Returns whether a command was produced.
     pub fn samples_stopped(&mut self, out: &mut Outcome) -> bool {
         let ms = self.cfg.safety.sample_timeout_ms;
-        let (safe, last) = (self.cfg.safety.safe_coil, self.intake.sample_seq());
+        let (safe, last) = (self.stages.safe_coil(), self.intake.sample_seq());
         self.go_stopped(
             out,
             ms as f64,
@@ -682,7 +734,7 @@ impl Pipeline {
     /// fresh sample.
     pub fn control_stalled(&mut self, out: &mut Outcome, gap_ms: f64) -> bool {
         let ms = self.cfg.safety.sample_timeout_ms;
-        let safe = self.cfg.safety.safe_coil;
+        let safe = self.stages.safe_coil();
         self.go_stopped(
             out,
             gap_ms,
@@ -710,7 +762,7 @@ impl Pipeline {
         self.commands.issue(
             self.intake.sample_seq(),
             self.intake.last_t_ns(),
-            self.cfg.safety.safe_coil,
+            self.stages.safe_coil(),
             reason,
             self.stages.stage(),
         )
@@ -744,7 +796,7 @@ impl Pipeline {
             fault: self.stages.fault(),
             samples_flowing: self.intake.flowing(),
             identified: self.identified,
-            thermal: self.thermal,
+            thermal: self.thermal.status(),
         }
     }
 
