@@ -94,6 +94,14 @@ fn documented_ranges(c: &Config) {
     assert!((4..=1000).contains(&m.max_switches_per_period), "{m:?}");
     within("max_displacement_m", m.max_displacement_m, 1e-6, 1.0);
     within("model_margin", m.model_margin, 0.005, 1.0);
+    let k = &c.coil;
+    within("supply_v", k.supply_v, 0.1, 24.0);
+    within("resistance_ohm", k.resistance_ohm, 0.1, 1e4);
+    within("thermal_resistance_k_per_w", k.thermal_resistance_k_per_w, 0.01, 1000.0);
+    within("thermal_time_constant_s", k.thermal_time_constant_s, 0.1, 1e5);
+    within("ambient_c", k.ambient_c, -40.0, 60.0);
+    within("max_temperature_c", k.max_temperature_c, 0.0, 200.0);
+    assert!(k.ambient_c < k.warn_temperature_c && k.warn_temperature_c < k.max_temperature_c, "{k:?}");
     assert!((1..=60_000).contains(&c.safety.sample_timeout_ms));
     within("rearm_after_s", c.control.rearm_after_s, 0.0, 3600.0);
     let t = &c.timing;

@@ -361,6 +361,7 @@ impl Default for ControlConfig {
 /// allowance for the hot spot above the mean winding temperature the model gives: maximum
 /// 105 °C, warning 90 °C.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
 #[serde(deny_unknown_fields, default)]
 pub struct CoilConfig {
     /// Supply voltage at level 1, V.
