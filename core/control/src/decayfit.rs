@@ -365,6 +365,14 @@ mod tests {
     use rig_model::params::Preset;
     use rig_model::sensor::Rng;
 
+    /// Table 5.1's four configurations.
+    const PRESETS: [Preset; 4] = [
+        Preset::Nylon12V,
+        Preset::Nylon18V,
+        Preset::Titanium12V,
+        Preset::Titanium18V,
+    ];
+
     /// A free decay from the mass's velocity `v0`, switched by the quarter-cycle law (coils
     /// on while moving away from rest, 4.3) on the true state, exact between samples, with
     /// white noise on the measured acceleration.
@@ -405,12 +413,7 @@ mod tests {
     #[test]
     fn one_impulse_decay_identifies_every_preset_at_the_default_noise() {
         let tau = core::f64::consts::TAU;
-        for preset in [
-            Preset::Nylon12V,
-            Preset::Nylon18V,
-            Preset::Titanium12V,
-            Preset::Titanium18V,
-        ] {
+        for preset in PRESETS {
             let p = preset.params();
             for seed in 1..=5 {
                 // plant-sim's impulse (0.05 m/s), rigd's measured noise (0.029 m/s² rms).
@@ -539,12 +542,7 @@ mod tests {
     #[test]
     fn the_engine_s_rl_coils_and_a_misjudged_actuation_delay_keep_the_issue_s_accuracy() {
         let tau = core::f64::consts::TAU;
-        for preset in [
-            Preset::Nylon12V,
-            Preset::Nylon18V,
-            Preset::Titanium12V,
-            Preset::Titanium18V,
-        ] {
+        for preset in PRESETS {
             let p = preset.params();
             // 1 ms delay known; 1 ms believed as 0.8 ms.
             for (delay, assumed) in [(1e-3, 1e-3), (1e-3, 0.8e-3)] {
