@@ -98,7 +98,9 @@ impl Intake {
     #[inline]
     pub fn count_gap(&mut self, seq: u64) -> Option<u64> {
         let gap = seq - self.last_seq? - 1;
-        self.lost += gap;
+        // Sequence numbers the source jumped by twice near u64::MAX (found by fuzzing) must
+        // not wrap the count: it saturates.
+        self.lost = self.lost.saturating_add(gap);
         Some(gap)
     }
 
@@ -201,6 +203,16 @@ impl Intake {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn lost_samples_saturate_instead_of_overflowing() {
+        let mut i = Intake::new(100_000);
+        for _ in 0..2 {
+            i.last_seq = Some(0);
+            assert_eq!(i.count_gap(u64::MAX - 1), Some(u64::MAX - 2));
+        }
+        assert_eq!(i.lost(), u64::MAX);
+    }
     use super::*;
 
     const DT: u64 = 100_000;

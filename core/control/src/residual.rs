@@ -118,7 +118,7 @@ impl LiveDecay {
             match self.last_peak {
                 Some((t0, p0)) if t_ns.saturating_sub(t0) >= min_gap_ns => {
                     self.ratio = disp / p0;
-                    self.period_s = (t_ns - t0) as f64 * 1e-9;
+                    self.period_s = t_ns.saturating_sub(t0) as f64 * 1e-9;
                     self.zeta_eq = if self.ratio > 0.0 && self.ratio < 1.0 {
                         equivalent_damping_4_13(-self.ratio.ln())
                     } else {
@@ -140,6 +140,22 @@ impl LiveDecay {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_peak_stamped_before_the_last_one_gives_no_period_instead_of_overflowing() {
+        let mut d = LiveDecay::default();
+        // Two positive peaks (velocity through zero downwards), the second one earlier.
+        for (t, disp, vel) in [
+            (1_000, 1e-3, 1.0),
+            (2_000, 1e-3, -1.0),
+            (3_000, 1e-3, 1.0),
+            (500, 5e-4, -1.0),
+        ] {
+            d.update(t, disp, vel, 1e-4, 0);
+        }
+        assert_eq!(d.period_s, 0.0);
+        assert!((d.ratio - 0.5).abs() < 1e-12);
+    }
     use super::*;
 
     #[test]

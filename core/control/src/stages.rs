@@ -527,7 +527,8 @@ impl StageMachine {
         }
         if amp < stop {
             let since = *self.quiet_since.get_or_insert(t);
-            if (t - since) as f64 * 1e-9 >= r.stop_hold_s {
+            // Saturating: a source whose time went back (found by fuzzing control_request).
+            if t.saturating_sub(since) as f64 * 1e-9 >= r.stop_hold_s {
                 self.settle(rec, t, "amplitude below residual.stop_amplitude_m");
                 return step(CommandReason::Hold);
             }
