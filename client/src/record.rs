@@ -23,7 +23,7 @@ use rig_protocol::{
 };
 use serde_json::json;
 
-use crate::mcapfmt::{self, Stream};
+use crate::mcapfmt;
 
 #[derive(Debug, clap::Args, Clone)]
 pub struct RecordArgs {
@@ -318,17 +318,8 @@ fn create_file(rig: &RigName, out: &Path) -> Result<(McapWriter, [u16; 7])> {
     let mut w = opts
         .create(BufWriter::with_capacity(1 << 20, file))
         .map_err(|e| anyhow!("cannot start the MCAP file: {e}"))?;
-    let streams: [Stream; 7] = [
-        mcapfmt::ACCEL,
-        mcapfmt::COIL,
-        mcapfmt::TELEMETRY,
-        mcapfmt::EVENTS,
-        mcapfmt::STATUS,
-        mcapfmt::TRUTH,
-        mcapfmt::DAQ,
-    ];
     let mut channels = [0u16; 7];
-    for (i, s) in streams.iter().enumerate() {
+    for (i, s) in mcapfmt::STREAMS.iter().enumerate() {
         let schema = w.add_schema(s.schema, "ros2msg", s.schema_text().as_bytes())?;
         channels[i] = w.add_channel(
             schema,

@@ -21,7 +21,7 @@ use serde_json::{Value, json};
 
 use crate::ctl::{Ctl, Operator};
 use crate::mcapfmt::STREAMS;
-use crate::record::{Feed, NAMES};
+use crate::record::{Feed, Msg, NAMES};
 
 #[derive(Debug, clap::Args, Clone)]
 pub struct ServeArgs {
@@ -271,10 +271,7 @@ pub fn run(rig: &RigName, a: &ServeArgs) -> Result<()> {
     let counts = Feed::join(reader)?;
     // What the reader drained at its stop goes out too: nothing received is held back.
     for m in messages.try_iter() {
-        if decimate.keep(m.stream) {
-            channels[m.stream].log(m.cdr());
-            forwarded[m.stream] += 1;
-        }
+        send(&m, &channels, &mut decimate, &mut forwarded);
     }
     let bound = server.port();
     server.stop().wait_blocking();
@@ -301,6 +298,14 @@ pub fn run(rig: &RigName, a: &ServeArgs) -> Result<()> {
     Ok(())
 }
 
+/// One message to its channel, if the decimation keeps it.
+fn send(m: &Msg, channels: &[Arc<RawChannel>], decimate: &mut Decimate, forwarded: &mut [u64; 7]) {
+    if decimate.keep(m.stream) {
+        channels[m.stream].log(m.cdr());
+        forwarded[m.stream] += 1;
+    }
+}
+
 /// Forwards the reader's messages to the channels until `stop` or the duration; returns
 /// how many of each stream went out.
 fn forward(
@@ -319,12 +324,7 @@ fn forward(
             break;
         }
         match feed.messages.recv_timeout(Duration::from_millis(50)) {
-            Ok(m) => {
-                if decimate.keep(m.stream) {
-                    channels[m.stream].log(m.cdr());
-                    forwarded[m.stream] += 1;
-                }
-            }
+            Ok(m) => send(&m, channels, decimate, &mut forwarded),
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
         }

@@ -467,39 +467,20 @@ mod tests {
         let p = Preset::Nylon12V.params();
         let (on, acc) = switched_decay(&p, 10_000.0, 0.05, 0.029, 1.0, 1);
         let held = vec![true; on.len()];
-        assert!(
+        let fits = |on: &[bool], accel: &[f64]| {
             fit(
                 &Decay {
-                    on: &held,
-                    accel: &acc,
-                    dt: 1e-4
+                    on,
+                    accel,
+                    dt: 1e-4,
                 },
-                None
+                None,
             )
-            .is_none()
-        );
-        assert!(
-            fit(
-                &Decay {
-                    on: &on[..10],
-                    accel: &acc[..10],
-                    dt: 1e-4
-                },
-                None
-            )
-            .is_none()
-        );
-        assert!(
-            fit(
-                &Decay {
-                    on: &on,
-                    accel: &acc[..100],
-                    dt: 1e-4
-                },
-                None
-            )
-            .is_none()
-        );
+            .is_some()
+        };
+        assert!(!fits(&held, &acc));
+        assert!(!fits(&on[..10], &acc[..10]));
+        assert!(!fits(&on, &acc[..100]));
     }
 
     /// The plant engine (RL coils, exact sections) switched by the quarter-cycle law on its
