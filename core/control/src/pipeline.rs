@@ -679,6 +679,11 @@ impl Pipeline {
         let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
         self.stages
             .operator(&mut rec, op, self.intake.last_t_ns())?;
+        // The stage may change while no sample comes, the coils may not: they stay in the
+        // safe state commanded at the stop until estimation restarts (`hold` on resume).
+        if self.intake.is_stopped() {
+            self.stages.make_safe();
+        }
         if op == Operator::ResetFault {
             if thermal_fault {
                 self.thermal.reset();

@@ -485,6 +485,66 @@ fn a_source_that_starts_again_is_a_new_session_and_duplicates_are_still_answered
     assert_eq!(pipe.status().last_seq, 999);
 }
 
+/// Found by the fuzz target control_request: with samples stopped (the coils commanded to
+/// the safe state), an operator's mode change, disarm or fault reset set the coil state of
+/// the new stage, so status reported coils on that were off (and the fuzzer's invariant,
+/// the safe state until samples come again, failed). The stage changes; the coils wait.
+#[test]
+fn operator_commands_while_samples_are_stopped_keep_the_coils_safe_until_they_resume() {
+    let sample = |seq: u64, mass: f64| SampleIn {
+        seq,
+        t_ns: seq * 100_000,
+        base_accel_mps2: 0.0,
+        mass_accel_mps2: mass,
+        flags: sample_flags::COIL_ON,
+    };
+    let mut cfg = Config::default();
+    cfg.control.start_armed = true;
+    let safe = cfg.safety.safe_coil;
+    assert_ne!(safe, cfg.safety.idle_coil, "the test needs safe != idle");
+    let mut pipe = Pipeline::new(cfg);
+    let mut out = Outcome::default();
+    let mut seq = 0;
+    let mut feed = |pipe: &mut Pipeline, out: &mut Outcome, n: u64, mass: f64| {
+        for _ in 0..n {
+            seq += 1;
+            pipe.process(&sample(seq, mass), out);
+        }
+    };
+    feed(&mut pipe, &mut out, 100, 0.0);
+    let ops = [
+        Operator::SetMode(Mode::PassiveOn),
+        Operator::SetMode(Mode::Combined),
+        Operator::Disarm,
+        Operator::Arm,
+        Operator::SetMode(Mode::Residual),
+    ];
+    for op in ops {
+        assert!(pipe.samples_stopped(&mut out), "{op:?}: a stop");
+        assert_eq!(out.command.state, safe);
+        pipe.operator(op, &mut out)
+            .unwrap_or_else(|r| panic!("{op:?} refused: {r}"));
+        assert_eq!(pipe.coil(), safe, "{op:?} while stopped moved the coils");
+        assert!(!pipe.status().samples_flowing);
+        // Samples again: the coils as the new stage holds them.
+        feed(&mut pipe, &mut out, 10, 0.0);
+        let expect = match op {
+            Operator::SetMode(Mode::PassiveOn) => rig_protocol::CoilState::On,
+            _ => pipe.config().safety.idle_coil,
+        };
+        assert_eq!(pipe.coil(), expect, "{op:?} after samples resumed");
+    }
+    // A latched fault (a run of invalid samples), samples stop, the operator resets.
+    feed(&mut pipe, &mut out, 50, f64::NAN);
+    assert_eq!(pipe.status().stage, Stage::Fault);
+    assert!(pipe.samples_stopped(&mut out));
+    pipe.operator(Operator::ResetFault, &mut out)
+        .expect("reset");
+    assert_eq!(pipe.coil(), safe, "reset while stopped moved the coils");
+    feed(&mut pipe, &mut out, 10, 0.0);
+    assert_eq!(pipe.coil(), pipe.config().safety.idle_coil);
+}
+
 /// Online identification (issue 14): the pipeline's feed through the collector, the fit back
 /// into the pipeline, as rigd's identification thread does; plant, sensors and noise as
 /// above. Returns the status's identification and the mismatch events' texts.
