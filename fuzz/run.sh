@@ -70,9 +70,11 @@ for t in "${TARGETS[@]}"; do
     secs=$(($(date +%s) - start))
     after=$(find "artifacts/$t" -type f | wc -l)
     log=target/logs/$t.log
-    execs=$(awk '/stat::number_of_executed_units:/ {print $2}' "$log" | tail -1)
-    cov=$(grep -o 'cov: [0-9]*' "$log" | tail -1 | awk '{print $2}')
-    corp=$(grep -o 'corp: [0-9]*/[0-9]*[a-zA-Z]*' "$log" | tail -1 | awk '{print $2}')
+    # A target that fails before its first report (a bad dictionary line) has none of
+    # these: `|| true` so that pipefail does not end the script and lose the table.
+    execs=$(awk '/stat::number_of_executed_units:/ {print $2}' "$log" | tail -1 || true)
+    cov=$(grep -o 'cov: [0-9]*' "$log" | tail -1 | awk '{print $2}' || true)
+    corp=$(grep -o 'corp: [0-9]*/[0-9]*[a-zA-Z]*' "$log" | tail -1 | awk '{print $2}' || true)
     rows+=("$(printf '%-17s %12s %7s %12s %7s %6ss%s' "$t" "${execs:-?}" "${cov:-?}" \
         "${corp:-?}" "$((after - before))" "$secs" "$([ $rc -ne 0 ] && echo "  (exit $rc, see $log)")")")
 done

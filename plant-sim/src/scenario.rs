@@ -440,6 +440,9 @@ mod tests {
         for text in [
             "0,1e308\n1e300,1e308\n",
             "0,1e200\n1e200,-1e200\n2e200,1e200\n",
+            // Found after: the samples are finite, the slope between them is not (the
+            // base motion at t = 0 was ∞·0, a NaN).
+            "t_s,base_accel_mps2\n0.000000,-0.01209192757651e308\n0.000100,0.006\n0.000200,0.036\n",
         ] {
             let Err(e) = parse_pulse_csv(text, "big.csv", 1.0) else {
                 panic!("accepted");

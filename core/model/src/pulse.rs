@@ -309,11 +309,23 @@ impl Tabulated {
         self.dt_s * (self.accel.len().saturating_sub(1)) as f64
     }
 
-    /// Whether the record and its integrated motion are finite: huge accelerations or time
-    /// steps overflow the integrals (a NaN would also hide from the peaks, which skip it).
+    /// Whether the base motion is finite at every time up to twice the record's length:
+    /// huge accelerations or time steps overflow the integrals, or a term of the cubic
+    /// between two samples (a slope of 1e306 m/s² over 0.1 ms is ∞, and ∞·0 a NaN at the
+    /// sample itself), and a NaN would also hide from the peaks, which skip it. Each term is
+    /// kept below 1e300, so that the four of [`Self::at`] cannot overflow when added.
     pub fn is_finite(&self) -> bool {
-        let all = |v: &[f64]| v.iter().all(|x| x.is_finite());
-        self.dt_s.is_finite() && all(&self.accel) && all(&self.vel) && all(&self.disp)
+        const LIMIT: f64 = 1e300;
+        let small = |x: f64| x.abs() < LIMIT; // false for NaN
+        let (h, n) = (self.dt_s, self.accel.len());
+        let values = self.accel.iter().chain(&self.vel).chain(&self.disp);
+        let steps = (1..n).all(|i| {
+            let (a0, a1) = (self.accel[i - 1], self.accel[i]);
+            let slope = (a1 - a0) / h;
+            small(self.vel[i - 1] * h) && small(a0 * h * h) && small(slope * h * h * h)
+        });
+        let after = n == 0 || small(self.vel[n - 1] * self.end_s());
+        small(h) && values.copied().all(small) && steps && after
     }
 
     fn at(&self, t: f64) -> BaseMotion {
