@@ -231,6 +231,12 @@ impl Reader {
 
     /// Takes what every subscriber holds; returns how many messages.
     fn drain(&mut self) -> usize {
+        self.drain_counting().0
+    }
+
+    /// Takes what every subscriber holds; returns how many messages, and how many of them
+    /// came on the per-sample streams (accel, coil, telemetry, truth).
+    fn drain_counting(&mut self) -> (usize, usize) {
         let mut n = 0;
         while let Ok(Some(s)) = self.accel.receive() {
             self.counts[0].seq(s.seq);
@@ -250,6 +256,7 @@ impl Reader {
             let _ = self.tx.send(Msg::of(2, &*s, s.t_ns));
             n += 1;
         }
+        let per_sample = n;
         while let Ok(Some(s)) = self.events.receive() {
             self.counts[3].seq(s.seq);
             let _ = self.tx.send(Msg::of(3, &*s, s.t_ns));
@@ -260,17 +267,19 @@ impl Reader {
             let _ = self.tx.send(Msg::of(4, &*s, s.last_t_ns));
             n += 1;
         }
+        let mut truth = 0;
         while let Ok(Some(s)) = self.truth.receive() {
             self.counts[5].seq(s.seq);
             let _ = self.tx.send(Msg::of(5, &*s, s.t_ns));
             n += 1;
+            truth += 1;
         }
         while let Ok(Some(s)) = self.daq.receive() {
             self.counts[6].messages += 1;
             let _ = self.tx.send(Msg::of(6, &*s, s.mono_ns));
             n += 1;
         }
-        n
+        (n, per_sample + truth)
     }
 }
 
@@ -283,9 +292,10 @@ impl Task for Reader {
     fn ready(&self) {}
 
     fn process(&mut self) -> Result<Flow, Infallible> {
-        // 0.5 ms while data flows (the buffers hold far more), 5 ms once the rig has been
-        // quiet for 50 ms: a recorder whose publishers are gone costs next to nothing.
-        if self.drain() == 0 {
+        // 0.5 ms while samples flow (the buffers hold far more), 5 ms once the per-sample
+        // streams have been quiet for 50 ms: a recorder whose source is gone costs next to
+        // nothing. rigd's status (10 Hz) and events go on then and must not keep it fast.
+        if self.drain_counting().1 == 0 {
             self.idle_turns = self.idle_turns.saturating_add(1);
             std::thread::sleep(if self.idle_turns > 100 {
                 Duration::from_millis(5)
