@@ -395,7 +395,9 @@ impl Drop for Rig {
             p.stop();
         }
         let _ = rig_protocol::remove_prefix_resources(&self.prefix);
-        if !std::thread::panicking() {
+        // RIG_TEST_KEEP=1 keeps every test's logs and files, for looking into a run that
+        // passed (a failing one keeps them anyway).
+        if !std::thread::panicking() && std::env::var_os("RIG_TEST_KEEP").is_none() {
             let _ = std::fs::remove_dir_all(&self.dir);
         }
     }
