@@ -397,7 +397,10 @@ fn clean_refuses_a_live_rig_and_removes_everything_of_a_dead_one() {
 
 #[test]
 fn the_rig_is_named_before_or_after_the_subcommand_or_by_the_environment() {
-    let name = "nosuchrig";
+    // A rig of its own that no rigd serves: its scratch and the iceoryx2 files that
+    // rigctl's node leaves under the rig's prefix go with it.
+    let rig = Rig::new("nosuchrig");
+    let name = rig.name.as_str();
     let forms: [(&[&str], Option<&str>); 3] = [
         (&["--rig", name, "status"], None),
         (&["status", "--rig", name], None),
@@ -405,7 +408,9 @@ fn the_rig_is_named_before_or_after_the_subcommand_or_by_the_environment() {
     ];
     for (args, env) in forms {
         let mut cmd = std::process::Command::new(rig_tests::bin("rigctl"));
-        cmd.args(args).env_remove("RIG");
+        cmd.args(args)
+            .env_remove("RIG")
+            .env_remove(rig_protocol::service::PREFIX_ENV);
         if let Some(v) = env {
             cmd.env("RIG", v);
         }
