@@ -181,6 +181,7 @@ fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
                         EventKind::Fault
                             | EventKind::Alarm
                             | EventKind::SamplesStopped
+                            | EventKind::SamplesSkipped
                             | EventKind::ModelMismatch
                     )
                 )

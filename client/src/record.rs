@@ -18,8 +18,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use rig_protocol::lifecycle::{self, Flow, OpenError, Task, node, subscriber};
 use rig_protocol::{
-    AccelSample, CoilCommand, DaqStatus, Event, RigName, RigNode, RigStatus, SimTruth, Telemetry,
-    Topic, mono_ns, service::RECORDER_BUFFER,
+    AccelSample, CoilCommand, DaqStatus, Event, EventKind, RigName, RigNode, RigStatus, SimTruth,
+    Telemetry, Topic, mono_ns, service::RECORDER_BUFFER,
 };
 use serde_json::json;
 
@@ -90,6 +90,9 @@ pub struct StreamCount {
     pub gaps: u64,
     /// The publisher started again (its sequence numbers went back: a restarted process).
     pub restarts: u64,
+    /// Telemetry: samples rigd skipped as too old (its `samples-skipped` events); the jumps
+    /// they leave in the telemetry's sequence are not the recorder's loss.
+    pub skipped: u64,
     last_seq: Option<u64>,
     last_lost: u64,
     last_mono: u64,
@@ -135,22 +138,75 @@ impl StreamCount {
     }
 
     /// Telemetry: a jump in seq that rigd itself counted as lost samples is not the
-    /// recorder's loss.
+    /// recorder's loss. Returns the jump's unexplained part (first, last seq missing), which
+    /// is the recorder's loss unless rigd's events say it skipped those samples
+    /// ([`Skips::settle`]): the event comes after the telemetry that follows the jump.
     /// `after_silence`: the stream had been quiet; a jump in seq then is rigd not having
     /// run (stopped, restarted), not a loss of the recorder's.
-    fn telemetry(&mut self, seq: u64, lost: u64, after_silence: bool) {
+    fn telemetry(&mut self, seq: u64, lost: u64, after_silence: bool) -> Option<(u64, u64)> {
         self.messages += 1;
+        let mut jump = None;
         if let Some(last) = self.last_seq {
             if lost < self.last_lost || seq + DUPLICATE_WINDOW < last || after_silence {
                 // rigd started again (its counters restarted) or the source did.
                 self.restarts += 1;
             } else if seq > last + 1 {
                 let upstream = lost.saturating_sub(self.last_lost);
-                self.gaps += (seq - last - 1).saturating_sub(upstream);
+                let missing = (seq - last - 1).saturating_sub(upstream);
+                jump = (missing > 0).then(|| (seq - missing, seq - 1));
             }
         }
         self.last_seq = Some(seq);
         self.last_lost = lost;
+        jump
+    }
+}
+
+/// The telemetry's unexplained jumps and rigd's skipped-sample ranges, matched at the end.
+#[derive(Debug, Default)]
+struct Skips {
+    jumps: Vec<(u64, u64)>,
+    skipped: Vec<(u64, u64)>,
+}
+
+/// Jumps and ranges kept; past this many, a jump counts as the recorder's loss at once (a
+/// recording with that many is broken anyway) and no more ranges are kept.
+const SKIPS_KEPT: usize = 100_000;
+
+impl Skips {
+    fn jump(&mut self, count: &mut StreamCount, j: (u64, u64)) {
+        if self.jumps.len() < SKIPS_KEPT {
+            self.jumps.push(j);
+        } else {
+            count.gaps += j.1 - j.0 + 1;
+        }
+    }
+
+    fn event(&mut self, e: &Event) {
+        if EventKind::from_u32(e.kind) == Some(EventKind::SamplesSkipped)
+            && self.skipped.len() < SKIPS_KEPT
+            && e.value_b >= e.value_a
+        {
+            self.skipped.push((e.value_a as u64, e.value_b as u64));
+        }
+    }
+
+    /// Adds to the telemetry's gaps the part of each jump no skip range covers, and its
+    /// skipped count.
+    fn settle(&mut self, count: &mut StreamCount) {
+        self.skipped.sort_unstable();
+        for &(a, b) in &self.jumps {
+            let covered: u64 = self
+                .skipped
+                .iter()
+                .filter(|r| r.1 >= a && r.0 <= b)
+                .map(|r| r.1.min(b) - r.0.max(a) + 1)
+                .sum();
+            count.gaps += (b - a + 1).saturating_sub(covered);
+        }
+        count.skipped += self.skipped.iter().map(|r| r.1 - r.0 + 1).sum::<u64>();
+        self.jumps.clear();
+        self.skipped.clear();
     }
 }
 
@@ -179,6 +235,7 @@ pub(crate) struct Reader {
     daq: Subscriber<ipc::Service, DaqStatus, ()>,
     _node: RigNode,
     counts: [StreamCount; 7],
+    skips: Skips,
     tx: Sender<Msg>,
     silences: Sender<Silence>,
     idle_turns: u32,
@@ -212,6 +269,7 @@ impl Reader {
             daq: recorder_subscriber(&node, 1)?,
             _node: node,
             counts: [StreamCount::default(); 7],
+            skips: Skips::default(),
             tx,
             silences,
             idle_turns: 0,
@@ -252,13 +310,16 @@ impl Reader {
         }
         while let Ok(Some(s)) = self.tele.receive() {
             let after_silence = self.heard(2);
-            self.counts[2].telemetry(s.seq, s.lost_samples, after_silence);
+            if let Some(j) = self.counts[2].telemetry(s.seq, s.lost_samples, after_silence) {
+                self.skips.jump(&mut self.counts[2], j);
+            }
             let _ = self.tx.send(Msg::of(2, &*s, s.t_ns));
             n += 1;
         }
         let per_sample = n;
         while let Ok(Some(s)) = self.events.receive() {
             self.counts[3].seq(s.seq);
+            self.skips.event(&s);
             let _ = self.tx.send(Msg::of(3, &*s, s.t_ns));
             n += 1;
         }
@@ -311,6 +372,7 @@ impl Task for Reader {
     /// What arrived before the stop is recorded too: drains until the subscribers are empty.
     fn safe(mut self) -> [StreamCount; 7] {
         while self.drain() > 0 {}
+        self.skips.settle(&mut self.counts[2]);
         self.counts
     }
 }
@@ -509,6 +571,7 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         "silences": silences.iter().map(|s| json!({"stream": NAMES[s.stream], "from_mono_ns": s.from_ns, "to_mono_ns": s.to_ns, "ms": (s.to_ns - s.from_ns) as f64 / 1e6})).collect::<Vec<_>>(),
         "recorder_gaps": total_gaps,
         "accel_sequence_gaps": counts[0].gaps,
+        "skipped_by_rigd": counts[2].skipped,
     });
     rig_protocol::say!(
         "rigctl: {} messages in {elapsed:.1} s: accel {} (gaps {}), telemetry {} (gaps {}), \
@@ -528,4 +591,46 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn skipped(a: u64, b: u64) -> Event {
+        Event {
+            kind: EventKind::SamplesSkipped as u32,
+            value_a: a as f64,
+            value_b: b as f64,
+            ..Default::default()
+        }
+    }
+
+    /// rigd skipped 101..=400 (its event comes after the telemetry past the jump), lost 3
+    /// samples before 600 (counted in its telemetry), and the recorder itself lost 700..=709.
+    #[test]
+    fn telemetry_jumps_rigd_skipped_or_lost_are_not_the_recorders() {
+        let (mut c, mut k) = (StreamCount::default(), Skips::default());
+        let mut feed = |c: &mut StreamCount, k: &mut Skips, seq: u64, lost: u64| {
+            if let Some(j) = c.telemetry(seq, lost, false) {
+                k.jump(c, j);
+            }
+        };
+        for s in 0..=100 {
+            feed(&mut c, &mut k, s, 0);
+        }
+        for s in 401..600 - 3 {
+            feed(&mut c, &mut k, s, 0);
+        }
+        for s in 600..700 {
+            feed(&mut c, &mut k, s, 3);
+        }
+        for s in 710..800 {
+            feed(&mut c, &mut k, s, 3);
+        }
+        k.event(&skipped(101, 400));
+        k.event(&Event::default());
+        k.settle(&mut c);
+        assert_eq!((c.gaps, c.skipped, c.restarts), (10, 300, 0));
+    }
 }

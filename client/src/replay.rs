@@ -4,7 +4,9 @@
 //! rigd's commands. The pipeline decides from sample time only, so the same configuration
 //! gives the same commands; a changed one shows what the change would have done on real data.
 //! Where the recorded rigd saw its samples stop (a wall-clock timeout), the replay stops
-//! them as long, so that rigd sees what it saw.
+//! them as long, so that rigd sees what it saw; the samples it skipped as too old (its
+//! `samples-skipped` events: its loop or the machine stood still) go out aged past any
+//! sample timeout, so that rigd skips the same ones.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -175,6 +177,28 @@ fn recorded_stops(events: &[Event]) -> BTreeMap<u64, f64> {
         .collect()
 }
 
+/// The sample ranges (first, last seq) the recorded rigd skipped as too old, in order.
+fn recorded_skips(events: &[Event]) -> Vec<(u64, u64)> {
+    let mut v: Vec<(u64, u64)> = events
+        .iter()
+        .filter(|e| EventKind::from_u32(e.kind) == Some(EventKind::SamplesSkipped))
+        .map(|e| (e.value_a as u64, e.value_b as u64))
+        .collect();
+    v.sort_unstable();
+    v
+}
+
+/// Whether `seq` lies in one of the sorted `ranges`.
+fn in_ranges(ranges: &[(u64, u64)], seq: u64) -> bool {
+    let i = ranges.partition_point(|r| r.1 < seq);
+    ranges.get(i).is_some_and(|r| r.0 <= seq)
+}
+
+/// How old a replayed sample that the recorded rigd skipped is made: past the longest sample
+/// timeout a configuration may set (`safety.sample_timeout_ms` ≤ 60 000), so that any rigd
+/// skips it.
+const AGED_NS: u64 = 61_000_000_000;
+
 /// rigd must answer each sample within this; a resend goes out after `RESEND`.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
 const RESEND: Duration = Duration::from_millis(200);
@@ -214,8 +238,13 @@ impl Source {
         })
     }
 
-    fn send(&self, mut s: AccelSample) -> Result<()> {
-        s.publish_mono_ns = mono_ns();
+    fn send(&self, s: AccelSample) -> Result<()> {
+        self.send_at(s, mono_ns())
+    }
+
+    /// Publishes `s` stamped as published at `publish_mono_ns`.
+    fn send_at(&self, mut s: AccelSample, publish_mono_ns: u64) -> Result<()> {
+        s.publish_mono_ns = publish_mono_ns;
         self.accel
             .send_copy(s)
             .map_err(|e| anyhow!("cannot publish sample {}: {e:?}", s.seq))?;
@@ -254,18 +283,25 @@ impl Source {
     }
 }
 
-/// Publishes every sample in lock-step, with the recorded sample stops; returns rigd's
-/// commands.
+/// Publishes every sample in lock-step, with the recorded sample stops and skips; returns
+/// rigd's commands.
 fn drive(
     rig: &RigName,
     samples: &[AccelSample],
     stops: &BTreeMap<u64, f64>,
+    skips: &[(u64, u64)],
     stop: &AtomicBool,
 ) -> Result<Vec<CoilCommand>> {
     let mut src = Source::open(rig)?;
     for s in samples {
         if stop.load(Ordering::Relaxed) {
             bail!("interrupted");
+        }
+        if in_ranges(skips, s.seq) {
+            // rigd answers no sample it skips: the next one follows at once, behind it in the
+            // same queue. (Stamp 1, not 0: 0 says "no stamp" and is never too old.)
+            src.send_at(*s, mono_ns().saturating_sub(AGED_NS).max(1))?;
+            continue;
         }
         src.send(*s)?;
         if !src.until(s, stop, true, |c| {
@@ -342,7 +378,10 @@ pub fn run(rig: &RigName, a: &ReplayArgs) -> Result<bool> {
         );
     }
     let recorded = answers(&recording.decoded::<CoilCommand>());
-    let stops = recorded_stops(&recording.decoded::<Event>());
+    let events = recording.decoded::<Event>();
+    let stops = recorded_stops(&events);
+    let skips = recorded_skips(&events);
+    let skipped: u64 = samples.iter().filter(|s| in_ranges(&skips, s.seq)).count() as u64;
     let mut ctl = Ctl::connect(rig)?;
     let before = ctl.op(ControlOp::GetStatus)?.status;
     if before.samples > 0 {
@@ -358,7 +397,7 @@ pub fn run(rig: &RigName, a: &ReplayArgs) -> Result<bool> {
         let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
     }
     let started = Instant::now();
-    let replayed = answers(&drive(rig, &samples, &stops, &stop)?);
+    let replayed = answers(&drive(rig, &samples, &stops, &skips, &stop)?);
     let elapsed = started.elapsed().as_secs_f64();
     let after: RigStatus = ctl.op(ControlOp::GetStatus)?.status;
     let recorded_status = recording.decoded::<RigStatus>().last().copied();
@@ -376,6 +415,7 @@ pub fn run(rig: &RigName, a: &ReplayArgs) -> Result<bool> {
         "samples": samples.len(),
         "recording_gaps": lost,
         "sample_stops": stops.len(),
+        "skipped_samples": skipped,
         "compared": c.compared,
         "mismatches": c.mismatches,
         "unanswered": c.unanswered,
@@ -421,7 +461,8 @@ fn report_text(r: &Value) -> String {
         ),
     };
     format!(
-        "replayed {} samples of {} in {:.2} s ({} recorded gap(s), {} sample stop(s) reproduced)\n\
+        "replayed {} samples of {} in {:.2} s ({} recorded gap(s), {} sample stop(s) and {} \
+         skipped sample(s) reproduced)\n\
          compared {}: {} mismatch(es), {} answered in one run only\n{first}\
          recorded: {}\nreplayed: {}\nζ_eq live: recorded {}, replayed {}\n",
         r["samples"],
@@ -429,6 +470,7 @@ fn report_text(r: &Value) -> String {
         r["seconds"].as_f64().unwrap_or(0.0),
         r["recording_gaps"],
         r["sample_stops"],
+        r["skipped_samples"],
         r["compared"],
         r["mismatches"],
         r["unanswered"],
@@ -510,5 +552,34 @@ mod tests {
             stops.into_iter().collect::<Vec<_>>(),
             [(900, 50.0), (4000, 120.0)]
         );
+    }
+
+    #[test]
+    fn recorded_skips_come_from_the_events_and_cover_their_ranges() {
+        let e = |kind: EventKind, a: f64, b: f64| Event {
+            kind: kind as u32,
+            value_a: a,
+            value_b: b,
+            ..Default::default()
+        };
+        let skips = recorded_skips(&[
+            e(EventKind::SamplesSkipped, 5000.0, 5400.0),
+            e(EventKind::SamplesStopped, 120.0, 0.0),
+            e(EventKind::SamplesSkipped, 120.0, 120.0),
+        ]);
+        assert_eq!(skips, [(120, 120), (5000, 5400)]);
+        for (seq, inside) in [
+            (119, false),
+            (120, true),
+            (121, false),
+            (4999, false),
+            (5000, true),
+            (5200, true),
+            (5400, true),
+            (5401, false),
+        ] {
+            assert_eq!(in_ranges(&skips, seq), inside, "seq {seq}");
+        }
+        assert!(!in_ranges(&[], 3));
     }
 }

@@ -16,7 +16,19 @@ use crossbeam::channel::bounded;
 use crossbeam::queue::ArrayQueue;
 use rig_control::config::Config;
 use rig_protocol::RigName;
+use rig_protocol::freeze::{Witness, WitnessOptions};
 use rig_protocol::lifecycle::{self, Running};
+
+/// rigd's freeze witness: it only has to tell stalls of the sample timeout's size (≥ 20 ms)
+/// from the machine's, so it looks every 2 ms and counts
+/// wakes over 5 ms late; SCHED_FIFO above the control thread whatever `timing.realtime` says
+/// (a sleeper, it takes nothing from the loop).
+const WITNESS: WitnessOptions = WitnessOptions {
+    period: Duration::from_millis(2),
+    min_gap: Duration::from_millis(5),
+    priority: 98,
+    capacity: 4096,
+};
 
 /// Options of one daemon instance.
 pub struct DaemonOptions {
@@ -31,6 +43,8 @@ pub struct Daemon {
     pub stop: Arc<AtomicBool>,
     pub shared: Arc<rt::RtShared>,
     pub rt_report: String,
+    /// The freeze witness (`None` if its threads could not start), and how it runs.
+    pub witness: Option<Arc<Witness>>,
     rt: Running<rt::RtTask>,
     server: Running<server::ServerTask>,
     ident: Running<ident::IdentTask>,
@@ -71,11 +85,13 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         rt::RtTask::open(rt_cfg, rt_opts, rt_channels, rt_shared)
     })?;
 
+    let witness = Witness::start(WITNESS).ok().map(Arc::new);
     let srv_channels = server::ServerChannels {
         events: ev_rx,
         status,
         requests: req_tx,
         responses: resp_rx,
+        witness: witness.clone(),
     };
     let (rig, srv_shared, rt_done) = (opt.rig.clone(), shared.clone(), rt.finished());
     let started = lifecycle::spawn("rigd-server", stop.clone(), move || {
@@ -93,6 +109,7 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         stop,
         shared,
         rt_report: report.one_line(),
+        witness,
         rt,
         server,
         ident,

@@ -174,6 +174,9 @@ pub struct RtTask {
     timeout_ns: u64,
     /// A feed could not be queued: the identification must drop the decay under way.
     ident_abort: bool,
+    /// The samples skipped as too old since the last one taken: first, last seq, count. The
+    /// run is one event when it ends (a fresh sample, or a turn without samples).
+    stale_run: Option<(u64, u64, u64)>,
 }
 
 impl RtTask {
@@ -220,6 +223,7 @@ impl RtTask {
             last_sample: now,
             last_turn: now,
             ident_abort: false,
+            stale_run: None,
         })
     }
 
@@ -334,11 +338,16 @@ impl RtTask {
     /// One sample: pipeline, command out, telemetry and events.
     fn on_sample(&mut self, s: &AccelSample, recv: u64) {
         if s.publish_mono_ns != 0 && recv.saturating_sub(s.publish_mono_ns) > self.timeout_ns {
-            // Too old to act on (its command would reach the coils a timeout late):
-            // the pipeline sees the gap and restarts its estimates.
+            // Too old to act on (its command would reach the coils a timeout late): the
+            // pipeline is told of the run when it ends, and bridges the gap it leaves.
             self.shared.stale_skipped.fetch_add(1, Ordering::Relaxed);
+            self.stale_run = Some(match self.stale_run {
+                Some((first, _, n)) => (first, s.seq, n + 1),
+                None => (s.seq, s.seq, 1),
+            });
             return;
         }
+        self.end_stale_run();
         if self.opt.panic_at_seq == Some(s.seq) {
             panic!("test hook: panic injected at sample {}", s.seq);
         }
@@ -372,6 +381,14 @@ impl RtTask {
         }
     }
 
+    /// A run of skipped samples ended: its event (replays skip the same samples by it).
+    fn end_stale_run(&mut self) {
+        if let Some((first, last, count)) = self.stale_run.take() {
+            self.pipe.samples_skipped(first, last, count, &mut self.out);
+            self.push_events();
+        }
+    }
+
     /// The sample's part of a residual decay to the identification thread (never waits).
     fn feed_identification(&mut self) {
         let f = self.out.ident;
@@ -395,6 +412,7 @@ impl RtTask {
 
     /// No sample this turn: the sample timeout, then wait for the next one.
     fn idle(&mut self) {
+        self.end_stale_run();
         if self.last_sample.elapsed() > self.opt.sample_timeout
             && self.pipe.samples_stopped(&mut self.out)
         {

@@ -14,6 +14,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
 use rig_control::config::Config;
 use rig_control::{ConfigError, Operator, Refusal};
+use rig_protocol::freeze::Witness;
 use rig_protocol::lifecycle::{Flow, OpenError, PortKind, Task, node, publisher};
 use rig_protocol::service::CONTROL_SUFFIX;
 use rig_protocol::{
@@ -28,13 +29,56 @@ pub struct ServerChannels {
     pub status: Arc<ArrayQueue<RigStatus>>,
     pub requests: Sender<ToRt>,
     pub responses: Receiver<FromRt>,
+    /// rigd's freeze witness: a stall of the control thread is told apart from the machine's.
+    pub witness: Option<Arc<Witness>>,
 }
 
 /// How long the server waits for the control thread to apply a request.
 const RT_ANSWER: Duration = Duration::from_millis(500);
 
+/// How long the server waits for the witness to have looked past a stall it is asked about
+/// (it looks every few ms; a CPU still standing still is not waited for longer).
+const WITNESS_CATCH_UP: Duration = Duration::from_millis(20);
+
+/// A control-thread stall (a `samples-stopped` event of [`Pipeline::control_stalled`],
+/// `value_a` its length in ms) is given `value_b`: the part of it during which the witness
+/// saw a CPU of the machine stand still, ms. A stall the machine made is then told from one
+/// of rigd's own in the log and in every recording of the event.
+///
+/// [`Pipeline::control_stalled`]: rig_control::Pipeline::control_stalled
+fn attribute_stall(e: &mut Event, witness: &Witness) {
+    if EventKind::from_u32(e.kind) != Some(EventKind::SamplesStopped)
+        || !read_text(&e.text).starts_with(rig_control::STALL_TEXT)
+    {
+        return;
+    }
+    let gap_ns = (e.value_a.max(0.0) * 1e6) as u64;
+    witness.catch_up(e.mono_ns, WITNESS_CATCH_UP);
+    e.value_b = witness.frozen_ns(e.mono_ns.saturating_sub(gap_ns), e.mono_ns) as f64 * 1e-6;
+}
+
 fn log_event(e: &Event) {
     let text = read_text(&e.text);
+    if EventKind::from_u32(e.kind) == Some(EventKind::SamplesStopped) && e.value_b > 0.0 {
+        let (gap, frozen) = (e.value_a, e.value_b);
+        if frozen >= 0.5 * gap {
+            // The machine's pause, not rigd's: the safe state was still right (no command
+            // went out meanwhile), but nothing is wrong with the controller.
+            tracing::warn!(
+                seq = e.sample_seq,
+                "samples-stopped: the machine stood still for {frozen:.0} ms of the control \
+                 thread's {gap:.0} ms pause (freeze witness): {text}"
+            );
+        } else {
+            tracing::warn!(
+                seq = e.sample_seq,
+                "samples-stopped: {text} (the machine stood still for {frozen:.0} ms of it: \
+                 rigd's own share {:.0} ms)",
+                gap - frozen
+            );
+        }
+        return;
+    }
     let kind = EventKind::from_u32(e.kind).map_or("?", |k| k.as_str());
     match EventKind::from_u32(e.kind) {
         Some(EventKind::Fault) => tracing::error!(seq = e.sample_seq, "{kind}: {text}"),
@@ -268,8 +312,11 @@ impl ServerTask {
     /// The control thread's events to the log and `<rig>/events`; true if there were any.
     fn forward_events(&mut self) -> bool {
         let mut busy = false;
-        while let Ok(e) = self.ch.events.try_recv() {
+        while let Ok(mut e) = self.ch.events.try_recv() {
             busy = true;
+            if let Some(w) = &self.ch.witness {
+                attribute_stall(&mut e, w);
+            }
             log_event(&e);
             let _ = self.events_pub.send_copy(e);
         }

@@ -3,10 +3,12 @@
 //! - [`payload`]: the `#[repr(C)]` payloads of every shared-memory service;
 //! - [`service`]: service names and settings of a rig, node creation, cleanup;
 //! - [`wire`]: the serial wire format between a DAQ board and the host (encode/decode only);
+//! - [`freeze`]: the freeze witness, which tells the machine's pauses from a process's;
 //! - [`lifecycle`]: open the ports, report ready, run, end in the safe state (every process).
 //!
 //! Byte layouts and the wire format are documented in `protocol/PROTOCOL.md`.
 
+pub mod freeze;
 pub mod lifecycle;
 pub mod payload;
 pub mod realtime;

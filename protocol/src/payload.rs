@@ -169,6 +169,11 @@ u32_enum! {
         /// (`value_a`, `value_b`: relative deviation of f_on, f_off); the text suggests the
         /// `[rig]` settings.
         ModelMismatch = 10 => "model-mismatch",
+        /// Samples came too old to act on (older than the sample timeout when rigd got them:
+        /// its loop, or the machine under it, stood still) and were skipped; `value_a`,
+        /// `value_b`: the first and last sequence number skipped. Not a loss: the source
+        /// sent them and the recorder has them.
+        SamplesSkipped = 11 => "samples-skipped",
     }
 }
 

@@ -4,6 +4,8 @@
 
 pub mod ros2;
 
+use rig_protocol::freeze::{Witness, WitnessOptions};
+
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::OnceLock;
@@ -61,6 +63,84 @@ fn bin_dir() -> &'static PathBuf {
         );
         profile_dir
     })
+}
+
+/// The test binary's freeze witness (`rig_protocol::freeze`), started with the first rig:
+/// every timing bound of the end-to-end tests subtracts the time the machine stood still.
+pub fn witness() -> &'static Witness {
+    static W: OnceLock<Witness> = OnceLock::new();
+    W.get_or_init(|| {
+        let w = Witness::start(WitnessOptions::default()).expect("start the freeze witness");
+        eprintln!("freeze witness: {}", w.how());
+        w
+    })
+}
+
+/// A pause a test measured on CLOCK_MONOTONIC, and how much of it the freeze witness saw the
+/// machine (any of its CPUs) stand still: the rest is the processes' share.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pause {
+    pub from_ns: u64,
+    pub to_ns: u64,
+    pub ms: f64,
+    /// The part of it during which a CPU of the machine stood still, ms.
+    pub frozen_ms: f64,
+}
+
+impl Pause {
+    /// Measures `[from_ns, to_ns]` against the witness (waiting until it has looked past
+    /// `to_ns`: a freeze it has not seen yet is the process's).
+    pub fn between(from_ns: u64, to_ns: u64) -> Self {
+        let w = witness();
+        w.catch_up(to_ns, Duration::from_secs(2));
+        let to_ns = to_ns.max(from_ns);
+        Self {
+            from_ns,
+            to_ns,
+            ms: (to_ns - from_ns) as f64 * 1e-6,
+            frozen_ms: w.frozen_ns(from_ns, to_ns) as f64 * 1e-6,
+        }
+    }
+
+    /// What is charged to the processes: the pause less the machine's freezes inside it.
+    pub fn share_ms(&self) -> f64 {
+        self.ms - self.frozen_ms
+    }
+}
+
+impl std::fmt::Display for Pause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.frozen_ms > 0.0 {
+            write!(
+                f,
+                "{:.1} ms, of which {:.1} ms the machine stood still ({}): the processes' share \
+                 {:.1} ms",
+                self.ms,
+                self.frozen_ms,
+                witness().summary(self.from_ns, self.to_ns).describe(),
+                self.share_ms()
+            )
+        } else {
+            write!(
+                f,
+                "{:.1} ms (the freeze witness saw the machine run throughout)",
+                self.ms
+            )
+        }
+    }
+}
+
+/// The freezes the witness saw from `from_ns` until now, in words (for failure messages
+/// and the tests' reports).
+pub fn freezes_since(from_ns: u64) -> String {
+    let w = witness();
+    let now = rig_protocol::mono_ns();
+    format!(
+        "{} in the last {:.1} s (witness: {})",
+        w.summary(from_ns.max(w.started_ns()), now).describe(),
+        (now - from_ns.min(now)) as f64 * 1e-9,
+        w.how()
+    )
 }
 
 /// Path of one of the project's binaries (rigd, rig-daq, plant-sim, rigctl, rig-demo).
@@ -175,6 +255,8 @@ pub struct Rig {
     pub prefix: String,
     pub dir: PathBuf,
     procs: Vec<Proc>,
+    /// CLOCK_MONOTONIC at the rig's creation: the freezes of the test are counted from here.
+    pub started_ns: u64,
 }
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
@@ -182,6 +264,7 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 impl Rig {
     /// A rig named after the test, unique across processes and calls.
     pub fn new(test: &str) -> Self {
+        witness();
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
         let short: String = test
             .chars()
@@ -198,6 +281,7 @@ impl Rig {
             prefix,
             dir,
             procs: Vec::new(),
+            started_ns: rig_protocol::mono_ns(),
         }
     }
 
@@ -271,6 +355,11 @@ impl Rig {
 
     /// Starts rigd on this rig; waits until its control server answers.
     pub fn rigd(&mut self, extra: &[&str]) -> usize {
+        self.rigd_env(extra, &[])
+    }
+
+    /// [`Rig::rigd`] with environment variables (the test hooks, `RIGD_TEST_*`).
+    pub fn rigd_env(&mut self, extra: &[&str], env: &[(&str, &str)]) -> usize {
         let name = self.name.clone();
         // Event wake-up unless the test asks otherwise: busy-polling processes of parallel
         // tests would starve each other on a small machine.
@@ -279,7 +368,7 @@ impl Rig {
             args.extend_from_slice(&["--wait", "event"]);
         }
         args.extend_from_slice(extra);
-        let i = self.spawn("rigd", "rigd", &args, &[]);
+        let i = self.spawn("rigd", "rigd", &args, env);
         self.wait_for_rigd(i);
         i
     }
@@ -378,7 +467,10 @@ impl Rig {
 
     /// All the processes' logs, for failure messages.
     pub fn logs(&self) -> String {
-        let mut s = String::new();
+        let mut s = format!(
+            "freezes of the machine: {}\n",
+            freezes_since(self.started_ns)
+        );
         for p in &self.procs {
             s.push_str(&format!("--- {} stderr ---\n{}\n", p.name, p.stderr_text()));
         }

@@ -14,6 +14,11 @@
 //! - processes whose peer is gone do not spin: less than 15 % of a core (`IDLE_CPU`);
 //! - each fault is in the logs with its cause.
 //!
+//! Every timing bound is charged to the processes only for the time the machine ran: the
+//! harness's freeze witness (`rig_tests::Pause`) sees this VM's CPUs stand still for
+//! ~100 ms at times under load, and that part of a pause is the host's. A stall of rigd
+//! itself is never hidden by it (`an_injected_rigd_stall_is_charged_to_rigd`).
+//!
 //! Real time (5 kHz; ζ is 0.142 there as at 10 kHz, 0.117 at 2 kHz), taps every 2 s; every
 //! case prints one row of the README's table.
 
@@ -21,7 +26,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use rig_tests::{Rig, coil_on_at, json_after_ports, time_to_safe_ms};
+use rig_tests::{Pause, Rig, coil_on_at, json_after_ports, time_to_safe_ms, witness};
 use serde_json::Value;
 
 /// One rig at a time: each is four to five real-time processes, and a second one on a
@@ -151,8 +156,8 @@ fn start_daq(rig: &mut Rig) -> usize {
     )
 }
 
-fn start_rigd(rig: &mut Rig) -> usize {
-    rig.rigd(&["--arm", "--mode", "residual"])
+fn start_rigd(rig: &mut Rig, env: &[(&str, &str)]) -> usize {
+    rig.rigd_env(&["--arm", "--mode", "residual"], env)
 }
 
 fn start_monitor(rig: &mut Rig) -> usize {
@@ -167,8 +172,13 @@ fn start_monitor(rig: &mut Rig) -> usize {
 
 impl Setup {
     fn start(test: &str, transport: Transport) -> Self {
+        Self::start_env(test, transport, &[])
+    }
+
+    /// With environment variables for the first rigd (its test hooks).
+    fn start_env(test: &str, transport: Transport, rigd_env: &[(&str, &str)]) -> Self {
         let mut rig = Rig::new(test);
-        let rigd = start_rigd(&mut rig);
+        let rigd = start_rigd(&mut rig, rigd_env);
         let rec = rig.start_recorder("rec0.mcap", &[]);
         let mon = start_monitor(&mut rig);
         let plant = start_plant(&mut rig, transport, DURATION);
@@ -200,7 +210,7 @@ impl Setup {
             Target::Source => {
                 self.plant = start_plant(&mut self.rig, self.transport, RESTARTED_DURATION)
             }
-            Target::Rigd => self.rigd = start_rigd(&mut self.rig),
+            Target::Rigd => self.rigd = start_rigd(&mut self.rig, &[]),
             Target::Daq => self.daq = Some(start_daq(&mut self.rig)),
             Target::Monitor => self.mon = start_monitor(&mut self.rig),
             Target::Recorder => {
@@ -317,22 +327,69 @@ fn commands_again_ms(plant: &Value, after: u64) -> Option<f64> {
         .map(|b| (b - after) as f64 / 1e6)
 }
 
-/// ζ of the taps that began at least 1 s after `t`.
-fn zetas_after(plant: &Value, t: u64) -> Vec<f64> {
-    plant["pulses"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|p| {
-            p["onset_mono_ns"]
-                .as_u64()
-                .is_some_and(|o| o >= t + 1_000_000_000)
-        })
-        .map(|p| p["zeta_eq"].as_f64().unwrap_or(0.0))
-        .collect()
+/// How long a tap's decay takes to fall below the 5 % the decrement uses: ln 20 / (ζ ω) at
+/// ζ 0.09 and the nylon rig's 12.75 Hz is 0.42 s; a freeze inside it leaves the coils as the
+/// watchdog put them (off, the soft rig) for its length, and the ζ measured is then the
+/// machine's as much as the law's.
+const DECAY_WINDOW_NS: u64 = 450_000_000;
+/// A freeze this long inside a decay excuses its tap (a few ms change ζ by less than the band
+/// allows).
+const EXCUSING_FREEZE_MS: f64 = 10.0;
+
+/// The taps that began at least 1 s after `t`: ζ of each, and the taps not judged because the
+/// machine stood still during their decay (onset s, frozen ms).
+struct Taps {
+    zetas: Vec<f64>,
+    excused: Vec<(f64, f64)>,
 }
 
-fn check_zetas(label: &str, z: &[f64], rig: &Rig) {
+impl Taps {
+    /// "0.141 0.139", with the excused taps after it.
+    fn describe(&self) -> String {
+        let mut s: Vec<String> = self.zetas.iter().map(|z| format!("{z:.3}")).collect();
+        s.extend(
+            self.excused
+                .iter()
+                .map(|(t, ms)| format!("(tap at {t:.1} s: machine froze {ms:.0} ms)")),
+        );
+        s.join(" ")
+    }
+}
+
+fn zetas_after(plant: &Value, t: u64) -> Taps {
+    let mut taps = Taps {
+        zetas: Vec::new(),
+        excused: Vec::new(),
+    };
+    for p in plant["pulses"].as_array().unwrap() {
+        let Some(onset) = p["onset_mono_ns"]
+            .as_u64()
+            .filter(|&o| o >= t + 1_000_000_000)
+        else {
+            continue;
+        };
+        let decay = Pause::between(onset, onset + DECAY_WINDOW_NS);
+        if decay.frozen_ms >= EXCUSING_FREEZE_MS {
+            taps.excused
+                .push((p["onset_s"].as_f64().unwrap_or(0.0), decay.frozen_ms));
+        } else {
+            taps.zetas.push(p["zeta_eq"].as_f64().unwrap_or(0.0));
+        }
+    }
+    taps
+}
+
+fn check_zetas(label: &str, taps: &Taps, rig: &Rig) {
+    let z = &taps.zetas;
+    if z.is_empty() && !taps.excused.is_empty() {
+        // Every tap after the restart met a freeze of the machine: nothing to judge the law
+        // by, and nothing to charge it with.
+        eprintln!(
+            "{label}: ζ not judged: the machine stood still during every tap's decay {:?}",
+            taps.excused
+        );
+        return;
+    }
     assert!(
         !z.is_empty(),
         "{label}: no tap after the restart\n{}",
@@ -366,6 +423,18 @@ fn check_cpu(label: &str, cpu: &[CpuShare], rig: &Rig) {
             rig.logs()
         );
     }
+}
+
+/// The pauses of the commands at the plant (it lists those over 20 ms) charged to the
+/// processes beyond `limit_ms`, after the machine's freezes inside each are subtracted.
+fn charged_command_pauses(plant: &Value, limit_ms: f64) -> Vec<Pause> {
+    plant["command_gaps_mono_ns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| Pause::between(g[0].as_u64().unwrap(), g[1].as_u64().unwrap()))
+        .filter(|p| p.share_ms() >= limit_ms)
+        .collect()
 }
 
 /// Sleeps until `at` after `t0`.
@@ -486,9 +555,10 @@ fn case(transport: Transport, target: Target, action: Action) {
     if bound_ms.is_finite() {
         let ms = safe_ms
             .unwrap_or_else(|| panic!("{label}: the coils never went safe\n{}", s.rig.logs()));
+        let took = Pause::between(t_fault, t_fault + (ms * 1e6) as u64);
         assert!(
-            ms <= bound_ms + SLACK_MS,
-            "{label}: safe state after {ms:.1} ms, watchdog {bound_ms} ms\n{}",
+            took.share_ms() <= bound_ms + SLACK_MS,
+            "{label}: safe state after {took}; watchdog {bound_ms} ms\n{}",
             s.rig.logs()
         );
     }
@@ -496,21 +566,23 @@ fn case(transport: Transport, target: Target, action: Action) {
     // Control again.
     let again_ms = if observers {
         // Observers must not disturb the loop: no pause of the commands that would come
-        // near the plant's watchdog (the plant lists pauses over 20 ms).
-        for g in plant["command_gaps_mono_ns"].as_array().unwrap() {
-            let ms = (g[1].as_u64().unwrap() - g[0].as_u64().unwrap()) as f64 / 1e6;
-            assert!(
-                ms < PLANT_WATCHDOG_MS / 2.0,
-                "{label}: the commands paused for {ms:.0} ms"
-            );
-        }
+        // near the plant's watchdog.
+        let charged = charged_command_pauses(&plant, PLANT_WATCHDOG_MS / 2.0);
+        assert!(
+            charged.is_empty(),
+            "{label}: the commands paused for {}\n{}",
+            charged[0],
+            s.rig.logs()
+        );
         None
     } else {
         let ms = commands_again_ms(&plant, t_back)
             .unwrap_or_else(|| panic!("{label}: no command after the restart\n{}", s.rig.logs()));
+        let took = Pause::between(t_back, t_back + (ms * 1e6) as u64);
         assert!(
-            ms <= 1000.0,
-            "{label}: commands again only after {ms:.0} ms"
+            took.share_ms() <= 1000.0,
+            "{label}: commands again only after {took}\n{}",
+            s.rig.logs()
         );
         Some(ms)
     };
@@ -585,11 +657,7 @@ fn case(transport: Transport, target: Target, action: Action) {
         "FAULT-ROW | {transport:?} | {target:?} | {action:?} | {} | {} | {} | {silence} | {} |",
         safe_ms.map_or("-".into(), |v| format!("{v:.0} ms")),
         again_ms.map_or("-".into(), |v| format!("{v:.0} ms")),
-        zetas
-            .iter()
-            .map(|z| format!("{z:.3}"))
-            .collect::<Vec<_>>()
-            .join(" "),
+        zetas.describe(),
         if cpu_text.is_empty() {
             "-".into()
         } else {
@@ -649,9 +717,11 @@ fn restart_order(transport: Transport, controller_first: bool) {
     let rec = s.recorder_json();
     let again = commands_again_ms(&plant, t_back)
         .unwrap_or_else(|| panic!("{label}: no command after the restart\n{}", s.rig.logs()));
+    let took = Pause::between(t_back, t_back + (again * 1e6) as u64);
     assert!(
-        again <= 1000.0,
-        "{label}: commands again only after {again:.0} ms"
+        took.share_ms() <= 1000.0,
+        "{label}: commands again only after {took}\n{}",
+        s.rig.logs()
     );
     let zetas = zetas_after(&plant, t_back);
     check_zetas(&label, &zetas, &s.rig);
@@ -670,11 +740,7 @@ fn restart_order(transport: Transport, controller_first: bool) {
         } else {
             "source first"
         },
-        zetas
-            .iter()
-            .map(|z| format!("{z:.3}"))
-            .collect::<Vec<_>>()
-            .join(" ")
+        zetas.describe()
     );
 }
 
@@ -727,4 +793,40 @@ fn serial_kill_all_restart_rigd_first() {
 #[test]
 fn serial_kill_all_restart_source_first() {
     restart_order(Transport::Serial, false);
+}
+
+/// The witness hides no stall of rigd's own: its control thread held 300 ms at one sample
+/// (`RIGD_TEST_STALL_AT_SEQ`) with the witness running is charged to the processes, and the
+/// observers' bound of the matrix fails on it, whatever the machine did meanwhile (a freeze
+/// of ~100 ms inside it leaves 200 ms charged). rigd's log blames its control thread.
+#[test]
+fn an_injected_rigd_stall_is_charged_to_rigd() {
+    let _slot = Slot::take();
+    const STALL_MS: f64 = 300.0;
+    // 1.2 s into the plant's run at 5 kHz: after the first tap has been damped.
+    let hook = format!("6000:{STALL_MS}");
+    let mut s = Setup::start_env(
+        "fstall",
+        Transport::Ipc,
+        &[("RIGD_TEST_STALL_AT_SEQ", &hook)],
+    );
+    let plant = s.plant_json();
+    let charged = charged_command_pauses(&plant, PLANT_WATCHDOG_MS / 2.0);
+    assert_eq!(
+        charged.len(),
+        1,
+        "the stall is one charged pause: {charged:?}\n{}",
+        s.rig.logs()
+    );
+    let p = charged[0];
+    assert!(
+        p.ms >= STALL_MS && p.share_ms() >= STALL_MS - 120.0,
+        "the stall of {STALL_MS} ms charged as {p}"
+    );
+    let log = s.stderr(s.rigd);
+    assert!(log.contains("control thread stalled for"), "{log}");
+    eprintln!(
+        "injected stall: commands paused {p}; witness: {}",
+        witness().how()
+    );
 }

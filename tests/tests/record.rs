@@ -6,7 +6,7 @@
 use std::sync::Mutex;
 use std::time::Duration;
 
-use rig_tests::{Rig, run_bin, text};
+use rig_tests::{Pause, Rig, run_bin, text};
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
@@ -44,10 +44,19 @@ fn sixty_seconds_of_10_khz_telemetry_lose_nothing_and_analyze_matches_the_plant(
     eprintln!("recorder: {summary}");
     assert_eq!(summary["recorder_gaps"], 0, "{summary:#}");
     assert_eq!(summary["accel_sequence_gaps"], 0, "{summary:#}");
-    for stream in ["accel", "telemetry", "truth"] {
-        let n = summary["streams"][stream]["messages"].as_u64().unwrap();
-        assert!(n >= 599_000, "{stream}: {n} messages");
+    let messages = |stream: &str| summary["streams"][stream]["messages"].as_u64().unwrap();
+    for stream in ["accel", "truth"] {
+        assert!(
+            messages(stream) >= 599_000,
+            "{stream}: {} messages",
+            messages(stream)
+        );
     }
+    // rigd lost nothing: it answered every sample with its telemetry, or skipped it as too
+    // old (each run of such samples one event), and counts none lost.
+    let status = rig.rigctl(&["status", "--json"]);
+    let status: serde_json::Value = serde_json::from_slice(&status.stdout).unwrap();
+    assert_eq!(status["lost_samples"], 0, "{status:#}");
 
     // Export: one CSV per stream, every message a row.
     let csv = rig.path("csv");
@@ -69,11 +78,34 @@ fn sixty_seconds_of_10_khz_telemetry_lose_nothing_and_analyze_matches_the_plant(
             .unwrap()
             .starts_with("seq,t_ns,base_accel_mps2,mass_accel_mps2,mass_disp_m")
     );
+    assert_eq!(lines.count() as u64, messages("telemetry"));
+    let skips = skipped_runs(&std::fs::read_to_string(csv.join("events.csv")).unwrap());
+    let skipped: u64 = skips.iter().map(|s| s.last - s.first + 1).sum();
     assert_eq!(
-        lines.count() as u64,
-        summary["streams"]["telemetry"]["messages"]
-            .as_u64()
-            .unwrap()
+        messages("telemetry") + skipped,
+        messages("accel"),
+        "every sample answered or skipped: {skips:?}"
+    );
+    assert_eq!(summary["skipped_by_rigd"], skipped, "{summary:#}");
+    // A sample is skipped when it waited past the 50 ms sample timeout: rigd's loop did not
+    // run that long. That is charged to rigd unless the machine stood still for a good part
+    // of it just before (the run's event comes with the first fresh sample after it).
+    for s in &skips {
+        let before = Pause::between(s.mono_ns.saturating_sub(500_000_000), s.mono_ns);
+        assert!(
+            before.frozen_ms >= 25.0,
+            "rigd skipped seq {}..={} with the machine running: the 0.5 s before it {before}",
+            s.first,
+            s.last
+        );
+    }
+    eprintln!(
+        "telemetry {} + skipped {skipped} (in {} runs, each after a freeze of the machine) = \
+         accel {}; {}",
+        messages("telemetry"),
+        skips.len(),
+        messages("accel"),
+        rig_tests::freezes_since(rig.started_ns)
     );
     assert!(
         std::fs::read_to_string(csv.join("events.csv"))
@@ -248,4 +280,37 @@ fn broadband_recordings_identify_the_rig_like_chapter_5() {
     assert!((z_on / 0.045 - 1.0).abs() < 0.2, "{z_on}");
     assert!((z_off / 0.034 - 1.0).abs() < 0.2, "{z_off}");
     assert!((sigma - 0.484).abs() < 0.02, "{sigma}");
+}
+
+/// One `samples-skipped` event of an exported `events.csv`.
+#[derive(Debug)]
+struct Skipped {
+    first: u64,
+    last: u64,
+    mono_ns: u64,
+}
+
+fn skipped_runs(events_csv: &str) -> Vec<Skipped> {
+    let mut lines = events_csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no {name} in {header:?}"))
+    };
+    let (kind, a, b, mono) = (col("kind"), col("value_a"), col("value_b"), col("mono_ns"));
+    let skipped = (rig_protocol::EventKind::SamplesSkipped as u32).to_string();
+    lines
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|f| {
+            f.get(kind)
+                .is_some_and(|k| *k == skipped || *k == "samples-skipped")
+        })
+        .map(|f| Skipped {
+            first: f[a].parse::<f64>().unwrap() as u64,
+            last: f[b].parse::<f64>().unwrap() as u64,
+            mono_ns: f[mono].parse().unwrap(),
+        })
+        .collect()
 }

@@ -1,6 +1,8 @@
 //! `rigctl replay`: a real-time recording (a shock, lost samples, a source stall, an invalid
-//! sample) replayed through a fresh rigd gives rigd's recorded commands bit for bit; with a
-//! changed threshold the report shows where and how the decisions differ.
+//! sample, and a stall of rigd's own loop after which it skipped the samples that came too
+//! old, as it does when the machine stands still) replayed through a fresh rigd gives rigd's
+//! recorded commands bit for bit; with a changed threshold the report shows where and how the
+//! decisions differ.
 
 use std::time::Duration;
 
@@ -10,7 +12,10 @@ use serde_json::Value;
 #[test]
 fn a_recorded_real_time_run_replays_bit_for_bit_and_a_changed_threshold_shows() {
     let mut rig = Rig::new("replayrec");
-    rig.rigd(&[]);
+    // The control thread holds 80 ms at sample 12 000 (1.2 s): what waits behind it past the
+    // 50 ms sample timeout (~300 samples at 10 kHz; the queue holds 1024) is skipped, the
+    // same as after a freeze of the machine, which a real-time run may meet too.
+    rig.rigd_env(&[], &[("RIGD_TEST_STALL_AT_SEQ", "12000:80")]);
     assert!(rig.rigctl(&["arm"]).status.success());
     let rec = rig.start_recorder("run.mcap", &["--duration", "6"]);
     let p = rig.plant(&[
@@ -74,7 +79,11 @@ fn a_recorded_real_time_run_replays_bit_for_bit_and_a_changed_threshold_shows() 
     assert!(samples > 20_000 && samples == 40_000 - 100, "{r:#}");
     assert_eq!(r["mismatches"], 0, "{r:#}");
     assert_eq!(r["unanswered"], 0, "{r:#}");
-    assert_eq!(r["compared"], samples, "{r:#}");
+    // The recorded rigd skipped what came too old after its stall (and after any freeze of
+    // the machine); the replay skipped the same, and compared every other sample.
+    let skipped = r["skipped_samples"].as_u64().unwrap();
+    assert!((100..=1024).contains(&skipped), "{r:#}");
+    assert_eq!(r["compared"].as_u64().unwrap(), samples - skipped, "{r:#}");
     assert_eq!(r["recording_gaps"], 100, "{r:#}");
     // rigd saw the same gaps and the same silence.
     assert_eq!(

@@ -45,6 +45,12 @@ pub struct Intake {
     stopped: bool,
     samples: u64,
     lost: u64,
+    /// Samples the caller skipped (too old to act on) since the last one taken: the next gap
+    /// holds them, and they are no loss.
+    pending_skipped: u64,
+    skipped: u64,
+    /// Of the last gap counted, the samples lost (the rest were skipped).
+    gap_lost: u64,
 }
 
 impl Intake {
@@ -59,6 +65,9 @@ impl Intake {
             stopped: false,
             samples: 0,
             lost: 0,
+            pending_skipped: 0,
+            skipped: 0,
+            gap_lost: 0,
         }
     }
 
@@ -92,16 +101,40 @@ impl Intake {
         self.last_gap_alarm_ns = None;
         self.period_checked = false;
         self.stopped = false;
+        self.pending_skipped = 0;
     }
 
-    /// Samples lost before `seq` (counted), `None` for the first sample of a session.
+    /// Samples missing before `seq`, `None` for the first sample of a session. Those the
+    /// caller skipped ([`Intake::skip`]) are no loss; the rest are counted lost
+    /// ([`Intake::gap_lost`]).
     #[inline]
     pub fn count_gap(&mut self, seq: u64) -> Option<u64> {
         let gap = seq - self.last_seq? - 1;
+        let skipped = core::mem::take(&mut self.pending_skipped).min(gap);
+        self.gap_lost = gap - skipped;
         // Sequence numbers the source jumped by twice near u64::MAX (found by fuzzing) must
         // not wrap the count: it saturates.
-        self.lost = self.lost.saturating_add(gap);
+        self.lost = self.lost.saturating_add(self.gap_lost);
         Some(gap)
+    }
+
+    /// `count` samples after the last one taken were skipped by the caller: the next gap is
+    /// theirs.
+    pub fn skip(&mut self, count: u64) {
+        self.pending_skipped = self.pending_skipped.saturating_add(count);
+        self.skipped = self.skipped.saturating_add(count);
+    }
+
+    /// Of the last gap counted, the samples lost.
+    #[inline]
+    pub fn gap_lost(&self) -> u64 {
+        self.gap_lost
+    }
+
+    /// Samples skipped by the caller in all.
+    #[inline]
+    pub fn skipped(&self) -> u64 {
+        self.skipped
     }
 
     /// Whether a gap at `t_ns` is to be reported (at most one alarm per 100 ms).
@@ -285,6 +318,27 @@ mod tests {
         );
         assert_eq!(intake.sample_seq(), 0);
         assert_eq!(intake.samples(), 2000, "the counters go on");
+    }
+
+    #[test]
+    fn skipped_samples_leave_a_gap_that_is_no_loss() {
+        let mut intake = Intake::new(DT);
+        intake.take(&sample(10, 10 * DT));
+        // 5 skipped, then the source itself lost 2 more before seq 18.
+        intake.skip(5);
+        assert_eq!(intake.count_gap(18), Some(7));
+        assert_eq!(intake.gap_lost(), 2);
+        assert_eq!((intake.lost(), intake.skipped()), (2, 5));
+        intake.take(&sample(18, 18 * DT));
+        // What was skipped is spent: the next gap is a loss.
+        assert_eq!(intake.count_gap(21), Some(2));
+        assert_eq!((intake.lost(), intake.gap_lost()), (4, 2));
+        // Skipped before a new session: nothing carries over.
+        intake.skip(3);
+        intake.new_session();
+        intake.take(&sample(0, 0));
+        assert_eq!(intake.count_gap(2), Some(1));
+        assert_eq!(intake.gap_lost(), 1);
     }
 
     #[test]

@@ -24,5 +24,5 @@ pub mod thermal;
 pub use config::{Config, ConfigError};
 pub use intake::SampleIn;
 pub use outcome::{Command, Counters, Event, Identified, Outcome, Report, Status, Thermal};
-pub use pipeline::{Pipeline, delay_limit_s};
+pub use pipeline::{Pipeline, STALL_TEXT, delay_limit_s};
 pub use stages::{Operator, Refusal};

@@ -74,6 +74,10 @@ impl Commands {
     }
 }
 
+/// How the event of a stalled control loop ([`Pipeline::control_stalled`]) begins: rigd's
+/// server finds it by this to attribute the stall to the machine or to rigd.
+pub const STALL_TEXT: &str = "control thread stalled for";
+
 /// The controller. A clone carries on independently from the same state (the fuzz targets
 /// start every input from a clone instead of paying `new`'s delay-limit study each time).
 #[derive(Clone)]
@@ -341,10 +345,10 @@ impl Pipeline {
         self.stages.hold();
     }
 
-    /// Samples lost before `s`: the estimates carried on over a short gap, restarted after
-    /// a long one (a stage in progress abandoned), an alarm at most every 100 ms. Without a
-    /// gap, the first interval of a session checks the sample rate. Returns whether samples
-    /// were lost.
+    /// Samples missing before `s` (lost, or skipped by the caller): the estimates carried on
+    /// over a short gap, restarted after a long one (a stage in progress abandoned), an alarm
+    /// for the lost ones at most every 100 ms. Without a gap, the first interval of a session
+    /// checks the sample rate. Returns whether samples were missing.
     fn account_for_gap(&mut self, s: &SampleIn, out: &mut Outcome) -> bool {
         let Some(gap) = self.intake.count_gap(s.seq) else {
             return false;
@@ -357,15 +361,16 @@ impl Pipeline {
         }
         let t = s.t_ns;
         let carried_on = self.est.bridge(gap, self.delay.commanded_acting());
-        if self.intake.gap_alarm_due(t) {
+        let lost = self.intake.gap_lost();
+        if lost > 0 && self.intake.gap_alarm_due(t) {
             let total = self.intake.lost();
             self.record(
                 out,
                 EventKind::Alarm,
                 t,
                 FaultCode::SequenceGap,
-                (gap as f64, total as f64),
-                format_args!("{gap} samples lost before seq {} ({total} in all)", s.seq),
+                (lost as f64, total as f64),
+                format_args!("{lost} samples lost before seq {} ({total} in all)", s.seq),
             );
         }
         if !carried_on {
@@ -744,9 +749,32 @@ impl Pipeline {
             out,
             gap_ms,
             format_args!(
-                "control thread stalled for {gap_ms:.0} ms: coils {safe}; samples older than {ms} ms skipped"
+                "{STALL_TEXT} {gap_ms:.0} ms: coils {safe}; samples older than {ms} ms skipped"
             ),
         )
+    }
+
+    /// The caller skipped `count` samples, seq `first..=last`, after the last one taken: they
+    /// came older than the sample timeout (its loop, or the machine, stood still), and a
+    /// command for them would reach the coils that late. They are recorded as an event, so
+    /// that a replay skips the same ones, and the gap they leave before the next sample is
+    /// bridged like any gap but counted apart from the samples lost.
+    pub fn samples_skipped(&mut self, first: u64, last: u64, count: u64, out: &mut Outcome) {
+        out.begin();
+        self.intake.skip(count);
+        let ms = self.cfg.safety.sample_timeout_ms;
+        let total = self.intake.skipped();
+        self.record(
+            out,
+            EventKind::SamplesSkipped,
+            self.intake.last_t_ns(),
+            FaultCode::None,
+            (first as f64, last as f64),
+            format_args!(
+                "{count} samples skipped, seq {first}..={last}: older than the {ms} ms sample \
+                 timeout when they came ({total} in all)"
+            ),
+        );
     }
 
     fn go_stopped(&mut self, out: &mut Outcome, value: f64, text: core::fmt::Arguments) -> bool {

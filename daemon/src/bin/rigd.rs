@@ -167,6 +167,15 @@ fn run(cli: Cli) -> Result<i32> {
     } else {
         tracing::info!("{}", daemon.rt_report);
     }
+    match &daemon.witness {
+        Some(w) => tracing::info!(
+            "freeze witness: {} (a stall of the control thread is told from the machine's)",
+            w.how()
+        ),
+        None => tracing::warn!(
+            "freeze witness: could not start its threads; every stall is reported as rigd's"
+        ),
+    }
     tracing::info!(
         "rigd running on rig {rig}; Ctrl-C or SIGTERM stops it (coils to the safe state)"
     );
@@ -216,12 +225,22 @@ fn supervise(
         notifier.tick(!stuck, || service_status(daemon));
         if stuck {
             if stuck_since.is_none() {
-                tracing::error!(
-                    "the control thread has not run for {:.0} ms: no commands go out, so the \
-                     coils' watchdog (rig-daq and the board, or plant-sim) puts them in the \
-                     safe state",
-                    silence.as_secs_f64() * 1e3
-                );
+                let frozen = daemon.witness.as_ref().and_then(|w| w.standing_still());
+                match frozen {
+                    Some((cpu, last)) => tracing::warn!(
+                        "the control thread has not run for {:.0} ms while CPU {cpu} of the \
+                         machine has stood still for {:.0} ms (freeze witness): no commands go \
+                         out, so the coils' watchdog puts them in the safe state",
+                        silence.as_secs_f64() * 1e3,
+                        rig_protocol::mono_ns().saturating_sub(last) as f64 * 1e-6
+                    ),
+                    None => tracing::error!(
+                        "the control thread has not run for {:.0} ms: no commands go out, so \
+                         the coils' watchdog (rig-daq and the board, or plant-sim) puts them in \
+                         the safe state",
+                        silence.as_secs_f64() * 1e3
+                    ),
+                }
             }
             stuck_since = Some(silence);
         } else if let Some(s) = stuck_since.take() {
