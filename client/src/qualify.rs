@@ -16,6 +16,12 @@
 //!   be late (the p99.9 round trip within one sample period);
 //! - the residual law's stability limit with delay (App. D, fig. E2): the worst round trip
 //!   plus the configured actuation delay must stay below [`DELAY_LIMIT_FRACTION`] of it.
+//!
+//! A freeze witness (`rig_protocol::freeze`) runs meanwhile: on a VM the host stops a vCPU
+//! for ~100 ms at times, and every command in flight then comes back late. The verdict keeps
+//! its rules (a rig on such a machine meets those pauses too) but says how many of the late
+//! commands, and whether the worst round trip, were in flight during a freeze: those are the
+//! machine's, not rigd's.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -29,6 +35,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use rig_control::config::{Config, WaitMode};
+use rig_protocol::freeze::{Summary, Witness, WitnessOptions};
 use rig_protocol::lifecycle::{
     self, Flow, OpenError, Task, exclusive_publisher, listener, notifier, subscriber,
 };
@@ -61,6 +68,9 @@ const RING: usize = 8192;
 /// SCHED_FIFO priority of the pacer: below the echo's (rigd's 50), as plant-sim runs below
 /// rigd in the latency program.
 const PACER_FIFO: i32 = 40;
+/// Late answers whose span is kept to be set against the freezes (2 MB, allocated before the
+/// run): a machine with more late ones fails by far anyway, and the first ones tell.
+const LATE_KEPT: usize = 1 << 17;
 
 /// Parses `--qualify SECONDS`: finite, > 0, at most [`MAX_SECONDS`].
 pub fn parse_seconds(text: &str) -> Result<f64, String> {
@@ -166,9 +176,27 @@ pub struct Measured {
     pub samples: u64,
     /// Commands back after the next sample was due (the unanswered ones not included).
     pub late_answers: u64,
+    /// CLOCK_MONOTONIC of the first qualified sample's publication and of the end of the
+    /// wait for the last answers.
+    pub from_ns: u64,
+    pub to_ns: u64,
+    /// Publication → answer of the late answers, CLOCK_MONOTONIC (the first [`LATE_KEPT`];
+    /// reserved before the run, never grown during it).
+    pub late_spans: Vec<(u64, u64)>,
+    /// The worst round trip's span, and the pacer's latest wake-up's (due → woke).
+    pub worst_span: (u64, u64),
+    pub wake_worst_span: (u64, u64),
 }
 
 impl Measured {
+    /// Empty, with room for [`LATE_KEPT`] late answers.
+    fn with_room() -> Self {
+        Self {
+            late_spans: Vec::with_capacity(LATE_KEPT),
+            ..Self::default()
+        }
+    }
+
     fn unanswered(&self) -> u64 {
         self.samples.saturating_sub(self.round_trip.count())
     }
@@ -203,6 +231,102 @@ impl Needs {
     }
 }
 
+/// Whether `span` overlaps one of `merged` (sorted, disjoint: [`Witness::merged`]).
+fn in_a_freeze(span: (u64, u64), merged: &[(u64, u64)]) -> bool {
+    // The first freeze that ends after the span starts is the only one that can overlap it.
+    let i = merged.partition_point(|&(_, to)| to <= span.0);
+    merged.get(i).is_some_and(|&(from, _)| from < span.1)
+}
+
+/// How much of the measured tail the machine's freezes account for.
+#[derive(Debug, Clone, Default)]
+pub struct Freezes {
+    /// Freezes during the qualified samples, merged across CPUs.
+    pub summary: Summary,
+    /// Late answers in flight during a freeze, of the `late_checked` kept.
+    pub late_in_freezes: u64,
+    pub late_checked: u64,
+    /// The worst late answer in flight during no freeze, ns.
+    pub worst_outside_ns: Option<u64>,
+    pub worst_in_freeze: bool,
+    pub wake_worst_in_freeze: bool,
+    /// How the witness ran ([`Witness::how`]).
+    pub witness: String,
+}
+
+impl Freezes {
+    /// `m`'s late answers and worst cases set against `merged` freezes.
+    pub fn of(m: &Measured, merged: &[(u64, u64)]) -> Self {
+        let (mut inside, mut worst_outside) = (0, None::<u64>);
+        for &span in &m.late_spans {
+            if in_a_freeze(span, merged) {
+                inside += 1;
+            } else {
+                let rtt = span.1.saturating_sub(span.0);
+                worst_outside = Some(worst_outside.map_or(rtt, |w| w.max(rtt)));
+            }
+        }
+        Self {
+            summary: rig_protocol::freeze::summarize(merged),
+            late_in_freezes: inside,
+            late_checked: m.late_spans.len() as u64,
+            worst_outside_ns: worst_outside,
+            worst_in_freeze: m.round_trip.count() > 0 && in_a_freeze(m.worst_span, merged),
+            wake_worst_in_freeze: m.wake_up.count() > 0 && in_a_freeze(m.wake_worst_span, merged),
+            witness: String::new(),
+        }
+    }
+
+    /// What the verdict says of them: the machine's share of the late commands and of the
+    /// worst round trip.
+    fn verdict_text(&self, m: &Measured) -> String {
+        let s = &self.summary;
+        if s.count == 0 {
+            return "the machine did not freeze meanwhile".into();
+        }
+        let mut t = format!(
+            "the machine stood still {} time{} meanwhile (longest {:.0} ms, {:.0} ms in all)",
+            s.count,
+            if s.count == 1 { "" } else { "s" },
+            s.max_ms,
+            s.total_ms
+        );
+        let of = if self.late_checked < m.late_answers {
+            format!("of the first {} late commands", self.late_checked)
+        } else {
+            format!("of the {} late commands", m.late_answers)
+        };
+        t += &match (self.late_in_freezes, self.worst_in_freeze) {
+            (0, false) => {
+                ": no late command nor the worst round trip was in flight during one".into()
+            }
+            (0, true) => {
+                ": the worst round trip was in flight during one: it is the machine's, not rigd's"
+                    .into()
+            }
+            (k, w) => format!(
+                ": {k} {of}{} were in flight during one: these are the machine's, not rigd's",
+                if w { " and the worst round trip" } else { "" }
+            ),
+        };
+        if self.late_in_freezes > 0 || self.worst_in_freeze {
+            let outside = self.late_checked - self.late_in_freezes;
+            t += &match self.worst_outside_ns {
+                Some(w) => format!(
+                    "; outside them {outside} late, the worst {:.3} ms",
+                    us(w) / 1e3
+                ),
+                None => "; outside them none late".into(),
+            };
+        }
+        let unanswered = m.unanswered();
+        if unanswered > 0 {
+            t += &format!(" ({unanswered} unanswered, not set against the freezes)");
+        }
+        t
+    }
+}
+
 /// The numbers and the verdict.
 #[derive(Debug, Clone)]
 pub struct Qualification {
@@ -223,6 +347,8 @@ pub struct Qualification {
     pub wait: &'static str,
     /// The private rig it ran on (its resources are gone when [`run`] returns).
     pub rig: String,
+    /// The machine's freezes during the qualified samples.
+    pub freezes: Freezes,
     pub ok: bool,
     pub verdict: String,
 }
@@ -231,8 +357,9 @@ fn us(ns: u64) -> f64 {
     ns as f64 / 1e3
 }
 
-/// Judges `m` against the rig's needs (the rules in the module's documentation).
-pub fn judge(m: &Measured, needs: &Needs, seconds: f64) -> Qualification {
+/// Judges `m` against the rig's needs (the rules in the module's documentation); `merged`:
+/// the freezes during it ([`Witness::merged`]), set beside the verdict, never in its rules.
+pub fn judge(m: &Measured, needs: &Needs, seconds: f64, merged: &[(u64, u64)]) -> Qualification {
     let rt = &m.round_trip;
     let late = m.late();
     let late_ok = (late as f64) <= LATE_FRACTION * m.samples as f64 && m.samples > 0;
@@ -257,11 +384,13 @@ pub fn judge(m: &Measured, needs: &Needs, seconds: f64) -> Qualification {
         100.0 * DELAY_LIMIT_FRACTION
     );
     let ok = late_ok && delay_ok;
+    let freezes = Freezes::of(m, merged);
+    let machine = freezes.verdict_text(m);
     let verdict = match (late_ok, delay_ok) {
-        (true, true) => format!("fit: {late_text}; {delay_text}"),
-        (false, true) => format!("too slow for the shock stage: {late_text}"),
-        (true, false) => format!("too slow for the residual law: {delay_text}"),
-        (false, false) => format!("too slow: {late_text}; {delay_text}"),
+        (true, true) => format!("fit: {late_text}; {delay_text}; {machine}"),
+        (false, true) => format!("too slow for the shock stage: {late_text}; {machine}"),
+        (true, false) => format!("too slow for the residual law: {delay_text}; {machine}"),
+        (false, false) => format!("too slow: {late_text}; {delay_text}; {machine}"),
     };
     Qualification {
         seconds,
@@ -279,6 +408,7 @@ pub fn judge(m: &Measured, needs: &Needs, seconds: f64) -> Qualification {
         pacer_rt: String::new(),
         wait: "",
         rig: String::new(),
+        freezes,
         ok,
         verdict,
     }
@@ -308,6 +438,18 @@ impl Qualification {
             "echo_realtime": self.echo_rt,
             "pacer_realtime": self.pacer_rt,
             "rig": self.rig,
+            "freezes": {
+                "count": self.freezes.summary.count,
+                "max_ms": self.freezes.summary.max_ms,
+                // + 0.0: the witness's total of no freeze is an empty sum, -0.0.
+                "total_ms": self.freezes.summary.total_ms + 0.0,
+                "late_in_freezes": self.freezes.late_in_freezes,
+                "late_checked": self.freezes.late_checked,
+                "worst_outside_us": self.freezes.worst_outside_ns.map(us),
+                "worst_in_freeze": self.freezes.worst_in_freeze,
+                "wake_worst_in_freeze": self.freezes.wake_worst_in_freeze,
+                "witness": self.freezes.witness,
+            },
             "ok": self.ok,
             "verdict": self.verdict,
         })
@@ -353,6 +495,28 @@ impl Qualification {
             DELAY_LIMIT_FRACTION * self.needs.delay_limit_s * 1e3,
             self.needs.actuation_delay_s * 1e3
         );
+        let f = &self.freezes;
+        let mut fell = Vec::new();
+        if f.late_in_freezes > 0 {
+            fell.push(format!("{} late commands", f.late_in_freezes));
+        }
+        if f.worst_in_freeze {
+            fell.push("the worst round trip".into());
+        }
+        if f.wake_worst_in_freeze {
+            fell.push("the latest wake-up".into());
+        }
+        s += &format!(
+            "{:<12} {}{} (witness: {})\n",
+            "freezes",
+            f.summary.describe(),
+            if fell.is_empty() {
+                String::new()
+            } else {
+                format!(": in flight during them {}", fell.join(", "))
+            },
+            f.witness
+        );
         s
     }
 
@@ -367,6 +531,12 @@ impl Qualification {
             ),
             fix: if self.ok {
                 String::new()
+            } else if self.freezes.summary.count > 0 {
+                "the machine itself froze: give the VM dedicated host CPUs or use bare metal; \
+                 then run the doctor's other fixes (SCHED_FIFO and mlockall permitted, no RT \
+                 throttling, an isolated CPU in timing.cpu, the performance governor, TSC), \
+                 prefer a PREEMPT_RT kernel, then qualify again"
+                    .into()
             } else {
                 "run the doctor's other fixes first (SCHED_FIFO and mlockall permitted, no RT \
                  throttling, an isolated CPU in timing.cpu, the performance governor, TSC), \
@@ -510,7 +680,7 @@ impl Pacer {
             next: 0,
             start: Instant::now(),
             sent: vec![0; RING],
-            m: Measured::default(),
+            m: Measured::with_room(),
             rt,
         })
     }
@@ -528,12 +698,20 @@ impl Pacer {
             if a >= self.next || self.next - a > RING as u64 || *slot == 0 {
                 continue;
             }
+            let span = (*slot, now);
             let rtt = now.saturating_sub(*slot);
             *slot = 0;
             if a >= self.warmup {
+                if rtt >= self.m.round_trip.max_ns() {
+                    self.m.worst_span = span;
+                }
                 self.m.round_trip.add(rtt);
                 if rtt > self.period.as_nanos() as u64 {
                     self.m.late_answers += 1;
+                    // Within the capacity reserved: no allocation while measuring.
+                    if self.m.late_spans.len() < LATE_KEPT {
+                        self.m.late_spans.push(span);
+                    }
                 }
             }
         }
@@ -561,6 +739,12 @@ impl Pacer {
         let _ = self.accel_notifier.notify();
         self.sent[seq as usize % RING] = t.max(1);
         if seq >= self.warmup {
+            if seq == self.warmup {
+                self.m.from_ns = t;
+            }
+            if late >= self.m.wake_up.max_ns() {
+                self.m.wake_worst_span = (t.saturating_sub(late), t);
+            }
             self.m.samples += 1;
             self.m.wake_up.add(late);
         }
@@ -604,6 +788,7 @@ impl Task for Pacer {
         for s in self.next.saturating_sub(RING as u64)..self.next {
             self.await_answer(s, end)?;
         }
+        self.m.to_ns = mono_ns();
         Ok(Flow::Done)
     }
 
@@ -640,6 +825,9 @@ pub fn run(seconds: f64, cfg: &Config) -> Result<Qualification> {
     let private = PrivateRig {
         rig: RigName::new(&format!("qualify-{}", std::process::id()))?,
     };
+    // Before the pacer and the echo: it watches from before their first sample.
+    let witness = Witness::start(WitnessOptions::default())
+        .context("cannot start the qualification's freeze witness")?;
     let stop = Arc::new(AtomicBool::new(false));
     let interrupted = Arc::new(AtomicBool::new(false));
     {
@@ -677,7 +865,19 @@ pub fn run(seconds: f64, cfg: &Config) -> Result<Qualification> {
             measured.samples
         ));
     }
-    let mut q = judge(&measured, &needs, seconds);
+    // A witness whose CPU is frozen past the end has still recorded every freeze that ended
+    // before what it saw; the one under way is then missing, and its `how` says so.
+    let caught_up = witness.catch_up(measured.to_ns, Duration::from_secs(1));
+    let merged = witness.merged(measured.from_ns, measured.to_ns);
+    let mut q = judge(&measured, &needs, seconds, &merged);
+    q.freezes.witness = if caught_up {
+        witness.how().to_string()
+    } else {
+        format!(
+            "{}; it had not looked past the end after 1 s",
+            witness.how()
+        )
+    };
     q.echo_rt = echo_rt;
     q.pacer_rt = pacer_rt;
     q.wait = cfg.timing.wait.as_str();
@@ -756,14 +956,14 @@ mod tests {
         r.extend([150; 5]);
         r.push(3000);
         let n = r.len() as u64;
-        let q = judge(&measured(&r, n, 100), &NEEDS, 1.0);
+        let q = judge(&measured(&r, n, 100), &NEEDS, 1.0, &[]);
         assert!(q.ok, "{}", q.verdict);
         assert_eq!(q.late, 6);
         assert!(q.p50_us <= q.p99_us && q.p99_us <= q.p999_us && q.p999_us <= q.max_us);
         assert_eq!(q.max_us, 3000.0);
         // The same with a worst of 4.5 ms: 55 % of the limit.
         *r.last_mut().unwrap() = 4500;
-        let q = judge(&measured(&r, n, 100), &NEEDS, 1.0);
+        let q = judge(&measured(&r, n, 100), &NEEDS, 1.0, &[]);
         assert!(!q.ok);
         assert!(
             q.verdict.starts_with("too slow for the residual law"),
@@ -771,7 +971,7 @@ mod tests {
             q.verdict
         );
         // 20 unanswered of 10 000: 0.2 % late, the shock stage's rule fails.
-        let q = judge(&measured(&[50; 9_980], 10_000, 100), &NEEDS, 1.0);
+        let q = judge(&measured(&[50; 9_980], 10_000, 100), &NEEDS, 1.0, &[]);
         assert_eq!(q.late, 20);
         assert!(
             q.verdict.starts_with("too slow for the shock stage"),
@@ -780,6 +980,88 @@ mod tests {
         );
         assert!(!q.check().fix.is_empty());
         // Nothing measured is no qualification.
-        assert!(!judge(&Measured::default(), &NEEDS, 1.0).ok);
+        assert!(!judge(&Measured::default(), &NEEDS, 1.0, &[]).ok);
+    }
+
+    #[test]
+    fn a_span_is_in_a_freeze_when_it_overlaps_one() {
+        let merged = [(100, 200), (400, 500)];
+        for (span, inside) in [
+            ((50, 100), false),
+            ((50, 101), true),
+            ((150, 160), true),
+            ((199, 300), true),
+            ((200, 400), false),
+            ((300, 1000), true),
+            ((500, 600), false),
+        ] {
+            assert_eq!(in_a_freeze(span, &merged), inside, "{span:?}");
+        }
+        assert!(!in_a_freeze((0, 10), &[]));
+    }
+
+    /// 10 000 answers, 30 late: 25 of them in flight during a 100 ms freeze, among them the
+    /// worst; the verdict still fails on them all and says which are the machine's.
+    #[test]
+    fn the_verdict_tells_the_late_commands_in_a_freeze_and_keeps_its_rules() {
+        let ms = 1_000_000;
+        let mut m = measured(&[50; 9_970], 10_000, 100);
+        m.from_ns = 0;
+        m.to_ns = 2_000 * ms;
+        for k in 0..25 {
+            let sent = 1_000 * ms + k * 4 * ms;
+            let rtt = if k == 0 { 100 * ms } else { 2 * ms };
+            m.round_trip.add(rtt);
+            m.late_answers += 1;
+            m.late_spans.push((sent, sent + rtt));
+            if k == 0 {
+                m.worst_span = (sent, sent + rtt);
+            }
+        }
+        for k in 0..5 {
+            let sent = 1_500 * ms + k * ms;
+            m.round_trip.add(300_000);
+            m.late_answers += 1;
+            m.late_spans.push((sent, sent + 300_000));
+        }
+        let merged = [(1_000 * ms, 1_100 * ms)];
+        let q = judge(&m, &NEEDS, 1.0, &merged);
+        assert_eq!(q.late, 30);
+        assert!(!q.ok, "{}", q.verdict);
+        assert_eq!(q.freezes.late_in_freezes, 25);
+        assert_eq!(q.freezes.late_checked, 30);
+        assert!(q.freezes.worst_in_freeze);
+        assert_eq!(q.freezes.worst_outside_ns, Some(300_000));
+        assert_eq!(q.freezes.summary.count, 1);
+        assert!(
+            q.verdict.contains("the machine stood still 1 time")
+                && q.verdict
+                    .contains("25 of the 30 late commands and the worst round trip")
+                && q.verdict.contains("the machine's, not rigd's")
+                && q.verdict
+                    .contains("outside them 5 late, the worst 0.300 ms"),
+            "{}",
+            q.verdict
+        );
+        let j = q.json();
+        assert_eq!(j["freezes"]["count"], 1);
+        assert_eq!(j["freezes"]["max_ms"], 100.0);
+        assert_eq!(j["freezes"]["late_in_freezes"], 25);
+        assert!(
+            q.text().contains("1 freeze, longest 100 ms"),
+            "{}",
+            q.text()
+        );
+        assert!(q.check().fix.starts_with("the machine itself froze"));
+        // The same without a freeze: the same verdict's rules, nothing attributed.
+        let q = judge(&m, &NEEDS, 1.0, &[]);
+        assert!(!q.ok);
+        assert_eq!(q.freezes.late_in_freezes, 0);
+        assert!(
+            q.verdict.ends_with("the machine did not freeze meanwhile"),
+            "{}",
+            q.verdict
+        );
+        assert_eq!(q.json()["freezes"]["total_ms"].to_string(), "0.0");
     }
 }

@@ -11,6 +11,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use rig_protocol::freeze::{Summary, Witness, WitnessOptions};
+use rig_protocol::mono_ns;
 use rig_tests::Rig;
 use serde_json::{Value, json};
 
@@ -36,6 +38,8 @@ const RATE_HZ: f64 = 10_000.0;
 /// neither's scheduling lands in the other's figures (with two CPUs: one each).
 const CONTROLLER_CPU: &str = "1";
 const PLANT_CPU: &str = "0";
+/// The warm-up before every slice's measured samples, s (plant-sim's and ours alike).
+const WARM_UP_S: f64 = 1.0;
 
 const HELP: &str =
     "latency: loop latency of rigd and of the bare transports, same run, same machine
@@ -51,7 +55,9 @@ const HELP: &str =
                 the rounds' medians, max and late cover all rounds
   --json        one JSON object: {\"runs\": [{\"name\", \"p50_us\", \"p99_us\", \"p999_us\",
                 \"max_us\", \"max_at_s\", \"max_start_us\", \"late\", \"late_pct\",
-                \"samples\", \"steps_per_s\"}], \"rigd_over_echo\": {...}, \"machine\": {...}}
+                \"samples\", \"steps_per_s\", \"freezes\": {\"count\", \"max_ms\",
+                \"total_ms\"}}], \"rigd_over_echo\": {...}, \"machine\": {...},
+                \"freeze_witness\"}
 
 Each run paces samples at 10 kHz in real time; a command (or datagram) that comes back after
 the next sample was due is late. rigd runs with its default configuration (timing.realtime
@@ -60,7 +66,11 @@ throttling), the echoes with the same options, plant-sim with SCHED_FIFO 40 and 
 polling for the answer for half a period, then sleeping on the command wake-up; the
 controller on CPU 1, plant-sim on CPU 0. A second of warm-up precedes every slice (its
 maximum is reported apart: max_start_us). The text output gives rigd's ratio to the
-echo of the same wake-up mode: the overhead rigd adds over iceoryx2 itself.";
+echo of the same wake-up mode: the overhead rigd adds over iceoryx2 itself.
+
+A freeze witness (one SCHED_FIFO 98 sleeper per CPU) runs throughout: `freezes` is how many
+times a CPU stood still (the host preempted it) during each run's measured samples, the
+longest and the total: a tail that falls in them is the machine's, not the loop's.";
 
 #[derive(Debug, Clone)]
 struct RunResult {
@@ -76,6 +86,11 @@ struct RunResult {
     late: u64,
     samples: u64,
     steps_per_s: f64,
+    /// CLOCK_MONOTONIC span of the measured samples (one round's; a combined run keeps the
+    /// worst round's).
+    span_ns: (u64, u64),
+    /// The witness's freezes in the measured span (a combined run: summed over its rounds).
+    freezes: Summary,
 }
 
 impl RunResult {
@@ -84,7 +99,38 @@ impl RunResult {
                "p999_us": self.p999_us, "max_us": self.max_us, "max_at_s": self.max_at_s,
                "max_start_us": self.max_start_us, "late": self.late,
                "late_pct": 100.0 * self.late as f64 / (self.samples.max(1) as f64),
-               "samples": self.samples, "steps_per_s": self.steps_per_s})
+               "samples": self.samples, "steps_per_s": self.steps_per_s,
+               "freezes": {"count": self.freezes.count, "max_ms": self.freezes.max_ms,
+                           "total_ms": self.freezes.total_ms}})
+    }
+
+    /// The witness's freezes in its span, once the witness has looked past its end.
+    fn with_freezes(mut self, w: &Witness) -> Self {
+        let (a, b) = self.span_ns;
+        // A witness that has not looked past the end within a second (its CPU frozen that
+        // long) has still recorded every freeze that ended before what it saw.
+        let _ = w.catch_up(b, Duration::from_secs(1));
+        self.freezes = w.summary(a, b);
+        self
+    }
+}
+
+/// The freezes of a run's rounds as one: counts and totals add up (the rounds' spans do not
+/// overlap), the longest is the longest of any round.
+fn sum_freezes(rounds: &[Summary]) -> Summary {
+    Summary {
+        count: rounds.iter().map(|s| s.count).sum(),
+        max_ms: rounds.iter().map(|s| s.max_ms).fold(0.0, f64::max),
+        // From +0.0: an empty sum of f64 is -0.0, which the JSON would print.
+        total_ms: rounds.iter().map(|s| s.total_ms).fold(0.0, |a, b| a + b),
+    }
+}
+
+/// "0", "1, max 101 ms", "3, max 101 ms".
+fn freezes_cell(s: &Summary) -> String {
+    match s.count {
+        0 => "0".into(),
+        n => format!("{n}, max {:.0} ms", s.max_ms),
     }
 }
 
@@ -211,8 +257,8 @@ fn echo_udp(port: u16) {
 }
 
 /// Statistics of round trips in send order, the first second (warm-up) apart.
-fn percentiles(name: &str, rtts: &[u64], period_ns: u64) -> RunResult {
-    let warm = (RATE_HZ as usize).min(rtts.len());
+fn percentiles(name: &str, rtts: &[u64], period_ns: u64, span_ns: (u64, u64)) -> RunResult {
+    let warm = ((WARM_UP_S * RATE_HZ) as usize).min(rtts.len());
     let max_start_us = rtts[..warm].iter().max().map_or(0.0, |x| *x as f64 / 1e3);
     let steady = &rtts[warm..];
     let (mut max_i, mut max_v) = (0, 0);
@@ -242,6 +288,8 @@ fn percentiles(name: &str, rtts: &[u64], period_ns: u64) -> RunResult {
         late,
         samples: v.len() as u64,
         steps_per_s: 0.0,
+        span_ns,
+        freezes: Summary::default(),
     }
 }
 
@@ -269,12 +317,14 @@ fn combine(rounds: &[RunResult]) -> RunResult {
         late: rounds.iter().map(|r| r.late).sum(),
         samples: rounds.iter().map(|r| r.samples).sum(),
         steps_per_s: med(|r| r.steps_per_s),
+        span_ns: worst.span_ns,
+        freezes: sum_freezes(&rounds.iter().map(|r| r.freezes).collect::<Vec<_>>()),
     }
 }
 
 fn print_row(label: &str, res: &RunResult) {
     println!(
-        "{:<20} {:>8.1} {:>8.1} {:>9.1} {:>9.1} {:>6.2}s {:>7.2}% {:>7} {:>8.0}µs {:>9.0}",
+        "{:<20} {:>8.1} {:>8.1} {:>9.1} {:>9.1} {:>6.2}s {:>7.2}% {:>7} {:>8.0}µs {:>9.0}  {}",
         label,
         res.p50_us,
         res.p99_us,
@@ -284,7 +334,8 @@ fn print_row(label: &str, res: &RunResult) {
         100.0 * res.late as f64 / res.samples.max(1) as f64,
         res.samples,
         res.max_start_us,
-        res.steps_per_s
+        res.steps_per_s,
+        freezes_cell(&res.freezes)
     );
 }
 
@@ -294,9 +345,9 @@ fn timer_run(seconds: f64) -> RunResult {
     std::thread::spawn(move || {
         let _ = realtime_thread(CONTROLLER_CPU, false);
         let period = Duration::from_secs_f64(1.0 / RATE_HZ);
-        let n = ((seconds + 1.0) * RATE_HZ) as usize;
+        let n = ((seconds + WARM_UP_S) * RATE_HZ) as usize;
         let mut late_ns = vec![0u64; n];
-        let start = Instant::now();
+        let (start, start_ns) = (Instant::now(), mono_ns());
         for (i, l) in late_ns.iter_mut().enumerate() {
             let due = start + period.mul_f64((i + 1) as f64);
             let now = Instant::now();
@@ -305,7 +356,8 @@ fn timer_run(seconds: f64) -> RunResult {
             }
             *l = Instant::now().saturating_duration_since(due).as_nanos() as u64;
         }
-        percentiles("timer", &late_ns, period.as_nanos() as u64)
+        let span = (start_ns + (WARM_UP_S * 1e9) as u64, mono_ns());
+        percentiles("timer", &late_ns, period.as_nanos() as u64, span)
     })
     .join()
     .expect("timer thread")
@@ -380,7 +432,7 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
         }
     }
     // One second of warm-up before the measured ones.
-    let dur = (seconds + 1.0).to_string();
+    let dur = (seconds + WARM_UP_S).to_string();
     let mut p = vec![
         "--pulse",
         "shaker",
@@ -401,9 +453,15 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
         "lockstep-busy" => p.extend_from_slice(&["--lockstep", "--wait", "busy"]),
         _ => {}
     }
+    let spawned_ns = mono_ns();
     let i = rig.plant(&p);
     rig.wait(i, Duration::from_secs_f64(seconds * 3.0 + 30.0));
+    let ended_ns = mono_ns();
     let j = rig.proc(i).json();
+    // plant-sim's steady figures are of the samples after its warm-up second of sample time,
+    // which starts with its first sample: the first command came back just after it.
+    let first_ns = j["first_command_mono_ns"].as_u64().unwrap_or(spawned_ns);
+    let span_ns = (first_ns + (WARM_UP_S * 1e9) as u64, ended_ns);
     let l = &j["latency_steady_us"];
     let f = |k: &str| l[k].as_f64().unwrap_or(0.0);
     RunResult {
@@ -417,6 +475,8 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
         late: l["late"].as_u64().unwrap_or(0),
         samples: l["count"].as_u64().unwrap_or(0),
         steps_per_s: j["steps_per_second"].as_f64().unwrap_or(0.0),
+        span_ns,
+        freezes: Summary::default(),
     }
 }
 
@@ -437,7 +497,7 @@ fn udp_run(seconds: f64) -> RunResult {
     let rx = sock.try_clone().expect("clone");
     rx.set_read_timeout(Some(Duration::from_millis(200)))
         .expect("timeout");
-    let n = ((seconds + 1.0) * RATE_HZ) as u64;
+    let n = ((seconds + WARM_UP_S) * RATE_HZ) as u64;
     let period = Duration::from_secs_f64(1.0 / RATE_HZ);
     let sent_at: Arc<Vec<std::sync::atomic::AtomicU64>> = Arc::new(
         (0..n)
@@ -467,7 +527,7 @@ fn udp_run(seconds: f64) -> RunResult {
     // its own: what it is given (FIFO, one CPU) would pass on to the processes started later.
     let sender = std::thread::spawn(move || {
         let _ = realtime_thread(PLANT_CPU, false);
-        let start = Instant::now();
+        let (start, start_ns) = (Instant::now(), mono_ns());
         for seq in 0..n {
             let due = start + period.mul_f64(seq as f64);
             let now = Instant::now();
@@ -477,10 +537,12 @@ fn udp_run(seconds: f64) -> RunResult {
             sent_at[seq as usize].store(rig_protocol::mono_ns(), Ordering::Relaxed);
             let _ = sock.send(&seq.to_le_bytes());
         }
+        start_ns
     });
-    sender.join().expect("sender");
+    let start_ns = sender.join().expect("sender");
     let rtts = receiver.join().expect("receiver");
-    percentiles("udp-echo", &rtts, period.as_nanos() as u64)
+    let span = (start_ns + (WARM_UP_S * 1e9) as u64, mono_ns());
+    percentiles("udp-echo", &rtts, period.as_nanos() as u64, span)
 }
 
 fn machine() -> Value {
@@ -561,13 +623,20 @@ fn main() {
                 .unwrap_or_else(|| fail(&format!("--rounds {s:?}: a count in [1, 100]")))
         })
         .unwrap_or(5);
+    // For the whole program, started before any run: its threads' start-up lands in no
+    // measured span, and every span is watched from its first instant.
+    let witness = Witness::start(WitnessOptions::default()).unwrap_or_else(|e| {
+        eprintln!("latency: cannot start the freeze witness: {e}");
+        std::process::exit(1)
+    });
     if !as_json {
         println!(
             "loop latency at {RATE_HZ:.0} Hz, {seconds} s per run in {rounds} interleaved rounds \
              (nylon 12 V, combined strategy)"
         );
+        println!("freeze witness: {}", witness.how());
         println!(
-            "{:<20} {:>8} {:>8} {:>9} {:>9} {:>7} {:>8} {:>7} {:>10} {:>9}",
+            "{:<20} {:>8} {:>8} {:>9} {:>9} {:>7} {:>8} {:>7} {:>10} {:>9}  freezes",
             "run",
             "p50 µs",
             "p99 µs",
@@ -592,7 +661,8 @@ fn main() {
                 "udp-echo" => udp_run(slice),
                 "timer" => timer_run(slice),
                 _ => plant_run(r, slice),
-            };
+            }
+            .with_freezes(&witness);
             if !as_json && rounds > 1 {
                 print_row(&format!("{} #{}", res.name, round + 1), &res);
             }
@@ -632,6 +702,7 @@ fn main() {
             "runs": results.iter().map(RunResult::json).collect::<Vec<_>>(),
             "rigd_over_echo": ratio,
             "machine": machine(),
+            "freeze_witness": witness.how(),
         });
         println!("{}", serde_json::to_string_pretty(&out).expect("JSON"));
         return;
@@ -650,4 +721,59 @@ fn main() {
         }
     }
     println!("machine: {}", machine());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rounds_freezes_add_up_and_the_longest_is_kept() {
+        let s = |count, max_ms, total_ms| Summary {
+            count,
+            max_ms,
+            total_ms,
+        };
+        let all = sum_freezes(&[s(2, 101.0, 180.0), s(0, 0.0, 0.0), s(1, 40.0, 40.0)]);
+        assert_eq!(all, s(3, 101.0, 220.0));
+        assert_eq!(sum_freezes(&[]), Summary::default());
+        // The witness's own summary of no freeze has a total of -0.0.
+        let none = sum_freezes(&[Summary {
+            total_ms: -0.0,
+            ..Summary::default()
+        }]);
+        assert!(none.total_ms.is_sign_positive());
+        assert_eq!(freezes_cell(&all), "3, max 101 ms");
+        assert_eq!(freezes_cell(&Summary::default()), "0");
+    }
+
+    #[test]
+    fn a_combined_run_carries_its_rounds_freezes() {
+        let round = |max_us, freezes| RunResult {
+            name: "timer".into(),
+            p50_us: 10.0,
+            p99_us: 20.0,
+            p999_us: 30.0,
+            max_us,
+            max_at_s: 1.5,
+            max_start_us: 0.0,
+            late: 1,
+            samples: 100,
+            steps_per_s: 0.0,
+            span_ns: (0, 1),
+            freezes,
+        };
+        let one = Summary {
+            count: 1,
+            max_ms: 100.0,
+            total_ms: 100.0,
+        };
+        let c = combine(&[round(5.0, one), round(100_000.0, one)]);
+        assert_eq!(c.freezes.count, 2);
+        assert_eq!(c.freezes.total_ms, 200.0);
+        assert_eq!(c.freezes.max_ms, 100.0);
+        let j = c.json();
+        assert_eq!(j["freezes"]["count"], 2);
+        assert_eq!(j["freezes"]["total_ms"], 200.0);
+    }
 }

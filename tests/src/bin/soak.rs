@@ -1,12 +1,16 @@
 //! Soak of the serial closed loop (not a test): plant-sim as the board at 10 kHz with 0.1 %
 //! of its bytes corrupted, rig-daq, and rigd restarted every minute (SIGKILL and SIGTERM in
 //! turn), a tap every 2 s. Prints lost samples, lost commands, resident memory at the start
-//! and the end, every time to the safe state, and the damping of the taps.
+//! and the end, every time to the safe state, and the damping of the taps; and the freezes
+//! of the machine (a vCPU the host stood still) that a freeze witness saw meanwhile, over the
+//! whole soak and per rigd run, so that a slow safe state or an undamped tap can be told
+//! from the machine's pause.
 //!
 //! `cargo run --release -p rig-tests --bin soak -- [--minutes 10] [--every 60] [--json]`
 
 use std::time::{Duration, Instant};
 
+use rig_protocol::freeze::{Summary, Witness, WitnessOptions};
 use rig_tests::{Rig, json_after_ports};
 use serde_json::{Value, json};
 
@@ -37,6 +41,25 @@ fn rss_kib(pid: i32) -> u64 {
         .unwrap_or(0)
 }
 
+fn freezes_json(s: &Summary) -> Value {
+    // + 0.0: the witness's total of no freeze is an empty sum, -0.0, printed as such.
+    json!({"count": s.count, "max_ms": s.max_ms, "total_ms": s.total_ms + 0.0})
+}
+
+/// The periods between rigd's restarts: from the start to the first kill, kill to kill, the
+/// last kill to the end.
+fn periods(start_ns: u64, kills_ns: &[u64], end_ns: u64) -> Vec<(u64, u64)> {
+    let mut edges = vec![start_ns];
+    edges.extend(
+        kills_ns
+            .iter()
+            .copied()
+            .filter(|&k| k > start_ns && k < end_ns),
+    );
+    edges.push(end_ns);
+    edges.windows(2).map(|w| (w[0], w[1])).collect()
+}
+
 fn main() {
     if std::env::args().any(|a| a == "--help" || a == "-h") {
         println!(
@@ -51,8 +74,12 @@ fn main() {
     let corrupt = arg("--corrupt", 0.001);
     let as_json = std::env::args().any(|a| a == "--json");
     let total_s = minutes * 60.0;
+    let witness = Witness::start(WitnessOptions::default())
+        .unwrap_or_else(|e| panic!("cannot start the freeze witness: {e}"));
+    eprintln!("soak: freeze witness: {}", witness.how());
 
     let mut rig = Rig::new("soak");
+    let start_ns = rig_protocol::mono_ns();
     let name = rig.name.clone();
     let link = rig.path("board.tty");
     let dur = format!("{}", total_s + 3.0);
@@ -140,18 +167,33 @@ fn main() {
         "rigd_kib_before_each_restart": rigd_rss,
     });
     let st = rig.wait(board, Duration::from_secs_f64(total_s + 60.0));
+    let end_ns = rig_protocol::mono_ns();
     assert!(st.success(), "the board failed: {}", rig.logs());
     let b = json_after_ports(&rig.proc(board).stdout_text());
     rig.proc(daq).signal(libc::SIGINT);
     rig.wait(daq, Duration::from_secs(10));
     let d: Value = serde_json::from_str(&rig.proc(daq).stdout_text()).unwrap_or(Value::Null);
 
-    // Every time to the safe state: from each rigd kill to the coils off at the board.
+    let _ = witness.catch_up(end_ns, Duration::from_secs(1));
+    let frozen_ms = |a: u64, b: u64| witness.frozen_ns(a, b) as f64 * 1e-6;
+    let freezes = witness.summary(start_ns, end_ns);
+    let kills_ns: Vec<u64> = kills.iter().map(|k| k.0).collect();
+    let per_rigd: Vec<Value> = periods(start_ns, &kills_ns, end_ns)
+        .iter()
+        .map(|&(a, b)| {
+            json!({"from_s": (a - start_ns) as f64 * 1e-9, "to_s": (b - start_ns) as f64 * 1e-9,
+                   "freezes": freezes_json(&witness.summary(a, b))})
+        })
+        .collect();
+    // Every time to the safe state: from each rigd kill to the coils off at the board, and
+    // how much of it the machine stood still.
     let safe: Vec<Value> = kills
         .iter()
         .map(|&(at, how)| {
+            let after = rig_tests::time_to_safe_ms(&b, at);
+            let frozen = after.map(|ms| frozen_ms(at, at + (ms * 1e6) as u64));
             json!({"signal": how, "coils_were_on": rig_tests::coil_on_at(&b, at),
-                   "safe_after_ms": rig_tests::time_to_safe_ms(&b, at)})
+                   "safe_after_ms": after, "frozen_ms": frozen})
         })
         .collect();
     // The taps that were not damped, with the time from the nearest rigd kill before them.
@@ -167,7 +209,10 @@ fn main() {
                         .rev()
                         .find(|k| k.0 <= on)
                         .map(|k| (on - k.0) as f64 / 1e9);
-                    json!({"onset_s": p["onset_s"], "zeta_eq": p["zeta_eq"], "s_after_a_rigd_kill": since})
+                    // The tap's decay lasts until the next tap (--repeat 2 s).
+                    let frozen = frozen_ms(on, on + 2_000_000_000);
+                    json!({"onset_s": p["onset_s"], "zeta_eq": p["zeta_eq"], "s_after_a_rigd_kill": since,
+                           "frozen_ms_in_its_decay": frozen})
                 })
                 .collect()
         })
@@ -205,18 +250,39 @@ fn main() {
         "taps_not_damped": weak,
         "zeta_median": sorted.get(sorted.len() / 2),
         "zeta_min": sorted.first(),
+        "freeze_witness": witness.how(),
+        "freezes": freezes_json(&freezes),
+        "freezes_per_rigd_run": per_rigd,
     });
     if as_json {
         println!("{}", serde_json::to_string_pretty(&out).unwrap());
     } else {
         println!("{}", serde_json::to_string_pretty(&out).unwrap());
         println!(
-            "soak: {} taps, {} damped (ζ > 0.11), median ζ {:.3}; lost commands {}; link losses {}",
+            "soak: {} taps, {} damped (ζ > 0.11), median ζ {:.3}; lost commands {}; link losses {}; \
+             the machine: {}",
             zetas.len(),
             controlled,
             sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
             written.saturating_sub(received),
-            d["seq_gaps"]
+            d["seq_gaps"],
+            freezes.describe()
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rigd_runs_are_cut_at_the_kills() {
+        assert_eq!(periods(10, &[], 50), vec![(10, 50)]);
+        assert_eq!(
+            periods(10, &[20, 35], 50),
+            vec![(10, 20), (20, 35), (35, 50)]
+        );
+        // A kill outside the soak's span cuts nothing.
+        assert_eq!(periods(10, &[5, 20, 60], 50), vec![(10, 20), (20, 50)]);
     }
 }
