@@ -153,6 +153,9 @@ struct Counters {
     heartbeats: u64,
     watchdog_trips: u64,
     watchdog_after_last_command_ms: Vec<f64>,
+    /// CLOCK_MONOTONIC of each trip timed above: a test charges the interval with the
+    /// machine's freezes inside it.
+    watchdog_trip_mono_ns: Vec<u64>,
     reopen_to_first_command_ms: Vec<f64>,
     reopens: u64,
 }
@@ -431,6 +434,7 @@ impl<'a> BoardTask<'a> {
                 self.c
                     .watchdog_after_last_command_ms
                     .push(t.elapsed().as_secs_f64() * 1e3);
+                self.c.watchdog_trip_mono_ns.push(rig_protocol::mono_ns());
             }
         }
     }
@@ -456,6 +460,7 @@ impl<'a> BoardTask<'a> {
             "reopen_to_first_command_ms": c.reopen_to_first_command_ms,
             "watchdog_trips": c.watchdog_trips,
             "watchdog_after_last_command_ms": c.watchdog_after_last_command_ms,
+            "watchdog_trip_mono_ns": c.watchdog_trip_mono_ns,
         })
     }
 }

@@ -358,25 +358,30 @@ mod tests {
         assert_eq!(merge(&z, 600, 800), vec![]);
     }
 
-    /// A stopped process does not stop the witness: a thread of this process that sleeps
-    /// 60 ms (a stall of its own) is no freeze of the CPUs.
+    /// A stopped process does not stop the witness: a thread of this process that stands
+    /// still for 60 ms (a stall of its own) is no freeze of the CPUs. The host may freeze a
+    /// CPU during the stall too (~100 ms at a time on a loaded VM): of three tries, one must
+    /// see less than the stall's length frozen.
     #[test]
     fn a_stall_of_a_thread_is_no_freeze() {
         let w = Witness::start(WitnessOptions::default()).unwrap();
-        let a = mono_ns();
-        std::thread::sleep(Duration::from_millis(60));
-        let b = mono_ns();
-        assert!(w.catch_up(b, Duration::from_secs(5)));
-        // The machine may itself stand still meanwhile; what the thread's own sleep adds
-        // must not be seen: far less than its 60 ms is frozen unless the host froze.
-        let frozen = w.frozen_ns(a, b) as f64 * 1e-6;
-        let seen = w.freezes(a, b);
-        assert!(
-            frozen < 60.0 || seen.iter().any(|z| z.ms() >= 30.0),
-            "{frozen} ms frozen: {seen:?} ({})",
+        assert!(w.how().contains("CPU"), "{}", w.how());
+        let mut tries = Vec::new();
+        for _ in 0..3 {
+            let a = mono_ns();
+            std::thread::sleep(Duration::from_millis(60));
+            let b = mono_ns();
+            assert!(w.catch_up(b, Duration::from_secs(5)));
+            let frozen = w.frozen_ns(a, b) as f64 * 1e-6;
+            if frozen < 50.0 {
+                return;
+            }
+            tries.push((frozen, w.freezes(a, b)));
+        }
+        panic!(
+            "the thread's stall was seen as a freeze: {tries:?} ({})",
             w.how()
         );
-        assert!(w.how().contains("CPU"), "{}", w.how());
     }
 
     /// What the witness records is what a pinned CPU's sleeper missed: a witness at normal

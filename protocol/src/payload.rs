@@ -155,7 +155,10 @@ u32_enum! {
         Fault = 3 => "fault",
         /// A parameter or the mode changed.
         Config = 4 => "config",
-        /// Samples stopped; the safe state was commanded.
+        /// Samples stopped; the safe state was commanded. `value_a`: how long, ms (the sample
+        /// timeout, or how long the control thread stood still); for a stall of the control
+        /// thread, `value_b`: the part of it during which rigd's freeze witness saw a CPU of
+        /// the machine stand still, ms (the machine's share, not rigd's).
         SamplesStopped = 5 => "samples-stopped",
         /// Samples came back after a stop.
         SamplesResumed = 6 => "samples-resumed",

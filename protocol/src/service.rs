@@ -124,9 +124,11 @@ pub trait Topic: fmt::Debug + Copy + ZeroCopySend + 'static {
     const SETTINGS: PubSubSettings;
 }
 
-/// Subscriber buffer rigd requests on `<rig>/accel`: 100 ms at 10 kHz, so a descheduled
-/// controller loses nothing that it cannot detect as a gap afterwards.
-pub const ACCEL_BUFFER: usize = 1024;
+/// Subscriber buffer rigd requests on `<rig>/accel`: 0.4 s at 10 kHz. A controller that
+/// stood still (descheduled, or on a virtual CPU the host stopped for ~100 ms) finds every
+/// sample of the pause still queued: it skips those too old to act on, as events, and loses
+/// none (at 1024, a 100 ms freeze of the VM overflowed the queue by 1-20 %).
+pub const ACCEL_BUFFER: usize = 4096;
 /// Subscriber buffer of recorders on the 10 kHz streams: 0.8 s at 10 kHz.
 pub const RECORDER_BUFFER: usize = 8192;
 

@@ -168,9 +168,25 @@ fn serve(rig: &mut Rig, extra: &[&str]) -> (usize, u16) {
 struct Seen {
     messages: u64,
     seconds: f64,
-    /// Sequence numbers missing from what A received, beyond those rigd itself lost.
+    /// Sequence numbers missing from what A received, beyond those rigd itself lost or
+    /// skipped as too old (its `samples-skipped` events, which come after the jump).
     gaps: u64,
     events: u64,
+}
+
+/// The telemetry's jumps not covered by rigd's skipped ranges, in samples.
+fn uncovered(jumps: &[(f64, f64)], skipped: &[(f64, f64)]) -> u64 {
+    jumps
+        .iter()
+        .map(|&(a, b)| {
+            let covered: f64 = skipped
+                .iter()
+                .filter(|r| r.1 >= a && r.0 <= b)
+                .map(|r| r.1.min(b) - r.0.max(a) + 1.0)
+                .sum();
+            (b - a + 1.0 - covered).max(0.0) as u64
+        })
+        .sum()
 }
 
 /// Client A: telemetry, events and status for `seconds`, every message decoded and the
@@ -191,6 +207,7 @@ fn watch(port: u16, seconds: f64, started: &AtomicBool) -> Seen {
         events: 0,
     };
     let mut last: Option<(f64, f64)> = None;
+    let (mut jumps, mut skipped) = (Vec::new(), Vec::new());
     let mut t0 = None;
     while t0.is_none_or(|t: Instant| t.elapsed().as_secs_f64() < seconds) {
         let (sub, payload) = a.next_data();
@@ -208,16 +225,24 @@ fn watch(port: u16, seconds: f64, started: &AtomicBool) -> Seen {
                 }
                 if let Some((s, l)) = last {
                     let missing = (seq - s - 1.0 - (lost - l)).max(0.0);
-                    seen.gaps += missing as u64;
+                    if missing > 0.0 {
+                        jumps.push((seq - missing, seq - 1.0));
+                    }
                 }
                 last = Some((seq, lost));
                 assert!(field(&fields, "mass_accel_mps2").is_finite());
             }
-            2 => seen.events += 1,
+            2 => {
+                seen.events += 1;
+                if field(&fields, "kind") == rig_protocol::EventKind::SamplesSkipped as u32 as f64 {
+                    skipped.push((field(&fields, "value_a"), field(&fields, "value_b")));
+                }
+            }
             _ => assert!(field(&fields, "sample_rate_hz") >= 0.0),
         }
     }
     seen.seconds = t0.unwrap().elapsed().as_secs_f64();
+    seen.gaps = uncovered(&jumps, &skipped);
     seen
 }
 

@@ -13,7 +13,7 @@ use serde_json::Value;
 fn a_recorded_real_time_run_replays_bit_for_bit_and_a_changed_threshold_shows() {
     let mut rig = Rig::new("replayrec");
     // The control thread holds 80 ms at sample 12 000 (1.2 s): what waits behind it past the
-    // 50 ms sample timeout (~300 samples at 10 kHz; the queue holds 1024) is skipped, the
+    // 50 ms sample timeout (~300 samples at 10 kHz; the queue holds 4096) is skipped, the
     // same as after a freeze of the machine, which a real-time run may meet too.
     rig.rigd_env(&[], &[("RIGD_TEST_STALL_AT_SEQ", "12000:80")]);
     assert!(rig.rigctl(&["arm"]).status.success());
@@ -82,7 +82,7 @@ fn a_recorded_real_time_run_replays_bit_for_bit_and_a_changed_threshold_shows() 
     // The recorded rigd skipped what came too old after its stall (and after any freeze of
     // the machine); the replay skipped the same, and compared every other sample.
     let skipped = r["skipped_samples"].as_u64().unwrap();
-    assert!((100..=1024).contains(&skipped), "{r:#}");
+    assert!(skipped >= 250, "{r:#}");
     assert_eq!(r["compared"].as_u64().unwrap(), samples - skipped, "{r:#}");
     assert_eq!(r["recording_gaps"], 100, "{r:#}");
     // rigd saw the same gaps and the same silence.

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use rig_client::mcapfmt::Recording;
 use rig_protocol::{CoilCommand, CommandReason, SimTruth, Telemetry};
-use rig_tests::{Rig, run_bin, text};
+use rig_tests::{Pause, Rig, run_bin, text};
 
 const T_ON: f64 = 1.0 / 17.75; // s, coils-on period of nylon 12 V (Table 5.1)
 
@@ -330,9 +330,14 @@ fn samples_stopping_commands_the_safe_state_within_the_timeout() {
         .map(|s| s.publish_mono_ns)
         .max()
         .unwrap();
-    let after_ms = (timeout.publish_mono_ns - last_before) as f64 * 1e-6;
-    eprintln!("safe state {after_ms:.1} ms after the last sample (timeout 50 ms)");
-    assert!((50.0..300.0).contains(&after_ms), "{after_ms} ms");
+    let after = Pause::between(last_before, timeout.publish_mono_ns);
+    eprintln!("safe state {after} after the last sample (timeout 50 ms)");
+    // Never before the timeout; after it, rigd's share only (a freeze of the machine delays
+    // rigd and the plant alike).
+    assert!(
+        after.ms >= 50.0 && after.share_ms() < 300.0,
+        "safe state {after} after the last sample"
+    );
     assert_eq!(timeout.state, 0, "safe = off");
     let ev = events_text(&rig);
     assert!(

@@ -5,7 +5,7 @@
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use rig_tests::{Rig, run_bin, text};
+use rig_tests::{Pause, Rig, run_bin, text};
 
 static SERIAL: Mutex<()> = Mutex::new(());
 
@@ -233,8 +233,19 @@ fn killing_rig_daq_puts_the_coils_in_the_safe_state_within_the_watchdog_time() {
         .last()
         .and_then(|v| v.as_f64())
         .expect("a watchdog trip after the kill");
-    eprintln!("watchdog: safe state {after:.1} ms after the last command (watchdog 100 ms)");
-    assert!((100.0..160.0).contains(&after), "{after} ms");
+    let at = j["serial"]["watchdog_trip_mono_ns"]
+        .as_array()
+        .and_then(|v| v.last())
+        .and_then(|v| v.as_u64())
+        .unwrap();
+    // The board's own time, less what the machine stood still meanwhile (the simulated
+    // board shares the VM's CPUs; a real one does not).
+    let took = Pause::between(at - (after * 1e6) as u64, at);
+    eprintln!("watchdog: safe state {took} after the last command (watchdog 100 ms)");
+    assert!(
+        after >= 100.0 && took.share_ms() < 160.0,
+        "safe state {took} after the last command"
+    );
     assert_eq!(j["final_coil"], "off");
 }
 
