@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use rig_protocol::freeze::{Summary, Witness, WitnessOptions};
+use rig_protocol::freeze::{Summary, Witness};
 use rig_protocol::mono_ns;
 use rig_tests::Rig;
 use serde_json::{Value, json};
@@ -623,12 +623,10 @@ fn main() {
                 .unwrap_or_else(|| fail(&format!("--rounds {s:?}: a count in [1, 100]")))
         })
         .unwrap_or(5);
-    // For the whole program, started before any run: its threads' start-up lands in no
-    // measured span, and every span is watched from its first instant.
-    let witness = Witness::start(WitnessOptions::default()).unwrap_or_else(|e| {
-        eprintln!("latency: cannot start the freeze witness: {e}");
-        std::process::exit(1)
-    });
+    // The harness's (every Rig starts it): one witness for the program, not one more.
+    // Started before any run: its threads' start-up lands in no measured span, and every
+    // span is watched from its first instant.
+    let witness = rig_tests::witness();
     if !as_json {
         println!(
             "loop latency at {RATE_HZ:.0} Hz, {seconds} s per run in {rounds} interleaved rounds \
@@ -662,7 +660,7 @@ fn main() {
                 "timer" => timer_run(slice),
                 _ => plant_run(r, slice),
             }
-            .with_freezes(&witness);
+            .with_freezes(witness);
             if !as_json && rounds > 1 {
                 print_row(&format!("{} #{}", res.name, round + 1), &res);
             }

@@ -10,7 +10,7 @@
 
 use std::time::{Duration, Instant};
 
-use rig_protocol::freeze::{Summary, Witness, WitnessOptions};
+use rig_protocol::freeze::Summary;
 use rig_tests::{Rig, json_after_ports};
 use serde_json::{Value, json};
 
@@ -74,9 +74,8 @@ fn main() {
     let corrupt = arg("--corrupt", 0.001);
     let as_json = std::env::args().any(|a| a == "--json");
     let total_s = minutes * 60.0;
-    let witness = Witness::start(WitnessOptions::default())
-        .unwrap_or_else(|e| panic!("cannot start the freeze witness: {e}"));
-    eprintln!("soak: freeze witness: {}", witness.how());
+    // The harness's (every Rig starts it, and says how it runs): one witness, not one more.
+    let witness = rig_tests::witness();
 
     let mut rig = Rig::new("soak");
     let start_ns = rig_protocol::mono_ns();
