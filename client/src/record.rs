@@ -611,7 +611,7 @@ mod tests {
     #[test]
     fn telemetry_jumps_rigd_skipped_or_lost_are_not_the_recorders() {
         let (mut c, mut k) = (StreamCount::default(), Skips::default());
-        let mut feed = |c: &mut StreamCount, k: &mut Skips, seq: u64, lost: u64| {
+        let feed = |c: &mut StreamCount, k: &mut Skips, seq: u64, lost: u64| {
             if let Some(j) = c.telemetry(seq, lost, false) {
                 k.jump(c, j);
             }

@@ -326,7 +326,11 @@ pub fn summarize(merged: &[(u64, u64)]) -> Summary {
             .iter()
             .map(|(a, b)| (b - a) as f64 * 1e-6)
             .fold(0.0, f64::max),
-        total_ms: merged.iter().map(|(a, b)| (b - a) as f64 * 1e-6).sum(),
+        // A fold from +0: an empty f64 sum is −0.0, which prints as "-0".
+        total_ms: merged
+            .iter()
+            .map(|(a, b)| (b - a) as f64 * 1e-6)
+            .fold(0.0, |s, x| s + x),
     }
 }
 
@@ -356,6 +360,7 @@ mod tests {
         assert!((s.total_ms - 360e-6).abs() < 1e-12, "{s:?}");
         assert!((s.max_ms - 160e-6).abs() < 1e-12, "{s:?}");
         assert_eq!(merge(&z, 600, 800), vec![]);
+        assert!(summarize(&[]).total_ms.is_sign_positive());
     }
 
     /// A stopped process does not stop the witness: a thread of this process that stands
