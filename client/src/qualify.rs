@@ -441,8 +441,7 @@ impl Qualification {
             "freezes": {
                 "count": self.freezes.summary.count,
                 "max_ms": self.freezes.summary.max_ms,
-                // + 0.0: the witness's total of no freeze is an empty sum, -0.0.
-                "total_ms": self.freezes.summary.total_ms + 0.0,
+                "total_ms": self.freezes.summary.total_ms,
                 "late_in_freezes": self.freezes.late_in_freezes,
                 "late_checked": self.freezes.late_checked,
                 "worst_outside_us": self.freezes.worst_outside_ns.map(us),

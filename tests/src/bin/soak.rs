@@ -42,8 +42,7 @@ fn rss_kib(pid: i32) -> u64 {
 }
 
 fn freezes_json(s: &Summary) -> Value {
-    // + 0.0: the witness's total of no freeze is an empty sum, -0.0, printed as such.
-    json!({"count": s.count, "max_ms": s.max_ms, "total_ms": s.total_ms + 0.0})
+    json!({"count": s.count, "max_ms": s.max_ms, "total_ms": s.total_ms})
 }
 
 /// The periods between rigd's restarts: from the start to the first kill, kill to kill, the
