@@ -20,10 +20,10 @@ use rig_protocol::freeze::{Witness, WitnessOptions};
 use rig_protocol::lifecycle::{self, Running};
 
 /// rigd's freeze witness: it only has to tell stalls of the sample timeout's size (≥ 20 ms)
-/// from the machine's, so it looks every 2 ms (0.6 % of a core per CPU on this project's VM, idle rigd
-/// otherwise ~1 %) and counts
-/// wakes over 5 ms late; SCHED_FIFO above the control thread whatever `timing.realtime` says
-/// (a sleeper, it takes nothing from the loop).
+/// from the machine's, so it looks every 2 ms (0.6 % of a core per CPU on this project's VM,
+/// where the rest of an idle rigd takes ~1 %) and counts wakes over 5 ms late; SCHED_FIFO
+/// above the control thread whatever `timing.realtime` says (a sleeper, it takes nothing
+/// from the loop).
 const WITNESS: WitnessOptions = WitnessOptions {
     period: Duration::from_millis(2),
     min_gap: Duration::from_millis(5),
