@@ -18,8 +18,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use rig_protocol::lifecycle::{self, Flow, OpenError, Task, node, subscriber};
 use rig_protocol::{
-    AccelSample, CoilCommand, DaqStatus, Event, EventKind, RigName, RigNode, RigStatus, SimTruth,
-    Telemetry, Topic, mono_ns, service::RECORDER_BUFFER,
+    AccelSample, CoilCommand, DaqStatus, Event, RigName, RigNode, RigStatus, SimTruth, Telemetry,
+    Topic, mono_ns, service::RECORDER_BUFFER,
 };
 use serde_json::json;
 
@@ -162,6 +162,22 @@ impl StreamCount {
     }
 }
 
+/// Samples of the telemetry's `jumps` (first, last seq missing) that none of rigd's
+/// `skipped` ranges covers: the subscriber's own loss.
+pub fn uncovered(jumps: &[(u64, u64)], skipped: &[(u64, u64)]) -> u64 {
+    jumps
+        .iter()
+        .map(|&(a, b)| {
+            let covered: u64 = skipped
+                .iter()
+                .filter(|r| r.1 >= a && r.0 <= b)
+                .map(|r| r.1.min(b) - r.0.max(a) + 1)
+                .sum();
+            (b - a + 1).saturating_sub(covered)
+        })
+        .sum()
+}
+
 /// The telemetry's unexplained jumps and rigd's skipped-sample ranges, matched at the end.
 #[derive(Debug, Default)]
 struct Skips {
@@ -183,27 +199,17 @@ impl Skips {
     }
 
     fn event(&mut self, e: &Event) {
-        if EventKind::from_u32(e.kind) == Some(EventKind::SamplesSkipped)
+        if let Some(r) = e.skipped_range()
             && self.skipped.len() < SKIPS_KEPT
-            && e.value_b >= e.value_a
         {
-            self.skipped.push((e.value_a as u64, e.value_b as u64));
+            self.skipped.push(r);
         }
     }
 
     /// Adds to the telemetry's gaps the part of each jump no skip range covers, and its
     /// skipped count.
     fn settle(&mut self, count: &mut StreamCount) {
-        self.skipped.sort_unstable();
-        for &(a, b) in &self.jumps {
-            let covered: u64 = self
-                .skipped
-                .iter()
-                .filter(|r| r.1 >= a && r.0 <= b)
-                .map(|r| r.1.min(b) - r.0.max(a) + 1)
-                .sum();
-            count.gaps += (b - a + 1).saturating_sub(covered);
-        }
+        count.gaps += uncovered(&self.jumps, &self.skipped);
         count.skipped += self.skipped.iter().map(|r| r.1 - r.0 + 1).sum::<u64>();
         self.jumps.clear();
         self.skipped.clear();
@@ -596,6 +602,7 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rig_protocol::EventKind;
 
     fn skipped(a: u64, b: u64) -> Event {
         Event {

@@ -179,11 +179,7 @@ fn recorded_stops(events: &[Event]) -> BTreeMap<u64, f64> {
 
 /// The sample ranges (first, last seq) the recorded rigd skipped as too old, in order.
 fn recorded_skips(events: &[Event]) -> Vec<(u64, u64)> {
-    let mut v: Vec<(u64, u64)> = events
-        .iter()
-        .filter(|e| EventKind::from_u32(e.kind) == Some(EventKind::SamplesSkipped))
-        .map(|e| (e.value_a as u64, e.value_b as u64))
-        .collect();
+    let mut v: Vec<(u64, u64)> = events.iter().filter_map(Event::skipped_range).collect();
     v.sort_unstable();
     v
 }

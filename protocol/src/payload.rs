@@ -417,6 +417,16 @@ pub struct Event {
     pub text: [u8; EVENT_TEXT_LEN],
 }
 
+impl Event {
+    /// The first and last sequence number of a `samples-skipped` event; `None` for any other
+    /// event (or a damaged range).
+    pub fn skipped_range(&self) -> Option<(u64, u64)> {
+        (EventKind::from_u32(self.kind) == Some(EventKind::SamplesSkipped)
+            && self.value_b >= self.value_a)
+            .then_some((self.value_a as u64, self.value_b as u64))
+    }
+}
+
 impl Default for Event {
     fn default() -> Self {
         Self {

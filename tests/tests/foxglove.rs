@@ -174,21 +174,6 @@ struct Seen {
     events: u64,
 }
 
-/// The telemetry's jumps not covered by rigd's skipped ranges, in samples.
-fn uncovered(jumps: &[(f64, f64)], skipped: &[(f64, f64)]) -> u64 {
-    jumps
-        .iter()
-        .map(|&(a, b)| {
-            let covered: f64 = skipped
-                .iter()
-                .filter(|r| r.1 >= a && r.0 <= b)
-                .map(|r| r.1.min(b) - r.0.max(a) + 1.0)
-                .sum();
-            (b - a + 1.0 - covered).max(0.0) as u64
-        })
-        .sum()
-}
-
 /// Client A: telemetry, events and status for `seconds`, every message decoded and the
 /// telemetry's sequence checked.
 fn watch(port: u16, seconds: f64, started: &AtomicBool) -> Seen {
@@ -226,7 +211,7 @@ fn watch(port: u16, seconds: f64, started: &AtomicBool) -> Seen {
                 if let Some((s, l)) = last {
                     let missing = (seq - s - 1.0 - (lost - l)).max(0.0);
                     if missing > 0.0 {
-                        jumps.push((seq - missing, seq - 1.0));
+                        jumps.push(((seq - missing) as u64, (seq - 1.0) as u64));
                     }
                 }
                 last = Some((seq, lost));
@@ -235,14 +220,17 @@ fn watch(port: u16, seconds: f64, started: &AtomicBool) -> Seen {
             2 => {
                 seen.events += 1;
                 if field(&fields, "kind") == rig_protocol::EventKind::SamplesSkipped as u32 as f64 {
-                    skipped.push((field(&fields, "value_a"), field(&fields, "value_b")));
+                    skipped.push((
+                        field(&fields, "value_a") as u64,
+                        field(&fields, "value_b") as u64,
+                    ));
                 }
             }
             _ => assert!(field(&fields, "sample_rate_hz") >= 0.0),
         }
     }
     seen.seconds = t0.unwrap().elapsed().as_secs_f64();
-    seen.gaps = uncovered(&jumps, &skipped);
+    seen.gaps = rig_client::record::uncovered(&jumps, &skipped);
     seen
 }
 

@@ -173,7 +173,7 @@ fn main() {
     let d: Value = serde_json::from_str(&rig.proc(daq).stdout_text()).unwrap_or(Value::Null);
 
     let _ = witness.catch_up(end_ns, Duration::from_secs(1));
-    let frozen_ms = |a: u64, b: u64| witness.frozen_ns(a, b) as f64 * 1e-6;
+    let frozen_ms = |a: u64, b: u64| rig_tests::Pause::between(a, b).frozen_ms;
     let freezes = witness.summary(start_ns, end_ns);
     let kills_ns: Vec<u64> = kills.iter().map(|k| k.0).collect();
     let per_rigd: Vec<Value> = periods(start_ns, &kills_ns, end_ns)
