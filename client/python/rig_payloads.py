@@ -136,7 +136,7 @@ class RigStatus(ctypes.Structure):
         ("ident_decays", ctypes.c_uint32),
         ("ident_flags", ctypes.c_uint32),
         ("thermal_state", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
+        ("ident_refused", ctypes.c_uint32),
     ]
 
 

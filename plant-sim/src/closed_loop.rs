@@ -42,6 +42,8 @@ pub struct LoopResult {
     pub fault: Option<(f64, FaultCode, String)>,
     /// Stages in the order they were entered.
     pub stages: Vec<Stage>,
+    /// When the residual stage was first entered, s of sample time.
+    pub residual_at_s: Option<f64>,
     /// Actuation delay the controller measured from the read-back, s.
     pub measured_delay_s: f64,
     /// Coil level at the plant at the end.
@@ -62,6 +64,27 @@ pub fn run(
     cfg: Config,
     start: Start,
 ) -> LoopResult {
+    let mut none = |_: &crate::sim::Produced| {};
+    run_watched(
+        built,
+        (rate_hz, duration_s, onset_s, plant_delay_s, seed),
+        cfg,
+        start,
+        &mut none,
+    )
+}
+
+/// [`run`] with every sample shown to `watch` (the plant's true state with it): the
+/// studies measure the response from it. `run`: rate Hz, duration s, onset s, plant
+/// delay s and seed.
+pub fn run_watched(
+    built: &Built,
+    run: (f64, f64, f64, f64, u64),
+    cfg: Config,
+    start: Start,
+    watch: &mut dyn FnMut(&crate::sim::Produced),
+) -> LoopResult {
+    let (rate_hz, duration_s, onset_s, plant_delay_s, seed) = run;
     let mut core = SimCore::new(
         built,
         rate_hz,
@@ -81,7 +104,9 @@ pub fn run(
     }
     let mut fault = None;
     let mut stages = vec![pipe.stage()];
+    let mut residual_at_s = None;
     while let Some(p) = core.next_sample() {
+        watch(&p);
         let s = SampleIn {
             seq: p.seq,
             t_ns: (p.t_s * 1e9).round() as u64,
@@ -97,6 +122,9 @@ pub fn run(
         }
         if stages.last() != Some(&pipe.stage()) {
             stages.push(pipe.stage());
+            if pipe.stage() == Stage::Residual && residual_at_s.is_none() {
+                residual_at_s = Some(p.t_s);
+            }
         }
         core.summary.commands_received += 1;
         core.command(out.command.level(), p.t_s);
@@ -111,6 +139,7 @@ pub fn run(
         end_stage: pipe.stage(),
         fault,
         stages,
+        residual_at_s,
         measured_delay_s: pipe.measured_delay_s(),
         final_coil_on: summary["final_coil"] == "on",
         summary,

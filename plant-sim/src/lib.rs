@@ -9,3 +9,4 @@ pub mod scenario;
 pub mod sim;
 pub mod summary;
 pub mod sweep;
+pub mod transmissibility;

@@ -65,7 +65,9 @@ struct RunArgs {
     /// versed-sine, half-sine, rectangular, impulse (a 1 ms tap on the mass that the mass
     /// accelerometer records; alias hammer; --tau sets the contact time), ideal-impulse (an
     /// initial velocity, eq. 2.7), decaying-sine, shaker, random
-    /// (broadband 0-200 Hz for identification), csv:FILE, none.
+    /// (broadband 0-200 Hz for identification), sine (a dwell at --freq), sweep (logarithmic,
+    /// --from to --to), csv:FILE, none. sine, sweep and random last from the onset to the
+    /// end of the run.
     #[arg(long)]
     pulse: Option<String>,
     /// Pulse duration over the coils-on natural period, τ/T.
@@ -75,10 +77,23 @@ struct RunArgs {
     #[arg(long)]
     tau: Option<f64>,
     /// versed-sine: peak base displacement ξc (m, default 0.0005); impulse: velocity given to the mass
-    /// (m/s, default 0.05); random: rms base acceleration (m/s², default 2); csv: scale
-    /// factor; others: peak base acceleration (m/s²).
+    /// (m/s, default 0.05); random: rms base acceleration (m/s², default 2); sine, sweep:
+    /// base acceleration amplitude (m/s², default 0.6); csv: scale factor; others: peak base
+    /// acceleration (m/s²).
     #[arg(long)]
     amplitude: Option<f64>,
+    /// sine: the dwell's frequency, Hz.
+    #[arg(long, value_name = "HZ")]
+    freq: Option<f64>,
+    /// sweep: the start frequency, Hz.
+    #[arg(long, value_name = "HZ")]
+    from: Option<f64>,
+    /// sweep: the end frequency, Hz.
+    #[arg(long, value_name = "HZ")]
+    to: Option<f64>,
+    /// sine, sweep: raised-cosine ramp at each end, s (default 0.3).
+    #[arg(long, value_name = "SECONDS")]
+    ramp: Option<f64>,
     /// Pulse onset, s (default 0.2: the controller sees the rig at rest first).
     #[arg(long)]
     onset: Option<f64>,
@@ -218,6 +233,16 @@ fn scenario(a: &RunArgs) -> Result<Scenario> {
     if a.amplitude.is_some() {
         sc.amplitude = a.amplitude;
     }
+    for (field, v) in [
+        (&mut sc.freq_hz, a.freq),
+        (&mut sc.from_hz, a.from),
+        (&mut sc.to_hz, a.to),
+    ] {
+        if v.is_some() {
+            *field = v;
+        }
+    }
+    set!(ramp_s, a.ramp);
     set!(onset_s, a.onset);
     set!(repeat_s, a.repeat);
     set!(duration_s, a.duration);

@@ -100,7 +100,9 @@ pub struct Scenario {
     /// Pulse: versed-sine, half-sine, rectangular, impulse (a 1 ms tap on the mass, alias
     /// hammer; `tau_s` sets its contact time), ideal-impulse (the mass starts with a velocity
     /// no sample shows, eq. 2.7), decaying-sine, shaker,
-    /// random (broadband, 0-200 Hz, for identification), csv:FILE or none.
+    /// random (broadband, 0-200 Hz, for identification), sine (a dwell at `freq_hz`), sweep
+    /// (logarithmic, `from_hz` to `to_hz`), csv:FILE or none. sine, sweep and random last
+    /// from the onset to the end of the run.
     pub pulse: String,
     /// Pulse duration τ, s (or give tau_hat).
     pub tau_s: Option<f64>,
@@ -109,6 +111,13 @@ pub struct Scenario {
     /// versed-sine: peak base displacement ξc, m. impulse: velocity given to the mass, m/s.
     /// random: rms base acceleration, m/s². Others: peak base acceleration, m/s².
     pub amplitude: Option<f64>,
+    /// sine: the dwell's frequency, Hz.
+    pub freq_hz: Option<f64>,
+    /// sweep: start and end frequencies, Hz.
+    pub from_hz: Option<f64>,
+    pub to_hz: Option<f64>,
+    /// sine, sweep: the raised-cosine ramp at each end of the excitation, s.
+    pub ramp_s: f64,
     /// When the pulse starts, s.
     pub onset_s: f64,
     /// The pulse repeats every this many seconds from the onset on (0: once). For pulses
@@ -144,6 +153,10 @@ impl Default for Scenario {
             tau_s: None,
             tau_hat: None,
             amplitude: None,
+            freq_hz: None,
+            from_hz: None,
+            to_hz: None,
+            ramp_s: 0.3,
             onset_s: 0.2,
             repeat_s: 0.0,
             duration_s: 2.0,
@@ -291,7 +304,7 @@ impl Scenario {
         };
         let needs_tau = !matches!(
             self.pulse.as_str(),
-            "impulse" | "hammer" | "ideal-impulse" | "none"
+            "impulse" | "hammer" | "ideal-impulse" | "none" | "sine" | "sweep" | "random"
         ) && !self.pulse.starts_with("csv:");
         if needs_tau && !(tau_s > 0.0 && tau_s <= 10.0) {
             bail!("pulse duration τ = {tau_s} s is out of range: (0, 10]");
@@ -342,6 +355,7 @@ impl Scenario {
                 200.0,
                 self.seed,
             ),
+            "sine" | "sweep" => self.sustained(check_amp(amp.unwrap_or(0.6), "m/s²", 1000.0)?)?,
             "shaker" => pulse::shaker_pulse(
                 check_amp(amp.unwrap_or(15.0), "m/s²", 1000.0)?,
                 tau_s,
@@ -350,9 +364,32 @@ impl Scenario {
             p if p.starts_with("csv:") => load_csv(&PathBuf::from(&p[4..]), amp.unwrap_or(1.0))?,
             p => bail!(
                 "pulse = {p:?} is not valid: use versed-sine, half-sine, rectangular, impulse \
-                 (hammer), ideal-impulse, decaying-sine, shaker, random, csv:FILE or none"
+                 (hammer), ideal-impulse, decaying-sine, shaker, random, sine, sweep, csv:FILE \
+                 or none"
             ),
         })
+    }
+
+    /// The sine dwell or the sweep, from the onset to the end of the run.
+    fn sustained(&self, amplitude: f64) -> Result<Pulse> {
+        let span = self.duration_s - self.onset_s;
+        let need = |v: Option<f64>, flag: &str| {
+            v.ok_or_else(|| anyhow::anyhow!("pulse = {:?} needs {flag}", self.pulse))
+        };
+        let (pulse, freqs) = if self.pulse == "sine" {
+            let f = need(self.freq_hz, "--freq HZ (freq_hz)")?;
+            (pulse::sine(amplitude, f, span, self.ramp_s), vec![f])
+        } else {
+            let f1 = need(self.from_hz, "--from HZ (from_hz)")?;
+            let f2 = need(self.to_hz, "--to HZ (to_hz)")?;
+            (
+                pulse::sweep(amplitude, f1, f2, span, self.ramp_s),
+                vec![f1, f2],
+            )
+        };
+        pulse::check_sustained(&freqs, span, self.ramp_s)
+            .map_err(|e| anyhow::anyhow!("pulse = {:?}: {e}", self.pulse))?;
+        Ok(pulse)
     }
 
     /// The two accelerometers with the scenario's noise and offsets: (mass, base).

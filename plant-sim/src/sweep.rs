@@ -78,6 +78,11 @@ pub enum Sweep {
     /// robustness envelope. Columns: preset,model,estimator,law,noise_g_rms,delay_over_limit,
     /// delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s
     ClosedLoop(Box<ClosedLoopArgs>),
+    /// The rig under a sustained base forcing (beyond the thesis): steady response to sine
+    /// dwells from --from to --to Hz (or to random vibration, --random), passive stiff,
+    /// passive soft and with the real controller in closed loop. Columns: f_hz,on_um,off_um,
+    /// controlled_um,on_accel_mps2,off_accel_mps2,controlled_accel_mps2,switches,fault
+    Transmissibility(Box<crate::transmissibility::TransmissibilityArgs>),
 }
 
 #[derive(Debug, Args)]
@@ -215,7 +220,7 @@ pub struct ClosedLoopArgs {
 }
 
 /// Computes `f` over `items` on all cores, keeping the order.
-fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+pub fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
     let threads = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1)
@@ -324,6 +329,7 @@ pub fn run(sweep: Sweep) -> Result<()> {
         Sweep::Impact(a) => impact(a),
         Sweep::ClosedLoop(a) => closed_loop(*a),
         Sweep::DelayStability(a) => delay_stability(a),
+        Sweep::Transmissibility(a) => crate::transmissibility::run(*a),
     }
 }
 

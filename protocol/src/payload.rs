@@ -538,8 +538,10 @@ pub struct RigStatus {
     /// Thermal guard: 0 normal, 1 above the warning, 2 the maximum was passed (the thermal
     /// fault is latched until reset).
     pub thermal_state: u32,
-    /// Zero; keeps the payload a multiple of 8 bytes.
-    pub reserved: u32,
+    /// Decays the identification refused as not physical (ζ ≤ 0, σ outside (0, 1),
+    /// f_off ≥ f_on, or a residual past the bound): a forced response taken for a free
+    /// decay (this was padding before; 0 from an older rigd).
+    pub ident_refused: u32,
 }
 
 /// Capacity of [`ControlRequest::key`], bytes.
@@ -765,7 +767,7 @@ mod tests {
         assert_eq!(offset_of!(RigStatus, coil_temperature_c), 248);
         assert_eq!(offset_of!(RigStatus, ident_samples), 264);
         assert_eq!(offset_of!(RigStatus, ident_decays), 272);
-        assert_eq!(offset_of!(RigStatus, reserved), 284);
+        assert_eq!(offset_of!(RigStatus, ident_refused), 284);
         assert_eq!(offset_of!(RigStatus, uptime_s), 56);
         assert_eq!(offset_of!(RigStatus, measured_delay_s), 112);
         assert_eq!(offset_of!(RigStatus, compute_p99_ns), 120);

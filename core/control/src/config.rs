@@ -217,6 +217,12 @@ pub struct ResidualConfig {
     /// The hysteresis at amplitude `A` is at least this many times the estimate's relative
     /// noise `σ_A/A`, so that noise at the crossings cannot chatter the coils.
     pub noise_hysteresis_factor: f64,
+    /// Under a sustained base forcing below the switching crossover (or with no steady
+    /// frequency), hold the coils on instead of switching, which would make the rig worse
+    /// (docs/forcing.md). Off only to study the unguarded law.
+    pub forced_hold: bool,
+    /// The law acts under a steady forcing only above the crossover times `1 + this`.
+    pub forcing_margin: f64,
 }
 
 impl Default for ResidualConfig {
@@ -231,6 +237,8 @@ impl Default for ResidualConfig {
             max_duration_s: 10.0,
             noise_stop_factor: 4.0,
             noise_hysteresis_factor: 1.0,
+            forced_hold: true,
+            forcing_margin: 0.05,
         }
     }
 }
@@ -757,6 +765,13 @@ impl Config {
             0.0,
             20.0,
             "[0, 20] (0: fixed hysteresis)",
+        )?;
+        range(
+            "residual.forcing_margin",
+            q.forcing_margin,
+            0.0,
+            1.0,
+            "[0, 1]",
         )?;
         range(
             "delay.actuation_delay_s",

@@ -13,6 +13,31 @@ pub fn model_of(r: &RigParams) -> [f64; 4] {
     [r.omega_on(), r.zeta_on(), r.omega_off(), r.zeta_off()]
 }
 
+/// Why a fitted decay is not a free decay of a physical rig, if it is not: damping that
+/// is not positive (a free decay of a passive rig loses energy), a stiffness ratio
+/// `σ = 1 − (f_off/f_on)²` (5.1) outside `(0, 1)` (the coils add stiffness, never all of
+/// it), or a residual more than `residual_bound` m/s² rms (the model does not explain the
+/// motion: for a free decay the residual is the sensor noise). A forced response fitted as
+/// a free decay fails these.
+pub fn physical(f: &DecayFit, residual_bound: f64) -> Result<(), &'static str> {
+    let (sigma, _) = f.sigma();
+    if !(f.on.zeta > 0.0 && f.off.zeta > 0.0) {
+        Err("a damping ratio is not positive")
+    } else if f.off.omega >= f.on.omega {
+        Err("f_off is not below f_on")
+    } else if !(sigma > 0.0 && sigma < 1.0) {
+        Err("σ is outside (0, 1)")
+    } else if f.rms_residual.is_nan() || f.rms_residual > residual_bound {
+        Err("the residual is past its bound")
+    } else {
+        Ok(())
+    }
+}
+
+/// The residual a free decay's fit stays within, in σ of the mass channel's noise (the
+/// fit's residual is the noise within 10 % when the model holds).
+pub const RESIDUAL_SIGMAS: f64 = 3.0;
+
 /// What one sample gives the identification.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum Feed {

@@ -10,6 +10,7 @@ pub mod config;
 pub mod decayfit;
 pub mod delay;
 pub mod estimator;
+pub mod forcing;
 pub mod identify;
 pub mod intake;
 pub mod law;

@@ -2,6 +2,17 @@
 //! `V = ½ m ż² + ½ k_eff z²` must fall from one half cycle to the next. A switching delay
 //! past the stability limit, or the inverted law (E4), makes it grow; so does chatter, which
 //! shows as too many switches per period.
+//!
+//! When the base moves, `V` also grows by the base's work, and that is no instability. From
+//! the relative equation of motion `m z̈ + c ż + k z = −m ξ̈`, multiplied by `ż`:
+//!
+//! `dV/dt = −c ż² − m ξ̈ ż`, and at a switch `ΔV = ½ Δk z²`,
+//!
+//! so over a half cycle `V₁ − V₀ + ∫ m ξ̈ ż dt = Σ ½ Δk z_s² − ∫ c ż² dt`: the energy less the
+//! base's work changes only by what the switches put in and the damping takes out. The
+//! monitor compares that (`V₁ + ∫ m ξ̈ ż dt` against `V₀`), and counts a half cycle as growing
+//! only when a switch acted in it or the one before: without a switch the right-hand side
+//! cannot be positive, whatever the estimate's error in the base's work.
 
 use rig_protocol::FaultCode;
 
@@ -52,10 +63,15 @@ pub struct Monitor {
     pub max_displacement_m: f64,
     sign: i8,
     last_energy: Option<f64>,
-    first_growing: f64,
+    /// The product of the growth factors of the growing half cycles so far.
+    growth: f64,
     growing: u32,
     switches: [u64; SWITCH_RING],
     n_switches: usize,
+    /// `∫ m ξ̈ ż dt` since the last half-cycle boundary, J.
+    base_work_j: f64,
+    /// Half-cycle boundaries since the last switch (saturating).
+    halves_since_switch: u8,
     /// Energies at the last half-cycle boundaries (for reports).
     pub last_half_cycle_energy: f64,
 }
@@ -74,10 +90,12 @@ impl Monitor {
             max_displacement_m,
             sign: 0,
             last_energy: None,
-            first_growing: 0.0,
+            growth: 1.0,
             growing: 0,
             switches: [0; SWITCH_RING],
             n_switches: 0,
+            base_work_j: 0.0,
+            halves_since_switch: u8::MAX,
             last_half_cycle_energy: 0.0,
         }
     }
@@ -105,6 +123,15 @@ impl Monitor {
         self.last_energy = None;
         self.growing = 0;
         self.n_switches = 0;
+        self.base_work_j = 0.0;
+        self.halves_since_switch = u8::MAX;
+    }
+
+    /// The base's work on the relative motion over one sample, `m ξ̈ ż dt`, J (positive when
+    /// it takes energy out: the sign of the term moved to the left-hand side above).
+    #[inline]
+    pub fn base_work(&mut self, m_xidd_zd_dt: f64) {
+        self.base_work_j += m_xidd_zd_dt;
     }
 
     /// Always-on check: the mass leaving the rattle space.
@@ -140,18 +167,25 @@ impl Monitor {
         let crossing = self.sign != 0;
         self.sign = s;
         if !crossing {
+            self.base_work_j = 0.0;
             return None;
         }
-        // A half cycle ended: compare its energy with the previous one (not when the motion
-        // is down at the noise, where the comparison says nothing of the physics).
+        // A half cycle ended: compare its energy less the base's work with the previous one
+        // (not when the motion is down at the noise, where the comparison says nothing of
+        // the physics, nor without a switch, which alone can add energy).
+        let own = energy + self.base_work_j;
+        self.base_work_j = 0.0;
+        let switched = self.halves_since_switch <= 1;
+        self.halves_since_switch = self.halves_since_switch.saturating_add(1);
         self.last_half_cycle_energy = energy;
-        if !significant {
+        if !significant || !switched {
             self.growing = 0;
         } else if let Some(prev) = self.last_energy {
-            if energy > prev * self.growth_ratio {
+            if own > prev * self.growth_ratio {
                 if self.growing == 0 {
-                    self.first_growing = prev;
+                    self.growth = 1.0;
                 }
+                self.growth *= own / prev.max(f64::MIN_POSITIVE);
                 self.growing += 1;
             } else {
                 self.growing = 0;
@@ -161,7 +195,7 @@ impl Monitor {
         if self.growing >= self.growth_half_cycles {
             return Some(Trip {
                 code: FaultCode::EnergyGrowth,
-                value: energy / self.first_growing.max(f64::MIN_POSITIVE),
+                value: self.growth,
                 limit: self.growth_ratio.powi(self.growth_half_cycles as i32),
             });
         }
@@ -182,6 +216,7 @@ impl Monitor {
     pub fn switched(&mut self, t_ns: u64, period_ns: u64) -> Option<Trip> {
         self.switches[self.n_switches % SWITCH_RING] = t_ns;
         self.n_switches += 1;
+        self.halves_since_switch = 0;
         let recent = self.recent_switches(t_ns, period_ns);
         (recent > self.max_switches_per_period).then_some(Trip {
             code: FaultCode::SwitchRate,
@@ -202,6 +237,7 @@ mod tests {
         let mut trips = 0;
         for i in 0..10 {
             let z = if i % 2 == 0 { 1.0 } else { -1.0 };
+            let _ = m.switched(i * 10_000_000, 56_000_000);
             if m.half_cycle(z, e, 0.1, true).is_some() {
                 trips += 1;
                 // the first crossing only sets the sign; then 3 growing half cycles
@@ -233,6 +269,44 @@ mod tests {
             let z = if i % 2 == 0 { 1.0 } else { -1.0 };
             assert!(m.half_cycle(z, e, 0.1, false).is_none());
             e *= 1.5;
+        }
+    }
+
+    #[test]
+    fn energy_the_base_put_in_or_growth_without_a_switch_is_no_instability() {
+        // The base does work on the mass: V grows 10 % a half cycle, and `∫ m ξ̈ ż dt`
+        // (negative: the base puts energy in) says by how much; the switches take 5 % out.
+        let mut m = Monitor::new(3, 1.02, 8, 1.0);
+        let mut e = 1.0;
+        for i in 0..40u64 {
+            let z = if i % 2 == 0 { 1.0 } else { -1.0 };
+            assert!(m.switched(i * 28_000_000, 56_000_000).is_none());
+            let grown = 1.10 * e;
+            m.base_work(-(grown - 0.95 * e));
+            assert!(
+                m.half_cycle(z, grown, 0.1, true).is_none(),
+                "half cycle {i}"
+            );
+            e = grown;
+        }
+        // The same growth with the switches adding the 10 % trips after 3 growing half
+        // cycles (the first crossing sets the sign, the second the first energy)...
+        let mut m = Monitor::new(3, 1.02, 8, 1.0);
+        let mut e = 1.0;
+        let tripped = (0..10u64).position(|i| {
+            let z = if i % 2 == 0 { 1.0 } else { -1.0 };
+            let _ = m.switched(i * 28_000_000, 56_000_000);
+            e *= 1.1;
+            m.half_cycle(z, e, 0.1, true).is_some()
+        });
+        assert_eq!(tripped, Some(4));
+        // ...but not without a switch: the rig held stiff cannot be unstable.
+        let mut m = Monitor::new(3, 1.02, 8, 1.0);
+        let mut e = 1.0;
+        for i in 0..20 {
+            let z = if i % 2 == 0 { 1.0 } else { -1.0 };
+            e *= 1.1;
+            assert!(m.half_cycle(z, e, 0.1, true).is_none());
         }
     }
 

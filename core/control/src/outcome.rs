@@ -154,6 +154,8 @@ pub struct Identified {
     pub switch_offset_s: f64,
     pub samples: u64,
     pub decays: u32,
+    /// Decays refused as not physical ([`crate::identify::physical`]).
+    pub refused: u32,
     /// `rig_protocol::ident_flags`.
     pub flags: u32,
 }

@@ -13,6 +13,7 @@ use crate::config::Config;
 use crate::decayfit::DecayFit;
 use crate::delay::Delay;
 use crate::estimator::{Estimate, Estimator, Motion, Noise, Springs};
+use crate::forcing::BaseWatch;
 use crate::identify::Splitter;
 use crate::intake::{Arrival, Intake, SampleIn};
 use crate::law::Law;
@@ -110,6 +111,30 @@ pub struct Pipeline {
     splitter: Splitter,
     /// The coils' thermal model and its limits.
     thermal: ThermalGuard,
+    /// What the base is doing (a forcing, its frequency).
+    base: BaseWatch,
+    /// The band of steady forcing frequencies where switching helps, Hz.
+    forced_band_hz: (f64, f64),
+}
+
+/// The base watch for the rig's band: up to three times `f_on` (and at least 50 Hz), quiet
+/// once a period of the soft rig has passed without forcing.
+fn base_watch(rig: &RigParams, dt: f64, noise: Noise) -> BaseWatch {
+    BaseWatch::new(
+        dt,
+        (3.0 * rig.f_on_hz()).max(50.0),
+        noise.base_mps2,
+        rig.period_off(),
+    )
+}
+
+/// The steady forcing frequencies where the residual law acts (docs/forcing.md): from the
+/// crossover, where switching stops making the rig worse, times `1 + margin`, up to where
+/// the model says its benefit has fallen to `2 margin`.
+fn forced_band_hz(rig: &RigParams, margin: f64) -> (f64, f64) {
+    let lo = rig_model::studies::switching_crossover_hz(rig) * (1.0 + margin);
+    let hi = rig_model::studies::switching_upper_hz(rig, 1.0 - 2.0 * margin);
+    (lo, hi.max(lo))
 }
 
 /// Residual decays longer than this are identified in parts, s.
@@ -146,6 +171,8 @@ impl Pipeline {
             identified: Identified::default(),
             splitter: Splitter::new(cfg.timing.rate_hz, MAX_DECAY_S),
             thermal: ThermalGuard::new(&cfg.coil, thermal_max_dt_s(&cfg)),
+            base: base_watch(&rig, dt, Noise::configured(&cfg)),
+            forced_band_hz: forced_band_hz(&rig, cfg.residual.forcing_margin),
             rig,
             cfg: Box::new(cfg),
         };
@@ -168,6 +195,8 @@ impl Pipeline {
             }
             _ => Thresholds::configured(c),
         };
+        let noise = self.tuned_noise.unwrap_or(Noise::configured(c));
+        self.base = base_watch(&self.rig, dt, noise);
         let noise_band = c.residual.noise_hysteresis_factor * self.thresholds.amp_noise_m;
         self.law = Law::new(c, noise_band);
         self.monitor.configure(&c.monitor);
@@ -204,7 +233,10 @@ impl Pipeline {
         self.guard_coils(s, out);
         self.command(s, &est, reason, out);
         self.report(s, &est, motion, self.flags(gap, !valid), out);
-        let free = valid && !gap && self.stages.stage() == Stage::Residual;
+        // A decay is free only while the base is quiet: a forced response fitted as a
+        // free decay gives a rig that is not there.
+        let free =
+            valid && !gap && self.stages.stage() == Stage::Residual && self.base.quiet(s.t_ns);
         let dt = self.intake.period_s();
         out.ident = self.splitter.feed(free, Some(acting), est.mass_accel, dt);
     }
@@ -224,6 +256,14 @@ impl Pipeline {
             self.identified.flags |= ident_flags::LAST_FIT_FAILED;
             return;
         };
+        let noise = self.tuned_noise.unwrap_or(Noise::configured(&self.cfg));
+        let bound = crate::identify::RESIDUAL_SIGMAS
+            * noise.mass_mps2.max(self.cfg.estimator.accel_noise_mps2);
+        if crate::identify::physical(f, bound).is_err() {
+            self.identified.refused += 1;
+            self.identified.flags |= ident_flags::LAST_FIT_FAILED;
+            return;
+        }
         let tau = core::f64::consts::TAU;
         let (sigma, sigma_sd) = f.sigma();
         let was_mismatched = self.identified.flags & ident_flags::MODEL_MISMATCH != 0;
@@ -240,6 +280,7 @@ impl Pipeline {
             switch_offset_s: f.switch_offset_s,
             samples: self.identified.samples + f.samples as u64,
             decays: self.identified.decays + 1,
+            refused: self.identified.refused,
             flags: 0,
         };
         let t = self.intake.last_t_ns();
@@ -338,6 +379,7 @@ impl Pipeline {
     /// in progress abandoned, the coils held as the stage wants (a fault keeps its state).
     fn restart_estimation(&mut self, t_ns: u64, why: &str, out: &mut Outcome) {
         self.est.reset();
+        self.base.reset();
         self.decay.reset();
         self.monitor.reset();
         let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
@@ -444,6 +486,9 @@ impl Pipeline {
             self.zeroed(z, s.t_ns, out);
         }
         let (base, mass) = self.cond.remove_offsets(s);
+        if self.cond.zeroed() {
+            self.base.update(s.t_ns, base);
+        }
         self.est.update(base, mass, acting)
     }
 
@@ -526,7 +571,10 @@ impl Pipeline {
             motion,
             acting,
             zeroed: self.cond.zeroed(),
+            base: &self.base,
+            dt_s: self.intake.period_s(),
         };
+        let period_ns = self.period_ns(s.t_ns);
         let mut parts = Parts {
             cfg: &self.cfg,
             rig: &self.rig,
@@ -536,6 +584,8 @@ impl Pipeline {
             monitor: &mut self.monitor,
             decay: &self.decay,
             mean_period_s: self.mean_period_s,
+            forced_band_hz: self.forced_band_hz,
+            period_ns,
         };
         let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
         let step = self.stages.step(&mut rec, &x, &mut parts);
@@ -601,9 +651,7 @@ impl Pipeline {
                 format_args!("coils {coil} ({reason})"),
             );
             if self.stages.stage() == Stage::Residual
-                && let Some(trip) = self
-                    .monitor
-                    .switched(t, self.decay.period_ns_or(self.mean_period_s))
+                && let Some(trip) = self.monitor.switched(t, self.period_ns(t))
             {
                 let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
                 self.stages.latch_fault(&mut rec, t, trip);
@@ -617,6 +665,17 @@ impl Pipeline {
         };
         self.delay.commanded(coil == CoilState::On);
         out.command = self.commands.issue(s.seq, t, coil, reason, stage);
+    }
+
+    /// The period the switch rate is counted over, ns: the vibration's own (the live decay,
+    /// or `T_m`), or a steady base forcing's when that is shorter (the law switches four
+    /// times a period of whatever drives the motion).
+    fn period_ns(&self, t_ns: u64) -> u64 {
+        let own = self.decay.period_ns_or(self.mean_period_s);
+        match self.base.frequency_hz(t_ns) {
+            Some(f) => own.min((1e9 / f) as u64),
+            None => own,
+        }
     }
 
     fn flags(&self, gap: bool, rejected: bool) -> u32 {

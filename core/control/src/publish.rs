@@ -138,7 +138,7 @@ pub fn status(s: &Status, timing: &StatusTiming) -> RigStatus {
         ident_decays: s.identified.decays,
         ident_flags: s.identified.flags,
         thermal_state: s.thermal.state,
-        reserved: 0,
+        ident_refused: s.identified.refused,
     }
 }
 

@@ -11,7 +11,8 @@ use crate::condition::Thresholds;
 use crate::config::{Config, SafetyConfig, ShockConfig};
 use crate::delay::Delay;
 use crate::estimator::{Estimate, Motion};
-use crate::law::Law;
+use crate::forcing::{BaseWatch, SUSTAINED_LOBES, StrongLobes};
+use crate::law::{Decision, Law};
 use crate::monitor::{Monitor, Trip};
 use crate::outcome::{At, Recorder, coil_state};
 use crate::residual::LiveDecay;
@@ -61,6 +62,11 @@ impl core::fmt::Display for Refusal {
 /// The shortest pulse: its end is not looked for earlier, ns.
 const MIN_SHOCK_NS: u64 = 1_000_000;
 
+/// Half cycles of a base forcing with no steady frequency after which it is taken for random
+/// vibration ([`StageMachine::forced_hold`]): twice the half periods the frequency is
+/// measured over, so that a ringing table's first, uneven lobes have passed.
+const IRREGULAR_LOBES: u32 = 12;
+
 /// Below this many stop amplitudes, chatter is the noise's and the law settles; above it,
 /// it is the monitor's switch-rate fault.
 const NOISE_SETTLE_AMPLITUDES: f64 = 4.0;
@@ -77,28 +83,46 @@ struct Pulse {
     end_ns: Option<u64>,
     max_xid: f64,
     max_xidd: f64,
+    lobes: StrongLobes,
+}
+
+/// How the shock stage's pulse ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum End {
+    /// The base came back to rest.
+    AtRest,
+    /// `shock.max_duration_s` passed.
+    TooLong,
+    /// The base keeps vibrating: a sustained forcing, not a shock.
+    Sustained,
 }
 
 impl Pulse {
-    fn start(t_ns: u64, base_accel: f64) -> Self {
+    fn start(t_ns: u64, base_accel: f64, base: &BaseWatch) -> Self {
         Self {
             onset_ns: t_ns,
             end_ns: None,
             max_xid: 0.0,
             max_xidd: base_accel.abs(),
+            lobes: StrongLobes::start(base),
         }
     }
 
-    /// One sample of the shock stage; `Some(too_long)` when the pulse ended now.
+    /// One sample of the shock stage; `Some(how)` when the pulse ended now.
     ///
     /// The base is back at rest when its velocity and acceleration are both small against
     /// their maxima in this shock. (The displacement is not used: integrated across the
     /// acceleration jumps of a pulse it carries an error of the order of the threshold;
     /// velocity and acceleration together already tell the end from the pulse's own zero
-    /// crossings, where one of them is at its largest.)
-    fn track(&mut self, t_ns: u64, est: &Estimate, c: &ShockConfig) -> Option<bool> {
+    /// crossings, where one of them is at its largest.) A base that keeps swinging with
+    /// undiminished lobes is a vibration: lowering the stiffness for it (3.3) would hold
+    /// the soft rig under a forcing, so the stage hands over to the residual stage, which
+    /// knows what to do under forcing.
+    fn track(&mut self, x: &Sample<'_>, c: &ShockConfig) -> Option<End> {
+        let (t_ns, est) = (x.t_ns, x.est);
         self.max_xid = self.max_xid.max(est.xid.abs());
         self.max_xidd = self.max_xidd.max(est.base_accel.abs());
+        let strong = self.lobes.update(x.base);
         if self.end_ns.is_some() {
             return None;
         }
@@ -106,12 +130,17 @@ impl Pulse {
         let since = t_ns.saturating_sub(self.onset_ns);
         let f = c.end_fraction;
         let at_rest = est.xid.abs() < f * self.max_xid && est.base_accel.abs() < f * self.max_xidd;
-        let too_long = since as f64 * 1e-9 > c.max_duration_s;
-        if (since >= MIN_SHOCK_NS && at_rest) || too_long {
-            self.end_ns = Some(t_ns);
-            return Some(too_long);
-        }
-        None
+        let end = if since as f64 * 1e-9 > c.max_duration_s {
+            End::TooLong
+        } else if strong >= SUSTAINED_LOBES {
+            End::Sustained
+        } else if since >= MIN_SHOCK_NS && at_rest {
+            End::AtRest
+        } else {
+            return None;
+        };
+        self.end_ns = Some(t_ns);
+        Some(end)
     }
 
     /// The pulse's duration τ so far as the schedule sees it: infinite until it ended, s.
@@ -138,6 +167,10 @@ pub struct Sample<'a> {
     pub acting: bool,
     /// The auto-zero is over: the estimates can be trusted.
     pub zeroed: bool,
+    /// What the base is doing.
+    pub base: &'a BaseWatch,
+    /// The sample period, s.
+    pub dt_s: f64,
 }
 
 /// The parts the stage machine drives, and what it decides by.
@@ -152,6 +185,13 @@ pub struct Parts<'a> {
     pub decay: &'a LiveDecay,
     /// The rig's mean period `T_m` (4.6), s.
     pub mean_period_s: f64,
+    /// The steady forcing frequencies where switching helps, Hz: from the crossover
+    /// ([`rig_model::studies::switching_crossover_hz`]) with the margin to where the
+    /// benefit fades ([`rig_model::studies::switching_upper_hz`]).
+    pub forced_band_hz: (f64, f64),
+    /// The period the switch rate is counted over (the vibration's, or a steady forcing's
+    /// when shorter), ns.
+    pub period_ns: u64,
 }
 
 /// What a sample made of the stages.
@@ -189,6 +229,8 @@ pub struct StageMachine {
     pulse: Pulse,
     /// The residual amplitude is below the stop amplitude since.
     quiet_since: Option<u64>,
+    /// The residual law is held off by a base forcing below the crossover (coils on).
+    held: bool,
 }
 
 impl StageMachine {
@@ -206,6 +248,7 @@ impl StageMachine {
             safe: cfg.safety.safe_coil,
             pulse: Pulse::default(),
             quiet_since: None,
+            held: false,
         };
         if is_passive(mode) {
             s.stage = Stage::Passive;
@@ -419,7 +462,7 @@ impl StageMachine {
             && x.zeroed
             && base.abs() > th.onset_threshold_mps2
         {
-            self.pulse = Pulse::start(x.t_ns, base);
+            self.pulse = Pulse::start(x.t_ns, base, x.base);
             self.transition(rec, Stage::Shock, x.t_ns, base, "onset");
             return Step {
                 onset: true,
@@ -440,7 +483,7 @@ impl StageMachine {
     /// then the residual law (combined) or settled.
     fn shock_step(&mut self, rec: &mut Recorder<'_>, x: &Sample<'_>, p: &mut Parts<'_>) -> Step {
         let c = &p.cfg.shock;
-        if let Some(too_long) = self.pulse.track(x.t_ns, x.est, c) {
+        if let Some(end) = self.pulse.track(x, c) {
             let tau = self.pulse.tau_s();
             rec.record(
                 self.at(),
@@ -451,10 +494,10 @@ impl StageMachine {
                 format_args!(
                     "pulse ended after {:.2} ms{}",
                     tau * 1e3,
-                    if too_long {
-                        " (shock.max_duration_s reached)"
-                    } else {
-                        ""
+                    match end {
+                        End::AtRest => "",
+                        End::TooLong => " (shock.max_duration_s reached)",
+                        End::Sustained => " (the base keeps vibrating: a forcing, not a shock)",
                     }
                 ),
             );
@@ -481,17 +524,119 @@ impl StageMachine {
     ) {
         p.monitor.reset();
         self.quiet_since = None;
+        self.held = false;
         p.law.start(x.t_ns, x.est);
         self.set_stage(rec, Stage::Residual, x.t_ns, why);
+    }
+
+    /// Whether a base forcing holds the residual law off (coils on, the stiff rig), and why.
+    ///
+    /// Under a sine base acceleration the switched rig responds less than the stiff one
+    /// only above the crossover `f_x` (between the mean resonance of 4.6 and `f_on`); below
+    /// it, switching raises the response towards the soft rig's resonance (up to 1.8× the
+    /// stiff rig's for the presets), and far below it, where the rig follows the base
+    /// quasi-statically, every switch moves the equilibrium and the law chatters. So once
+    /// the base has been moving for a period of the soft rig (longer than any shock pulse
+    /// the thesis studies) the law is held off
+    /// - when the forcing's frequency is steady and outside the band where switching helps:
+    ///   below `f_x (1 + residual.forcing_margin)`, or above where the model's benefit has
+    ///   fallen to twice the margin (far above the resonances switching gains nothing, and
+    ///   the real law, with its dwell, hysteresis and delay, loses that),
+    /// - or not known yet (the last half period gives a first guess) and the forcing
+    ///   dominates the motion,
+    /// - or not steady after [`IRREGULAR_LOBES`] half cycles (random vibration: what
+    ///   switching does to a broadband response is not known, so the rig is held stiff).
+    ///
+    /// The forcing dominates when the stiff rig's forced response at that frequency and base
+    /// amplitude (`m A / |k − m ω² + i c ω|`) is at least half the motion: while the rig
+    /// still rings from a shock much more than the base drives it, the motion is mostly free
+    /// and the law takes its energy out. Once held, that test no longer applies.
+    ///
+    /// `None`: the law acts; `Some(f)`: held, at forcing frequency `f` (NaN: no steady one).
+    fn forced_hold(&self, x: &Sample<'_>, p: &Parts<'_>) -> Option<f64> {
+        let r = &p.cfg.residual;
+        let (t, base) = (x.t_ns, x.base);
+        if !r.forced_hold || base.loud_for_s(t) < p.rig.period_off() {
+            return None;
+        }
+        let (lo, hi) = p.forced_band_hz;
+        let steady = base.frequency_hz(t);
+        if let Some(f) = steady
+            && (lo..=hi).contains(&f)
+        {
+            return None;
+        }
+        if self.held {
+            return Some(steady.unwrap_or(f64::NAN));
+        }
+        let (rough, amp) = base.current(t)?;
+        let dominates = |f: f64| {
+            rig_model::studies::passive_amplitude(p.rig, true, f, amp) >= 0.5 * x.motion.amp
+        };
+        match steady {
+            Some(f) => dominates(f).then_some(f),
+            None if base.lobes() >= IRREGULAR_LOBES => Some(f64::NAN),
+            None => dominates(rough).then_some(f64::NAN),
+        }
+    }
+
+    /// The residual law held off or released by a base forcing ([`Self::forced_hold`]),
+    /// with an alarm at each change. Returns whether it is held.
+    fn update_hold(&mut self, rec: &mut Recorder<'_>, x: &Sample<'_>, p: &mut Parts<'_>) -> bool {
+        let hold = self.forced_hold(x, p);
+        if hold.is_some() == self.held {
+            return self.held;
+        }
+        self.held = hold.is_some();
+        let (lo, hi) = p.forced_band_hz;
+        match hold {
+            Some(f) if f.is_nan() => self.note(
+                rec,
+                EventKind::Alarm,
+                x.t_ns,
+                (f64::NAN, lo),
+                format_args!(
+                    "the base vibrates with no steady frequency: coils held on (stiff), residual law off"
+                ),
+            ),
+            Some(f) => self.note(
+                rec,
+                EventKind::Alarm,
+                x.t_ns,
+                (f, lo),
+                format_args!(
+                    "the base vibrates at {f:.2} Hz, outside {lo:.2}-{hi:.2} Hz where switching helps: coils held on (stiff), residual law off"
+                ),
+            ),
+            None => {
+                p.law.start(x.t_ns, x.est);
+                self.note(
+                    rec,
+                    EventKind::Alarm,
+                    x.t_ns,
+                    (x.base.frequency_hz(x.t_ns).unwrap_or(f64::NAN), lo),
+                    format_args!("base forcing over or within {lo:.2}-{hi:.2} Hz: residual law on"),
+                );
+            }
+        }
+        self.held
     }
 
     /// The residual law, watched by the monitor (energy per half cycle, App. D), until the
     /// amplitude stays below the stop amplitude or the stage lasted too long.
     fn residual_step(&mut self, rec: &mut Recorder<'_>, x: &Sample<'_>, p: &mut Parts<'_>) -> Step {
         let r = &p.cfg.residual;
-        let d = p
-            .law
-            .decide(x.t_ns, x.est, x.acting, &x.motion, p.delay, p.rig);
+        let held = self.update_hold(rec, x, p);
+        let d = if held {
+            Decision {
+                on: true,
+                switched: self.coil != CoilState::On,
+                predicted: false,
+            }
+        } else {
+            p.law
+                .decide(x.t_ns, x.est, x.acting, &x.motion, p.delay, p.rig)
+        };
         let step = |reason| Step {
             reason,
             onset: false,
@@ -499,11 +644,10 @@ impl StageMachine {
         };
         let (t, amp) = (x.t_ns, x.motion.amp);
         let stop = p.thresholds.stop_amplitude_m;
-        if d.switched && amp < NOISE_SETTLE_AMPLITUDES * stop {
+        if !held && d.switched && amp < NOISE_SETTLE_AMPLITUDES * stop {
             // Switching faster than the law does, down near the noise: the law stops here
             // (settles) instead of letting the monitor call it a fault.
-            let period_ns = p.decay.period_ns_or(p.mean_period_s);
-            let recent = p.monitor.recent_switches(t, period_ns);
+            let recent = p.monitor.recent_switches(t, p.period_ns);
             if recent + 2 >= p.cfg.monitor.max_switches_per_period {
                 self.settle(
                     rec,
@@ -514,6 +658,8 @@ impl StageMachine {
             }
         }
         self.coil = coil_state(d.on);
+        p.monitor
+            .base_work(p.rig.mass_kg * x.est.base_accel * x.est.zd * x.dt_s);
         let band = (0.1 * amp).max(0.5 * stop);
         // Energy growth counts only where the motion is well above the estimate's noise:
         // near the stop amplitude noise alone makes half cycles "grow".
@@ -535,11 +681,20 @@ impl StageMachine {
         } else {
             self.quiet_since = None;
         }
+        // Under a forcing the stage goes on as long as the base does (the timer counts from
+        // when the base was last quiet).
+        if !x.base.quiet(t) {
+            self.since_ns = t;
+        }
         if (t.saturating_sub(self.since_ns)) as f64 * 1e-9 > r.max_duration_s {
             self.settle(rec, t, "residual.max_duration_s reached");
             return step(CommandReason::Hold);
         }
-        step(CommandReason::Law)
+        step(if held {
+            CommandReason::Hold
+        } else {
+            CommandReason::Law
+        })
     }
 
     /// Settled: armed again once the rig has been quiet for `control.rearm_after_s`.
@@ -674,12 +829,26 @@ mod tests {
     /// checks; without, ~584 years: the shock ended at once as "too long").
     #[test]
     fn a_shock_sample_before_the_onset_is_not_too_long() {
-        let mut p = Pulse::start(5_000_000, 20.0);
+        let base = BaseWatch::new(1e-4, 50.0, 0.03, 0.08);
+        let mut p = Pulse::start(5_000_000, 20.0, &base);
         let est = Estimate {
             base_accel: 20.0,
             ..Estimate::ZERO
         };
-        assert_eq!(p.track(1_000_000, &est, &ShockConfig::default()), None);
+        let x = Sample {
+            t_ns: 1_000_000,
+            est: &est,
+            motion: Motion {
+                omega: 100.0,
+                amp: 0.0,
+                energy: 0.0,
+            },
+            acting: true,
+            zeroed: true,
+            base: &base,
+            dt_s: 1e-4,
+        };
+        assert_eq!(p.track(&x, &ShockConfig::default()), None);
     }
     use crate::estimator::Springs;
     use crate::outcome::{Journal, Outcome};
@@ -694,6 +863,7 @@ mod tests {
         law: Law,
         delay: Delay,
         monitor: Monitor,
+        base: BaseWatch,
         journal: Journal,
         out: Outcome,
     }
@@ -708,6 +878,7 @@ mod tests {
                 th: Thresholds::configured(&cfg),
                 law: Law::new(&cfg, 0.0),
                 monitor: Monitor::for_config(&cfg.monitor),
+                base: BaseWatch::new(1e-4, 53.0, 0.03, 0.078),
                 journal: Journal::default(),
                 out: Outcome::default(),
                 cfg,
@@ -731,6 +902,8 @@ mod tests {
                 motion: Springs::new(&self.rig).motion(&est, true),
                 acting: true,
                 zeroed: true,
+                base: &self.base,
+                dt_s: 1e-4,
             };
             let mut p = Parts {
                 cfg: &self.cfg,
@@ -741,6 +914,8 @@ mod tests {
                 monitor: &mut self.monitor,
                 decay: &LiveDecay::default(),
                 mean_period_s: 0.056,
+                forced_band_hz: (16.6, 31.4),
+                period_ns: 56_000_000,
             };
             self.sm.step(&mut rec, &x, &mut p)
         }

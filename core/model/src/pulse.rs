@@ -472,6 +472,95 @@ pub fn broadband(rms_mps2: f64, duration_s: f64, cutoff_hz: f64, seed: u64) -> P
     Pulse::Tabulated(Tabulated::from_accel(dt, accel, duration_s, true))
 }
 
+/// The smooth ramp of a sustained excitation: `½(1 − cos πt/ramp)` up over the first `ramp_s`,
+/// 1 between, and down over the last `ramp_s` of `duration_s`. A shaker controller starts
+/// and stops a test this way so that no step of acceleration shocks the table.
+fn ramp(t: f64, duration_s: f64, ramp_s: f64) -> f64 {
+    let edge = t.min(duration_s - t);
+    if edge <= 0.0 {
+        0.0
+    } else if edge < ramp_s {
+        0.5 * (1.0 - (PI * edge / ramp_s).cos())
+    } else {
+        1.0
+    }
+}
+
+/// Sustained excitations are tabulated this finely: 200 points per cycle of the highest
+/// frequency keep the linear interpolation within 1.3e-4 of the amplitude
+/// (`(2π/200)²/8`), and never coarser than 0.1 ms.
+fn sustained_dt(f_max_hz: f64) -> f64 {
+    (1.0 / (200.0 * f_max_hz)).min(1e-4)
+}
+
+/// Checks a sustained excitation's frequencies, duration and ramp; the message names the flag.
+pub fn check_sustained(freqs_hz: &[f64], duration_s: f64, ramp_s: f64) -> Result<(), String> {
+    for &f in freqs_hz {
+        if !(f.is_finite() && (0.5..=2000.0).contains(&f)) {
+            return Err(format!("frequency {f} Hz is out of range: [0.5, 2000]"));
+        }
+    }
+    if !(ramp_s.is_finite() && ramp_s >= 0.0 && 2.0 * ramp_s <= duration_s) {
+        return Err(format!(
+            "ramp {ramp_s} s is out of range: [0, half the excitation's {duration_s} s]"
+        ));
+    }
+    Ok(())
+}
+
+/// A sine dwell of the base acceleration, `A·r(t)·sin 2πft` over `duration_s` with the
+/// ramp `r` of `ramp_s` at both ends: the base ends at rest (the small constant the ramps
+/// leave in the velocity is removed, as for a recorded pulse).
+pub fn sine(amplitude_mps2: f64, freq_hz: f64, duration_s: f64, ramp_s: f64) -> Pulse {
+    let w = 2.0 * PI * freq_hz;
+    sustained(amplitude_mps2, freq_hz, duration_s, ramp_s, |t| w * t)
+}
+
+/// A logarithmic sweep of the base acceleration from `from_hz` to `to_hz` over `duration_s`
+/// (the shaker's usual sweep: equal time per octave), amplitude `A` with the ramps of
+/// [`sine`]. Instantaneous frequency `f(t) = f₁ (f₂/f₁)^(t/D)`, phase its integral
+/// `2π f₁ D (e^{t ln(f₂/f₁)/D} − 1) / ln(f₂/f₁)`.
+pub fn sweep(amplitude_mps2: f64, from_hz: f64, to_hz: f64, duration_s: f64, ramp_s: f64) -> Pulse {
+    let l = (to_hz / from_hz).ln();
+    let phase = move |t: f64| {
+        if l.abs() < 1e-12 {
+            2.0 * PI * from_hz * t
+        } else {
+            2.0 * PI * from_hz * duration_s * ((t * l / duration_s).exp() - 1.0) / l
+        }
+    };
+    sustained(
+        amplitude_mps2,
+        from_hz.max(to_hz),
+        duration_s,
+        ramp_s,
+        phase,
+    )
+}
+
+/// The instantaneous frequency of [`sweep`] at `t`, Hz.
+pub fn sweep_freq(from_hz: f64, to_hz: f64, duration_s: f64, t: f64) -> f64 {
+    from_hz * (to_hz / from_hz).powf((t / duration_s).clamp(0.0, 1.0))
+}
+
+fn sustained(
+    amplitude: f64,
+    f_max_hz: f64,
+    duration_s: f64,
+    ramp_s: f64,
+    phase: impl Fn(f64) -> f64,
+) -> Pulse {
+    let dt = sustained_dt(f_max_hz);
+    let n = (duration_s / dt).ceil() as usize + 1;
+    let accel = (0..n)
+        .map(|i| {
+            let t = i as f64 * dt;
+            amplitude * ramp(t, duration_s, ramp_s) * phase(t).sin()
+        })
+        .collect();
+    Pulse::Tabulated(Tabulated::from_accel(dt, accel, duration_s, true))
+}
+
 /// Second-impulse amplitude ratio of the shaker pulse for a shaker damping ζ_s (6.1).
 pub fn shaker_second_impulse_ratio(zeta_s: f64) -> f64 {
     (-zeta_s * PI / (1.0 - zeta_s * zeta_s).sqrt()).exp()
@@ -575,6 +664,50 @@ mod tests {
         let end = double.at(double.end_s() + 1.0);
         assert!(end.vel_mps.abs() < 1e-4 * 10.0 * tau, "{end:?}");
         check_consistency(&double, 0.1);
+    }
+
+    #[test]
+    fn a_sine_dwell_has_its_amplitude_and_frequency_and_ends_at_rest() {
+        let p = sine(0.6, 17.75, 2.0, 0.3);
+        // Full amplitude between the ramps, nothing before the onset or after the end.
+        let peak = (0..20_000)
+            .map(|i| p.at(0.5 + i as f64 * 5e-5).accel_mps2.abs())
+            .fold(0.0, f64::max);
+        assert!((peak - 0.6).abs() < 1e-3, "{peak}");
+        // The constant removed so that the base ends at rest is tiny against the amplitude.
+        assert!(p.at(0.0).accel_mps2.abs() < 1e-4 * 0.6, "{:?}", p.at(0.0));
+        let end = p.at(2.5);
+        assert_eq!(end.accel_mps2, 0.0);
+        // The offset removed is tiny against the amplitude, and the base stops.
+        assert!(end.vel_mps.abs() < 1e-12, "{end:?}");
+        // Zero crossings a half period apart.
+        let up: Vec<f64> = (1..40_000)
+            .map(|i| 0.5 + i as f64 * 2.5e-5)
+            .filter(|&t| p.at(t - 2.5e-5).accel_mps2 < 0.0 && p.at(t).accel_mps2 >= 0.0)
+            .collect();
+        let period = (up[up.len() - 1] - up[0]) / (up.len() - 1) as f64;
+        assert!((period * 17.75 - 1.0).abs() < 1e-3, "{period}");
+        check_consistency(&p, 2.0);
+    }
+
+    #[test]
+    fn a_log_sweep_passes_each_octave_in_equal_time() {
+        let (f1, f2, d) = (5.0, 40.0, 6.0);
+        let p = sweep(1.0, f1, f2, d, 0.3);
+        // 3 octaves in 6 s: 10 Hz at 2 s, 20 Hz at 4 s.
+        assert!((sweep_freq(f1, f2, d, 2.0) - 10.0).abs() < 1e-9);
+        assert!((sweep_freq(f1, f2, d, 4.0) - 20.0).abs() < 1e-9);
+        // The local period of the acceleration near 4 s is 1/20 s.
+        let ups: Vec<f64> = (1..20_000)
+            .map(|i| 3.9 + i as f64 * 1e-5)
+            .filter(|&t| p.at(t - 1e-5).accel_mps2 < 0.0 && p.at(t).accel_mps2 >= 0.0)
+            .collect();
+        let local = ups[1] - ups[0];
+        assert!((local * 20.0 - 1.0).abs() < 0.03, "{local}");
+        check_consistency(&p, d);
+        assert!(check_sustained(&[5.0, 40.0], 6.0, 0.3).is_ok());
+        assert!(check_sustained(&[0.0], 6.0, 0.3).is_err());
+        assert!(check_sustained(&[5.0], 0.4, 0.3).is_err());
     }
 
     #[test]

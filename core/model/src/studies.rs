@@ -7,6 +7,7 @@
 use crate::engine::{Observation, Plant, Schedule, Watch};
 use crate::laws::{ResidualForm, residual_switching_function};
 use crate::params::{CompoundParams, Preset, RigParams, damping_constant};
+use crate::propagator::Propagator;
 use crate::pulse::{Pulse, Shape};
 use crate::theory;
 
@@ -526,6 +527,117 @@ pub fn max_stable_delay_over_tm(sigma: f64) -> f64 {
     0.5 * (lo + hi)
 }
 
+// ---------------------------------------------------------------------------------------
+// Sustained base forcing (beyond the thesis: it studies shock and free vibration)
+
+/// Steady-state amplitude of the relative displacement of the passive simple rig (coils
+/// `on` or off) under the base acceleration `A sin ωt`: from `m z̈ + c ż + k z = −m ξ̈`,
+/// `|z| = m A / √((k − m ω²)² + (c ω)²)`, m.
+pub fn passive_amplitude(p: &RigParams, on: bool, f_hz: f64, accel_mps2: f64) -> f64 {
+    let (k, c) = p.k_c(on);
+    let w = 2.0 * std::f64::consts::PI * f_hz;
+    let m = p.mass_kg;
+    m * accel_mps2 / ((k - m * w * w).powi(2) + (c * w).powi(2)).sqrt()
+}
+
+/// Steady-state amplitude of the relative displacement of the simple rig switched by the
+/// on-off law (4.3) on the exact relative state, without delay, under `A sin ωt`, m.
+///
+/// The switched rig is piecewise linear with both switching surfaces (`z = 0`, `ż = 0`)
+/// through the origin, so its response is homogeneous in `A`: the ratio to the passive
+/// response depends on the frequency only. Simulated with the exact propagator of each
+/// section, the law decided every `1/(400 f_max)` (as a controller sampling at 7-20 kHz
+/// would), from rest until the slowest section has settled (`6/(ζ ω)`, at least 40 forcing
+/// cycles); the amplitude is the largest `|z|` over the last 10 cycles.
+pub fn switched_amplitude(p: &RigParams, f_hz: f64, accel_mps2: f64) -> f64 {
+    let w = 2.0 * std::f64::consts::PI * f_hz;
+    let h = 1.0 / (400.0 * f_hz.max(p.f_on_hz()));
+    let zeta_min = p.zeta_on().min(p.zeta_off()).max(1e-3);
+    let settle = (6.0 / (zeta_min * p.omega_off())).min(200.0 / f_hz);
+    let cycles = (settle * f_hz).max(40.0).ceil();
+    let n = (cycles / f_hz / h).ceil() as usize;
+    let watch_from = n.saturating_sub((10.0 / f_hz / h) as usize);
+    let props = [false, true].map(|on| {
+        let (k, c) = p.k_c(on);
+        Propagator::new(k, c, p.mass_kg, h)
+    });
+    let mut x = nalgebra::Vector2::zeros();
+    let mut amp: f64 = 0.0;
+    for i in 0..n {
+        let (t0, t1) = (i as f64 * h, (i + 1) as f64 * h);
+        let (u0, u1) = (accel_mps2 * (w * t0).sin(), accel_mps2 * (w * t1).sin());
+        let on = crate::laws::residual_law(ResidualForm::DispVel, x[0], x[1], 0.0);
+        x = props[on as usize].step(x, u0, u1);
+        if i >= watch_from {
+            amp = amp.max(x[0].abs());
+        }
+    }
+    amp
+}
+
+/// The switched rig's response over the passive stiff rig's at `f_hz` (amplitude-free, see
+/// [`switched_amplitude`]): below 1 the law helps, above 1 it makes the rig worse.
+pub fn switching_gain(p: &RigParams, f_hz: f64) -> f64 {
+    switched_amplitude(p, f_hz, 1.0) / passive_amplitude(p, true, f_hz, 1.0)
+}
+
+/// The lowest frequency above which the on-off law never makes the simple rig worse than
+/// held stiff under a sine base acceleration, Hz: the switched rig's mean resonance lies
+/// between `f_off` and `f_on` (4.6), so below it switching raises the response towards the
+/// soft rig's resonance; above, it adds the law's damping to the stiff rig's.
+///
+/// Found by a scan from `0.8 f_off` to `1.5 f_on` (24 geometric steps) for the highest
+/// frequency where the gain exceeds 1, then bisection to 0.1 %. Costs about 5 ms.
+pub fn switching_crossover_hz(p: &RigParams) -> f64 {
+    let (lo, hi) = (0.8 * p.omega_off(), 1.5 * p.omega_on());
+    let (lo, hi) = (lo / std::f64::consts::TAU, hi / std::f64::consts::TAU);
+    const N: usize = 24;
+    let f_at = |i: usize| lo * (hi / lo).powf(i as f64 / N as f64);
+    let Some(last_worse) = (0..=N).rev().find(|&i| switching_gain(p, f_at(i)) > 1.0) else {
+        return lo;
+    };
+    if last_worse == N {
+        return hi;
+    }
+    let (mut a, mut b) = (f_at(last_worse), f_at(last_worse + 1));
+    while b / a - 1.0 > 1e-3 {
+        let mid = (a * b).sqrt();
+        if switching_gain(p, mid) > 1.0 {
+            a = mid;
+        } else {
+            b = mid;
+        }
+    }
+    b
+}
+
+/// The frequency above `f_on` where the law's benefit under a sine forcing falls to
+/// `1 − gain` (the switched response reaches `gain` times the stiff rig's), Hz: far above
+/// the resonances both states follow the base alike and switching gains nothing, while the
+/// real law, switching four times a period with a minimum dwell, hysteresis and a delay,
+/// loses the last few percent. Scan from `f_on` to `8 f_on`, then bisection to 0.1 %.
+pub fn switching_upper_hz(p: &RigParams, gain: f64) -> f64 {
+    let f_on = p.f_on_hz();
+    const N: usize = 24;
+    let f_at = |i: usize| f_on * 8f64.powf(i as f64 / N as f64);
+    let Some(first) = (0..=N).find(|&i| switching_gain(p, f_at(i)) >= gain) else {
+        return f_at(N);
+    };
+    if first == 0 {
+        return f_on;
+    }
+    let (mut a, mut b) = (f_at(first - 1), f_at(first));
+    while b / a - 1.0 > 1e-3 {
+        let mid = (a * b).sqrt();
+        if switching_gain(p, mid) < gain {
+            a = mid;
+        } else {
+            b = mid;
+        }
+    }
+    a
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -686,6 +798,55 @@ mod regression_tests {
             let pt = residual_point(Model::Simple, sigma, 0.1, 0.0);
             assert!(pt.decay_ratio_per_cycle < 0.02, "σ={sigma}: {pt:?}");
             assert!(pt.zeta_eq > pt.zeta_eq_theory * 0.9, "σ={sigma}: {pt:?}");
+        }
+    }
+    #[test]
+    fn the_switched_rig_is_homogeneous_and_the_passive_one_is_its_closed_form() {
+        let p = Preset::Nylon12V.params();
+        // Passive: the closed form against the exact propagator driven to steady state.
+        let f = 20.0;
+        let (k, c) = p.k_c(true);
+        let h = 1.0 / (400.0 * f);
+        let prop = Propagator::new(k, c, p.mass_kg, h);
+        let w = std::f64::consts::TAU * f;
+        let mut x = nalgebra::Vector2::zeros();
+        let mut amp: f64 = 0.0;
+        for i in 0..(400 * 200) {
+            let t = i as f64 * h;
+            x = prop.step(x, 0.6 * (w * t).sin(), 0.6 * (w * (t + h)).sin());
+            if i > 400 * 190 {
+                amp = amp.max(x[0].abs());
+            }
+        }
+        let closed = passive_amplitude(&p, true, f, 0.6);
+        assert!((amp / closed - 1.0).abs() < 1e-3, "{amp} vs {closed}");
+        // The switched rig scales with the amplitude (switching surfaces through the origin).
+        let a1 = switched_amplitude(&p, 17.75, 0.2);
+        let a2 = switched_amplitude(&p, 17.75, 0.6);
+        assert!((a2 / a1 - 3.0).abs() < 1e-6, "{a1} {a2}");
+    }
+
+    #[test]
+    fn switching_helps_above_the_crossover_and_hurts_below_it() {
+        for preset in Preset::ALL {
+            let p = preset.params();
+            let fx = switching_crossover_hz(&p);
+            let (f_off, f_on) = (p.omega_off() / std::f64::consts::TAU, p.f_on_hz());
+            // Between the two resonances, above the mean one (4.6).
+            let f_m = 1.0 / p.mean_period();
+            assert!(fx > f_m && fx < f_on, "{preset:?}: {fx} vs {f_m}..{f_on}");
+            assert!(switching_gain(&p, 0.97 * fx) > 1.0, "{preset:?}");
+            for r in [1.01, 1.1, 1.5, 2.5] {
+                assert!(switching_gain(&p, r * fx) < 1.0, "{preset:?} at {r} fx");
+            }
+            // At the soft rig's resonance the law is worse than stiff (1.34-1.82×), at the
+            // stiff rig's resonance better (0.19-0.51×).
+            assert!(switching_gain(&p, f_off) > 1.3, "{preset:?}");
+            assert!(switching_gain(&p, f_on) < 0.55, "{preset:?}");
+            // The benefit fades above f_on: 10 % left at 1.7-1.9 f_on.
+            let fu = switching_upper_hz(&p, 0.9);
+            assert!(fu > 1.5 * f_on && fu < 2.2 * f_on, "{preset:?}: {fu}");
+            assert!(switching_gain(&p, 0.99 * fu) < 0.9 && switching_gain(&p, 1.01 * fu) > 0.9);
         }
     }
 }
