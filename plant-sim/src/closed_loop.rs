@@ -44,6 +44,8 @@ pub struct LoopResult {
     pub stages: Vec<Stage>,
     /// When the residual stage was first entered, s of sample time.
     pub residual_at_s: Option<f64>,
+    /// Every event but the switches: (sample time s, kind, text).
+    pub events: Vec<(f64, EventKind, String)>,
     /// Actuation delay the controller measured from the read-back, s.
     pub measured_delay_s: f64,
     /// Coil level at the plant at the end.
@@ -105,6 +107,7 @@ pub fn run_watched(
     let mut fault = None;
     let mut stages = vec![pipe.stage()];
     let mut residual_at_s = None;
+    let mut events = Vec::new();
     while let Some(p) = core.next_sample() {
         watch(&p);
         let s = SampleIn {
@@ -116,6 +119,9 @@ pub fn run_watched(
         };
         pipe.process(&s, &mut out);
         for e in out.events() {
+            if e.kind != EventKind::Switch {
+                events.push((e.t_ns as f64 * 1e-9, e.kind, e.text().to_owned()));
+            }
             if e.kind == EventKind::Fault && fault.is_none() {
                 fault = Some((e.t_ns as f64 * 1e-9, e.code, e.text().to_owned()));
             }
@@ -140,6 +146,7 @@ pub fn run_watched(
         fault,
         stages,
         residual_at_s,
+        events,
         measured_delay_s: pipe.measured_delay_s(),
         final_coil_on: summary["final_coil"] == "on",
         summary,

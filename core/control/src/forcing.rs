@@ -173,6 +173,13 @@ impl BaseWatch {
         self.last_peaks = [0.0; 2];
     }
 
+    /// A shock's pulse ended at `t_ns`: the lobes so far were the shock's, and a forcing is
+    /// measured from here (the base counts as moving since now, if it still moves).
+    pub fn restart_at(&mut self, t_ns: u64) {
+        self.restart();
+        self.loud_since_ns = t_ns;
+    }
+
     /// Forgets everything (estimation restarts).
     pub fn reset(&mut self) {
         self.restart();

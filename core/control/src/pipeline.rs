@@ -589,6 +589,9 @@ impl Pipeline {
         };
         let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
         let step = self.stages.step(&mut rec, &x, &mut parts);
+        if step.pulse_ended {
+            self.base.restart_at(s.t_ns);
+        }
         if step.onset {
             // The rig was at rest until the onset: integration error accumulated before
             // cannot bias the pulse's displacement, and the live decay starts over.

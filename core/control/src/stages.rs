@@ -202,6 +202,8 @@ pub struct Step {
     pub onset: bool,
     /// The law decided on the state predicted one delay ahead.
     pub predicted: bool,
+    /// The shock's pulse ended: what the base does from now on is no longer the shock's.
+    pub pulse_ended: bool,
 }
 
 impl Step {
@@ -210,6 +212,7 @@ impl Step {
             reason,
             onset: false,
             predicted: false,
+            pulse_ended: false,
         }
     }
 }
@@ -483,7 +486,8 @@ impl StageMachine {
     /// then the residual law (combined) or settled.
     fn shock_step(&mut self, rec: &mut Recorder<'_>, x: &Sample<'_>, p: &mut Parts<'_>) -> Step {
         let c = &p.cfg.shock;
-        if let Some(end) = self.pulse.track(x, c) {
+        let ended = self.pulse.track(x, c);
+        if let Some(end) = ended {
             let tau = self.pulse.tau_s();
             rec.record(
                 self.at(),
@@ -505,14 +509,17 @@ impl StageMachine {
         let since_s = (x.t_ns.saturating_sub(self.pulse.onset_ns)) as f64 * 1e-9;
         let on = shock_stage_law(since_s, self.pulse.tau_s(), c.onset_delay_s, c.end_delay_s);
         self.coil = coil_state(on);
+        let mut step = Step::of(CommandReason::ShockStage);
         if self.pulse.over(x.t_ns, c.end_delay_s) {
             if self.mode == Mode::Combined {
                 self.enter_residual(rec, x, p, "pulse over: residual law");
-                return self.residual_step(rec, x, p);
+                step = self.residual_step(rec, x, p);
+            } else {
+                self.settle(rec, x.t_ns, "pulse over");
             }
-            self.settle(rec, x.t_ns, "pulse over");
         }
-        Step::of(CommandReason::ShockStage)
+        step.pulse_ended = ended.is_some();
+        step
     }
 
     fn enter_residual(
@@ -537,13 +544,13 @@ impl StageMachine {
     /// stiff rig's for the presets), and far below it, where the rig follows the base
     /// quasi-statically, every switch moves the equilibrium and the law chatters. So once
     /// the base has been moving for a period of the soft rig (longer than any shock pulse
-    /// the thesis studies) the law is held off
+    /// the thesis studies), and that long after a shock's pulse ended, the law is held off
     /// - when the forcing's frequency is steady and outside the band where switching helps:
     ///   below `f_x (1 + residual.forcing_margin)`, or above where the model's benefit has
     ///   fallen to twice the margin (far above the resonances switching gains nothing, and
     ///   the real law, with its dwell, hysteresis and delay, loses that),
-    /// - or not known yet (the last half period gives a first guess) and the forcing
-    ///   dominates the motion,
+    /// - or not known yet, the last half period's frequency (a first guess) is outside that
+    ///   band too and the forcing dominates the motion,
     /// - or not steady after [`IRREGULAR_LOBES`] half cycles (random vibration: what
     ///   switching does to a broadband response is not known, so the rig is held stiff).
     ///
@@ -559,11 +566,14 @@ impl StageMachine {
         if !r.forced_hold || base.loud_for_s(t) < p.rig.period_off() {
             return None;
         }
+        let since_shock = t.saturating_sub(self.pulse.end_ns.unwrap_or(0)) as f64 * 1e-9;
+        if since_shock < p.rig.period_off() {
+            return None;
+        }
         let (lo, hi) = p.forced_band_hz;
+        let helps = |f: f64| (lo..=hi).contains(&f);
         let steady = base.frequency_hz(t);
-        if let Some(f) = steady
-            && (lo..=hi).contains(&f)
-        {
+        if steady.is_some_and(helps) {
             return None;
         }
         if self.held {
@@ -576,6 +586,7 @@ impl StageMachine {
         match steady {
             Some(f) => dominates(f).then_some(f),
             None if base.lobes() >= IRREGULAR_LOBES => Some(f64::NAN),
+            None if helps(rough) => None,
             None => dominates(rough).then_some(f64::NAN),
         }
     }
@@ -641,6 +652,7 @@ impl StageMachine {
             reason,
             onset: false,
             predicted: d.predicted,
+            pulse_ended: false,
         };
         let (t, amp) = (x.t_ns, x.motion.amp);
         let stop = p.thresholds.stop_amplitude_m;
