@@ -70,8 +70,16 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
 
 /// The online identification's line (and the mismatch), empty until a decay was fitted.
 fn identified_text(s: &RigStatus) -> String {
+    let refused = if s.ident_refused > 0 {
+        format!(
+            "identification refused {} decay(s) as not physical (forced motion, not a free decay)\n",
+            s.ident_refused
+        )
+    } else {
+        String::new()
+    };
     if s.ident_decays == 0 {
-        return "identified: not yet (after the first residual decay)\n".into();
+        return "identified: not yet (after the first residual decay)\n".to_string() + &refused;
     }
     let mut t = format!(
         "identified ({} decay(s), {} samples): f_on {:.2} ± {:.2} Hz, f_off {:.2} ± {:.2} Hz, \
@@ -96,7 +104,7 @@ fn identified_text(s: &RigStatus) -> String {
             s.sigma
         );
     }
-    t
+    t + &refused
 }
 
 /// The thermal guard's state (`RigStatus.thermal_state`) in a word.
@@ -161,6 +169,7 @@ pub fn status_json(rig: &str, s: &RigStatus) -> Value {
         "compute_p99_ns": s.compute_p99_ns,
         "compute_max_ns": s.compute_max_ns,
         "uptime_s": s.uptime_s,
+        "ident_refused": s.ident_refused,
         "identified": if s.ident_decays == 0 { Value::Null } else { json!({
             "f_on_hz": s.ident_f_on_hz,
             "f_off_hz": s.ident_f_off_hz,

@@ -560,4 +560,66 @@ mod tests {
             );
         }
     }
+
+    /// A 5-40 Hz log sweep over 16 s (1.6 s an octave), every preset, both modes: in every
+    /// sixth of an octave of the sweep's instantaneous frequency the controlled response
+    /// stays within 10 % of the stiff rig's (the response lags the frequency alike in both),
+    /// and no fault.
+    #[test]
+    fn a_sweep_is_never_worse_than_the_stiff_rig_in_any_band() {
+        let (f1, f2, span): (f64, f64, f64) = (5.0, 40.0, 16.0);
+        let bands = (6.0 * (f2 / f1).log2()).ceil() as usize;
+        let mut cases = Vec::new();
+        for preset in Preset::ALL {
+            for mode in [Mode::PassiveOn, Mode::Residual, Mode::Combined] {
+                cases.push((preset, mode));
+            }
+        }
+        let envelopes = crate::sweep::par_map(&cases, |&(preset, mode)| {
+            let sc = Scenario {
+                preset: preset.name().into(),
+                pulse: "sweep".into(),
+                from_hz: Some(f1),
+                to_hz: Some(f2),
+                amplitude: Some(0.6),
+                duration_s: 0.2 + span,
+                ..Default::default()
+            };
+            let built = sc.build().unwrap();
+            let mut env = vec![0.0f64; bands];
+            let r = crate::closed_loop::run_watched(
+                &built,
+                (sc.rate_hz, sc.duration_s, sc.onset_s, 0.0, sc.seed),
+                cfg(preset, EstimatorKind::Observer, ResidualForm::DispVel),
+                Start {
+                    mode: Some(mode),
+                    arm: true,
+                },
+                &mut |p| {
+                    let f = rig_model::pulse::sweep_freq(f1, f2, span, p.t_s - 0.2);
+                    let b = ((6.0 * (f / f1).log2()) as usize).min(bands - 1);
+                    env[b] = env[b].max(p.truth.z.abs());
+                },
+            );
+            (env, r.fault)
+        });
+        for (k, preset) in Preset::ALL.into_iter().enumerate() {
+            let on = &envelopes[3 * k].0;
+            for m in 1..3 {
+                let (env, fault) = &envelopes[3 * k + m];
+                assert_eq!(*fault, None, "{} {:?}", preset.name(), cases[3 * k + m].1);
+                let worst = (0..bands)
+                    .map(|b| (env[b] / on[b], b))
+                    .fold((0.0, 0), |a, x| if x.0 > a.0 { x } else { a });
+                eprintln!(
+                    "{} {}: worst band {:.1} Hz at {:.3} of the stiff rig",
+                    preset.name(),
+                    cases[3 * k + m].1,
+                    f1 * 2f64.powf(worst.1 as f64 / 6.0),
+                    worst.0
+                );
+                assert!(worst.0 <= 1.1, "{}", preset.name());
+            }
+        }
+    }
 }

@@ -143,6 +143,58 @@ fn the_ascii_format_closes_the_loop_too() {
     });
 }
 
+/// A sine dwell over the tty (docs/forcing.md), below the switching crossover (13 Hz: the
+/// law held off, rigd is the stiff rig) and at f_on (17.75 Hz: the law cuts the response
+/// to 0.29 of the stiff rig's in lock-step): no fault, and the benefit kept. In real time
+/// over the pty the loop's latency has a tail (p99 20-80 ms here, as in the impulse test
+/// above), during which the coils hold their state, so 0.51-0.61 was measured: the bound
+/// at f_on is 0.7.
+#[test]
+fn a_sine_dwell_over_serial_is_held_stiff_below_the_crossover_and_damped_at_f_on() {
+    let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for (f, limit) in [("13", 1.1), ("17.75", 0.7)] {
+        let dwell = [
+            "--pulse",
+            "sine",
+            "--freq",
+            f,
+            "--amplitude",
+            "0.6",
+            "--duration",
+            "3",
+        ];
+        let mut passive = Rig::new(&format!("serial_sine_on{}", &f[..2]));
+        let mut args = vec!["--coil", "on", "--speed", "100", "--json"];
+        args.extend_from_slice(&dwell);
+        let p = passive.plant(&args);
+        assert!(passive.wait(p, Duration::from_secs(60)).success());
+        let on = passive.proc(p).json()["maximax"]["rel_disp_m"]
+            .as_f64()
+            .unwrap();
+        with_retries(&format!("serial_sine{}", &f[..2]), |name| {
+            let mut rig = Rig::new(name);
+            rig.rigd(&["--arm", "--mode", "residual"]);
+            let b = board(&mut rig, &dwell);
+            let d = daq(&mut rig);
+            let j = board_json(&mut rig, b);
+            let _ = stop_daq(&mut rig, d);
+            let status: serde_json::Value =
+                serde_json::from_slice(&rig.rigctl(&["status", "--json"]).stdout).unwrap();
+            let ratio = j["maximax"]["rel_disp_m"].as_f64().unwrap() / on;
+            let report = format!(
+                "{f} Hz: rigd/passive on {ratio:.3} (limit {limit}), {} switches, fault {}, latency {}",
+                j["switch_count"], status["fault"], j["latency_us"]
+            );
+            eprintln!("serial sine: {report}");
+            (
+                ratio <= limit && status["fault"] == "none",
+                j["latency_us"]["p99_9"].as_f64().unwrap_or(0.0),
+                report,
+            )
+        });
+    }
+}
+
 #[test]
 fn one_percent_corrupted_bytes_are_counted_and_the_loop_keeps_working() {
     let _s = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

@@ -130,11 +130,18 @@ fn base_watch(rig: &RigParams, dt: f64, noise: Noise) -> BaseWatch {
 
 /// The steady forcing frequencies where the residual law acts (docs/forcing.md): from the
 /// crossover, where switching stops making the rig worse, times `1 + margin`, up to where
-/// the model says its benefit has fallen to `2 margin`.
-fn forced_band_hz(rig: &RigParams, margin: f64) -> (f64, f64) {
+/// the model says its benefit has fallen to `3 margin`, and no higher than where a quarter
+/// period (the law switches four times a period) is one and a half minimum dwells: above,
+/// the dwell makes every switch late, which is the delay of App. D.
+fn forced_band_hz(rig: &RigParams, margin: f64, min_dwell_s: f64) -> (f64, f64) {
     let lo = rig_model::studies::switching_crossover_hz(rig) * (1.0 + margin);
-    let hi = rig_model::studies::switching_upper_hz(rig, 1.0 - 2.0 * margin);
-    (lo, hi.max(lo))
+    let model = rig_model::studies::switching_upper_hz(rig, 1.0 - 3.0 * margin);
+    let dwell = if min_dwell_s > 0.0 {
+        1.0 / (6.0 * min_dwell_s)
+    } else {
+        f64::INFINITY
+    };
+    (lo, model.min(dwell).max(lo))
 }
 
 /// Residual decays longer than this are identified in parts, s.
@@ -172,7 +179,11 @@ impl Pipeline {
             splitter: Splitter::new(cfg.timing.rate_hz, MAX_DECAY_S),
             thermal: ThermalGuard::new(&cfg.coil, thermal_max_dt_s(&cfg)),
             base: base_watch(&rig, dt, Noise::configured(&cfg)),
-            forced_band_hz: forced_band_hz(&rig, cfg.residual.forcing_margin),
+            forced_band_hz: forced_band_hz(
+                &rig,
+                cfg.residual.forcing_margin,
+                cfg.residual.min_dwell_s,
+            ),
             rig,
             cfg: Box::new(cfg),
         };

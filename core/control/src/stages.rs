@@ -547,8 +547,9 @@ impl StageMachine {
     /// the thesis studies), and that long after a shock's pulse ended, the law is held off
     /// - when the forcing's frequency is steady and outside the band where switching helps:
     ///   below `f_x (1 + residual.forcing_margin)`, or above where the model's benefit has
-    ///   fallen to twice the margin (far above the resonances switching gains nothing, and
-    ///   the real law, with its dwell, hysteresis and delay, loses that),
+    ///   fallen to three times the margin or the minimum dwell makes the switches late (far
+    ///   above the resonances switching gains little, and the real law, with its dwell,
+    ///   hysteresis and delay, loses that),
     /// - or not known yet, the last half period's frequency (a first guess) is outside that
     ///   band too and the forcing dominates the motion,
     /// - or not steady after [`IRREGULAR_LOBES`] half cycles (random vibration: what
@@ -573,11 +574,17 @@ impl StageMachine {
         let (lo, hi) = p.forced_band_hz;
         let helps = |f: f64| (lo..=hi).contains(&f);
         let steady = base.frequency_hz(t);
+        if self.held {
+            // Released only well inside the band (the margin again: hysteresis against the
+            // frequency measurement's scatter near an edge).
+            let m = 1.0 + r.forcing_margin;
+            return match steady {
+                Some(f) if f >= lo * m && f <= hi / m => None,
+                _ => Some(steady.unwrap_or(f64::NAN)),
+            };
+        }
         if steady.is_some_and(helps) {
             return None;
-        }
-        if self.held {
-            return Some(steady.unwrap_or(f64::NAN));
         }
         let (rough, amp) = base.current(t)?;
         let dominates = |f: f64| {
