@@ -342,6 +342,17 @@ fn plot(
             format!("switching crossover {fx:.2} Hz"),
             vec![(fx, 0.0), (fx, ymax)],
         ));
+        // The model's switched rig (the on-off law on the exact state, no delay).
+        let model: Vec<(f64, f64)> = x
+            .iter()
+            .map(|&f| {
+                (
+                    f,
+                    rig_model::studies::switched_amplitude(&p, f, a.amplitude) * 1e6,
+                )
+            })
+            .collect();
+        disp = disp.with(Series::dashed("on-off law, model".to_string(), model));
     }
     rig_plot::render(path, &[disp, accel], 1, 900, 840)?;
     rig_protocol::say!("plot written to {}", path.display());
