@@ -153,6 +153,29 @@ pub fn run_watched(
     }
 }
 
+/// [`run_watched`] of a scenario as it is (its rate, duration, onset, plant delay and seed),
+/// with the controller armed in `mode`.
+pub fn run_scenario(
+    sc: &crate::scenario::Scenario,
+    cfg: Config,
+    mode: Mode,
+    watch: &mut dyn FnMut(&crate::sim::Produced),
+) -> anyhow::Result<LoopResult> {
+    let built = sc.build()?;
+    let run = (
+        sc.rate_hz,
+        sc.duration_s,
+        sc.onset_s,
+        sc.actuation_delay_s,
+        sc.seed,
+    );
+    let start = Start {
+        mode: Some(mode),
+        arm: true,
+    };
+    Ok(run_watched(&built, run, cfg, start, watch))
+}
+
 /// One configuration of the closed-loop sweep.
 #[derive(Debug, Clone)]
 pub struct Case {

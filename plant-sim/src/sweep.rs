@@ -605,16 +605,21 @@ impl LoopAxes {
     }
 }
 
-/// The configuration, model choice, scenario and start of every case.
-fn loop_base(a: &ClosedLoopArgs) -> Result<SweepBase> {
-    let mut config = match &a.config {
+/// rigd's configuration from a TOML file (None: rigd's defaults).
+pub fn load_config(path: Option<&std::path::Path>) -> Result<Config> {
+    Ok(match path {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("cannot read {}", p.display()))?;
             Config::from_toml(&text).with_context(|| format!("configuration {}", p.display()))?
         }
         None => Config::default(),
-    };
+    })
+}
+
+/// The configuration, model choice, scenario and start of every case.
+fn loop_base(a: &ClosedLoopArgs) -> Result<SweepBase> {
+    let mut config = load_config(a.config.as_deref())?;
     let fixed_model = match a.model.as_deref() {
         None => false,
         Some("config") => true,

@@ -13,7 +13,6 @@ use rig_model::Preset;
 use rig_plot::{Panel, Series};
 use rig_protocol::Mode;
 
-use crate::closed_loop::{Start, run_watched};
 use crate::scenario::Scenario;
 
 #[derive(Debug, Args)]
@@ -82,7 +81,6 @@ pub struct Response {
 /// One run of `sc` with the controller started in `mode`, the response measured over
 /// `window` (s of simulation time).
 pub fn respond(sc: &Scenario, cfg: &Config, mode: Mode, window: (f64, f64)) -> Result<Response> {
-    let built = sc.build()?;
     let (mut n, mut sz, mut sa, mut az, mut aa) = (0u64, 0.0, 0.0, 0.0f64, 0.0f64);
     let mut watch = |p: &crate::sim::Produced| {
         if p.t_s >= window.0 && p.t_s < window.1 {
@@ -94,22 +92,7 @@ pub fn respond(sc: &Scenario, cfg: &Config, mode: Mode, window: (f64, f64)) -> R
             aa = aa.max(a.abs());
         }
     };
-    let r = run_watched(
-        &built,
-        (
-            sc.rate_hz,
-            sc.duration_s,
-            sc.onset_s,
-            sc.actuation_delay_s,
-            sc.seed,
-        ),
-        cfg.clone(),
-        Start {
-            mode: Some(mode),
-            arm: true,
-        },
-        &mut watch,
-    );
+    let r = crate::closed_loop::run_scenario(sc, cfg.clone(), mode, &mut watch)?;
     let n = n.max(1) as f64;
     Ok(Response {
         rel_amp_m: az,
@@ -131,14 +114,7 @@ pub fn three(sc: &Scenario, cfg: &Config, mode: Mode, window: (f64, f64)) -> Res
 }
 
 fn config(a: &TransmissibilityArgs, preset: Preset) -> Result<Config> {
-    let mut cfg = match &a.config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read {}", p.display()))?;
-            Config::from_toml(&text).with_context(|| format!("configuration {}", p.display()))?
-        }
-        None => Config::default(),
-    };
+    let mut cfg = crate::sweep::load_config(a.config.as_deref())?;
     cfg.rig = rig_control::config::RigConfig::from_preset(preset);
     if let Some(l) = &a.law {
         cfg.residual.law = match rig_model::ResidualForm::parse(l) {
@@ -533,23 +509,7 @@ mod tests {
             } else {
                 sc.pulse = "impulse".into();
             }
-            let built = sc.build().unwrap();
-            crate::closed_loop::run_watched(
-                &built,
-                (
-                    sc.rate_hz,
-                    sc.duration_s,
-                    sc.onset_s,
-                    sc.actuation_delay_s,
-                    sc.seed,
-                ),
-                c,
-                Start {
-                    mode: Some(Mode::Residual),
-                    arm: true,
-                },
-                &mut |_| {},
-            )
+            crate::closed_loop::run_scenario(&sc, c, Mode::Residual, &mut |_| {}).unwrap()
         });
         for (&(forced, inverted), r) in cases.iter().zip(&results) {
             let (t, code, text) = r
@@ -596,22 +556,14 @@ mod tests {
                 duration_s: 0.2 + span,
                 ..Default::default()
             };
-            let built = sc.build().unwrap();
             let mut env = vec![0.0f64; bands];
-            let r = crate::closed_loop::run_watched(
-                &built,
-                (sc.rate_hz, sc.duration_s, sc.onset_s, 0.0, sc.seed),
-                cfg(preset, EstimatorKind::Observer, ResidualForm::DispVel),
-                Start {
-                    mode: Some(mode),
-                    arm: true,
-                },
-                &mut |p| {
-                    let f = rig_model::pulse::sweep_freq(f1, f2, span, p.t_s - 0.2);
-                    let b = ((6.0 * (f / f1).log2()) as usize).min(bands - 1);
-                    env[b] = env[b].max(p.truth.z.abs());
-                },
-            );
+            let c = cfg(preset, EstimatorKind::Observer, ResidualForm::DispVel);
+            let r = crate::closed_loop::run_scenario(&sc, c, mode, &mut |p| {
+                let f = rig_model::pulse::sweep_freq(f1, f2, span, p.t_s - 0.2);
+                let b = ((6.0 * (f / f1).log2()) as usize).min(bands - 1);
+                env[b] = env[b].max(p.truth.z.abs());
+            })
+            .unwrap();
             (env, r.fault)
         });
         for (k, preset) in Preset::ALL.into_iter().enumerate() {

@@ -566,3 +566,19 @@ pub fn text(o: &Output) -> (String, String) {
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
 }
+
+/// rigd's `[rig]` for a preset of Table 5.1 (every value written out: `preset` alone names
+/// it, the values make it).
+pub fn rig_toml(p: rig_model::Preset) -> String {
+    let r = p.params();
+    let (zeta_off, zeta_on) = p.damping_ratios();
+    format!(
+        "[rig]\npreset = \"{}\"\nmass_kg = {}\nk_on_npm = {}\nk_off_npm = {}\nzeta_on = {}\nzeta_off = {}\n",
+        p.name(),
+        r.mass_kg,
+        r.k_on_npm,
+        r.k_off_npm,
+        zeta_on,
+        zeta_off
+    )
+}

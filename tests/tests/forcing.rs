@@ -26,19 +26,9 @@ impl Run {
     }
 }
 
-/// rigd's `[rig]` for a preset, and the line of TOML after it.
+/// rigd's `[rig]` for a preset, and the TOML after it.
 fn config(p: Preset, extra: &str) -> String {
-    let r = p.params();
-    let (zeta_off, zeta_on) = p.damping_ratios();
-    format!(
-        "[rig]\npreset = \"{}\"\nmass_kg = {}\nk_on_npm = {}\nk_off_npm = {}\nzeta_on = {}\nzeta_off = {}\n{extra}",
-        p.name(),
-        r.mass_kg,
-        r.k_on_npm,
-        r.k_off_npm,
-        zeta_on,
-        zeta_off
-    )
+    rig_tests::rig_toml(p) + extra
 }
 
 /// rigd armed in `mode` with `cfg`, plant-sim in lock-step with `plant_args` on `preset`.

@@ -6,7 +6,7 @@
 use std::time::Duration;
 
 use rig_model::Preset;
-use rig_tests::Rig;
+use rig_tests::{Rig, rig_toml};
 use serde_json::Value;
 
 const PRESETS: [Preset; 4] = [
@@ -15,21 +15,6 @@ const PRESETS: [Preset; 4] = [
     Preset::Titanium12V,
     Preset::Titanium18V,
 ];
-
-/// rigd's `[rig]` for a preset.
-fn rig_toml(p: Preset) -> String {
-    let r = p.params();
-    let (zeta_off, zeta_on) = p.damping_ratios();
-    format!(
-        "[rig]\npreset = \"{}\"\nmass_kg = {}\nk_on_npm = {}\nk_off_npm = {}\nzeta_on = {}\nzeta_off = {}\n",
-        p.name(),
-        r.mass_kg,
-        r.k_on_npm,
-        r.k_off_npm,
-        zeta_on,
-        zeta_off
-    )
-}
 
 /// One tap on the plant (`preset`), rigd armed; returns rigd's status afterwards.
 fn tap(rig: &mut Rig, preset: Preset) -> Value {
