@@ -744,11 +744,39 @@ fn restart_order(transport: Transport, controller_first: bool) {
     );
 }
 
+/// Freezes of at least this long inside a failed case make it inconclusive: the case's own
+/// bounds are charged after the freezes, but a freeze can also change what the case sees
+/// (coils already made safe by the watchdog at the moment of the fault, a recorder stopped
+/// between a jump of the telemetry and the event that explains it).
+const INCONCLUSIVE_FREEZE_MS: f64 = 30.0;
+
+/// A case, repeated (at most twice) when it failed while the machine froze. A failure
+/// without a freeze is a failure at once, and so is the third.
+fn case_repeated(transport: Transport, target: Target, action: Action) {
+    for attempt in 0..3 {
+        let from = rig_protocol::mono_ns();
+        let result = std::panic::catch_unwind(|| case(transport, target, action));
+        let Err(panic) = result else {
+            return;
+        };
+        let to = rig_protocol::mono_ns();
+        witness().catch_up(to, Duration::from_secs(2));
+        let frozen = witness().summary(from, to);
+        if attempt == 2 || frozen.max_ms < INCONCLUSIVE_FREEZE_MS {
+            std::panic::resume_unwind(panic);
+        }
+        eprintln!(
+            "{transport:?} {target:?} {action:?}: failed while the machine stood still ({}): repeating",
+            frozen.describe()
+        );
+    }
+}
+
 macro_rules! cases {
     ($($name:ident: $tr:ident $tg:ident $ac:ident;)*) => {$(
         #[test]
         fn $name() {
-            case(Transport::$tr, Target::$tg, Action::$ac);
+            case_repeated(Transport::$tr, Target::$tg, Action::$ac);
         }
     )*};
 }
