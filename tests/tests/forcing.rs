@@ -33,9 +33,24 @@ fn config(p: Preset, extra: &str) -> String {
 
 /// rigd armed in `mode` with `cfg`, plant-sim in lock-step with `plant_args` on `preset`.
 fn controlled(name: &str, preset: Preset, cfg: &str, mode: &str, plant_args: &[&str]) -> Run {
+    controlled_env(name, preset, cfg, mode, plant_args, &[])
+}
+
+/// [`controlled`] with environment variables for rigd.
+fn controlled_env(
+    name: &str,
+    preset: Preset,
+    cfg: &str,
+    mode: &str,
+    plant_args: &[&str],
+    env: &[(&str, &str)],
+) -> Run {
     let mut rig = Rig::new(name);
     let path = rig.write("rigd.toml", cfg);
-    rig.rigd(&["--config", path.to_str().unwrap(), "--arm", "--mode", mode]);
+    rig.rigd_env(
+        &["--config", path.to_str().unwrap(), "--arm", "--mode", mode],
+        env,
+    );
     let mut args = vec!["--lockstep", "--json", "--preset", preset.name()];
     args.extend_from_slice(plant_args);
     let p = rig.plant(&args);
@@ -122,6 +137,34 @@ fn sine_dwells_across_the_resonances_never_fault_nor_make_the_rig_worse() {
             check(&name, p, mode, &args, limit);
         }
     }
+}
+
+/// A control thread that stalls for 150 ms in the middle of a 13 Hz dwell (as when the
+/// machine stands still): rigd makes the coils safe, restarts its estimates when samples
+/// resume, and, since the base watch carries on across the gap (time without samples is no
+/// quiet spell), holds the rig stiff again at once instead of letting the law drive it
+/// towards the soft resonance for a period of the soft rig.
+#[test]
+fn a_stall_under_a_forcing_below_the_crossover_keeps_the_rig_stiff() {
+    let p = Preset::Nylon12V;
+    let args = [
+        "--pulse",
+        "sine",
+        "--freq",
+        "13",
+        "--amplitude",
+        "0.6",
+        "--duration",
+        "4",
+    ];
+    let on = passive_on_um("stall13_on", p, &args);
+    let stall = [("RIGD_TEST_STALL_AT_SEQ", "26000:150")];
+    let r = controlled_env("stall13", p, &config(p, ""), "combined", &args, &stall);
+    let ratio = r.maximax_um() / on;
+    eprintln!("stall at 13 Hz: {ratio:.3} of the stiff rig\n{}", r.events);
+    assert!(r.events.contains("stalled"), "no stall:\n{}", r.events);
+    assert_eq!(r.fault(), "none", "{}", r.events);
+    assert!(ratio <= 1.1, "{ratio}\n{}", r.events);
 }
 
 /// Every preset under a 5-40 Hz log sweep (residual mode), a random vibration of 2 m/s² rms

@@ -78,6 +78,10 @@ pub struct BaseWatch {
     band: f64,
     /// The base is quiet after this long without a sample outside the band, ns.
     quiet_after_ns: u64,
+    /// The sample period and the last sample's time, ns: time without samples (a gap, a
+    /// stall) is no evidence of anything and is taken out of every interval.
+    dt_ns: u64,
+    last_t_ns: Option<u64>,
     last_loud_ns: Option<u64>,
     /// The base became loud (left the band after a quiet spell) at.
     loud_since_ns: u64,
@@ -104,6 +108,8 @@ impl BaseWatch {
             lp,
             band,
             quiet_after_ns: (quiet_after_s * 1e9) as u64,
+            dt_ns: (dt * 1e9).round() as u64,
+            last_t_ns: None,
             last_loud_ns: None,
             loud_since_ns: 0,
             sign: 0,
@@ -124,6 +130,13 @@ impl BaseWatch {
     /// One sample of the base acceleration (offset removed), m/s², at `t_ns`.
     #[inline]
     pub fn update(&mut self, t_ns: u64, base_accel: f64) {
+        if let Some(last) = self.last_t_ns {
+            let gap = t_ns.saturating_sub(last).saturating_sub(self.dt_ns);
+            if gap > self.dt_ns {
+                self.skip(gap);
+            }
+        }
+        self.last_t_ns = Some(t_ns);
         let a = self.lp.step(base_accel);
         if a.abs() > self.band {
             if self.quiet(t_ns) {
@@ -155,6 +168,17 @@ impl BaseWatch {
         self.last_cross_ns = Some(t_ns);
     }
 
+    /// Moves every instant the watch keeps `gap_ns` later, as if the gap had not been.
+    fn skip(&mut self, gap_ns: u64) {
+        for t in [&mut self.last_loud_ns, &mut self.last_cross_ns]
+            .into_iter()
+            .flatten()
+        {
+            *t = t.saturating_add(gap_ns);
+        }
+        self.loud_since_ns = self.loud_since_ns.saturating_add(gap_ns);
+    }
+
     fn complete_lobe(&mut self) {
         let peak = self.lobe_peak;
         self.last_peaks = [peak, self.last_peaks[0]];
@@ -184,6 +208,7 @@ impl BaseWatch {
     pub fn reset(&mut self) {
         self.restart();
         self.last_loud_ns = None;
+        self.last_t_ns = None;
     }
 
     /// The base has been within the band for the quiet time (or never left it).
@@ -353,6 +378,19 @@ mod tests {
             assert!(a > 0.75 * 0.05 && a < 1.05 * 0.05 + 0.01, "{f}: {a}");
             assert!(w.lobes() > 15);
         }
+    }
+
+    #[test]
+    fn a_gap_in_the_samples_is_no_quiet_spell() {
+        let mut w = watch();
+        run(&mut w, 0.0, 1.0, 9, |t| 0.6 * (TAU * 13.0 * t).sin());
+        let before = w.loud_for_s(1_000_000_000);
+        // 150 ms without samples (a stall), then the same forcing.
+        run(&mut w, 1.15, 1.2, 10, |t| 0.6 * (TAU * 13.0 * t).sin());
+        let t = 1_200_000_000;
+        assert!(!w.quiet(t));
+        assert!(w.loud_for_s(t) > before, "{} {before}", w.loud_for_s(t));
+        assert!((w.frequency_hz(t).expect("steady") / 13.0 - 1.0).abs() < 0.05);
     }
 
     #[test]

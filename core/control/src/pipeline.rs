@@ -383,14 +383,17 @@ impl Pipeline {
         self.intake.new_session();
         self.delay.forget_pending();
         self.cond.restart(&self.cfg.conditioning);
+        self.base.reset();
         self.restart_estimation(s.t_ns, "source restarted; estimates restarted", out);
     }
 
     /// Estimation starts again from rest: estimator, live decay and monitor reset, a stage
     /// in progress abandoned, the coils held as the stage wants (a fault keeps its state).
     fn restart_estimation(&mut self, t_ns: u64, why: &str, out: &mut Outcome) {
+        // The base watch carries on: what the base does does not depend on the estimates,
+        // and a forcing that held the law off before a gap still does after it (it notices
+        // by itself when the base goes quiet).
         self.est.reset();
-        self.base.reset();
         self.decay.reset();
         self.monitor.reset();
         let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
