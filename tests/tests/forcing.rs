@@ -167,9 +167,9 @@ fn a_stall_under_a_forcing_below_the_crossover_keeps_the_rig_stiff() {
     assert!(ratio <= 1.1, "{ratio}\n{}", r.events);
 }
 
-/// Every preset under a 5-40 Hz log sweep (residual mode), a random vibration of 2 m/s² rms
-/// (combined mode: the onset starts a shock stage, which hands the vibration over) and the
-/// ringing table of 6.2.1 (both modes): no fault, never 10 % above the stiff rig.
+/// Every preset, both modes, under a 5-40 Hz log sweep, a random vibration of 2 m/s² rms (in
+/// combined mode the onset starts a shock stage, which hands the vibration over) and the
+/// ringing table of 6.2.1: no fault, never 10 % above the stiff rig.
 #[test]
 fn sweeps_random_vibration_and_a_ringing_table_on_every_preset() {
     for (i, p) in Preset::ALL.into_iter().enumerate() {
@@ -185,12 +185,13 @@ fn sweeps_random_vibration_and_a_ringing_table_on_every_preset() {
             "--duration",
             "8",
         ];
-        check(&format!("sweep{i}"), p, "residual", &sweep, 1.1);
         let random = ["--pulse", "random", "--amplitude", "2", "--duration", "3"];
-        check(&format!("random{i}"), p, "combined", &random, 1.1);
+        let ring = ["--pulse", "decaying-sine", "--duration", "1.5"];
         for mode in ["residual", "combined"] {
-            let ring = ["--pulse", "decaying-sine", "--duration", "1.5"];
-            check(&format!("ring{i}{}", &mode[..3]), p, mode, &ring, 1.1);
+            let m = &mode[..3];
+            check(&format!("sweep{i}{m}"), p, mode, &sweep, 1.1);
+            check(&format!("random{i}{m}"), p, mode, &random, 1.1);
+            check(&format!("ring{i}{m}"), p, mode, &ring, 1.1);
         }
     }
 }
