@@ -376,20 +376,36 @@ impl Scenario {
         let need = |v: Option<f64>, flag: &str| {
             v.ok_or_else(|| anyhow::anyhow!("pulse = {:?} needs {flag}", self.pulse))
         };
-        let (pulse, freqs) = if self.pulse == "sine" {
-            let f = need(self.freq_hz, "--freq HZ (freq_hz)")?;
-            (pulse::sine(amplitude, f, span, self.ramp_s), vec![f])
+        let freqs = if self.pulse == "sine" {
+            vec![need(self.freq_hz, "--freq HZ (freq_hz)")?]
         } else {
-            let f1 = need(self.from_hz, "--from HZ (from_hz)")?;
-            let f2 = need(self.to_hz, "--to HZ (to_hz)")?;
-            (
-                pulse::sweep(amplitude, f1, f2, span, self.ramp_s),
-                vec![f1, f2],
-            )
+            vec![
+                need(self.from_hz, "--from HZ (from_hz)")?,
+                need(self.to_hz, "--to HZ (to_hz)")?,
+            ]
         };
-        pulse::check_sustained(&freqs, span, self.ramp_s)
-            .map_err(|e| anyhow::anyhow!("pulse = {:?}: {e}", self.pulse))?;
-        Ok(pulse)
+        // Checked before the table is built: it holds 200 points a cycle of the highest
+        // frequency, which must also stay well below the sample rate to be sampled at all.
+        let bad = |e: String| anyhow::anyhow!("pulse = {:?}: {e}", self.pulse);
+        pulse::check_sustained(&freqs, span, self.ramp_s).map_err(bad)?;
+        let f_max = freqs.iter().cloned().fold(0.0, f64::max);
+        if f_max > self.rate_hz / 10.0 {
+            return Err(bad(format!(
+                "{f_max} Hz is above a tenth of the {} Hz sample rate",
+                self.rate_hz
+            )));
+        }
+        let points = span * 200.0 * f_max;
+        if points > 1e8 {
+            return Err(bad(format!(
+                "{span} s at {f_max} Hz is {points:.1e} table points, more than 1e8: shorten the run"
+            )));
+        }
+        Ok(if self.pulse == "sine" {
+            pulse::sine(amplitude, freqs[0], span, self.ramp_s)
+        } else {
+            pulse::sweep(amplitude, freqs[0], freqs[1], span, self.ramp_s)
+        })
     }
 
     /// The two accelerometers with the scenario's noise and offsets: (mass, base).

@@ -134,21 +134,25 @@ pub fn run(a: TransmissibilityArgs) -> Result<()> {
         Some(m @ (Mode::Combined | Mode::Residual)) => m,
         _ => bail!("--mode {:?}: use combined or residual", a.mode),
     };
-    if !(a.from > 0.0 && a.to > a.from && a.to <= 500.0) {
-        bail!(
-            "--from {} --to {}: need 0 < from < to <= 500 Hz",
-            a.from,
-            a.to
-        );
+    if a.random.is_none() {
+        if !(a.from >= 0.5 && a.to > a.from && a.to <= 1000.0) {
+            bail!(
+                "--from {} --to {}: need 0.5 <= from < to <= 1000 Hz",
+                a.from,
+                a.to
+            );
+        }
+        if !(2..=1000).contains(&a.points) {
+            bail!("--points {}: in [2, 1000]", a.points);
+        }
+        if !(a.amplitude > 0.0 && a.amplitude <= 100.0) {
+            bail!("--amplitude {}: in (0, 100] m/s²", a.amplitude);
+        }
     }
-    if !(2..=1000).contains(&a.points) {
-        bail!("--points {}: in [2, 1000]", a.points);
-    }
-    if !(a.amplitude > 0.0 && a.amplitude <= 100.0) {
-        bail!("--amplitude {}: in (0, 100] m/s²", a.amplitude);
-    }
-    if !(a.dwell >= 2.0 && a.dwell <= 60.0) {
-        bail!("--dwell {}: in [2, 60] s", a.dwell);
+    // The amplitudes are measured over the last second before the ramp down, once the
+    // lightly damped soft rig has settled (6/(ζω) ≈ 2 s for nylon 12 V, coils off).
+    if !(a.dwell >= 3.0 && a.dwell <= 60.0) {
+        bail!("--dwell {}: in [3, 60] s", a.dwell);
     }
     let onset = 0.2;
     let ramp = 0.3;

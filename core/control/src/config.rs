@@ -766,12 +766,14 @@ impl Config {
             20.0,
             "[0, 20] (0: fixed hysteresis)",
         )?;
+        // Below 0.005 the hold has no hysteresis at the band's edges; above 0.1 the band
+        // starts past f_on for the nylon rigs and the law would never act under a forcing.
         range(
             "residual.forcing_margin",
             q.forcing_margin,
-            0.0,
-            1.0,
-            "[0, 1]",
+            0.005,
+            0.1,
+            "[0.005, 0.1]",
         )?;
         range(
             "delay.actuation_delay_s",

@@ -3,12 +3,15 @@
 //! does depends on the forcing's frequency (see [`rig_model::studies::switching_crossover_hz`]:
 //! below the crossover, switching drives the rig towards its soft resonance).
 //!
-//! [`BaseWatch`] follows the base acceleration, low-passed to the rig's band so that the
-//! sensor's broadband noise does not hide a small forcing: whether the base is quiet, the
+//! [`BaseWatch`] follows the base acceleration, band-passed to the rig's band (a high-pass
+//! at 1 Hz, so that an offset drifting after the auto-zero cannot keep it "moving", and a
+//! low-pass, so that the sensor's broadband noise does not hide a small forcing): whether the base is quiet, the
 //! lobes between its zero crossings (counted past a hysteresis band of 5 σ of the filtered
 //! noise: a false crossing once in 3.5 million samples), their peaks, and from the last
 //! half periods the forcing's frequency when it is steady (a sine dwell, a sweep, a ringing
 //! table) or none when it is not (random vibration). Allocation-free, per sample.
+
+use crate::estimator::HighPass;
 
 /// Half periods the frequency is measured over.
 const HALVES: usize = 6;
@@ -19,6 +22,10 @@ const STEADY_SPREAD: f64 = 0.25;
 
 /// The hysteresis band on the filtered base acceleration, in σ of its noise.
 const BAND_SIGMAS: f64 = 5.0;
+
+/// The high-pass corner, Hz: a fifth of the lowest forcing the studies sweep (5 Hz), where
+/// it passes 98 % of the amplitude; an offset step decays with 0.16 s.
+const DRIFT_CORNER_HZ: f64 = 1.0;
 
 /// A second-order Butterworth low-pass (bilinear transform, `Q = 1/√2`).
 #[derive(Debug, Clone, Copy)]
@@ -51,28 +58,38 @@ impl LowPass {
         self.y = [y, self.y[0]];
         y
     }
+}
 
-    /// The filter's white-noise power gain `Σ h[n]²`, from its impulse response (at
-    /// construction only).
-    fn noise_gain(&self) -> f64 {
-        let mut f = *self;
-        f.x = [0.0; 2];
-        f.y = [0.0; 2];
-        let mut sum = 0.0;
-        for n in 0..100_000 {
-            let h = f.step(if n == 0 { 1.0 } else { 0.0 });
-            sum += h * h;
-            if n > 100 && h.abs() < 1e-12 {
-                break;
-            }
+/// The white-noise power gain `Σ h[n]²` of the high-pass and low-pass in cascade, from
+/// their impulse response (at construction only).
+fn noise_gain(mut hp: HighPass, mut lp: LowPass) -> f64 {
+    let mut sum = 0.0;
+    for n in 0..200_000 {
+        let h = lp.step(hp.step(if n == 0 { 1.0 } else { 0.0 }));
+        sum += h * h;
+        if n > 1000 && h.abs() < 1e-12 {
+            break;
         }
-        sum
     }
+    sum
+}
+
+/// The forcing going on now, a first guess while [`BaseWatch::frequency_hz`] cannot tell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Current {
+    /// The frequency of the last whole half period, Hz; or, before one, the most it can be
+    /// (`at_most`) for the lobe under way to have lasted as long as it has.
+    pub freq_hz: f64,
+    pub at_most: bool,
+    /// The base amplitude: the larger of the last two lobes' peaks and the one under way,
+    /// m/s² (filtered).
+    pub amp_mps2: f64,
 }
 
 /// What the base is doing, per sample.
 #[derive(Debug, Clone)]
 pub struct BaseWatch {
+    hp: HighPass,
     lp: LowPass,
     /// Hysteresis band of the crossings, m/s² (filtered).
     band: f64,
@@ -87,6 +104,8 @@ pub struct BaseWatch {
     loud_since_ns: u64,
     sign: i8,
     last_cross_ns: Option<u64>,
+    /// The lobe under way began before it was seen (after a restart or a gap).
+    partial: bool,
     /// The last half periods, ns (a ring).
     halves: [u64; HALVES],
     n_halves: usize,
@@ -103,8 +122,10 @@ impl BaseWatch {
     pub fn new(dt: f64, cutoff_hz: f64, noise_mps2: f64, quiet_after_s: f64) -> Self {
         let cutoff = cutoff_hz.min(0.25 / dt);
         let lp = LowPass::new(cutoff, dt);
-        let band = BAND_SIGMAS * noise_mps2 * lp.noise_gain().sqrt();
+        let hp = HighPass::new(DRIFT_CORNER_HZ, dt);
+        let band = BAND_SIGMAS * noise_mps2 * noise_gain(hp, lp).sqrt();
         Self {
+            hp,
             lp,
             band,
             quiet_after_ns: (quiet_after_s * 1e9) as u64,
@@ -114,6 +135,7 @@ impl BaseWatch {
             loud_since_ns: 0,
             sign: 0,
             last_cross_ns: None,
+            partial: false,
             halves: [0; HALVES],
             n_halves: 0,
             lobe_peak: 0.0,
@@ -127,17 +149,29 @@ impl BaseWatch {
         self.band
     }
 
+    /// Tuned alike: the same sample period, band and quiet time.
+    pub fn same_setup(&self, other: &Self) -> bool {
+        self.dt_ns == other.dt_ns
+            && self.band == other.band
+            && self.quiet_after_ns == other.quiet_after_ns
+    }
+
     /// One sample of the base acceleration (offset removed), m/s², at `t_ns`.
     #[inline]
     pub fn update(&mut self, t_ns: u64, base_accel: f64) {
         if let Some(last) = self.last_t_ns {
-            let gap = t_ns.saturating_sub(last).saturating_sub(self.dt_ns);
-            if gap > self.dt_ns {
-                self.skip(gap);
+            if t_ns < last {
+                // Time went back (a source's clock stepped): every instant kept is void.
+                self.reset();
+            } else {
+                let gap = (t_ns - last).saturating_sub(self.dt_ns);
+                if gap > self.dt_ns {
+                    self.skip(gap);
+                }
             }
         }
         self.last_t_ns = Some(t_ns);
-        let a = self.lp.step(base_accel);
+        let a = self.lp.step(self.hp.step(base_accel));
         if a.abs() > self.band {
             if self.quiet(t_ns) {
                 self.restart();
@@ -158,25 +192,29 @@ impl BaseWatch {
         }
         let previous = self.sign;
         self.sign = s;
-        if let Some(last) = self.last_cross_ns
-            && previous != 0
-        {
+        // A lobe starts here. The first after a restart or a gap began before it was seen,
+        // so its length is no half period (it bounds one from below: [`Self::current`]).
+        let whole = previous != 0 && !self.partial;
+        if let (Some(last), true) = (self.last_cross_ns, whole) {
             self.halves[self.n_halves % HALVES] = t_ns.saturating_sub(last);
             self.n_halves += 1;
             self.complete_lobe();
         }
+        self.partial = previous == 0;
         self.last_cross_ns = Some(t_ns);
     }
 
-    /// Moves every instant the watch keeps `gap_ns` later, as if the gap had not been.
+    /// Moves the loud spell `gap_ns` later, as if the gap had not been; the half period
+    /// across the gap is not known, so the lobe under way is partial.
     fn skip(&mut self, gap_ns: u64) {
-        for t in [&mut self.last_loud_ns, &mut self.last_cross_ns]
-            .into_iter()
-            .flatten()
-        {
+        if let Some(t) = &mut self.last_loud_ns {
             *t = t.saturating_add(gap_ns);
         }
         self.loud_since_ns = self.loud_since_ns.saturating_add(gap_ns);
+        if let Some(t) = &mut self.last_cross_ns {
+            *t = t.saturating_add(gap_ns);
+        }
+        self.partial = true;
     }
 
     fn complete_lobe(&mut self) {
@@ -190,6 +228,7 @@ impl BaseWatch {
     /// excitation's.
     fn restart(&mut self) {
         self.sign = 0;
+        self.partial = false;
         self.last_cross_ns = None;
         self.n_halves = 0;
         self.lobes = 0;
@@ -209,6 +248,7 @@ impl BaseWatch {
         self.restart();
         self.last_loud_ns = None;
         self.last_t_ns = None;
+        self.hp.reset();
     }
 
     /// The base has been within the band for the quiet time (or never left it).
@@ -228,20 +268,28 @@ impl BaseWatch {
         }
     }
 
-    /// The forcing going on now: the frequency of the last half period alone (a first
-    /// guess while [`Self::frequency_hz`] cannot tell yet), Hz, and the base amplitude (the
-    /// larger of the last two lobes' peaks and the one under way), m/s² (filtered). None
-    /// before a half period was completed, or when the base has not crossed for one and a
-    /// half of it: the forcing stopped (a shock's lobes are over).
+    /// The forcing going on now ([`Current`]). None before a lobe began, or when the base
+    /// has not crossed for one and a half of its last half period: the forcing stopped (a
+    /// shock's lobes are over).
     #[inline]
-    pub fn current(&self, t_ns: u64) -> Option<(f64, f64)> {
-        if self.n_halves == 0 {
-            return None;
-        }
-        let last = self.halves[(self.n_halves - 1) % HALVES];
+    pub fn current(&self, t_ns: u64) -> Option<Current> {
         let since = t_ns.saturating_sub(self.last_cross_ns?);
         let amp = self.amplitude_mps2().max(self.lobe_peak);
-        (last > 0 && (since as f64) < 1.5 * last as f64).then(|| (0.5e9 / last as f64, amp))
+        if self.n_halves == 0 {
+            // No whole half period yet: the lobe under way has lasted `since` at least, so
+            // the frequency is at most 1/(2 since).
+            return (since > 0).then(|| Current {
+                freq_hz: 0.5e9 / since as f64,
+                at_most: true,
+                amp_mps2: amp,
+            });
+        }
+        let last = self.halves[(self.n_halves - 1) % HALVES];
+        (last > 0 && (since as f64) < 1.5 * last as f64).then(|| Current {
+            freq_hz: 0.5e9 / last as f64,
+            at_most: false,
+            amp_mps2: amp,
+        })
     }
 
     /// Completed lobes (half cycles) since the base became loud.
@@ -378,6 +426,18 @@ mod tests {
             assert!(a > 0.75 * 0.05 && a < 1.05 * 0.05 + 0.01, "{f}: {a}");
             assert!(w.lobes() > 15);
         }
+    }
+
+    #[test]
+    fn an_offset_that_drifts_after_the_auto_zero_does_not_keep_the_base_moving() {
+        let mut w = watch();
+        // 0.1 m/s² (10 mg, thirty bands) appears at 1 s and stays.
+        run(&mut w, 0.0, 3.0, 11, |t| if t > 1.0 { 0.1 } else { 0.0 });
+        assert!(w.quiet(3_000_000_000));
+        // Time going back voids what was kept.
+        run(&mut w, 0.0, 0.5, 12, |t| 0.6 * (TAU * 13.0 * t).sin());
+        assert!(!w.quiet(500_000_000));
+        assert!(w.loud_for_s(500_000_000) <= 0.5);
     }
 
     #[test]

@@ -21,7 +21,10 @@ pub fn model_of(r: &RigParams) -> [f64; 4] {
 /// a free decay fails these.
 pub fn physical(f: &DecayFit, residual_bound: f64) -> Result<(), &'static str> {
     let (sigma, _) = f.sigma();
-    if !(f.on.zeta > 0.0 && f.off.zeta > 0.0) {
+    let positive = |w: f64| w.is_finite() && w > 0.0;
+    if !(positive(f.on.omega) && positive(f.off.omega)) {
+        Err("a natural frequency is not positive")
+    } else if !(f.on.zeta > 0.0 && f.off.zeta > 0.0) {
         Err("a damping ratio is not positive")
     } else if f.off.omega >= f.on.omega {
         Err("f_off is not below f_on")

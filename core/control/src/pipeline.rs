@@ -113,6 +113,10 @@ pub struct Pipeline {
     thermal: ThermalGuard,
     /// What the base is doing (a forcing, its frequency).
     base: BaseWatch,
+    /// The model's switching crossover and the frequency where its benefit fades to three
+    /// margins (computed once: the rig and the margin are not run-time parameters), Hz.
+    crossover_hz: f64,
+    upper_hz: f64,
     /// The band of steady forcing frequencies where switching helps, Hz.
     forced_band_hz: (f64, f64),
 }
@@ -130,18 +134,17 @@ fn base_watch(rig: &RigParams, dt: f64, noise: Noise) -> BaseWatch {
 
 /// The steady forcing frequencies where the residual law acts (docs/forcing.md): from the
 /// crossover, where switching stops making the rig worse, times `1 + margin`, up to where
-/// the model says its benefit has fallen to `3 margin`, and no higher than where a quarter
-/// period (the law switches four times a period) is one and a half minimum dwells: above,
-/// the dwell makes every switch late, which is the delay of App. D.
-fn forced_band_hz(rig: &RigParams, margin: f64, min_dwell_s: f64) -> (f64, f64) {
-    let lo = rig_model::studies::switching_crossover_hz(rig) * (1.0 + margin);
-    let model = rig_model::studies::switching_upper_hz(rig, 1.0 - 3.0 * margin);
+/// the model says its benefit has fallen to `3 margin` (`upper_hz`), and no higher than
+/// where a quarter period (the law switches four times a period) is one and a half minimum
+/// dwells: above, the dwell makes every switch late, which is the delay of App. D.
+fn forced_band_hz(crossover_hz: f64, upper_hz: f64, margin: f64, min_dwell_s: f64) -> (f64, f64) {
+    let lo = crossover_hz * (1.0 + margin);
     let dwell = if min_dwell_s > 0.0 {
         1.0 / (6.0 * min_dwell_s)
     } else {
         f64::INFINITY
     };
-    (lo, model.min(dwell).max(lo))
+    (lo, upper_hz.min(dwell).max(lo))
 }
 
 /// Residual decays longer than this are identified in parts, s.
@@ -179,11 +182,12 @@ impl Pipeline {
             splitter: Splitter::new(cfg.timing.rate_hz, MAX_DECAY_S),
             thermal: ThermalGuard::new(&cfg.coil, thermal_max_dt_s(&cfg)),
             base: base_watch(&rig, dt, Noise::configured(&cfg)),
-            forced_band_hz: forced_band_hz(
+            crossover_hz: rig_model::studies::switching_crossover_hz(&rig),
+            upper_hz: rig_model::studies::switching_upper_hz(
                 &rig,
-                cfg.residual.forcing_margin,
-                cfg.residual.min_dwell_s,
+                1.0 - 3.0 * cfg.residual.forcing_margin,
             ),
+            forced_band_hz: (0.0, 0.0),
             rig,
             cfg: Box::new(cfg),
         };
@@ -206,8 +210,19 @@ impl Pipeline {
             }
             _ => Thresholds::configured(c),
         };
+        // The base watch is made anew only when what it is tuned to changed (the sample
+        // period, the noise): a run-time parameter must not make it forget a forcing.
         let noise = self.tuned_noise.unwrap_or(Noise::configured(c));
-        self.base = base_watch(&self.rig, dt, noise);
+        let watch = base_watch(&self.rig, dt, noise);
+        if !self.base.same_setup(&watch) {
+            self.base = watch;
+        }
+        self.forced_band_hz = forced_band_hz(
+            self.crossover_hz,
+            self.upper_hz,
+            c.residual.forcing_margin,
+            c.residual.min_dwell_s,
+        );
         let noise_band = c.residual.noise_hysteresis_factor * self.thresholds.amp_noise_m;
         self.law = Law::new(c, noise_band);
         self.monitor.configure(&c.monitor);

@@ -44,7 +44,7 @@ impl core::fmt::Display for Refusal {
         match self {
             Refusal::Busy(s) => write!(
                 f,
-                "refused: a shock is being handled (stage {s}); try again when it has settled"
+                "refused: a shock or a base vibration is being handled (stage {s}); try again when it has settled, or disarm first"
             ),
             Refusal::Faulted(c) => write!(f, "refused: fault {c} is latched; `rigctl reset` first"),
             Refusal::NotAllowed(why) => write!(f, "refused: {why}"),
@@ -393,6 +393,8 @@ impl StageMachine {
 
     /// A shock or residual stage in progress is abandoned (its estimates are gone).
     pub fn abandon(&mut self, rec: &mut Recorder<'_>, t_ns: u64, why: &str) {
+        // The last shock is no longer this one's (and its times may be another session's).
+        self.pulse = Pulse::default();
         if self.busy() {
             let to = self.rest_stage();
             self.set_stage(rec, to, t_ns, why);
@@ -567,8 +569,9 @@ impl StageMachine {
         if !r.forced_hold || base.loud_for_s(t) < p.rig.period_off() {
             return None;
         }
-        let since_shock = t.saturating_sub(self.pulse.end_ns.unwrap_or(0)) as f64 * 1e-9;
-        if since_shock < p.rig.period_off() {
+        // A pulse that ended "later" is another session's clock: it does not count.
+        let end = self.pulse.end_ns.filter(|&e| e <= t).unwrap_or(0);
+        if (t - end) as f64 * 1e-9 < p.rig.period_off() {
             return None;
         }
         let (lo, hi) = p.forced_band_hz;
@@ -586,9 +589,16 @@ impl StageMachine {
         if steady.is_some_and(helps) {
             return None;
         }
-        let (rough, amp) = base.current(t)?;
+        let now = base.current(t)?;
+        if now.at_most && now.freq_hz >= lo {
+            // Not known yet, and it may lie in the band.
+            return None;
+        }
+        let (rough, amp) = (now.freq_hz, now.amp_mps2);
+        // Fail closed: a forced response that cannot be computed counts as dominating.
         let dominates = |f: f64| {
-            rig_model::studies::passive_amplitude(p.rig, true, f, amp) >= 0.5 * x.motion.amp
+            let forced = rig_model::studies::passive_amplitude(p.rig, true, f, amp);
+            forced.is_nan() || forced >= 0.5 * x.motion.amp
         };
         match steady {
             Some(f) => dominates(f).then_some(f),
@@ -701,7 +711,7 @@ impl StageMachine {
             self.quiet_since = None;
         }
         // Under a forcing the stage goes on as long as the base does (the timer counts from
-        // when the base was last quiet).
+        // when the base became quiet).
         if !x.base.quiet(t) {
             self.since_ns = t;
         }

@@ -550,6 +550,10 @@ pub fn passive_amplitude(p: &RigParams, on: bool, f_hz: f64, accel_mps2: f64) ->
 /// would), from rest until the slowest section has settled (`6/(ζ ω)`, at least 40 forcing
 /// cycles); the amplitude is the largest `|z|` over the last 10 cycles.
 pub fn switched_amplitude(p: &RigParams, f_hz: f64, accel_mps2: f64) -> f64 {
+    // NaN for a frequency that is not one (and so at most 200 forcing cycles of 400 steps).
+    if !(f_hz.is_finite() && f_hz > 0.0) {
+        return f64::NAN;
+    }
     let w = 2.0 * std::f64::consts::PI * f_hz;
     let h = 1.0 / (400.0 * f_hz.max(p.f_on_hz()));
     let zeta_min = p.zeta_on().min(p.zeta_off()).max(1e-3);
