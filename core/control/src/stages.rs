@@ -44,7 +44,7 @@ impl core::fmt::Display for Refusal {
         match self {
             Refusal::Busy(s) => write!(
                 f,
-                "refused: a shock or a base vibration is being handled (stage {s}); try again when it has settled, or disarm first"
+                "refused: a shock is being handled (stage {s}, or the base keeps vibrating); try again when it has settled, or disarm first"
             ),
             Refusal::Faulted(c) => write!(f, "refused: fault {c} is latched; `rigctl reset` first"),
             Refusal::NotAllowed(why) => write!(f, "refused: {why}"),
