@@ -582,3 +582,22 @@ pub fn rig_toml(p: rig_model::Preset) -> String {
         zeta_off
     )
 }
+
+/// The maximax relative displacement of the passive rig with the coils held on (no
+/// controller, 100× real time) under plant-sim's `args`, µm: the reference every
+/// controlled run under a forcing is compared with.
+pub fn passive_on_maximax_um(name: &str, args: &[&str]) -> f64 {
+    let mut rig = Rig::new(name);
+    let mut all = vec!["--coil", "on", "--speed", "100", "--json"];
+    all.extend_from_slice(args);
+    let p = rig.plant(&all);
+    assert!(
+        rig.wait(p, Duration::from_secs(60)).success(),
+        "{}",
+        rig.logs()
+    );
+    rig.proc(p).json()["maximax"]["rel_disp_m"]
+        .as_f64()
+        .expect("maximax")
+        * 1e6
+}

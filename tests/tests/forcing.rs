@@ -73,27 +73,9 @@ fn controlled_env(
 
 /// The same scenario on the passive rig, coils held on (no controller, 100× real time).
 fn passive_on_um(name: &str, preset: Preset, plant_args: &[&str]) -> f64 {
-    let mut rig = Rig::new(name);
-    let mut args = vec![
-        "--coil",
-        "on",
-        "--speed",
-        "100",
-        "--json",
-        "--preset",
-        preset.name(),
-    ];
+    let mut args = vec!["--preset", preset.name()];
     args.extend_from_slice(plant_args);
-    let p = rig.plant(&args);
-    assert!(
-        rig.wait(p, Duration::from_secs(60)).success(),
-        "{}",
-        rig.logs()
-    );
-    rig.proc(p).json()["maximax"]["rel_disp_m"]
-        .as_f64()
-        .unwrap()
-        * 1e6
+    rig_tests::passive_on_maximax_um(name, &args)
 }
 
 /// The controlled run against the passive stiff rig: no fault, at most `limit` times its

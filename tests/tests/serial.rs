@@ -163,14 +163,8 @@ fn a_sine_dwell_over_serial_is_held_stiff_below_the_crossover_and_damped_at_f_on
             "--duration",
             "3",
         ];
-        let mut passive = Rig::new(&format!("serial_sine_on{}", &f[..2]));
-        let mut args = vec!["--coil", "on", "--speed", "100", "--json"];
-        args.extend_from_slice(&dwell);
-        let p = passive.plant(&args);
-        assert!(passive.wait(p, Duration::from_secs(60)).success());
-        let on = passive.proc(p).json()["maximax"]["rel_disp_m"]
-            .as_f64()
-            .unwrap();
+        let on =
+            rig_tests::passive_on_maximax_um(&format!("serial_sine_on{}", &f[..2]), &dwell) * 1e-6;
         with_retries(&format!("serial_sine{}", &f[..2]), |name| {
             let mut rig = Rig::new(name);
             rig.rigd(&["--arm", "--mode", "residual"]);

@@ -212,7 +212,7 @@ impl Pipeline {
         };
         // The base watch is made anew only when what it is tuned to changed (the sample
         // period, the noise): a run-time parameter must not make it forget a forcing.
-        let noise = self.tuned_noise.unwrap_or(Noise::configured(c));
+        let noise = self.noise();
         let watch = base_watch(&self.rig, dt, noise);
         if !self.base.same_setup(&watch) {
             self.base = watch;
@@ -228,6 +228,11 @@ impl Pipeline {
         self.monitor.configure(&c.monitor);
         self.stages.configure(&c.safety);
         self.thermal.configure(&c.coil, thermal_max_dt_s(c));
+    }
+
+    /// The sensor noise in force: measured at rest, or the configured one until then.
+    fn noise(&self) -> Noise {
+        self.tuned_noise.unwrap_or(Noise::configured(&self.cfg))
     }
 
     /// Processes one sample into `out`.
@@ -282,7 +287,7 @@ impl Pipeline {
             self.identified.flags |= ident_flags::LAST_FIT_FAILED;
             return;
         };
-        let noise = self.tuned_noise.unwrap_or(Noise::configured(&self.cfg));
+        let noise = self.noise();
         let bound = crate::identify::RESIDUAL_SIGMAS
             * noise.mass_mps2.max(self.cfg.estimator.accel_noise_mps2);
         if crate::identify::physical(f, bound).is_err() {
@@ -456,7 +461,7 @@ impl Pipeline {
     /// for the real period (control timing is sample time, so this is what counts).
     fn use_source_rate(&mut self, period_ns: u64, out: &mut Outcome) {
         let dt = period_ns as f64 * 1e-9;
-        let noise = self.tuned_noise.unwrap_or(Noise::configured(&self.cfg));
+        let noise = self.noise();
         self.est = Estimator::with_noise(&self.cfg, dt, noise);
         self.rebuild(dt);
         let (t, configured) = (self.intake.last_t_ns(), self.cfg.timing.rate_hz);
