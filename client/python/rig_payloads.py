@@ -14,7 +14,7 @@ EVENT_TEXT_LEN = 128
 
 
 class AccelSample(ctypes.Structure):
-    """rig.AccelSample.v2"""
+    """rig.AccelSample.v3"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("t_ns", ctypes.c_uint64),
@@ -27,7 +27,7 @@ class AccelSample(ctypes.Structure):
 
 
 class CoilCommand(ctypes.Structure):
-    """rig.CoilCommand.v2"""
+    """rig.CoilCommand.v3"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("answers_seq", ctypes.c_uint64),
@@ -42,7 +42,7 @@ class CoilCommand(ctypes.Structure):
 
 
 class Telemetry(ctypes.Structure):
-    """rig.Telemetry.v2"""
+    """rig.Telemetry.v3"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("t_ns", ctypes.c_uint64),
@@ -74,7 +74,7 @@ class Telemetry(ctypes.Structure):
 
 
 class Event(ctypes.Structure):
-    """rig.Event.v2"""
+    """rig.Event.v3"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("sample_seq", ctypes.c_uint64),
@@ -93,7 +93,7 @@ class Event(ctypes.Structure):
 
 
 class RigStatus(ctypes.Structure):
-    """rig.RigStatus.v2"""
+    """rig.RigStatus.v3"""
     _fields_ = [
         ("last_seq", ctypes.c_uint64),
         ("last_t_ns", ctypes.c_uint64),
@@ -137,11 +137,13 @@ class RigStatus(ctypes.Structure):
         ("ident_flags", ctypes.c_uint32),
         ("thermal_state", ctypes.c_uint32),
         ("ident_refused", ctypes.c_uint32),
+        ("sensor_health", ctypes.c_uint32),
+        ("_pad", ctypes.c_uint32),
     ]
 
 
 class SimTruth(ctypes.Structure):
-    """rig.SimTruth.v2"""
+    """rig.SimTruth.v3"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("t_ns", ctypes.c_uint64),
@@ -164,7 +166,7 @@ class SimTruth(ctypes.Structure):
 
 
 class DaqStatus(ctypes.Structure):
-    """rig.DaqStatus.v2"""
+    """rig.DaqStatus.v3"""
     _fields_ = [
         ("seq", ctypes.c_uint64),
         ("mono_ns", ctypes.c_uint64),

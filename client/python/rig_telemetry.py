@@ -49,8 +49,8 @@ def main() -> int:
         .create(iox2.ServiceType.Ipc)
     )
     try:
-        tel = open_subscriber(node, a.rig, "telemetry", typed(rp.Telemetry, "rig.Telemetry.v2"))
-        ev = open_subscriber(node, a.rig, "events", typed(rp.Event, "rig.Event.v2"))
+        tel = open_subscriber(node, a.rig, "telemetry", typed(rp.Telemetry, "rig.Telemetry.v3"))
+        ev = open_subscriber(node, a.rig, "events", typed(rp.Event, "rig.Event.v3"))
     except Exception as e:  # iceoryx2 raises its own exception types per failure
         print(f"rig_telemetry: rigd is not running on rig {a.rig!r}: {e}", file=sys.stderr)
         return 2

@@ -15,7 +15,9 @@ pub mod serve;
 pub mod trigger;
 
 use rig_protocol::realtime::flags as rt;
-use rig_protocol::{CoilState, FaultCode, Mode, RigStatus, Stage, ident_flags};
+use rig_protocol::{
+    CoilState, FaultCode, Mode, RigStatus, SensorHealth, Stage, ident_flags, sensor_health,
+};
 use serde_json::{Value, json};
 
 fn name<T: Copy>(v: Option<T>, f: fn(T) -> &'static str) -> &'static str {
@@ -36,6 +38,7 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
     format!(
         "rig {rig}: stage {stage}, mode {mode}, armed {}, coils {coil}, fault {fault}\n\
          samples {} ({:.1} Hz){}, lost {}, rejected {}, switches {}, events {}\n\
+         sensors: base {}, mass {}\n\
          σ {:.3}, ζ_eq theory {:.3}, live {:.3}\n\
          actuation delay in use {:.2} ms ({margin} the stability limit {:.2} ms), measured from the coil read-back {:.2} ms\n\
          coil temperature {}, {:.2} W per coil\n\
@@ -53,6 +56,8 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         s.rejected_samples,
         s.switch_count,
         s.events,
+        sensors(s).0,
+        sensors(s).1,
         s.sigma,
         s.zeta_eq_theory,
         s.zeta_eq_live,
@@ -66,6 +71,20 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         s.uptime_s,
         realtime_text(s.realtime)
     ) + &identified_text(s)
+}
+
+/// Each channel's health by name, (base, mass).
+fn sensors(s: &RigStatus) -> (&'static str, &'static str) {
+    let (base, mass) = sensor_health::unpack(s.sensor_health);
+    (
+        name(base, SensorHealth::as_str),
+        name(mass, SensorHealth::as_str),
+    )
+}
+
+fn sensors_json(s: &RigStatus) -> Value {
+    let (base, mass) = sensors(s);
+    json!({ "base": base, "mass": mass })
 }
 
 /// The online identification's line (and the mismatch), empty until a decay was fitted.
@@ -140,6 +159,12 @@ fn realtime_text(bits: u32) -> String {
 
 /// rigd's status as JSON.
 pub fn status_json(rig: &str, s: &RigStatus) -> Value {
+    let mut v = status_json_core(rig, s);
+    v["sensors"] = sensors_json(s);
+    v
+}
+
+fn status_json_core(rig: &str, s: &RigStatus) -> Value {
     json!({
         "rig": rig,
         "stage": name(Stage::from_u32(s.stage), Stage::as_str),

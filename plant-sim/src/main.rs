@@ -130,15 +130,24 @@ struct RunArgs {
     /// Sensor noise, g rms (default 0.003); 0 for none.
     #[arg(long)]
     noise: Option<f64>,
+    /// The accelerometers' measurement range, g (both channels): they clip there, flagged
+    /// saturated, like real ones (default: the ADC's full scale, 10.7 g). Give rigd the same
+    /// range in [calibration_base] / [calibration_mass] full_scale_g.
+    #[arg(long, value_name = "G")]
+    full_scale_g: Option<f64>,
     /// Offset at the mass channel's ADC input, V (the controller must remove it).
     #[arg(long)]
     mass_offset: Option<f64>,
     /// Seed of the sensor noise.
     #[arg(long)]
     seed: Option<u64>,
-    /// Fault to inject, KIND@T[+DURATION], repeatable: drop, nan, saturate, freeze, stall
-    /// (wall-clock pause), crash (exit at T without a word).
-    #[arg(long = "fault", value_name = "KIND@T[+DUR]")]
+    /// Fault to inject, KIND[:CHANNEL]@T[+DURATION][*FACTOR], repeatable: drop, stall
+    /// (wall-clock pause), crash (exit at T without a word), and the sensor faults, on the
+    /// base or mass channel or (no channel) both: nan (mass only by default), saturate (the
+    /// rail, flagged), freeze (holds its value, a tenth of the noise left), stuck (an exact
+    /// constant), noise (the noise times FACTOR). E.g. freeze:mass@0.4+0.3,
+    /// noise:base@0.5+1*8.
+    #[arg(long = "fault", value_name = "KIND[:CH]@T[+DUR][*K]")]
     faults: Vec<Fault>,
     /// How to wait for commands in lock-step: event (default) or busy.
     #[arg(long, default_value = "event")]
@@ -251,6 +260,9 @@ fn scenario(a: &RunArgs) -> Result<Scenario> {
     set!(coil_model, a.coil_model.clone());
     set!(actuation_delay_s, a.delay);
     set!(noise_g_rms, a.noise);
+    if a.full_scale_g.is_some() {
+        sc.full_scale_g = a.full_scale_g;
+    }
     set!(mass_offset_v, a.mass_offset);
     set!(seed, a.seed);
     sc.faults.extend(a.faults.iter().copied());

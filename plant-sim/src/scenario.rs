@@ -20,6 +20,21 @@ pub struct Fault {
     /// How long it lasts, s (simulation time; wall time for `stall`). 0 = one sample.
     #[serde(default)]
     pub duration_s: f64,
+    /// The accelerometer channel it takes (sensor faults: nan, saturate, freeze, stuck,
+    /// noise). Unset: both channels, but the mass channel only for `nan`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub channel: Option<Channel>,
+    /// `noise`: the factor the channel's noise is multiplied by.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub factor: Option<f64>,
+}
+
+/// An accelerometer channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Channel {
+    Base,
+    Mass,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -27,37 +42,105 @@ pub struct Fault {
 pub enum FaultKind {
     /// Samples are not published (their sequence numbers are skipped).
     Drop,
-    /// The mass channel reads NaN.
+    /// The channel reads NaN (the mass channel unless one is given).
     Nan,
-    /// Both channels read full scale with the saturation flags set.
+    /// The channel reads its rail in the direction of the true acceleration, flagged
+    /// saturated (a conditioner overload).
     Saturate,
-    /// Both channels repeat their last reading.
+    /// The channel holds its last value; only the electronics' own noise (a tenth of the
+    /// sensor's) still moves it.
     Freeze,
+    /// The channel repeats its last reading exactly (a dead channel, a DAQ repeating a
+    /// value).
+    Stuck,
+    /// The channel's noise is multiplied by the factor `*K` (a loose cable).
+    Noise,
     /// The plant stops publishing (wall-clock duration), then carries on.
     Stall,
     /// The simulator exits without a word, as if it crashed (stops at `at_s`).
     Crash,
 }
 
+impl FaultKind {
+    /// Whether it takes an accelerometer channel.
+    pub fn is_sensor(self) -> bool {
+        matches!(
+            self,
+            FaultKind::Nan
+                | FaultKind::Saturate
+                | FaultKind::Freeze
+                | FaultKind::Stuck
+                | FaultKind::Noise
+        )
+    }
+}
+
+impl Fault {
+    /// Whether it takes `channel`.
+    pub fn takes(&self, channel: Channel) -> bool {
+        match self.channel {
+            Some(c) => c == channel,
+            None => self.kind != FaultKind::Nan || channel == Channel::Mass,
+        }
+    }
+}
+
 impl std::str::FromStr for Fault {
     type Err = String;
-    /// `KIND@T[+DUR]`, e.g. `stall@0.5+1.0`, `nan@0.3`, `drop@0.4+0.01`.
+    /// `KIND[:CHANNEL]@T[+DUR][*K]`, e.g. `stall@0.5+1.0`, `nan@0.3`, `freeze:mass@0.4+0.3`,
+    /// `noise:base@0.5+1*5`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let (kind, rest) = s
+        let (head, rest) = s
             .split_once('@')
-            .ok_or_else(|| format!("{s:?}: a fault is KIND@T[+DURATION]"))?;
+            .ok_or_else(|| format!("{s:?}: a fault is KIND[:CHANNEL]@T[+DURATION][*FACTOR]"))?;
+        let (kind, channel) = match head.split_once(':') {
+            Some((k, c)) => (k, Some(c)),
+            None => (head, None),
+        };
         let kind = match kind {
             "drop" => FaultKind::Drop,
             "nan" => FaultKind::Nan,
             "saturate" => FaultKind::Saturate,
             "freeze" => FaultKind::Freeze,
+            "stuck" => FaultKind::Stuck,
+            "noise" => FaultKind::Noise,
             "stall" => FaultKind::Stall,
             "crash" => FaultKind::Crash,
             k => {
                 return Err(format!(
-                    "{k:?}: fault kinds are drop, nan, saturate, freeze, stall, crash"
+                    "{k:?}: fault kinds are drop, nan, saturate, freeze, stuck, noise, stall, crash"
                 ));
             }
+        };
+        let channel = match channel {
+            None => None,
+            Some("base") => Some(Channel::Base),
+            Some("mass") => Some(Channel::Mass),
+            Some(c) => return Err(format!("{s:?}: {c:?} is no channel: base or mass")),
+        };
+        if channel.is_some() && !kind.is_sensor() {
+            return Err(format!(
+                "{s:?}: only sensor faults (nan, saturate, freeze, stuck, noise) take a channel"
+            ));
+        }
+        let (rest, factor) = match rest.split_once('*') {
+            Some((r, k)) => (r, Some(k)),
+            None => (rest, None),
+        };
+        let factor = match (kind, factor) {
+            (FaultKind::Noise, Some(k)) => Some(
+                k.parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite() && (1.0..=1000.0).contains(v))
+                    .ok_or_else(|| format!("{s:?}: {k:?} is no noise factor in [1, 1000]"))?,
+            ),
+            (FaultKind::Noise, None) => {
+                return Err(format!(
+                    "{s:?}: a noise fault needs its factor, e.g. noise:base@0.5+1*5"
+                ));
+            }
+            (_, Some(_)) => return Err(format!("{s:?}: only a noise fault takes *FACTOR")),
+            (_, None) => None,
         };
         let (at, dur) = match rest.split_once('+') {
             Some((a, d)) => (a, d),
@@ -73,6 +156,8 @@ impl std::str::FromStr for Fault {
             kind,
             at_s: num(at)?,
             duration_s: num(dur)?,
+            channel,
+            factor,
         })
     }
 }
@@ -135,6 +220,9 @@ pub struct Scenario {
     pub mass_offset_v: f64,
     /// True offset at the ADC input of the base channel, V.
     pub base_offset_v: f64,
+    /// The accelerometers' measurement range, g (both channels; unset: the ADC's full scale,
+    /// 10.7 g on the mass channel): they clip there, flagged saturated, like real ones.
+    pub full_scale_g: Option<f64>,
     /// Seed of the noise.
     pub seed: u64,
     pub faults: Vec<Fault>,
@@ -165,6 +253,7 @@ impl Default for Scenario {
             noise_g_rms: 0.003,
             mass_offset_v: 0.0,
             base_offset_v: 0.0,
+            full_scale_g: None,
             seed: 1,
             faults: Vec::new(),
         }
@@ -281,6 +370,11 @@ impl Scenario {
         }
         if !(0.0..=1.0).contains(&self.noise_g_rms) {
             bail!("noise = {} g rms is out of range: [0, 1]", self.noise_g_rms);
+        }
+        if let Some(g) = self.full_scale_g
+            && !(0.1..=100_000.0).contains(&g)
+        {
+            bail!("full scale = {g} g is out of range: [0.1, 100000]");
         }
         if let Some(f) = self.faults.iter().find(|f| f.at_s > self.duration_s) {
             bail!(
@@ -418,6 +512,7 @@ impl Scenario {
         ] {
             s.noise_mps2_rms = self.noise_g_rms * G;
             s.true_offset_v = off;
+            s.calibration.full_scale_g = self.full_scale_g;
         }
         (mass_sensor, base_sensor)
     }

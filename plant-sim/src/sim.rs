@@ -9,7 +9,7 @@ use rig_model::engine::Observation;
 use rig_model::sensor::{Accelerometer, Reading};
 use rig_protocol::sample_flags;
 
-use crate::scenario::{Built, Fault, FaultKind};
+use crate::scenario::{Built, Channel, Fault, FaultKind};
 use crate::summary::SummaryAcc;
 
 /// One produced sample.
@@ -44,7 +44,8 @@ pub struct SimCore {
     faults: Vec<Fault>,
     stalled: Vec<bool>,
     last: Option<(Reading, Reading)>,
-    frozen: bool,
+    /// Per channel (base, mass): the sensor fault in force (Freeze, Stuck or Noise).
+    sensor_fault: [Option<FaultKind>; 2],
     pub summary: SummaryAcc,
     last_level: f64,
     coil_on: bool,
@@ -79,7 +80,7 @@ impl SimCore {
             faults: faults.to_vec(),
             stalled: vec![false; faults.len()],
             last: None,
-            frozen: false,
+            sensor_fault: [None; 2],
             summary: SummaryAcc::new(b, onset_s, n_total as usize),
             last_level: b.initial_level,
             coil_on: b.initial_level >= 0.5,
@@ -104,9 +105,55 @@ impl SimCore {
     }
 
     fn fault_active(&self, kind: FaultKind, t: f64) -> bool {
+        self.active(kind, t).next().is_some()
+    }
+
+    /// The faults of `kind` active at `t`.
+    fn active(&self, kind: FaultKind, t: f64) -> impl Iterator<Item = &Fault> {
+        let half = 0.5 * self.dt;
         self.faults
             .iter()
-            .any(|f| f.kind == kind && t >= f.at_s && t < f.at_s + f.duration_s.max(0.5 * self.dt))
+            .filter(move |f| f.kind == kind && t >= f.at_s && t < f.at_s + f.duration_s.max(half))
+    }
+
+    /// Whether a fault of `kind` on `channel` is active at `t`.
+    fn channel_fault(&self, kind: FaultKind, channel: Channel, t: f64) -> Option<&Fault> {
+        self.active(kind, t).find(|f| f.takes(channel))
+    }
+
+    /// Starts and ends the channels' freeze, stuck and noise faults at `t`.
+    fn sensor_faults(&mut self, t: f64) {
+        for (i, channel) in [Channel::Base, Channel::Mass].into_iter().enumerate() {
+            let (now, factor) = [FaultKind::Stuck, FaultKind::Freeze, FaultKind::Noise]
+                .into_iter()
+                .find_map(|k| {
+                    self.channel_fault(k, channel, t)
+                        .map(|f| (Some(k), f.factor.unwrap_or(1.0)))
+                })
+                .unwrap_or((None, 1.0));
+            if now == self.sensor_fault[i] {
+                continue;
+            }
+            let sensor = if i == 0 {
+                &mut self.base
+            } else {
+                &mut self.mass
+            };
+            let last = self.last.map(|(b, m)| if i == 0 { b } else { m });
+            sensor.set_noise_factor(1.0);
+            if let Some(last) = last {
+                sensor.set_stuck(false, last);
+                match now {
+                    Some(FaultKind::Stuck) => sensor.set_stuck(true, last),
+                    Some(FaultKind::Freeze) => sensor.set_frozen(true, last),
+                    _ => {}
+                }
+            }
+            if now == Some(FaultKind::Noise) {
+                sensor.set_noise_factor(factor);
+            }
+            self.sensor_fault[i] = now;
+        }
     }
 
     /// Produces the next sample, or `None` when the run is over.
@@ -123,21 +170,21 @@ impl SimCore {
             self.summary
                 .coil_changed(rig_protocol::mono_ns(), self.coil_on);
         }
-        let freeze = self.fault_active(FaultKind::Freeze, t);
-        if freeze != self.frozen {
-            if let Some((b, m)) = self.last {
-                self.base.set_frozen(freeze, b);
-                self.mass.set_frozen(freeze, m);
-            }
-            self.frozen = freeze;
-        }
+        self.sensor_faults(t);
         let mut base = self.base.measure(truth.base.accel_mps2);
         let mut mass = self.mass.measure(truth.vdd);
-        if self.fault_active(FaultKind::Saturate, t) {
-            let hi = self.mass.params.calibration.count_range().1;
-            for (r, ch) in [(&mut base, &self.base), (&mut mass, &self.mass)] {
-                r.counts = hi;
-                r.accel_mps2 = ch.params.calibration.counts_to_mps2(hi);
+        for (r, sensor, channel, truth) in [
+            (&mut base, &self.base, Channel::Base, truth.base.accel_mps2),
+            (&mut mass, &self.mass, Channel::Mass, truth.vdd),
+        ] {
+            if self
+                .channel_fault(FaultKind::Saturate, channel, t)
+                .is_some()
+            {
+                // The rail the signal drives the overloaded conditioner to.
+                let (lo, hi) = sensor.params.calibration.count_range();
+                r.counts = if truth < 0.0 { lo } else { hi };
+                r.accel_mps2 = sensor.params.calibration.counts_to_mps2(r.counts);
                 r.saturated = true;
             }
         }
@@ -155,11 +202,19 @@ impl SimCore {
         if truth.coil_on() {
             flags |= sample_flags::COIL_ON;
         }
-        let mass_mps2 = if self.fault_active(FaultKind::Nan, t) {
-            f64::NAN
-        } else {
-            mass.accel_mps2
-        };
+        let nan = |c| self.channel_fault(FaultKind::Nan, c, t).is_some();
+        let (base_mps2, mass_mps2) = (
+            if nan(Channel::Base) {
+                f64::NAN
+            } else {
+                base.accel_mps2
+            },
+            if nan(Channel::Mass) {
+                f64::NAN
+            } else {
+                mass.accel_mps2
+            },
+        );
         let mut stall_s = 0.0;
         for (i, f) in self.faults.iter().enumerate() {
             if f.kind == FaultKind::Stall && !self.stalled[i] && t >= f.at_s {
@@ -179,7 +234,7 @@ impl SimCore {
             t_s: t,
             base,
             mass,
-            base_mps2: base.accel_mps2,
+            base_mps2,
             mass_mps2,
             flags,
             truth,

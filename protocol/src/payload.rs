@@ -9,7 +9,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the shared-memory payload layouts. Every payload carries it in `version`.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Fixed-capacity, NUL-padded UTF-8 text inside a payload.
 ///
@@ -139,6 +139,8 @@ u32_enum! {
         InvalidSample = 6 => "invalid-sample",
         /// Safe state commanded by the source side (rig-daq) when the board went away.
         SourceLost = 7 => "source-lost",
+        /// Safe state because an accelerometer channel is frozen or dead: the law is blind.
+        SensorFault = 8 => "sensor-fault",
     }
 }
 
@@ -201,6 +203,9 @@ u32_enum! {
         /// A coil winding's modelled temperature passed `coil.max_temperature_c` (or, as an
         /// alarm, `coil.warn_temperature_c`); the coils are de-energised.
         Thermal = 8 => "thermal",
+        /// An accelerometer channel clipped, froze, died or turned noisy (an alarm;
+        /// `value_a`: the channel, 0 base, 1 mass; `value_b`: its [`SensorHealth`]).
+        Sensor = 9 => "sensor",
     }
 }
 
@@ -258,7 +263,7 @@ pub mod sample_flags {
 
 /// One accelerometer sample: `<rig>/accel`, source (rig-daq or plant-sim) → rigd.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.AccelSample.v2")]
+#[type_name("rig.AccelSample.v3")]
 #[repr(C)]
 pub struct AccelSample {
     /// Sample sequence number from the source; consecutive samples differ by one.
@@ -279,7 +284,7 @@ pub struct AccelSample {
 
 /// One coil command: `<rig>/coil`, rigd → source. Exactly one publisher per rig.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.CoilCommand.v2")]
+#[type_name("rig.CoilCommand.v3")]
 #[repr(C)]
 pub struct CoilCommand {
     /// Command sequence number (rigd's counter).
@@ -320,11 +325,52 @@ pub mod telemetry_flags {
     pub const PREDICTED: u32 = 1 << 2;
     /// The controller is armed.
     pub const ARMED: u32 = 1 << 3;
+    /// A channel of the sample was clipped (at its full scale, or flagged saturated): the
+    /// estimator ran on its model without that channel's measurement.
+    pub const CLIPPED: u32 = 1 << 4;
+    /// A channel is frozen or dead: the coils are in the safe state while it lasts.
+    pub const SENSOR_BLIND: u32 = 1 << 5;
+}
+
+u32_enum! {
+    /// Health of one accelerometer channel, as rigd judges it from the samples.
+    SensorHealth {
+        /// Nothing wrong seen (or not yet judged: the noise floor is not measured).
+        Ok = 0 => "ok",
+        /// At its full scale (or flagged saturated), within the ride-through bound.
+        Clipped = 1 => "clipped",
+        /// Its noise fell far below the floor the auto-zero measured: it no longer follows
+        /// the motion.
+        Frozen = 2 => "frozen",
+        /// It reads an exact constant, or stayed at its rail past the ride-through bound.
+        Dead = 3 => "dead",
+        /// Its noise rose far above the measured floor (a loose cable, a ground loop).
+        Noisy = 4 => "noisy",
+    }
+}
+
+/// [`RigStatus::sensor_health`]: the base channel's [`SensorHealth`] in bits 0-7, the mass
+/// channel's in bits 8-15.
+pub mod sensor_health {
+    use super::SensorHealth;
+
+    /// Packs the two channels' health.
+    pub fn pack(base: SensorHealth, mass: SensorHealth) -> u32 {
+        base as u32 | (mass as u32) << 8
+    }
+
+    /// Unpacks (base, mass); a value this build does not know reads as `None`.
+    pub fn unpack(v: u32) -> (Option<SensorHealth>, Option<SensorHealth>) {
+        (
+            SensorHealth::from_u32(v & 0xff),
+            SensorHealth::from_u32((v >> 8) & 0xff),
+        )
+    }
 }
 
 /// Per-sample controller state: `<rig>/telemetry`, rigd → rigctl and recorders.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.Telemetry.v2")]
+#[type_name("rig.Telemetry.v3")]
 #[repr(C)]
 pub struct Telemetry {
     /// Sequence number of the sample this row describes.
@@ -386,7 +432,7 @@ pub const EVENT_TEXT_LEN: usize = 128;
 
 /// A stage change, switch, alarm or fault: `<rig>/events` (with history), rigd → rigctl.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rig.Event.v2")]
+#[type_name("rig.Event.v3")]
 #[repr(C)]
 pub struct Event {
     /// Event sequence number (rigd's counter, from 0).
@@ -449,7 +495,7 @@ impl Default for Event {
 
 /// Snapshot of the controller: `<rig>/status` (history 1) and inside every [`ControlResponse`].
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.RigStatus.v2")]
+#[type_name("rig.RigStatus.v3")]
 #[repr(C)]
 pub struct RigStatus {
     /// Sequence number of the last sample processed.
@@ -542,6 +588,10 @@ pub struct RigStatus {
     /// f_off ≥ f_on, or a residual past the bound): a forced response taken for a free
     /// decay (this was padding before; 0 from an older rigd).
     pub ident_refused: u32,
+    /// Each accelerometer channel's health: [`sensor_health::pack`].
+    pub sensor_health: u32,
+    /// Explicit padding (reserved, 0).
+    pub _pad: u32,
 }
 
 /// Capacity of [`ControlRequest::key`], bytes.
@@ -551,7 +601,7 @@ pub const CONTROL_MESSAGE_LEN: usize = 160;
 
 /// An operator command: `<rig>/control` request, rigctl → rigd.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rig.ControlRequest.v2")]
+#[type_name("rig.ControlRequest.v3")]
 #[repr(C)]
 pub struct ControlRequest {
     /// Client-chosen id, echoed in the response.
@@ -587,7 +637,7 @@ impl ControlRequest {
 
 /// The answer to a [`ControlRequest`]: `<rig>/control` response, rigd → rigctl.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("rig.ControlResponse.v2")]
+#[type_name("rig.ControlResponse.v3")]
 #[repr(C)]
 pub struct ControlResponse {
     /// The request's id.
@@ -619,7 +669,7 @@ impl Default for ControlResponse {
 
 /// Simulator ground truth for one sample: `<rig>/truth`, plant-sim → tests and rigctl.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.SimTruth.v2")]
+#[type_name("rig.SimTruth.v3")]
 #[repr(C)]
 pub struct SimTruth {
     /// Sequence number of the sample published at the same instant.
@@ -660,7 +710,7 @@ pub struct SimTruth {
 
 /// Serial link counters of rig-daq: `<rig>/daq_status` (history 1), rig-daq → rigctl, tests.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("rig.DaqStatus.v2")]
+#[type_name("rig.DaqStatus.v3")]
 #[repr(C)]
 pub struct DaqStatus {
     /// Status message counter.
@@ -761,7 +811,8 @@ mod tests {
 
     #[test]
     fn status_and_control_layout() {
-        assert_eq!(size_of::<RigStatus>(), 288);
+        assert_eq!(size_of::<RigStatus>(), 296);
+        assert_eq!(offset_of!(RigStatus, sensor_health), 288);
         assert_eq!(offset_of!(RigStatus, realtime), 164);
         assert_eq!(offset_of!(RigStatus, ident_f_on_hz), 168);
         assert_eq!(offset_of!(RigStatus, coil_temperature_c), 248);
@@ -776,11 +827,11 @@ mod tests {
         assert_eq!(size_of::<ControlRequest>(), 80);
         assert_eq!(offset_of!(ControlRequest, op), 20);
         assert_eq!(offset_of!(ControlRequest, key), 32);
-        assert_eq!(size_of::<ControlResponse>(), 472);
+        assert_eq!(size_of::<ControlResponse>(), 480);
         assert_eq!(offset_of!(ControlResponse, status), 16);
-        assert_eq!(offset_of!(ControlResponse, version), 304);
-        assert_eq!(offset_of!(ControlResponse, error), 308);
-        assert_eq!(offset_of!(ControlResponse, message), 312);
+        assert_eq!(offset_of!(ControlResponse, version), 312);
+        assert_eq!(offset_of!(ControlResponse, error), 316);
+        assert_eq!(offset_of!(ControlResponse, message), 320);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! samples never reach the law, the accelerometers' offsets and noise are measured over the
 //! first samples at rest (auto-zero), and the thresholds follow the measured noise.
 
-use rig_protocol::{FaultCode, sample_flags};
+use rig_protocol::FaultCode;
 
 use crate::config::{ConditioningConfig, Config};
 use crate::estimator::Noise;
@@ -149,12 +149,13 @@ impl Conditioner {
         }
     }
 
-    /// NaN, saturation and implausible values never reach the law.
+    /// NaN and implausible values never reach the law. (A clipped channel, at its full
+    /// scale or flagged saturated, is valid: the pipeline rides it through,
+    /// [`crate::health`].)
     #[inline]
     pub fn is_valid(s: &SampleIn, c: &ConditioningConfig) -> bool {
         s.base_accel_mps2.is_finite()
             && s.mass_accel_mps2.is_finite()
-            && s.flags & (sample_flags::BASE_SATURATED | sample_flags::MASS_SATURATED) == 0
             && s.base_accel_mps2.abs() <= c.max_abs_accel_mps2
             && s.mass_accel_mps2.abs() <= c.max_abs_accel_mps2
     }
@@ -317,6 +318,7 @@ impl Thresholds {
 mod tests {
     use super::*;
     use rig_model::sensor::Rng;
+    use rig_protocol::sample_flags;
 
     /// The default 50 ms window at 10 kHz.
     const WINDOW: u64 = 500;
@@ -403,7 +405,10 @@ mod tests {
         assert!(!Conditioner::is_valid(&sample(0.0, 501.0), &cfg));
         let mut saturated = sample(0.0, 0.0);
         saturated.flags = sample_flags::MASS_SATURATED;
-        assert!(!Conditioner::is_valid(&saturated, &cfg));
+        assert!(
+            Conditioner::is_valid(&saturated, &cfg),
+            "a clip is ridden through, not refused"
+        );
         let mut c = Conditioner::new(&cfg);
         assert!(c.reject(&cfg).is_none());
         c.accept();

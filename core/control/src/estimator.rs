@@ -463,8 +463,26 @@ impl Estimator {
     /// One valid sample (offsets already removed).
     #[inline]
     pub fn update(&mut self, base_accel: f64, mass_accel: f64, coil_on: bool) -> Estimate {
+        self.update_partial(base_accel, Some(mass_accel), coil_on)
+    }
+
+    /// One sample whose mass channel may be clipped (`None`): the observer then runs on its
+    /// model without the measurement update, and the integrators take the acceleration the
+    /// model predicts for the mass. (A clipped base channel gives its rail as the input:
+    /// the true value lies beyond it, and the rail is the nearest value the reading allows.)
+    #[inline]
+    pub fn update_partial(
+        &mut self,
+        base_accel: f64,
+        mass_accel: Option<f64>,
+        coil_on: bool,
+    ) -> Estimate {
         let (xi, xid) = self.base.step(base_accel);
-        let (z, zd) = self.observer.step(base_accel, mass_accel, coil_on);
+        let (z, zd) = match mass_accel {
+            Some(y) => self.observer.step(base_accel, y, coil_on),
+            None => self.observer.predict(base_accel, coil_on),
+        };
+        let mass_accel = mass_accel.unwrap_or_else(|| self.observer.expected_accel(coil_on));
         let (v, vd, z, zd, z_travel) = match self.kind {
             EstimatorKind::Observer => (z + xi, zd + xid, z, zd, z),
             EstimatorKind::Integrator => {
@@ -627,6 +645,33 @@ mod tests {
         assert_eq!(on.omega, rig.omega_on());
         assert_eq!(off.omega, rig.omega_off());
         assert!(on.energy > off.energy, "the stiffer spring holds more");
+    }
+
+    /// A mass channel clipped for a tenth of a period: the model carries the free vibration
+    /// on, and the estimate is as good as the unclipped one's when the channel is back.
+    #[test]
+    fn a_clipped_mass_channel_is_carried_on_by_the_model() {
+        let cfg = config();
+        let dt = 1e-4;
+        let (k, c) = cfg.rig.params().k_c(true);
+        let m = cfg.rig.mass_kg;
+        let prop = Propagator::new(k, c, m, dt);
+        let mut x = Vector2::new(2e-3, 0.0);
+        let mut est = Estimator::new(&cfg, dt);
+        let mut worst: f64 = 0.0;
+        for i in 0..6000 {
+            x = prop.step(x, 0.0, 0.0);
+            let accel = -(k * x[0] + c * x[1]) / m;
+            let clipped = (3000..3056).contains(&i);
+            let e = est.update_partial(0.0, (!clipped).then_some(accel), true);
+            if i > 1000 {
+                worst = worst.max((e.z - x[0]).abs());
+            }
+            if clipped {
+                assert!((e.mass_accel - accel).abs() < 0.01 * accel.abs().max(1.0));
+            }
+        }
+        assert!(worst < 2e-6, "worst error {worst}");
     }
 
     #[test]

@@ -11,6 +11,7 @@ pub mod decayfit;
 pub mod delay;
 pub mod estimator;
 pub mod forcing;
+pub mod health;
 pub mod identify;
 pub mod intake;
 pub mod law;

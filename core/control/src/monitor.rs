@@ -45,7 +45,9 @@ impl Trip {
                 "energy grew every half cycle (switching delay past the stability limit, or an inverted law)"
             }
             FaultCode::SwitchRate => "too many switches per period (chatter or delay)",
-            FaultCode::InvalidSamples => "too many invalid samples in a row",
+            FaultCode::InvalidSamples => {
+                "too many invalid samples in a row (NaN, implausible, or clipped past the ride-through bound)"
+            }
             FaultCode::Amplitude => "displacement left the rattle space",
             FaultCode::Thermal => "coil winding above its maximum temperature (°C)",
             _ => "fault",

@@ -133,6 +133,8 @@ pub struct Status {
     pub samples_flowing: bool,
     pub identified: Identified,
     pub thermal: Thermal,
+    /// Each accelerometer channel's health: [base, mass].
+    pub sensors: [rig_protocol::SensorHealth; 2],
 }
 
 /// The rig as the residual decays identify it (all zero until a decay was fitted).

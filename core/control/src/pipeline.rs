@@ -5,7 +5,8 @@
 
 use rig_model::RigParams;
 use rig_protocol::{
-    CoilState, CommandReason, EventKind, FaultCode, Stage, ident_flags, telemetry_flags,
+    CoilState, CommandReason, EventKind, FaultCode, SensorHealth, Stage, ident_flags, sample_flags,
+    telemetry_flags,
 };
 
 use crate::condition::{Conditioner, Thresholds, Zeroed};
@@ -14,6 +15,7 @@ use crate::decayfit::DecayFit;
 use crate::delay::Delay;
 use crate::estimator::{Estimate, Estimator, Motion, Noise, Springs};
 use crate::forcing::BaseWatch;
+use crate::health::{self, ChannelWatch, Clip};
 use crate::identify::Splitter;
 use crate::intake::{Arrival, Intake, SampleIn};
 use crate::law::Law;
@@ -119,7 +121,14 @@ pub struct Pipeline {
     upper_hz: f64,
     /// The band of steady forcing frequencies where switching helps, Hz.
     forced_band_hz: (f64, f64),
+    /// The accelerometer channels' health: [base, mass].
+    sensors: [ChannelWatch; 2],
 }
+
+/// The channels' names, in the order of [`Pipeline`]'s `sensors`.
+const CHANNELS: [&str; 2] = ["base", "mass"];
+/// The source's saturation flags, in the same order.
+const SATURATED: [u32; 2] = [sample_flags::BASE_SATURATED, sample_flags::MASS_SATURATED];
 
 /// The base watch for the rig's band: up to three times `f_on` (and at least 50 Hz), quiet
 /// once a period of the soft rig has passed without forcing.
@@ -188,6 +197,10 @@ impl Pipeline {
                 1.0 - 3.0 * cfg.residual.forcing_margin,
             ),
             forced_band_hz: (0.0, 0.0),
+            sensors: [
+                ChannelWatch::new(&cfg.calibration_base, 1, health::MIN_BLOCK),
+                ChannelWatch::new(&cfg.calibration_mass, 1, health::MIN_BLOCK),
+            ],
             rig,
             cfg: Box::new(cfg),
         };
@@ -228,6 +241,17 @@ impl Pipeline {
         self.monitor.configure(&c.monitor);
         self.stages.configure(&c.safety);
         self.thermal.configure(&c.coil, thermal_max_dt_s(c));
+        let t_on = self.rig.period_on();
+        let block = health::block_samples(t_on, dt);
+        for (w, cal) in self
+            .sensors
+            .iter_mut()
+            .zip([&c.calibration_base, &c.calibration_mass])
+        {
+            let fs = cal.full_scale_mps2();
+            let bound_s = health::clip_bound_s(t_on, c.monitor.max_displacement_m, fs);
+            w.configure(cal, (bound_s / dt) as u32, block);
+        }
     }
 
     /// The sensor noise in force: measured at rest, or the configured one until then.
@@ -250,24 +274,42 @@ impl Pipeline {
         self.measure_delay(s, out);
         let acting = self.delay.acting(s.flags);
         let valid = Conditioner::is_valid(s, &self.cfg.conditioning);
+        let clipped = if valid {
+            self.clips(s, out)
+        } else {
+            self.sensors.iter_mut().for_each(ChannelWatch::gap);
+            [false; 2]
+        };
         let est = if valid {
-            self.estimate(s, acting, out)
+            self.estimate(s, acting, clipped, out)
         } else {
             self.reject(s, acting, out)
         };
+        if valid {
+            self.judge_sensors(s, clipped, out);
+        }
         let motion = self.springs.motion(&est, acting);
-        let reason = if valid {
-            self.decide(s, &est, motion, acting, out)
-        } else {
+        let reason = if !valid {
             CommandReason::InvalidSample
+        } else if self.blinded() {
+            self.stages.make_safe();
+            CommandReason::SensorFault
+        } else {
+            self.decide(s, &est, motion, acting, out)
         };
         self.guard_coils(s, out);
         self.command(s, &est, reason, out);
-        self.report(s, &est, motion, self.flags(gap, !valid), out);
+        let clip = clipped[0] || clipped[1];
+        self.report(s, &est, motion, self.flags(gap, !valid, clip), out);
         // A decay is free only while the base is quiet: a forced response fitted as a
-        // free decay gives a rig that is not there.
-        let free =
-            valid && !gap && self.stages.stage() == Stage::Residual && self.base.quiet(s.t_ns);
+        // free decay gives a rig that is not there. Nor is a decay a clip or a blind
+        // channel measured.
+        let free = valid
+            && !gap
+            && !clip
+            && !self.blind()
+            && self.stages.stage() == Stage::Residual
+            && self.base.quiet(s.t_ns);
         let dt = self.intake.period_s();
         out.ident = self.splitter.feed(free, Some(acting), est.mass_accel, dt);
     }
@@ -404,6 +446,7 @@ impl Pipeline {
         self.delay.forget_pending();
         self.cond.restart(&self.cfg.conditioning);
         self.base.reset();
+        self.sensors.iter_mut().for_each(ChannelWatch::reset);
         self.restart_estimation(s.t_ns, "source restarted; estimates restarted", out);
     }
 
@@ -513,17 +556,204 @@ impl Pipeline {
         );
     }
 
-    /// A valid sample: the auto-zero while it runs, the offsets removed, the estimate.
-    fn estimate(&mut self, s: &SampleIn, acting: bool, out: &mut Outcome) -> Estimate {
+    /// A valid sample: the auto-zero while it runs (a clipped sample is no rest), the
+    /// offsets removed, the estimate (on the model alone for a clipped mass channel; a
+    /// clipped base channel's rail is the input, [`Estimator::update_partial`]).
+    fn estimate(
+        &mut self,
+        s: &SampleIn,
+        acting: bool,
+        clipped: [bool; 2],
+        out: &mut Outcome,
+    ) -> Estimate {
         self.cond.accept();
-        if let Some(z) = self.cond.zero(s, &self.cfg, self.intake.period_ns()) {
+        if !(clipped[0] || clipped[1])
+            && let Some(z) = self.cond.zero(s, &self.cfg, self.intake.period_ns())
+        {
             self.zeroed(z, s.t_ns, out);
         }
         let (base, mass) = self.cond.remove_offsets(s);
         if self.cond.zeroed() {
             self.base.update(s.t_ns, base);
         }
-        self.est.update(base, mass, acting)
+        self.est
+            .update_partial(base, (!clipped[1]).then_some(mass), acting)
+    }
+
+    /// Which channels of a valid sample are clipped (on a rail, or flagged by the source).
+    /// A clip that ends is reported with its length; one past its bound
+    /// ([`health::clip_bound_s`]) latches the invalid-samples fault.
+    fn clips(&mut self, s: &SampleIn, out: &mut Outcome) -> [bool; 2] {
+        let values = [s.base_accel_mps2, s.mass_accel_mps2];
+        let dt_ms = self.intake.period_s() * 1e3;
+        let mut clipped = [false; 2];
+        for i in 0..2 {
+            let w = &mut self.sensors[i];
+            clipped[i] = s.flags & SATURATED[i] != 0 || w.on_rail(values[i]);
+            let (bound, ch) = (w.clip_bound(), CHANNELS[i]);
+            let bound_ms = bound as f64 * dt_ms;
+            match w.clip(clipped[i]) {
+                Clip::None | Clip::Riding => {}
+                Clip::Ended { samples } if samples <= bound => self.record(
+                    out,
+                    EventKind::Alarm,
+                    s.t_ns,
+                    FaultCode::Sensor,
+                    (i as f64, SensorHealth::Clipped as u32 as f64),
+                    format_args!(
+                        "{ch} channel clipped for {:.1} ms, ridden through on the model (bound {bound_ms:.1} ms)",
+                        samples as f64 * dt_ms
+                    ),
+                ),
+                Clip::Ended { samples } => self.record(
+                    out,
+                    EventKind::Alarm,
+                    s.t_ns,
+                    FaultCode::Sensor,
+                    (i as f64, SensorHealth::Ok as u32 as f64),
+                    format_args!(
+                        "{ch} channel off its rail after {:.1} ms",
+                        samples as f64 * dt_ms
+                    ),
+                ),
+                Clip::PastBound { samples } => {
+                    self.record(
+                        out,
+                        EventKind::Alarm,
+                        s.t_ns,
+                        FaultCode::Sensor,
+                        (i as f64, SensorHealth::Dead as u32 as f64),
+                        format_args!(
+                            "{ch} channel at its rail for {:.1} ms, past the {bound_ms:.1} ms ride-through bound",
+                            samples as f64 * dt_ms
+                        ),
+                    );
+                    if self.stages.stage() != Stage::Fault {
+                        let trip = Trip {
+                            code: FaultCode::InvalidSamples,
+                            value: samples as f64,
+                            limit: bound as f64,
+                        };
+                        let mut rec =
+                            Recorder::new(&mut self.journal, out, self.intake.sample_seq());
+                        self.stages.latch_fault(&mut rec, s.t_ns, trip);
+                    }
+                }
+            }
+        }
+        clipped
+    }
+
+    /// The channels' noise against the floor: a frozen or dead channel blinds the law (a
+    /// stage in progress is abandoned, the coils held safe while it lasts), its return
+    /// restarts the estimation; a noisy one is an alarm.
+    fn judge_sensors(&mut self, s: &SampleIn, clipped: [bool; 2], out: &mut Outcome) {
+        let values = [s.base_accel_mps2, s.mass_accel_mps2];
+        let was_blind = self.blind();
+        for i in 0..2 {
+            if clipped[i] {
+                continue;
+            }
+            if let Some(c) = self.sensors[i].feed(values[i]) {
+                self.sensor_changed(i, c, s.t_ns, out);
+            }
+        }
+        match (was_blind, self.blind()) {
+            (false, true) => {
+                let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
+                let why = "a sensor channel is frozen or dead";
+                self.stages.abandon(&mut rec, s.t_ns, why);
+            }
+            (true, false) => {
+                let why = "the sensor channels are back; estimates restarted";
+                self.restart_estimation(s.t_ns, why, out);
+            }
+            _ => {}
+        }
+    }
+
+    /// A channel's health changed: its event.
+    fn sensor_changed(&mut self, i: usize, c: health::Change, t_ns: u64, out: &mut Outcome) {
+        let ch = CHANNELS[i];
+        let floor = self.sensors[i].floor();
+        let safe = self.stages.safe_coil();
+        let values = (i as f64, c.to as u32 as f64);
+        let code = FaultCode::Sensor;
+        let ms = self.sensors[i].block_s(self.intake.period_s()) * 1e3;
+        match (c.from, c.to) {
+            (_, SensorHealth::Frozen) => self.record(
+                out,
+                EventKind::Alarm,
+                t_ns,
+                code,
+                values,
+                format_args!(
+                    "{ch} channel frozen: noise {:.4} m/s² over {ms:.1} ms against the {floor:.4} measured at rest; coils {safe} while it lasts",
+                    c.value * floor
+                ),
+            ),
+            (_, SensorHealth::Dead) => self.record(
+                out,
+                EventKind::Alarm,
+                t_ns,
+                code,
+                values,
+                format_args!(
+                    "{ch} channel dead: an exact constant for {ms:.1} ms (noise {floor:.4} m/s² at rest); coils {safe} while it lasts"
+                ),
+            ),
+            (_, SensorHealth::Noisy) => self.record(
+                out,
+                EventKind::Alarm,
+                t_ns,
+                code,
+                values,
+                format_args!(
+                    "{ch} channel noisy: {:.0} % of its sample-to-sample differences past {} σ of the {floor:.4} m/s² floor (a loose cable, or vibration far above the rig's band); control goes on",
+                    100.0 * c.value,
+                    health::NOISY_SIGMAS
+                ),
+            ),
+            (SensorHealth::Noisy, _) => self.record(
+                out,
+                EventKind::Alarm,
+                t_ns,
+                code,
+                values,
+                format_args!(
+                    "{ch} channel calm again: {:.1} % past {} σ of the floor",
+                    100.0 * c.value,
+                    health::NOISY_SIGMAS
+                ),
+            ),
+            _ => self.record(
+                out,
+                EventKind::Alarm,
+                t_ns,
+                code,
+                values,
+                format_args!(
+                    "{ch} channel back: noise {:.4} m/s² against the {floor:.4} at rest",
+                    c.value * floor
+                ),
+            ),
+        }
+    }
+
+    /// A channel is frozen or dead.
+    fn blind(&self) -> bool {
+        self.sensors.iter().any(ChannelWatch::blind)
+    }
+
+    /// The law is blind where the stage decides from the samples (armed, a shock, the
+    /// residual stage, settled): the coils are held safe. Idle, passive and a fault do not
+    /// use the samples.
+    fn blinded(&self) -> bool {
+        self.blind()
+            && matches!(
+                self.stages.stage(),
+                Stage::Armed | Stage::Shock | Stage::Residual | Stage::Settled
+            )
     }
 
     /// The auto-zero concluded: a measurement retunes the estimator and the thresholds.
@@ -539,6 +769,8 @@ impl Pipeline {
             );
         };
         self.retune(noise);
+        self.sensors[0].set_floor(noise.base_mps2);
+        self.sensors[1].set_floor(noise.mass_mps2);
         let (start, stop) = self.amplitudes_in_force();
         self.record(
             out,
@@ -715,13 +947,15 @@ impl Pipeline {
         }
     }
 
-    fn flags(&self, gap: bool, rejected: bool) -> u32 {
+    fn flags(&self, gap: bool, rejected: bool, clipped: bool) -> u32 {
         let mut flags = 0;
         for (on, flag) in [
             (self.stages.armed(), telemetry_flags::ARMED),
             (gap, telemetry_flags::SEQUENCE_GAP),
             (rejected, telemetry_flags::SAMPLE_REJECTED),
             (self.predicted, telemetry_flags::PREDICTED),
+            (clipped, telemetry_flags::CLIPPED),
+            (self.blind(), telemetry_flags::SENSOR_BLIND),
         ] {
             if on {
                 flags |= flag;
@@ -926,6 +1160,7 @@ impl Pipeline {
             samples_flowing: self.intake.flowing(),
             identified: self.identified,
             thermal: self.thermal.status(),
+            sensors: [self.sensors[0].health(), self.sensors[1].health()],
         }
     }
 

@@ -139,6 +139,8 @@ pub fn status(s: &Status, timing: &StatusTiming) -> RigStatus {
         ident_flags: s.identified.flags,
         thermal_state: s.thermal.state,
         ident_refused: s.identified.refused,
+        sensor_health: rig_protocol::sensor_health::pack(s.sensors[0], s.sensors[1]),
+        _pad: 0,
     }
 }
 

@@ -28,6 +28,11 @@ pub struct Calibration {
     /// Offset at the ADC input to remove, V (the controller also removes a measured offset).
     #[serde(default)]
     pub offset_v: f64,
+    /// The accelerometer's own measurement range, g (PCB 352C22: ±500 g; a shock
+    /// accelerometer chosen for a smaller range clips below the ADC). The channel clips at
+    /// the smaller of this and the ADC's full scale; unset, at the ADC's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub full_scale_g: Option<f64>,
 }
 
 fn default_gain() -> f64 {
@@ -48,6 +53,7 @@ impl Calibration {
             adc_bits: default_bits(),
             adc_vref_v: default_vref(),
             offset_v: 0.0,
+            full_scale_g: None,
         }
     }
 
@@ -80,8 +86,31 @@ impl Calibration {
     }
 
     /// Largest acceleration the chain can measure before the ADC saturates, m/s².
-    pub fn full_scale_mps2(&self) -> f64 {
+    pub fn adc_full_scale_mps2(&self) -> f64 {
         self.adc_vref_v / self.volts_per_mps2()
+    }
+
+    /// Largest acceleration the channel measures: the ADC's full scale, or the
+    /// accelerometer's range when that is smaller, m/s².
+    pub fn full_scale_mps2(&self) -> f64 {
+        let adc = self.adc_full_scale_mps2();
+        self.full_scale_g.map_or(adc, |g| adc.min(g * G))
+    }
+
+    /// The readings (m/s², offset removed) at which the channel clips, (low, high): the ADC's
+    /// extreme counts, or the accelerometer's range when that comes first.
+    pub fn rails_mps2(&self) -> (f64, f64) {
+        let (lo, hi) = self.count_range();
+        let (lo, hi) = (self.counts_to_mps2(lo), self.counts_to_mps2(hi));
+        match self.full_scale_g {
+            Some(g) => (lo.max(-g * G), hi.min(g * G)),
+            None => (lo, hi),
+        }
+    }
+
+    /// One ADC count, m/s².
+    pub fn lsb_mps2(&self) -> f64 {
+        self.volts_per_count() / self.volts_per_mps2()
     }
 
     pub fn validate(&self, channel: &'static str) -> Result<(), String> {
@@ -106,6 +135,11 @@ impl Calibration {
         }
         if self.offset_v.is_nan() || self.offset_v.abs() >= self.adc_vref_v {
             return bad("offset_v", self.offset_v, "must be inside ±adc_vref_v");
+        }
+        if let Some(g) = self.full_scale_g
+            && !(0.1..=100_000.0).contains(&g)
+        {
+            return bad("full_scale_g", g, "must be in [0.1, 100000] g");
         }
         Ok(())
     }
@@ -200,34 +234,77 @@ impl Rng {
 pub struct Accelerometer {
     pub params: SensorParams,
     rng: Rng,
-    frozen: Option<Reading>,
+    fault: SensorFault,
+    /// Multiplies the noise (a loose cable: [`Accelerometer::set_noise_factor`]).
+    noise_factor: f64,
 }
+
+/// A fault of the measurement chain, as plant-sim injects it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SensorFault {
+    None,
+    /// The output holds this acceleration (m/s²) and no longer follows the motion; only the
+    /// conditioner's and ADC's own noise, a tenth of the sensor's, still moves it (a
+    /// conditioner or sample-and-hold that stopped tracking).
+    Frozen(f64),
+    /// The output is this reading exactly (a DAQ repeating a value, a dead channel).
+    Stuck(Reading),
+}
+
+/// The share of the sensor's noise left on a frozen channel: the conditioner's and ADC's
+/// own, against the accelerometer's.
+pub const FROZEN_NOISE_SHARE: f64 = 0.1;
 
 impl Accelerometer {
     pub fn new(params: SensorParams, seed: u64) -> Self {
         Self {
             params,
             rng: Rng::new(seed),
-            frozen: None,
+            fault: SensorFault::None,
+            noise_factor: 1.0,
         }
     }
 
-    /// Freezes the output at the last reading (a fault: a stuck sensor or cable).
+    /// Freezes the output at `last` (or releases it): see [`SensorFault::Frozen`].
     pub fn set_frozen(&mut self, frozen: bool, last: Reading) {
-        self.frozen = frozen.then_some(last);
+        self.fault = if frozen {
+            SensorFault::Frozen(last.accel_mps2)
+        } else {
+            SensorFault::None
+        };
     }
 
-    /// Measures a true acceleration (m/s²).
+    /// Sticks the output at exactly `last` (or releases it): see [`SensorFault::Stuck`].
+    pub fn set_stuck(&mut self, stuck: bool, last: Reading) {
+        self.fault = if stuck {
+            SensorFault::Stuck(last)
+        } else {
+            SensorFault::None
+        };
+    }
+
+    /// The noise is `factor` times the sensor's from now on (1: healthy).
+    pub fn set_noise_factor(&mut self, factor: f64) {
+        self.noise_factor = factor;
+    }
+
+    /// Measures a true acceleration (m/s²). The accelerometer clips at its range
+    /// (`calibration.full_scale_g`), the ADC at its counts; either sets `saturated`.
     pub fn measure(&mut self, accel_mps2: f64) -> Reading {
-        if let Some(r) = self.frozen {
-            return r;
-        }
         let cal = &self.params.calibration;
-        let noisy = accel_mps2 + self.params.noise_mps2_rms * self.rng.gaussian();
+        let sd = self.params.noise_mps2_rms;
+        let noisy = match self.fault {
+            SensorFault::Stuck(r) => return r,
+            SensorFault::Frozen(held) => held + FROZEN_NOISE_SHARE * sd * self.rng.gaussian(),
+            SensorFault::None => accel_mps2 + self.noise_factor * sd * self.rng.gaussian(),
+        };
+        let range = cal.full_scale_g.map_or(f64::INFINITY, |g| g * G);
+        let sensor_clipped = noisy.abs() > range;
+        let noisy = noisy.clamp(-range, range);
         let volts = noisy * cal.volts_per_mps2() + self.params.true_offset_v;
         let (lo, hi) = cal.count_range();
         let raw = (volts / cal.volts_per_count()).round();
-        let saturated = raw < lo as f64 || raw > hi as f64;
+        let saturated = sensor_clipped || raw < lo as f64 || raw > hi as f64;
         let counts = raw.clamp(lo as f64, hi as f64) as i32;
         Reading {
             counts,
