@@ -46,6 +46,9 @@ pub struct LoopResult {
     pub residual_at_s: Option<f64>,
     /// Every event but the switches: (sample time s, kind, text).
     pub events: Vec<(f64, EventKind, String)>,
+    /// The sensor alarms (clipped, frozen, dead, noisy channels and their return): (sample
+    /// time s, text).
+    pub sensor_alarms: Vec<(f64, String)>,
     /// Actuation delay the controller measured from the read-back, s.
     pub measured_delay_s: f64,
     /// Coil level at the plant at the end.
@@ -86,6 +89,20 @@ pub fn run_watched(
     start: Start,
     watch: &mut dyn FnMut(&crate::sim::Produced),
 ) -> LoopResult {
+    run_faulted(built, run, &[], cfg, start, watch)
+}
+
+/// [`run_watched`] with `faults` injected. In sample time: the sensor faults and `drop`
+/// act as with `plant-sim run`; `stall` and `crash`, which are about wall time and
+/// processes, do nothing here.
+pub fn run_faulted(
+    built: &Built,
+    run: (f64, f64, f64, f64, u64),
+    faults: &[crate::scenario::Fault],
+    cfg: Config,
+    start: Start,
+    watch: &mut dyn FnMut(&crate::sim::Produced),
+) -> LoopResult {
     let (rate_hz, duration_s, onset_s, plant_delay_s, seed) = run;
     let mut core = SimCore::new(
         built,
@@ -93,7 +110,7 @@ pub fn run_watched(
         duration_s,
         onset_s,
         plant_delay_s,
-        &[],
+        faults,
         seed,
     );
     let mut pipe = Pipeline::new(cfg);
@@ -108,8 +125,12 @@ pub fn run_watched(
     let mut stages = vec![pipe.stage()];
     let mut residual_at_s = None;
     let mut events = Vec::new();
+    let mut sensor_alarms = Vec::new();
     while let Some(p) = core.next_sample() {
         watch(&p);
+        if !p.send {
+            continue;
+        }
         let s = SampleIn {
             seq: p.seq,
             t_ns: (p.t_s * 1e9).round() as u64,
@@ -124,6 +145,9 @@ pub fn run_watched(
             }
             if e.kind == EventKind::Fault && fault.is_none() {
                 fault = Some((e.t_ns as f64 * 1e-9, e.code, e.text().to_owned()));
+            }
+            if e.code == FaultCode::Sensor && e.kind == EventKind::Alarm {
+                sensor_alarms.push((e.t_ns as f64 * 1e-9, e.text().to_owned()));
             }
         }
         if stages.last() != Some(&pipe.stage()) {
@@ -147,6 +171,7 @@ pub fn run_watched(
         stages,
         residual_at_s,
         events,
+        sensor_alarms,
         measured_delay_s: pipe.measured_delay_s(),
         final_coil_on: summary["final_coil"] == "on",
         summary,
@@ -173,7 +198,7 @@ pub fn run_scenario(
         mode: Some(mode),
         arm: true,
     };
-    Ok(run_watched(&built, run, cfg, start, watch))
+    Ok(run_faulted(&built, run, &sc.faults, cfg, start, watch))
 }
 
 /// One configuration of the closed-loop sweep.

@@ -6,6 +6,7 @@ pub mod board;
 pub mod closed_loop;
 pub mod ipc;
 pub mod scenario;
+pub mod sensor_faults;
 pub mod sim;
 pub mod summary;
 pub mod sweep;

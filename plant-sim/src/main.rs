@@ -131,10 +131,17 @@ struct RunArgs {
     #[arg(long)]
     noise: Option<f64>,
     /// The accelerometers' measurement range, g (both channels): they clip there, flagged
-    /// saturated, like real ones (default: the ADC's full scale, 10.7 g). Give rigd the same
-    /// range in [calibration_base] / [calibration_mass] full_scale_g.
+    /// saturated, like real ones (default: the ADC's full scale, 10.1 g on the base, 10.7 g
+    /// on the mass). Give rigd the same range in [calibration_base] / [calibration_mass]
+    /// full_scale_g.
     #[arg(long, value_name = "G")]
     full_scale_g: Option<f64>,
+    /// The base accelerometer's range alone, g (over --full-scale-g).
+    #[arg(long, value_name = "G")]
+    base_full_scale_g: Option<f64>,
+    /// The mass accelerometer's range alone, g (over --full-scale-g).
+    #[arg(long, value_name = "G")]
+    mass_full_scale_g: Option<f64>,
     /// Offset at the mass channel's ADC input, V (the controller must remove it).
     #[arg(long)]
     mass_offset: Option<f64>,
@@ -260,8 +267,14 @@ fn scenario(a: &RunArgs) -> Result<Scenario> {
     set!(coil_model, a.coil_model.clone());
     set!(actuation_delay_s, a.delay);
     set!(noise_g_rms, a.noise);
-    if a.full_scale_g.is_some() {
-        sc.full_scale_g = a.full_scale_g;
+    for (field, v) in [
+        (&mut sc.full_scale_g, a.full_scale_g),
+        (&mut sc.base_full_scale_g, a.base_full_scale_g),
+        (&mut sc.mass_full_scale_g, a.mass_full_scale_g),
+    ] {
+        if v.is_some() {
+            *field = v;
+        }
     }
     set!(mass_offset_v, a.mass_offset);
     set!(seed, a.seed);

@@ -221,8 +221,14 @@ pub struct Scenario {
     /// True offset at the ADC input of the base channel, V.
     pub base_offset_v: f64,
     /// The accelerometers' measurement range, g (both channels; unset: the ADC's full scale,
-    /// 10.7 g on the mass channel): they clip there, flagged saturated, like real ones.
+    /// 10.1 g on the base channel, 10.7 g on the mass channel): they clip there, flagged
+    /// saturated, like real ones.
     pub full_scale_g: Option<f64>,
+    /// The base accelerometer's range, g, in place of `full_scale_g` (a shock lab picks the
+    /// table's accelerometer for the shock, the isolated mass's for its smaller response).
+    pub base_full_scale_g: Option<f64>,
+    /// The mass accelerometer's range, g, in place of `full_scale_g`.
+    pub mass_full_scale_g: Option<f64>,
     /// Seed of the noise.
     pub seed: u64,
     pub faults: Vec<Fault>,
@@ -254,6 +260,8 @@ impl Default for Scenario {
             mass_offset_v: 0.0,
             base_offset_v: 0.0,
             full_scale_g: None,
+            base_full_scale_g: None,
+            mass_full_scale_g: None,
             seed: 1,
             faults: Vec::new(),
         }
@@ -371,10 +379,16 @@ impl Scenario {
         if !(0.0..=1.0).contains(&self.noise_g_rms) {
             bail!("noise = {} g rms is out of range: [0, 1]", self.noise_g_rms);
         }
-        if let Some(g) = self.full_scale_g
-            && !(0.1..=100_000.0).contains(&g)
-        {
-            bail!("full scale = {g} g is out of range: [0.1, 100000]");
+        for (what, g) in [
+            ("full scale", self.full_scale_g),
+            ("base full scale", self.base_full_scale_g),
+            ("mass full scale", self.mass_full_scale_g),
+        ] {
+            if let Some(g) = g
+                && !(0.1..=100_000.0).contains(&g)
+            {
+                bail!("{what} = {g} g is out of range: [0.1, 100000]");
+            }
         }
         if let Some(f) = self.faults.iter().find(|f| f.at_s > self.duration_s) {
             bail!(
@@ -506,13 +520,13 @@ impl Scenario {
     fn sensors(&self) -> (SensorParams, SensorParams) {
         let mut mass_sensor = SensorParams::mass_default();
         let mut base_sensor = SensorParams::base_default();
-        for (s, off) in [
-            (&mut mass_sensor, self.mass_offset_v),
-            (&mut base_sensor, self.base_offset_v),
+        for (s, off, range) in [
+            (&mut mass_sensor, self.mass_offset_v, self.mass_full_scale_g),
+            (&mut base_sensor, self.base_offset_v, self.base_full_scale_g),
         ] {
             s.noise_mps2_rms = self.noise_g_rms * G;
             s.true_offset_v = off;
-            s.calibration.full_scale_g = self.full_scale_g;
+            s.calibration.full_scale_g = range.or(self.full_scale_g);
         }
         (mass_sensor, base_sensor)
     }

@@ -675,7 +675,7 @@ fn write_loop_csv(rows: &[Row]) -> Result<()> {
     let mut out = std::io::BufWriter::new(stdout.lock());
     writeln!(
         out,
-        "preset,model,estimator,law,noise_g_rms,delay_over_limit,delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s"
+        "preset,model,estimator,law,noise_g_rms,delay_over_limit,delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s,sensor_alarms"
     )?;
     for r in rows {
         let (fault, ft) = match &r.result.fault {
@@ -684,7 +684,7 @@ fn write_loop_csv(rows: &[Row]) -> Result<()> {
         };
         writeln!(
             out,
-            "{},{},{},{},{},{:.4},{:.6},{:.6},{},{},{},{},{},{:.6}",
+            "{},{},{},{},{},{:.4},{:.6},{:.6},{},{},{},{},{},{:.6},{}",
             r.case.preset,
             r.model,
             estimator_name(r.case.estimator),
@@ -699,6 +699,7 @@ fn write_loop_csv(rows: &[Row]) -> Result<()> {
             fault,
             ft,
             r.result.measured_delay_s,
+            r.result.sensor_alarms.len(),
         )?;
     }
     out.flush()?;

@@ -184,8 +184,34 @@ impl Noise {
 pub struct Observer {
     on: ObserverState,
     off: ObserverState,
+    /// The gains while the base channel clips: its reading is only a bound, the input
+    /// beyond the rail is unknown, of the order of the full scale (as much again, the
+    /// assumption of the ride-through bound, [`crate::health::clip_bound_s`]): process
+    /// noise of that size, so the filter leans on the mass channel instead of its model.
+    on_clipped: ObserverState,
+    off_clipped: ObserverState,
+    /// Samples the clipped-input gains take to bring an error down to 1 %: after a clip
+    /// the estimate recovers with them (its uncertainty grew during the clip, which the
+    /// steady-state gains do not know).
+    recovery: u32,
     x: Vector2<f64>,
     u_prev: f64,
+}
+
+/// Samples for a steady-state filter's error `(I − K h) Φ` to fall to 1 %.
+fn settling_samples(s: &ObserverState) -> u32 {
+    let a = (Matrix2::identity() - s.gain * s.h) * s.prop.phi;
+    let (tr, det) = (a.trace(), a.determinant());
+    let disc = tr * tr - 4.0 * det;
+    let rho = if disc >= 0.0 {
+        0.5 * (tr.abs() + disc.sqrt())
+    } else {
+        det.max(0.0).sqrt()
+    };
+    if !(rho > 0.0 && rho < 1.0) {
+        return 1;
+    }
+    ((0.01f64).ln() / rho.ln()).ceil().clamp(1.0, 1e6) as u32
 }
 
 impl Observer {
@@ -197,7 +223,8 @@ impl Observer {
     pub fn with_noise(cfg: &Config, dt: f64, noise: Noise) -> Self {
         let r = cfg.rig.params();
         let e = &cfg.estimator;
-        let make = |on: bool| {
+        let clipped_input = cfg.calibration_base.full_scale_mps2();
+        let make = |on: bool, input_mps2: f64| {
             let (k, c) = r.k_c(on);
             let m = r.mass_kg;
             let prop = Propagator::new(k, c, m, dt);
@@ -205,7 +232,7 @@ impl Observer {
             // Process noise: base-accelerometer noise entering as the input and an
             // unmodelled force per unit mass, both as accelerations held over a step.
             let g = prop.gamma0 + prop.gamma1;
-            let q_acc = noise.base_mps2.powi(2) + e.model_noise_mps2.powi(2);
+            let q_acc = input_mps2.powi(2) + e.model_noise_mps2.powi(2);
             let q = g * g.transpose() * q_acc;
             let rr = noise.mass_mps2.powi(2).max(1e-12);
             let (gain, posterior) = steady_state_gain(&prop.phi, &h, &q, rr);
@@ -216,12 +243,32 @@ impl Observer {
                 posterior,
             }
         };
+        let (on_clipped, off_clipped) = (make(true, clipped_input), make(false, clipped_input));
         Self {
-            on: make(true),
-            off: make(false),
+            on: make(true, noise.base_mps2),
+            off: make(false, noise.base_mps2),
+            recovery: settling_samples(&on_clipped).max(settling_samples(&off_clipped)),
+            on_clipped,
+            off_clipped,
             x: Vector2::zeros(),
             u_prev: 0.0,
         }
+    }
+
+    /// [`Observer::step`] while the base channel clips (`u` its rail): the gains of an input
+    /// known only to a full scale.
+    #[inline]
+    pub fn step_input_clipped(&mut self, u: f64, y: f64, coil_on: bool) -> (f64, f64) {
+        let s = if coil_on {
+            &self.on_clipped
+        } else {
+            &self.off_clipped
+        };
+        let prior = s.prop.step(self.x, self.u_prev, u);
+        let innovation = y - (s.h * prior)[0];
+        self.x = prior + s.gain * innovation;
+        self.u_prev = u;
+        (self.x[0], self.x[1])
     }
 
     /// One sample: base acceleration `u` (the input), mass acceleration `y` (measured),
@@ -409,6 +456,11 @@ pub struct Estimator {
     noise: Noise,
     dt: f64,
     highpass_hz: f64,
+    /// Samples left of the recovery after a clip of the mass channel (the clipped-input
+    /// gains in use).
+    recovering: u32,
+    /// The mass channel was clipped at the last sample: the estimate is a prediction.
+    predicting: bool,
 }
 
 impl Estimator {
@@ -435,7 +487,23 @@ impl Estimator {
             noise,
             dt,
             highpass_hz: hp,
+            recovering: 0,
+            predicting: false,
         }
+    }
+
+    /// Whether the last estimate rests on a measured mass channel, not on the model's
+    /// prediction through its clip or the recovery after one. (A clipped base channel with
+    /// the mass channel measured is measured: the clipped-input gains hold the estimate to
+    /// the mass channel.)
+    #[inline]
+    pub fn measured(&self) -> bool {
+        !self.predicting && self.recovering == 0
+    }
+
+    /// Samples of the recovery after a clip.
+    pub fn recovery_samples(&self) -> u32 {
+        self.observer.recovery
     }
 
     /// Standard deviation of [`Estimate::amplitude`] at rest for the tuned sensor noise,
@@ -463,22 +531,36 @@ impl Estimator {
     /// One valid sample (offsets already removed).
     #[inline]
     pub fn update(&mut self, base_accel: f64, mass_accel: f64, coil_on: bool) -> Estimate {
-        self.update_partial(base_accel, Some(mass_accel), coil_on)
+        self.update_partial(base_accel, false, Some(mass_accel), coil_on)
     }
 
-    /// One sample whose mass channel may be clipped (`None`): the observer then runs on its
-    /// model without the measurement update, and the integrators take the acceleration the
-    /// model predicts for the mass. (A clipped base channel gives its rail as the input:
-    /// the true value lies beyond it, and the rail is the nearest value the reading allows.)
+    /// One sample whose channels may be clipped. A clipped base channel gives its rail as
+    /// the input (the true value lies beyond it, and the rail is the nearest value the
+    /// reading allows), with the observer's gains for an input known only to a full scale
+    /// ([`Observer::step_input_clipped`]). A clipped mass channel (`None`): the observer runs
+    /// on its model without the measurement update, and the integrators take the
+    /// acceleration the model predicts for the mass.
     #[inline]
     pub fn update_partial(
         &mut self,
         base_accel: f64,
+        base_clipped: bool,
         mass_accel: Option<f64>,
         coil_on: bool,
     ) -> Estimate {
         let (xi, xid) = self.base.step(base_accel);
+        // Without the mass channel the uncertainty grows (the model alone carries the
+        // state): the recovery after it uses the clipped-input gains, like a clipped base.
+        self.predicting = mass_accel.is_none();
+        if self.predicting {
+            self.recovering = self.observer.recovery;
+        } else {
+            self.recovering = self.recovering.saturating_sub(1);
+        }
         let (z, zd) = match mass_accel {
+            Some(y) if base_clipped || self.recovering > 0 => {
+                self.observer.step_input_clipped(base_accel, y, coil_on)
+            }
             Some(y) => self.observer.step(base_accel, y, coil_on),
             None => self.observer.predict(base_accel, coil_on),
         };
@@ -555,6 +637,8 @@ impl Estimator {
         self.observer.reset();
         self.reset_integrators();
         self.last = Estimate::default();
+        self.recovering = 0;
+        self.predicting = false;
     }
 
     pub fn last(&self) -> Estimate {
@@ -663,7 +747,7 @@ mod tests {
             x = prop.step(x, 0.0, 0.0);
             let accel = -(k * x[0] + c * x[1]) / m;
             let clipped = (3000..3056).contains(&i);
-            let e = est.update_partial(0.0, (!clipped).then_some(accel), true);
+            let e = est.update_partial(0.0, false, (!clipped).then_some(accel), true);
             if i > 1000 {
                 worst = worst.max((e.z - x[0]).abs());
             }
@@ -672,6 +756,36 @@ mod tests {
             }
         }
         assert!(worst < 2e-6, "worst error {worst}");
+    }
+
+    /// The gains for a clipped base input hold the estimate to the mass channel: a base
+    /// reading 4.5 m/s² short of the truth for 10 ms leaves the steady-state filter 25 µm
+    /// off, the clipped-input filter 2.4 nm.
+    #[test]
+    fn a_clipped_base_input_is_corrected_by_the_mass_channel() {
+        let cfg = config();
+        let dt = 1e-4;
+        let (k, c) = cfg.rig.params().k_c(true);
+        let m = cfg.rig.mass_kg;
+        let prop = Propagator::new(k, c, m, dt);
+        let mut worst = [0.0f64; 2];
+        for clipped in [false, true] {
+            let mut x = Vector2::new(0.0, 0.0);
+            let mut est = Estimator::new(&cfg, dt);
+            for _ in 0..100 {
+                x = prop.step(x, 10.0, 10.0);
+                let accel = -(k * x[0] + c * x[1]) / m;
+                let e = est.update_partial(5.5, clipped, Some(accel), true);
+                worst[clipped as usize] = worst[clipped as usize].max((e.z - x[0]).abs());
+            }
+        }
+        assert!(worst[0] > 1e-5 && worst[1] < 1e-8, "{worst:?}");
+        let est = Estimator::new(&cfg, dt);
+        assert!(
+            (1..=100).contains(&est.recovery_samples()),
+            "{}",
+            est.recovery_samples()
+        );
     }
 
     #[test]

@@ -45,9 +45,10 @@ pub const CALM_SHARE: f64 = 0.02;
 pub const NOISY_SIGMAS: f64 = 4.0;
 /// The smallest block, samples: the frozen test's statistics (above).
 pub const MIN_BLOCK: u32 = 64;
-/// A reading within this share of the full scale of a rail is clipped: a clipped reading sits
-/// on the rail to within a count or two, a measured one reaches it only by clipping.
-pub const CLIP_MARGIN: f64 = 0.01;
+/// A reading within this share of the full scale of a rail (and at least two counts) is
+/// clipped: a clipped reading sits on the rail to within half a count, a measured one
+/// reaches it only by clipping.
+pub const CLIP_MARGIN: f64 = 0.001;
 
 /// The longest clip ridden through, s: a quarter of the coils-on period, the time the law
 /// takes between two switches (a shorter clip costs it at most one decision), and no longer
@@ -85,8 +86,10 @@ pub enum Clip {
     Riding,
     /// Clipped past the bound (once per clip): `samples` in a row.
     PastBound { samples: u32 },
-    /// A clip of `samples` ended (within the bound, or past it).
-    Ended { samples: u32 },
+    /// A clipping episode ended: the channel stayed off its rails for a block. Its longest
+    /// clip (within the bound, or past it) and its clipped samples in all (a noisy reading
+    /// near the rail leaves it and comes back many times in one shock: one report).
+    Ended { longest: u32, total: u32 },
 }
 
 /// One channel.
@@ -97,6 +100,11 @@ pub struct ChannelWatch {
     margin: f64,
     clip_bound: u32,
     clip_run: u32,
+    /// The clipping episode under way: its clipped samples, its longest clip, and the
+    /// samples off the rails since its last clip.
+    episode_total: u32,
+    episode_longest: u32,
+    off_rail: u32,
     block: u32,
     /// White-noise σ the auto-zero measured, m/s² (0: not judged).
     floor: f64,
@@ -123,6 +131,9 @@ impl ChannelWatch {
             margin: 0.0,
             clip_bound,
             clip_run: 0,
+            episode_total: 0,
+            episode_longest: 0,
+            off_rail: 0,
             block,
             floor: 0.0,
             lsb: 0.0,
@@ -146,8 +157,8 @@ impl ChannelWatch {
         let (lo, hi) = cal.rails_mps2();
         self.lo = lo;
         self.hi = hi;
-        self.margin = CLIP_MARGIN * cal.full_scale_mps2();
         self.lsb = cal.lsb_mps2();
+        self.margin = (CLIP_MARGIN * cal.full_scale_mps2()).max(2.0 * self.lsb);
         self.clip_bound = clip_bound.max(1);
         if block != self.block {
             self.block = block;
@@ -178,6 +189,9 @@ impl ChannelWatch {
     /// auto-zero measures it again.
     pub fn reset(&mut self) {
         self.clip_run = 0;
+        self.episode_total = 0;
+        self.episode_longest = 0;
+        self.off_rail = 0;
         self.state = SensorHealth::Ok;
         self.restart_blocks();
     }
@@ -203,16 +217,29 @@ impl ChannelWatch {
     #[inline]
     pub fn clip(&mut self, clipped: bool) -> Clip {
         if !clipped {
-            let run = core::mem::take(&mut self.clip_run);
-            return if run > 0 {
-                Clip::Ended { samples: run }
-            } else {
-                Clip::None
+            self.clip_run = 0;
+            if self.episode_total == 0 {
+                return Clip::None;
+            }
+            self.off_rail += 1;
+            if self.off_rail < self.block {
+                return Clip::None;
+            }
+            let ended = Clip::Ended {
+                longest: self.episode_longest,
+                total: self.episode_total,
             };
+            self.episode_total = 0;
+            self.episode_longest = 0;
+            self.off_rail = 0;
+            return ended;
         }
         // The samples' continuity is broken: Δ² starts again after the clip.
         self.history = 0;
+        self.off_rail = 0;
         self.clip_run = self.clip_run.saturating_add(1);
+        self.episode_total = self.episode_total.saturating_add(1);
+        self.episode_longest = self.episode_longest.max(self.clip_run);
         if self.clip_run == self.clip_bound + 1 {
             Clip::PastBound {
                 samples: self.clip_run,
@@ -312,12 +339,15 @@ impl ChannelWatch {
         (from != to).then_some(Change { from, to, value })
     }
 
-    /// The verdict (a clip under way shows as clipped, past its bound as dead).
+    /// The verdict (a clipping episode under way shows as clipped, a clip past its bound
+    /// as dead).
     pub fn health(&self) -> SensorHealth {
-        match self.clip_run {
-            0 => self.state,
-            r if r > self.clip_bound => SensorHealth::Dead,
-            _ => SensorHealth::Clipped,
+        if self.clip_run > self.clip_bound {
+            SensorHealth::Dead
+        } else if self.episode_total > 0 {
+            SensorHealth::Clipped
+        } else {
+            self.state
         }
     }
 
@@ -514,6 +544,12 @@ mod tests {
             ..SensorParams::base_default()
         };
         let mut w = ChannelWatch::new(&s.calibration, 50, 70);
+        let off = |w: &mut ChannelWatch, n: u32| {
+            (0..n)
+                .map(|_| w.clip(false))
+                .filter(|c| *c != Clip::None)
+                .collect::<Vec<_>>()
+        };
         let mut acc = Accelerometer::new(s, 2);
         let r = acc.measure(40.0);
         assert!(r.saturated && w.on_rail(r.accel_mps2), "{r:?}");
@@ -523,15 +559,33 @@ mod tests {
             assert_eq!(w.clip(true), Clip::Riding);
         }
         assert_eq!(w.health(), SensorHealth::Clipped);
-        assert_eq!(w.clip(false), Clip::Ended { samples: 50 });
-        assert_eq!(w.clip(false), Clip::None);
+        // Off the rail for less than a block, and on it again: the same episode.
+        assert_eq!(off(&mut w, 69), vec![]);
+        for _ in 0..10 {
+            assert_eq!(w.clip(true), Clip::Riding);
+        }
+        assert_eq!(w.health(), SensorHealth::Clipped);
+        assert_eq!(
+            off(&mut w, 70),
+            vec![Clip::Ended {
+                longest: 50,
+                total: 60
+            }]
+        );
+        assert_eq!(w.health(), SensorHealth::Ok);
         for _ in 0..50 {
             w.clip(true);
         }
         assert_eq!(w.clip(true), Clip::PastBound { samples: 51 });
         assert_eq!(w.clip(true), Clip::Riding, "once per clip");
         assert_eq!(w.health(), SensorHealth::Dead);
-        assert_eq!(w.clip(false), Clip::Ended { samples: 52 });
+        assert_eq!(
+            off(&mut w, 70),
+            vec![Clip::Ended {
+                longest: 52,
+                total: 52
+            }]
+        );
         assert_eq!(w.health(), SensorHealth::Ok);
     }
 }

@@ -46,7 +46,7 @@ impl Trip {
             }
             FaultCode::SwitchRate => "too many switches per period (chatter or delay)",
             FaultCode::InvalidSamples => {
-                "too many invalid samples in a row (NaN, implausible, or clipped past the ride-through bound)"
+                "too many invalid samples in a row (NaN, implausible, clipped too long)"
             }
             FaultCode::Amplitude => "displacement left the rattle space",
             FaultCode::Thermal => "coil winding above its maximum temperature (°C)",

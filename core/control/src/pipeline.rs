@@ -577,7 +577,7 @@ impl Pipeline {
             self.base.update(s.t_ns, base);
         }
         self.est
-            .update_partial(base, (!clipped[1]).then_some(mass), acting)
+            .update_partial(base, clipped[0], (!clipped[1]).then_some(mass), acting)
     }
 
     /// Which channels of a valid sample are clipped (on a rail, or flagged by the source).
@@ -594,18 +594,19 @@ impl Pipeline {
             let bound_ms = bound as f64 * dt_ms;
             match w.clip(clipped[i]) {
                 Clip::None | Clip::Riding => {}
-                Clip::Ended { samples } if samples <= bound => self.record(
+                Clip::Ended { longest, total } if longest <= bound => self.record(
                     out,
                     EventKind::Alarm,
                     s.t_ns,
                     FaultCode::Sensor,
                     (i as f64, SensorHealth::Clipped as u32 as f64),
                     format_args!(
-                        "{ch} channel clipped for {:.1} ms, ridden through on the model (bound {bound_ms:.1} ms)",
-                        samples as f64 * dt_ms
+                        "{ch} channel clipped for {:.1} ms (longest {:.1} ms), ridden through on the model (bound {bound_ms:.1} ms)",
+                        total as f64 * dt_ms,
+                        longest as f64 * dt_ms
                     ),
                 ),
-                Clip::Ended { samples } => self.record(
+                Clip::Ended { longest, .. } => self.record(
                     out,
                     EventKind::Alarm,
                     s.t_ns,
@@ -613,7 +614,7 @@ impl Pipeline {
                     (i as f64, SensorHealth::Ok as u32 as f64),
                     format_args!(
                         "{ch} channel off its rail after {:.1} ms",
-                        samples as f64 * dt_ms
+                        longest as f64 * dt_ms
                     ),
                 ),
                 Clip::PastBound { samples } => {
@@ -839,6 +840,7 @@ impl Pipeline {
             zeroed: self.cond.zeroed(),
             base: &self.base,
             dt_s: self.intake.period_s(),
+            measured: self.est.measured(),
         };
         let period_ns = self.period_ns(s.t_ns);
         let mut parts = Parts {

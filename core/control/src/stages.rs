@@ -171,6 +171,14 @@ pub struct Sample<'a> {
     pub base: &'a BaseWatch,
     /// The sample period, s.
     pub dt_s: f64,
+    /// The estimate rests on a measured mass channel (not on the model through a clip and
+    /// the recovery after it): the residual law decides only then. Meanwhile the coils are
+    /// off, the soft spring: a switch from stiff to soft only ever removes energy
+    /// (`½ Δk z²` of the spring's), one from soft to stiff adds it unless made at `z = 0`,
+    /// which the law cannot see; and the soft spring lowers the mass's acceleration that
+    /// clipped. (The law's own ideal switch to soft is at the extremum of `z`, where the
+    /// mass's acceleration, and so its clip, is largest: the soft state costs it little.)
+    pub measured: bool,
 }
 
 /// The parts the stage machine drives, and what it decides by.
@@ -661,6 +669,12 @@ impl StageMachine {
                 switched: self.coil != CoilState::On,
                 predicted: false,
             }
+        } else if !x.measured {
+            Decision {
+                on: false,
+                switched: self.coil != CoilState::Off,
+                predicted: false,
+            }
         } else {
             p.law
                 .decide(x.t_ns, x.est, x.acting, &x.motion, p.delay, p.rig)
@@ -876,6 +890,7 @@ mod tests {
             zeroed: true,
             base: &base,
             dt_s: 1e-4,
+            measured: true,
         };
         assert_eq!(p.track(&x, &ShockConfig::default()), None);
     }
@@ -933,6 +948,7 @@ mod tests {
                 zeroed: true,
                 base: &self.base,
                 dt_s: 1e-4,
+                measured: true,
             };
             let mut p = Parts {
                 cfg: &self.cfg,
