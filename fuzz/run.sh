@@ -35,13 +35,15 @@ fi
 # wire stream hold ~10 binary frames or lines, twice the decoders' buffers (60 and 128
 # bytes): longer streams only repeat what shorter ones do, ~4x slower (measured: ~10k/s at
 # 512, ~1.3k/s at 4096 for ASCII). 1024 bytes of sample stream are ~100 samples, more
-# than the invalid-sample run (20) that latches a fault; the MCAP seeds are a real
-# recording of 12 kB (30 samples of every stream).
+# than the invalid-sample run (20) that latches a fault, and 4096 bytes ~500, enough for the
+# sensor checks (a 10-sample auto-zero, then blocks of 64; a clip's bound is 100); the MCAP
+# seeds are a real recording of 12 kB (30 samples of every stream).
 max_len() {
     case $1 in
         wire_binary | wire_ascii) echo 256 ;;
         config | pulse_csv) echo 8192 ;;
-        control_request | pipeline_samples) echo 1024 ;;
+        control_request) echo 1024 ;;
+        pipeline_samples) echo 4096 ;;
         mcap_reader) echo 16384 ;;
         *) echo 4096 ;;
     esac

@@ -170,12 +170,16 @@ pub fn check_stream<D: StreamDecoder>(f: &Framing<D>, seed: u8, data: &[u8]) {
 
 use arbitrary::{Arbitrary, Result as ArbResult, Unstructured};
 use rig_control::SampleIn;
+use rig_model::sensor::Calibration;
 use rig_protocol::sample_flags;
 
 /// Accelerations the pipeline must survive: specials (NaN, ±inf, subnormals, the extremes),
 /// arbitrary bit patterns, and plausible values (±327 m/s² in 0.01 steps) often enough
 /// to reach the shock and residual stages.
-fn accel(u: &mut Unstructured<'_>) -> ArbResult<f64> {
+/// An acceleration: special values, any bits, ordinary values, and for the sensor checks
+/// the channel's last value again (a frozen or dead channel) or a rail of the default
+/// calibration (a clip).
+fn accel(u: &mut Unstructured<'_>, prev: f64, rails: (f64, f64)) -> ArbResult<f64> {
     const SPECIAL: [f64; 9] = [
         f64::NAN,
         f64::INFINITY,
@@ -190,6 +194,9 @@ fn accel(u: &mut Unstructured<'_>) -> ArbResult<f64> {
     Ok(match u8::arbitrary(u)? % 16 {
         0 => SPECIAL[usize::from(u8::arbitrary(u)?) % SPECIAL.len()],
         1 => f64::from_bits(u64::arbitrary(u)?),
+        2 | 3 => prev,
+        4 if bool::arbitrary(u)? => rails.0,
+        4 => rails.1,
         _ => f64::from(i16::arbitrary(u)?) * 0.01,
     })
 }
@@ -224,8 +231,16 @@ pub fn next_sample(
     Ok(SampleIn {
         seq,
         t_ns,
-        base_accel_mps2: accel(u)?,
-        mass_accel_mps2: accel(u)?,
+        base_accel_mps2: accel(
+            u,
+            prev.base_accel_mps2,
+            Calibration::base_default().rails_mps2(),
+        )?,
+        mass_accel_mps2: accel(
+            u,
+            prev.mass_accel_mps2,
+            Calibration::mass_default().rails_mps2(),
+        )?,
         flags,
     })
 }
@@ -271,6 +286,18 @@ impl Rig {
         if !self.out.duplicate && self.out.report.stage == Stage::Fault {
             let safe = self.pipe.config().safety.safe_coil;
             assert_eq!(self.out.command.state, safe, "fault without the safe state");
+        }
+        let blind = self.out.report.flags & rig_protocol::telemetry_flags::SENSOR_BLIND != 0;
+        let sensing = matches!(
+            self.out.report.stage,
+            Stage::Armed | Stage::Shock | Stage::Residual | Stage::Settled
+        );
+        if !self.out.duplicate && blind && sensing {
+            let safe = self.pipe.config().safety.safe_coil;
+            assert_eq!(
+                self.out.command.state, safe,
+                "a frozen or dead channel without the safe state"
+            );
         }
         Ok(())
     }

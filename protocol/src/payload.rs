@@ -590,8 +590,8 @@ pub struct RigStatus {
     pub ident_refused: u32,
     /// Each accelerometer channel's health: [`sensor_health::pack`].
     pub sensor_health: u32,
-    /// Explicit padding (reserved, 0).
-    pub _pad: u32,
+    /// Reserved (explicit padding, 0).
+    pub reserved: u32,
 }
 
 /// Capacity of [`ControlRequest::key`], bytes.

@@ -257,7 +257,13 @@ pub struct Rig {
     procs: Vec<Proc>,
     /// CLOCK_MONOTONIC at the rig's creation: the freezes of the test are counted from here.
     pub started_ns: u64,
+    /// The test injects sensor faults: rigd's sensor alarms are expected (else any fails the
+    /// test when the rig is dropped: healthy channels must never raise one).
+    sensor_alarms_expected: bool,
 }
+
+/// How rigd's log begins a sensor alarm (the event's kind, then the channel's text).
+const SENSOR_ALARMS: [&str; 2] = ["alarm: base channel ", "alarm: mass channel "];
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
@@ -282,7 +288,28 @@ impl Rig {
             dir,
             procs: Vec::new(),
             started_ns: rig_protocol::mono_ns(),
+            sensor_alarms_expected: false,
         }
+    }
+
+    /// The test injects sensor faults: rigd's sensor alarms are no failure.
+    pub fn expect_sensor_alarms(&mut self) {
+        self.sensor_alarms_expected = true;
+    }
+
+    /// rigd's sensor alarms so far (lines of its log).
+    pub fn sensor_alarms(&self) -> Vec<String> {
+        self.procs
+            .iter()
+            .filter(|p| p.name.starts_with("rigd"))
+            .flat_map(|p| {
+                p.stderr_text()
+                    .lines()
+                    .filter(|l| SENSOR_ALARMS.iter().any(|a| l.contains(a)))
+                    .map(str::to_owned)
+                    .collect::<Vec<_>>()
+            })
+            .collect()
     }
 
     pub fn path(&self, file: &str) -> PathBuf {
@@ -487,6 +514,21 @@ impl Drop for Rig {
             p.stop();
         }
         let _ = rig_protocol::remove_prefix_resources(&self.prefix);
+        // Healthy simulated channels never raise a sensor alarm: one in any test that did
+        // not inject a sensor fault is a false alarm of the checks (docs/sensors.md).
+        let false_alarms = if self.sensor_alarms_expected || std::thread::panicking() {
+            Vec::new()
+        } else {
+            self.sensor_alarms()
+        };
+        if !false_alarms.is_empty() {
+            eprintln!("rig {} logs:\n{}", self.name, self.logs());
+            panic!(
+                "rig {}: sensor alarms with healthy channels:\n{}",
+                self.name,
+                false_alarms.join("\n")
+            );
+        }
         // RIG_TEST_KEEP=1 keeps every test's logs and files, for looking into a run that
         // passed (a failing one keeps them anyway).
         if !std::thread::panicking() && std::env::var_os("RIG_TEST_KEEP").is_none() {

@@ -10,7 +10,7 @@
 //!
 //! Everything here is allocation-free after construction.
 
-use nalgebra::{Matrix2, RowVector2, Vector2};
+use nalgebra::{Matrix2, Matrix3, RowVector2, RowVector3, Vector2, Vector3};
 use rig_model::RigParams;
 use rig_model::propagator::Propagator;
 
@@ -53,6 +53,11 @@ impl LeakyIntegrator {
 
     pub fn value(&self) -> f64 {
         self.y
+    }
+
+    /// The integral is `y` from now on.
+    pub fn set(&mut self, y: f64) {
+        self.y = y;
     }
 
     pub fn reset(&mut self) {
@@ -152,13 +157,42 @@ impl DoubleIntegrator {
 }
 
 /// One state of the observer: the section's discretisation, its steady-state gain and the
-/// posterior covariance the gain leaves.
+/// posterior covariance the gain leaves, and what the time-varying filter needs: the
+/// process noise (with the base channel measured, and clipped) and the measurement's.
 #[derive(Debug, Clone, Copy)]
 struct ObserverState {
     prop: Propagator,
     h: RowVector2<f64>,
     gain: Vector2<f64>,
     posterior: Matrix2<f64>,
+    q: Matrix2<f64>,
+    r: f64,
+}
+
+/// The filter through a clip: the state augmented with the base acceleration `u`, unknown
+/// while the base channel clips (a random walk the mass channel's spring force reveals:
+/// `z̈ = −(k z + c ż)/m − u`), known while it measures; the covariance of all three.
+#[derive(Debug, Clone, Copy)]
+struct Augmented {
+    u: f64,
+    p: Matrix3<f64>,
+}
+
+/// How the augmented filter's input moves and starts, m/s².
+#[derive(Debug, Clone, Copy)]
+struct InputModel {
+    /// Standard deviation of the input's change per sample while it is unknown: a signal of
+    /// the full scale's amplitude at ten times the rig's frequency, `a_fs·2π·10 f_on·dt`
+    /// (a shock's content is near f_on; a slower walk lags the input through a long clip
+    /// and leaves the base's velocity off when the pulse ends, a faster one passes the mass
+    /// channel's noise into it).
+    walk: f64,
+    /// Its standard deviation when a clip starts: the full scale (the reading says the
+    /// input is past the rail; by how much, as much again, the assumption of the
+    /// ride-through bound, [`crate::health::clip_bound_s`]).
+    start: f64,
+    /// The base channel's noise, when it measures.
+    measured: f64,
 }
 
 /// Sensor noise the estimator is tuned for, m/s² rms per sample.
@@ -184,34 +218,19 @@ impl Noise {
 pub struct Observer {
     on: ObserverState,
     off: ObserverState,
-    /// The gains while the base channel clips: its reading is only a bound, the input
-    /// beyond the rail is unknown, of the order of the full scale (as much again, the
-    /// assumption of the ride-through bound, [`crate::health::clip_bound_s`]): process
-    /// noise of that size, so the filter leans on the mass channel instead of its model.
-    on_clipped: ObserverState,
-    off_clipped: ObserverState,
-    /// Samples the clipped-input gains take to bring an error down to 1 %: after a clip
-    /// the estimate recovers with them (its uncertainty grew during the clip, which the
-    /// steady-state gains do not know).
-    recovery: u32,
+    /// The covariance of the time-varying filter while it runs: through a clip and until it
+    /// has come back to the steady state. While the base channel clips its reading is only
+    /// a bound, the input beyond the rail unknown, of the order of the full scale (as much
+    /// again: the assumption of the ride-through bound, [`crate::health::clip_bound_s`]):
+    /// process noise of that size, so the filter leans on the mass channel instead of its
+    /// model; while the mass channel clips the model
+    /// alone carries the state and the covariance grows. Each sample's gain follows from
+    /// the covariance it has (a one-sample clip moves it little, a long one a lot), which
+    /// steady-state gains for a clip could not do.
+    augmented: Option<Augmented>,
+    input: InputModel,
     x: Vector2<f64>,
     u_prev: f64,
-}
-
-/// Samples for a steady-state filter's error `(I − K h) Φ` to fall to 1 %.
-fn settling_samples(s: &ObserverState) -> u32 {
-    let a = (Matrix2::identity() - s.gain * s.h) * s.prop.phi;
-    let (tr, det) = (a.trace(), a.determinant());
-    let disc = tr * tr - 4.0 * det;
-    let rho = if disc >= 0.0 {
-        0.5 * (tr.abs() + disc.sqrt())
-    } else {
-        det.max(0.0).sqrt()
-    };
-    if !(rho > 0.0 && rho < 1.0) {
-        return 1;
-    }
-    ((0.01f64).ln() / rho.ln()).ceil().clamp(1.0, 1e6) as u32
 }
 
 impl Observer {
@@ -223,8 +242,8 @@ impl Observer {
     pub fn with_noise(cfg: &Config, dt: f64, noise: Noise) -> Self {
         let r = cfg.rig.params();
         let e = &cfg.estimator;
-        let clipped_input = cfg.calibration_base.full_scale_mps2();
-        let make = |on: bool, input_mps2: f64| {
+        let full_scale = cfg.calibration_base.full_scale_mps2();
+        let make = |on: bool| {
             let (k, c) = r.k_c(on);
             let m = r.mass_kg;
             let prop = Propagator::new(k, c, m, dt);
@@ -232,7 +251,7 @@ impl Observer {
             // Process noise: base-accelerometer noise entering as the input and an
             // unmodelled force per unit mass, both as accelerations held over a step.
             let g = prop.gamma0 + prop.gamma1;
-            let q_acc = input_mps2.powi(2) + e.model_noise_mps2.powi(2);
+            let q_acc = noise.base_mps2.powi(2) + e.model_noise_mps2.powi(2);
             let q = g * g.transpose() * q_acc;
             let rr = noise.mass_mps2.powi(2).max(1e-12);
             let (gain, posterior) = steady_state_gain(&prop.phi, &h, &q, rr);
@@ -241,40 +260,134 @@ impl Observer {
                 h,
                 gain,
                 posterior,
+                q,
+                r: rr,
             }
         };
-        let (on_clipped, off_clipped) = (make(true, clipped_input), make(false, clipped_input));
         Self {
-            on: make(true, noise.base_mps2),
-            off: make(false, noise.base_mps2),
-            recovery: settling_samples(&on_clipped).max(settling_samples(&off_clipped)),
-            on_clipped,
-            off_clipped,
+            on: make(true),
+            off: make(false),
+            augmented: None,
+            input: InputModel {
+                walk: full_scale * std::f64::consts::TAU * 10.0 * r.f_on_hz() * dt,
+                start: full_scale,
+                measured: noise.base_mps2,
+            },
             x: Vector2::zeros(),
             u_prev: 0.0,
         }
     }
 
-    /// [`Observer::step`] while the base channel clips (`u` its rail): the gains of an input
-    /// known only to a full scale.
+    /// A step of the augmented filter: from the covariance in force (the steady posterior
+    /// and the input's start when the filter was steady), `u` the input's reading (its guess
+    /// while the base channel clips), `y` the mass channel's (`None`: clipped).
+    #[inline]
+    fn step_augmented(
+        &mut self,
+        u: f64,
+        y: Option<f64>,
+        base_clipped: bool,
+        coil_on: bool,
+    ) -> (f64, f64) {
+        let s = if coil_on { &self.on } else { &self.off };
+        let im = self.input;
+        let mut a = self.augmented.take().unwrap_or_else(|| {
+            let mut p = Matrix3::zeros();
+            p.fixed_view_mut::<2, 2>(0, 0).copy_from(&s.posterior);
+            p[(2, 2)] = im.start.powi(2);
+            Augmented { u, p }
+        });
+        // The input: its own state while the base clips; measured otherwise (its reading,
+        // with the channel's noise, and no correlation left with the motion).
+        let walk = if base_clipped {
+            im.walk.powi(2)
+        } else {
+            a.u = u;
+            for i in 0..2 {
+                a.p[(i, 2)] = 0.0;
+                a.p[(2, i)] = 0.0;
+            }
+            a.p[(2, 2)] = im.measured.powi(2);
+            0.0
+        };
+        // x' = Φ x + Γ0 u_prev + Γ1 u, u' = u (+ walk): the held input's two terms, the
+        // last estimate known, this one the state.
+        let mut f = Matrix3::identity();
+        f.fixed_view_mut::<2, 2>(0, 0).copy_from(&s.prop.phi);
+        f.fixed_view_mut::<2, 1>(0, 2).copy_from(&s.prop.gamma1);
+        let mut q = Matrix3::zeros();
+        q.fixed_view_mut::<2, 2>(0, 0).copy_from(&s.q);
+        q[(2, 2)] = walk;
+        let x = s.prop.phi * self.x + s.prop.gamma0 * self.u_prev + s.prop.gamma1 * a.u;
+        let mut x3 = Vector3::new(x[0], x[1], a.u);
+        let mut p = f * a.p * f.transpose() + q;
+        if let Some(y) = y {
+            let h = RowVector3::new(s.h[0], s.h[1], 0.0);
+            let sv = (h * p * h.transpose())[0] + s.r;
+            let k = p * h.transpose() / sv;
+            x3 += k * (y - (h * x3)[0]);
+            p = (Matrix3::identity() - k * h) * p;
+        }
+        self.x = Vector2::new(x3[0], x3[1]);
+        a.u = x3[2];
+        a.p = p;
+        self.u_prev = a.u;
+        // Back at the steady state (within 5 % on both variances, the base measured): the
+        // steady gains again.
+        let close =
+            |i: usize| (p[(i, i)] - s.posterior[(i, i)]).abs() <= 0.05 * s.posterior[(i, i)];
+        if base_clipped || y.is_none() || !(close(0) && close(1)) {
+            self.augmented = Some(a);
+        }
+        (self.x[0], self.x[1])
+    }
+
+    /// [`Observer::step`] while the base channel clips (`u` the input made of it): the
+    /// augmented filter estimates the input from the mass channel.
     #[inline]
     pub fn step_input_clipped(&mut self, u: f64, y: f64, coil_on: bool) -> (f64, f64) {
-        let s = if coil_on {
-            &self.on_clipped
-        } else {
-            &self.off_clipped
-        };
-        let prior = s.prop.step(self.x, self.u_prev, u);
-        let innovation = y - (s.h * prior)[0];
-        self.x = prior + s.gain * innovation;
-        self.u_prev = u;
-        (self.x[0], self.x[1])
+        self.step_augmented(u, Some(y), true, coil_on)
+    }
+
+    /// Prediction while the mass channel clips: the model carries the state on, and the
+    /// covariance grows (with the input's if the base channel clips too).
+    #[inline]
+    pub fn predict_clipped(&mut self, u: f64, base_clipped: bool, coil_on: bool) -> (f64, f64) {
+        self.step_augmented(u, None, base_clipped, coil_on)
+    }
+
+    /// Whether the filter is through a clip or the recovery after one (the augmented,
+    /// time-varying filter runs).
+    #[inline]
+    pub fn recovering(&self) -> bool {
+        self.augmented.is_some()
+    }
+
+    /// The base acceleration as the filter has it: estimated from the mass channel through
+    /// a clip of the base channel, the input given otherwise.
+    #[inline]
+    pub fn input(&self) -> f64 {
+        self.u_prev
+    }
+
+    /// Whether the estimate is still far less certain than at the steady state (the
+    /// velocity's variance more than four times it, a standard deviation twice): after a
+    /// clip, until the mass channel has brought it back.
+    #[inline]
+    pub fn uncertain(&self) -> bool {
+        self.augmented.is_some_and(|a| {
+            let steady = self.on.posterior[(1, 1)].max(self.off.posterior[(1, 1)]);
+            a.p[(1, 1)] > 4.0 * steady
+        })
     }
 
     /// One sample: base acceleration `u` (the input), mass acceleration `y` (measured),
     /// coil state acting on the rig. Returns `(z, ż)`.
     #[inline]
     pub fn step(&mut self, u: f64, y: f64, coil_on: bool) -> (f64, f64) {
+        if self.augmented.is_some() {
+            return self.step_augmented(u, Some(y), false, coil_on);
+        }
         let s = if coil_on { &self.on } else { &self.off };
         let prior = s.prop.step(self.x, self.u_prev, u);
         let innovation = y - (s.h * prior)[0];
@@ -315,6 +428,7 @@ impl Observer {
     pub fn reset(&mut self) {
         self.x = Vector2::zeros();
         self.u_prev = 0.0;
+        self.augmented = None;
     }
 }
 
@@ -456,9 +570,6 @@ pub struct Estimator {
     noise: Noise,
     dt: f64,
     highpass_hz: f64,
-    /// Samples left of the recovery after a clip of the mass channel (the clipped-input
-    /// gains in use).
-    recovering: u32,
     /// The mass channel was clipped at the last sample: the estimate is a prediction.
     predicting: bool,
 }
@@ -487,23 +598,18 @@ impl Estimator {
             noise,
             dt,
             highpass_hz: hp,
-            recovering: 0,
             predicting: false,
         }
     }
 
-    /// Whether the last estimate rests on a measured mass channel, not on the model's
-    /// prediction through its clip or the recovery after one. (A clipped base channel with
-    /// the mass channel measured is measured: the clipped-input gains hold the estimate to
-    /// the mass channel.)
+    /// Whether the last estimate is as good as a measured one: not a prediction grown
+    /// uncertain through a clip (the velocity's standard deviation past twice its steady
+    /// value), nor the recovery after one. A clip of the mass channel alone leaves the
+    /// model's prediction good for a long while (the input is measured); one of both
+    /// channels, or of the base with the mass, grows the uncertainty fast.
     #[inline]
     pub fn measured(&self) -> bool {
-        !self.predicting && self.recovering == 0
-    }
-
-    /// Samples of the recovery after a clip.
-    pub fn recovery_samples(&self) -> u32 {
-        self.observer.recovery
+        !self.observer.uncertain()
     }
 
     /// Standard deviation of [`Estimate::amplitude`] at rest for the tuned sensor noise,
@@ -531,44 +637,62 @@ impl Estimator {
     /// One valid sample (offsets already removed).
     #[inline]
     pub fn update(&mut self, base_accel: f64, mass_accel: f64, coil_on: bool) -> Estimate {
-        self.update_partial(base_accel, false, Some(mass_accel), coil_on)
+        self.update_partial(base_accel, None, Some(mass_accel), coil_on)
     }
 
-    /// One sample whose channels may be clipped. A clipped base channel gives its rail as
-    /// the input (the true value lies beyond it, and the rail is the nearest value the
-    /// reading allows), with the observer's gains for an input known only to a full scale
-    /// ([`Observer::step_input_clipped`]). A clipped mass channel (`None`): the observer runs
+    /// One sample whose channels may be clipped. A clipped base channel: `base_accel` is its
+    /// reading (the estimate reports it: a shock stage judges the pulse by it, and a rail
+    /// is past any onset threshold), `base_input` the input the pipeline makes of it
+    /// ([`crate::health::ChannelWatch::clipped_value`]) for the observer, with its gains for
+    /// an input known only to a full scale ([`Observer::step_input_clipped`]), and the
+    /// base's motion from the mass's while the mass channel measures. A clipped mass channel (`None`): the observer runs
     /// on its model without the measurement update, and the integrators take the
     /// acceleration the model predicts for the mass.
     #[inline]
     pub fn update_partial(
         &mut self,
         base_accel: f64,
-        base_clipped: bool,
+        base_input: Option<f64>,
         mass_accel: Option<f64>,
         coil_on: bool,
     ) -> Estimate {
-        let (xi, xid) = self.base.step(base_accel);
-        // Without the mass channel the uncertainty grows (the model alone carries the
-        // state): the recovery after it uses the clipped-input gains, like a clipped base.
+        let base_clipped = base_input.is_some();
+        let reading = base_accel;
+        let base_accel = base_input.unwrap_or(base_accel);
         self.predicting = mass_accel.is_none();
-        if self.predicting {
-            self.recovering = self.observer.recovery;
-        } else {
-            self.recovering = self.recovering.saturating_sub(1);
-        }
         let (z, zd) = match mass_accel {
-            Some(y) if base_clipped || self.recovering > 0 => {
-                self.observer.step_input_clipped(base_accel, y, coil_on)
-            }
+            Some(y) if base_clipped => self.observer.step_input_clipped(base_accel, y, coil_on),
             Some(y) => self.observer.step(base_accel, y, coil_on),
-            None => self.observer.predict(base_accel, coil_on),
+            None => self
+                .observer
+                .predict_clipped(base_accel, base_clipped, coil_on),
         };
+        // Through a clip of the base channel its acceleration is the one the observer found
+        // from the mass channel's spring force.
+        let base_accel = if base_clipped {
+            self.observer.input()
+        } else {
+            base_accel
+        };
+        let (mut xi, mut xid) = self.base.step(base_accel);
+        let measured = mass_accel.is_some();
         let mass_accel = mass_accel.unwrap_or_else(|| self.observer.expected_accel(coil_on));
+        let (v, vd) = self.mass.step(mass_accel);
+        if measured && (base_clipped || self.observer.recovering()) {
+            // The base's motion without its channel, from the mass's: its own motion (its
+            // channel, integrated) less the relative motion the observer holds to it,
+            // ξ = v − z; and on through the observer's recovery after the clip, while its ż
+            // converges back. The base integrator goes on from there, so that the shock
+            // stage's end (the base velocity back near rest) is not thrown by what the rail
+            // hid.
+            xi = v - z;
+            xid = vd - zd;
+            self.base.vel.set(xid);
+            self.base.disp.set(xi);
+        }
         let (v, vd, z, zd, z_travel) = match self.kind {
             EstimatorKind::Observer => (z + xi, zd + xid, z, zd, z),
             EstimatorKind::Integrator => {
-                let (v, vd) = self.mass.step(mass_accel);
                 let zd = self.rel_vel.step(self.rel_hp.step(mass_accel - base_accel));
                 // The displacement from the spring force the mass accelerometer measures,
                 // m·v̈ = −(k z + c ż): no second integration, hence no drift (the circuit
@@ -587,7 +711,7 @@ impl Estimator {
             vd,
             xi,
             xid,
-            base_accel,
+            base_accel: reading,
             mass_accel,
         };
         self.last = e;
@@ -637,7 +761,6 @@ impl Estimator {
         self.observer.reset();
         self.reset_integrators();
         self.last = Estimate::default();
-        self.recovering = 0;
         self.predicting = false;
     }
 
@@ -747,7 +870,7 @@ mod tests {
             x = prop.step(x, 0.0, 0.0);
             let accel = -(k * x[0] + c * x[1]) / m;
             let clipped = (3000..3056).contains(&i);
-            let e = est.update_partial(0.0, false, (!clipped).then_some(accel), true);
+            let e = est.update_partial(0.0, None, (!clipped).then_some(accel), true);
             if i > 1000 {
                 worst = worst.max((e.z - x[0]).abs());
             }
@@ -758,9 +881,10 @@ mod tests {
         assert!(worst < 2e-6, "worst error {worst}");
     }
 
-    /// The gains for a clipped base input hold the estimate to the mass channel: a base
-    /// reading 4.5 m/s² short of the truth for 10 ms leaves the steady-state filter 25 µm
-    /// off, the clipped-input filter 2.4 nm.
+    /// Through a clip of the base channel the augmented filter finds the input from the mass
+    /// channel: a base reading 4.5 m/s² short of the truth for 10 ms leaves the steady-state
+    /// filter 25 µm and 0.015 m/s off, the augmented one 28 nm and 1.8·10⁻⁴ m/s (its first
+    /// samples, while it learns the input), with the input found to 1 %.
     #[test]
     fn a_clipped_base_input_is_corrected_by_the_mass_channel() {
         let cfg = config();
@@ -768,24 +892,23 @@ mod tests {
         let (k, c) = cfg.rig.params().k_c(true);
         let m = cfg.rig.mass_kg;
         let prop = Propagator::new(k, c, m, dt);
-        let mut worst = [0.0f64; 2];
+        let mut worst = [(0.0f64, 0.0f64); 2];
+        let mut input = 0.0;
         for clipped in [false, true] {
             let mut x = Vector2::new(0.0, 0.0);
             let mut est = Estimator::new(&cfg, dt);
             for _ in 0..100 {
                 x = prop.step(x, 10.0, 10.0);
                 let accel = -(k * x[0] + c * x[1]) / m;
-                let e = est.update_partial(5.5, clipped, Some(accel), true);
-                worst[clipped as usize] = worst[clipped as usize].max((e.z - x[0]).abs());
+                let e = est.update_partial(5.5, clipped.then_some(5.5), Some(accel), true);
+                let w = &mut worst[clipped as usize];
+                *w = (w.0.max((e.z - x[0]).abs()), w.1.max((e.zd - x[1]).abs()));
             }
+            input = est.observer.input();
         }
-        assert!(worst[0] > 1e-5 && worst[1] < 1e-8, "{worst:?}");
-        let est = Estimator::new(&cfg, dt);
-        assert!(
-            (1..=100).contains(&est.recovery_samples()),
-            "{}",
-            est.recovery_samples()
-        );
+        assert!(worst[0].0 > 1e-5 && worst[0].1 > 0.01, "{worst:?}");
+        assert!(worst[1].0 < 5e-8 && worst[1].1 < 3e-4, "{worst:?}");
+        assert!((input - 10.0).abs() < 0.1, "input {input}");
     }
 
     #[test]

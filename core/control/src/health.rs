@@ -120,6 +120,10 @@ pub struct ChannelWatch {
     noisy_n: u32,
     noisy_exceed: u32,
     state: SensorHealth,
+    /// The last unclipped reading, and whether the clip under way came from the half of
+    /// the range next to its rail (an over-range) rather than from anywhere (an overload).
+    last_unclipped: f64,
+    over_range: bool,
 }
 
 impl ChannelWatch {
@@ -147,6 +151,8 @@ impl ChannelWatch {
             noisy_n: 0,
             noisy_exceed: 0,
             state: SensorHealth::Ok,
+            last_unclipped: 0.0,
+            over_range: false,
         };
         w.configure(cal, clip_bound, block);
         w
@@ -213,10 +219,11 @@ impl ChannelWatch {
         v >= self.hi - self.margin || v <= self.lo + self.margin
     }
 
-    /// One sample's clip accounting: `clipped` when the reading is on a rail or flagged.
+    /// One sample's clip accounting: `clipped` when the reading `v` is on a rail or flagged.
     #[inline]
-    pub fn clip(&mut self, clipped: bool) -> Clip {
+    pub fn clip(&mut self, clipped: bool, v: f64) -> Clip {
         if !clipped {
+            self.last_unclipped = v;
             self.clip_run = 0;
             if self.episode_total == 0 {
                 return Clip::None;
@@ -237,6 +244,11 @@ impl ChannelWatch {
         // The samples' continuity is broken: Δ² starts again after the clip.
         self.history = 0;
         self.off_rail = 0;
+        if self.clip_run == 0 {
+            let rail = if v >= 0.0 { self.hi } else { self.lo };
+            self.over_range =
+                self.last_unclipped * rail > 0.0 && self.last_unclipped.abs() >= 0.5 * rail.abs();
+        }
         self.clip_run = self.clip_run.saturating_add(1);
         self.episode_total = self.episode_total.saturating_add(1);
         self.episode_longest = self.episode_longest.max(self.clip_run);
@@ -246,6 +258,21 @@ impl ChannelWatch {
             }
         } else {
             Clip::Riding
+        }
+    }
+
+    /// What to take for a clipped reading `v`: the rail when the channel came to it from
+    /// the half of the range next to it (an over-range: the true value lies beyond, and the
+    /// rail is the nearest value the reading allows), else the last reading before the clip
+    /// (a conditioner overload jumps to a rail from anywhere, and its rail says nothing of
+    /// the motion; so does a pulse that starts above the range, whose clip the mass channel
+    /// then carries).
+    #[inline]
+    pub fn clipped_value(&self, v: f64) -> f64 {
+        if self.over_range {
+            v
+        } else {
+            self.last_unclipped
         }
     }
 
@@ -546,7 +573,7 @@ mod tests {
         let mut w = ChannelWatch::new(&s.calibration, 50, 70);
         let off = |w: &mut ChannelWatch, n: u32| {
             (0..n)
-                .map(|_| w.clip(false))
+                .map(|_| w.clip(false, 1.0))
                 .filter(|c| *c != Clip::None)
                 .collect::<Vec<_>>()
         };
@@ -555,15 +582,19 @@ mod tests {
         assert!(r.saturated && w.on_rail(r.accel_mps2), "{r:?}");
         assert!(!w.on_rail(acc.measure(28.0).accel_mps2));
         assert!(w.on_rail(acc.measure(-40.0).accel_mps2));
+        let rail = r.accel_mps2;
+        w.clip(false, 0.9 * rail);
         for _ in 0..50 {
-            assert_eq!(w.clip(true), Clip::Riding);
+            assert_eq!(w.clip(true, rail), Clip::Riding);
         }
+        assert_eq!(w.clipped_value(rail), rail, "an over-range: the rail");
         assert_eq!(w.health(), SensorHealth::Clipped);
         // Off the rail for less than a block, and on it again: the same episode.
         assert_eq!(off(&mut w, 69), vec![]);
         for _ in 0..10 {
-            assert_eq!(w.clip(true), Clip::Riding);
+            assert_eq!(w.clip(true, -rail), Clip::Riding);
         }
+        assert_eq!(w.clipped_value(-rail), 1.0, "an overload: the last reading");
         assert_eq!(w.health(), SensorHealth::Clipped);
         assert_eq!(
             off(&mut w, 70),
@@ -574,10 +605,10 @@ mod tests {
         );
         assert_eq!(w.health(), SensorHealth::Ok);
         for _ in 0..50 {
-            w.clip(true);
+            w.clip(true, rail);
         }
-        assert_eq!(w.clip(true), Clip::PastBound { samples: 51 });
-        assert_eq!(w.clip(true), Clip::Riding, "once per clip");
+        assert_eq!(w.clip(true, rail), Clip::PastBound { samples: 51 });
+        assert_eq!(w.clip(true, rail), Clip::Riding, "once per clip");
         assert_eq!(w.health(), SensorHealth::Dead);
         assert_eq!(
             off(&mut w, 70),

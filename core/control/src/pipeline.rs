@@ -557,8 +557,9 @@ impl Pipeline {
     }
 
     /// A valid sample: the auto-zero while it runs (a clipped sample is no rest), the
-    /// offsets removed, the estimate (on the model alone for a clipped mass channel; a
-    /// clipped base channel's rail is the input, [`Estimator::update_partial`]).
+    /// offsets removed, the estimate (on the model alone for a clipped mass channel; for a
+    /// clipped base channel, [`ChannelWatch::clipped_value`] and
+    /// [`Estimator::update_partial`]).
     fn estimate(
         &mut self,
         s: &SampleIn,
@@ -573,11 +574,15 @@ impl Pipeline {
             self.zeroed(z, s.t_ns, out);
         }
         let (base, mass) = self.cond.remove_offsets(s);
+        let input = clipped[0].then(|| {
+            let raw = self.sensors[0].clipped_value(s.base_accel_mps2);
+            base + raw - s.base_accel_mps2
+        });
         if self.cond.zeroed() {
-            self.base.update(s.t_ns, base);
+            self.base.update(s.t_ns, input.unwrap_or(base));
         }
         self.est
-            .update_partial(base, clipped[0], (!clipped[1]).then_some(mass), acting)
+            .update_partial(base, input, (!clipped[1]).then_some(mass), acting)
     }
 
     /// Which channels of a valid sample are clipped (on a rail, or flagged by the source).
@@ -592,7 +597,7 @@ impl Pipeline {
             clipped[i] = s.flags & SATURATED[i] != 0 || w.on_rail(values[i]);
             let (bound, ch) = (w.clip_bound(), CHANNELS[i]);
             let bound_ms = bound as f64 * dt_ms;
-            match w.clip(clipped[i]) {
+            match w.clip(clipped[i], values[i]) {
                 Clip::None | Clip::Riding => {}
                 Clip::Ended { longest, total } if longest <= bound => self.record(
                     out,

@@ -140,7 +140,7 @@ pub fn status(s: &Status, timing: &StatusTiming) -> RigStatus {
         thermal_state: s.thermal.state,
         ident_refused: s.identified.refused,
         sensor_health: rig_protocol::sensor_health::pack(s.sensors[0], s.sensors[1]),
-        _pad: 0,
+        reserved: 0,
     }
 }
 

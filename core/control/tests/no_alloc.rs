@@ -1,6 +1,7 @@
 //! The per-sample path allocates nothing: a counting global allocator watches the pipeline
 //! through a whole shock (onset, shock stage, residual law, switches, events, settle), a
-//! sequence gap, NaN samples and a fault.
+//! sequence gap, NaN samples and a fault, and the sensor paths (clipped, frozen, dead and
+//! noisy channels).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -49,6 +50,18 @@ fn drive(
     pulse: Pulse,
     samples: &mut Vec<SampleIn>,
 ) -> (u64, Vec<Stage>, Vec<FaultCode>) {
+    let (allocs, stages, faults, _) = drive_with(cfg, pulse, samples, &mut |_, _| {});
+    (allocs, stages, faults)
+}
+
+/// [`drive`] with each sample changed by `perturb` (sample index, sample) before the
+/// pipeline sees it; also returns the sensor alarms raised.
+fn drive_with(
+    cfg: Config,
+    pulse: Pulse,
+    samples: &mut Vec<SampleIn>,
+    perturb: &mut dyn FnMut(u64, &mut SampleIn),
+) -> (u64, Vec<Stage>, Vec<FaultCode>, u32) {
     // Produce the samples first (the plant model may allocate), then count only the pipeline.
     let rig = Preset::Nylon12V.params();
     let mut plant = Plant::new(rig, pulse, 0.1, 1.0);
@@ -62,6 +75,7 @@ fn drive(
     // Closed loop needs the commands, so the plant runs inside; its allocations are
     // excluded by switching the counter around the pipeline call only.
     let mut allocs = 0;
+    let mut sensor_alarms = 0;
     for i in 0..15_000u64 {
         let t = i as f64 * 1e-4;
         plant.schedule().at(t, level);
@@ -77,12 +91,18 @@ fn drive(
         if (12_000..12_100).contains(&i) {
             s.mass_accel_mps2 = f64::NAN; // a run of NaN: fault
         }
+        perturb(i, &mut s);
         ALLOCS.store(0, Ordering::Relaxed);
         COUNTING.store(true, Ordering::Relaxed);
         pipe.process(&s, &mut out);
         let st = pipe.status();
         COUNTING.store(false, Ordering::Relaxed);
         allocs += ALLOCS.load(Ordering::Relaxed);
+        sensor_alarms += out
+            .events()
+            .iter()
+            .filter(|e| e.code == FaultCode::Sensor)
+            .count() as u32;
         level = out.command.level();
         if st.fault != FaultCode::None && faults.last() != Some(&st.fault) {
             faults.push(st.fault);
@@ -92,7 +112,7 @@ fn drive(
             stages.push(stage);
         }
     }
-    (allocs, stages, faults)
+    (allocs, stages, faults, sensor_alarms)
 }
 
 #[test]
@@ -127,4 +147,52 @@ fn the_per_sample_path_allocates_nothing() {
     let (allocs, _, faults) = drive(cfg, pulse, &mut samples);
     assert_eq!(faults.first(), Some(&FaultCode::Thermal), "{faults:?}");
     assert_eq!(allocs, 0, "allocations with the thermal guard tripping");
+
+    the_sensor_fault_paths_allocate_nothing();
+}
+
+/// The sensor paths too: noisy channels clipped at a 1.5 g range through the shock, the
+/// mass channel frozen, the base channel stuck, then noisy. (Called from the one test: the
+/// counter is global, and tests of one binary run in parallel.)
+fn the_sensor_fault_paths_allocate_nothing() {
+    use rig_model::sensor::{G, Rng};
+    let rig = Preset::Nylon12V.params();
+    let pulse = Pulse::VersedSine {
+        amplitude_m: 0.5e-3,
+        tau_s: 0.44 * rig.period_on(),
+    };
+    let mut cfg = Config::default();
+    cfg.calibration_base.full_scale_g = Some(1.5);
+    cfg.calibration_mass.full_scale_g = Some(1.5);
+    let fs = 1.5 * G;
+    let mut rng = Rng::new(4);
+    let (mut held, mut stuck) = (0.0, 0.0);
+    let mut perturb = |i: u64, s: &mut SampleIn| {
+        let sd = 0.003 * G;
+        let factor = if (10_000..11_500).contains(&i) {
+            8.0
+        } else {
+            1.0
+        };
+        s.base_accel_mps2 = (s.base_accel_mps2 + factor * sd * rng.gaussian()).clamp(-fs, fs);
+        s.mass_accel_mps2 = (s.mass_accel_mps2 + sd * rng.gaussian()).clamp(-fs, fs);
+        if i == 5000 {
+            held = s.mass_accel_mps2;
+        }
+        if (5000..6000).contains(&i) {
+            s.mass_accel_mps2 = held + 0.1 * sd * rng.gaussian();
+        }
+        if i == 7000 {
+            stuck = s.base_accel_mps2;
+        }
+        if (7000..8000).contains(&i) {
+            s.base_accel_mps2 = stuck;
+        }
+    };
+    let mut samples = Vec::new();
+    let (allocs, stages, _, alarms) = drive_with(cfg, pulse, &mut samples, &mut perturb);
+    assert!(stages.contains(&Stage::Shock), "{stages:?}");
+    // Clipped, frozen and back, dead and back, noisy and calm: eight at least.
+    assert!(alarms >= 8, "{alarms} sensor alarms");
+    assert_eq!(allocs, 0, "allocations in the sensor paths");
 }
