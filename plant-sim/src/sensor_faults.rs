@@ -207,13 +207,13 @@ mod tests {
             faults: faults(f),
             ..Default::default()
         };
-        run_scenario(
-            &sc,
-            cfg(preset, EstimatorKind::Observer, (None, None)),
-            mode,
-            &mut |_| {},
-        )
-        .unwrap()
+        healthy_ranges(&sc, preset, mode)
+    }
+
+    /// `sc` against the default controller for `preset` (the observer, the ADCs' ranges).
+    fn healthy_ranges(sc: &Scenario, preset: Preset, mode: Mode) -> LoopResult {
+        let c = cfg(preset, EstimatorKind::Observer, (None, None));
+        run_scenario(sc, c, mode, &mut |_| {}).unwrap()
     }
 
     /// An overload of the base channel past its ride-through bound (its default 10.1 g range:
@@ -410,13 +410,7 @@ mod tests {
                 duration_s: if pulse == "sweep" { 6.0 } else { 3.0 },
                 ..Default::default()
             };
-            run_scenario(
-                &sc,
-                cfg(preset, EstimatorKind::Observer, (None, None)),
-                mode,
-                &mut |_| {},
-            )
-            .unwrap()
+            healthy_ranges(&sc, preset, mode)
         });
         let mut bad = Vec::new();
         for (c, r) in cases.iter().zip(&got) {

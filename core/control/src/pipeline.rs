@@ -268,8 +268,13 @@ impl Pipeline {
             Arrival::Next => {}
         }
         let gap = self.account_for_gap(s, out);
-        if self.intake.take(s) {
+        let resumed = self.intake.take(s);
+        if resumed {
             self.resume(s, out);
+        }
+        if gap || resumed {
+            // Samples missing in between: no difference across them is the channel's noise.
+            self.sensors.iter_mut().for_each(ChannelWatch::gap);
         }
         self.measure_delay(s, out);
         let acting = self.delay.acting(s.flags);
@@ -578,11 +583,20 @@ impl Pipeline {
             let raw = self.sensors[0].clipped_value(s.base_accel_mps2);
             base + raw - s.base_accel_mps2
         });
+        let est = self
+            .est
+            .update_partial(base, input, (!clipped[1]).then_some(mass), acting);
         if self.cond.zeroed() {
-            self.base.update(s.t_ns, input.unwrap_or(base));
+            // Through a clip the base watch follows the base acceleration the observer
+            // found from the mass channel, not the rail.
+            let watched = if clipped[0] {
+                self.est.base_input()
+            } else {
+                base
+            };
+            self.base.update(s.t_ns, watched);
         }
-        self.est
-            .update_partial(base, input, (!clipped[1]).then_some(mass), acting)
+        est
     }
 
     /// Which channels of a valid sample are clipped (on a rail, or flagged by the source).
@@ -599,36 +613,33 @@ impl Pipeline {
             let bound_ms = bound as f64 * dt_ms;
             match w.clip(clipped[i], values[i]) {
                 Clip::None | Clip::Riding => {}
-                Clip::Ended { longest, total } if longest <= bound => self.record(
+                Clip::Ended { longest, total } if longest <= bound => self.sensor_alarm(
                     out,
-                    EventKind::Alarm,
                     s.t_ns,
-                    FaultCode::Sensor,
-                    (i as f64, SensorHealth::Clipped as u32 as f64),
+                    i,
+                    SensorHealth::Clipped,
                     format_args!(
                         "{ch} channel clipped for {:.1} ms (longest {:.1} ms), ridden through on the model (bound {bound_ms:.1} ms)",
                         total as f64 * dt_ms,
                         longest as f64 * dt_ms
                     ),
                 ),
-                Clip::Ended { longest, .. } => self.record(
+                Clip::Ended { longest, .. } => self.sensor_alarm(
                     out,
-                    EventKind::Alarm,
                     s.t_ns,
-                    FaultCode::Sensor,
-                    (i as f64, SensorHealth::Ok as u32 as f64),
+                    i,
+                    SensorHealth::Ok,
                     format_args!(
                         "{ch} channel off its rail after {:.1} ms",
                         longest as f64 * dt_ms
                     ),
                 ),
                 Clip::PastBound { samples } => {
-                    self.record(
+                    self.sensor_alarm(
                         out,
-                        EventKind::Alarm,
                         s.t_ns,
-                        FaultCode::Sensor,
-                        (i as f64, SensorHealth::Dead as u32 as f64),
+                        i,
+                        SensorHealth::Dead,
                         format_args!(
                             "{ch} channel at its rail for {:.1} ms, past the {bound_ms:.1} ms ride-through bound",
                             samples as f64 * dt_ms
@@ -678,69 +689,68 @@ impl Pipeline {
         }
     }
 
+    /// A sensor alarm on channel `i` (its health `to` in the event's values).
+    fn sensor_alarm(
+        &mut self,
+        out: &mut Outcome,
+        t_ns: u64,
+        i: usize,
+        to: SensorHealth,
+        text: core::fmt::Arguments<'_>,
+    ) {
+        let values = (i as f64, to as u32 as f64);
+        self.record(out, EventKind::Alarm, t_ns, FaultCode::Sensor, values, text);
+    }
+
     /// A channel's health changed: its event.
     fn sensor_changed(&mut self, i: usize, c: health::Change, t_ns: u64, out: &mut Outcome) {
         let ch = CHANNELS[i];
         let floor = self.sensors[i].floor();
         let safe = self.stages.safe_coil();
-        let values = (i as f64, c.to as u32 as f64);
-        let code = FaultCode::Sensor;
         let ms = self.sensors[i].block_s(self.intake.period_s()) * 1e3;
+        let (pct, sigmas, noise) = (100.0 * c.value, health::NOISY_SIGMAS, c.value * floor);
         match (c.from, c.to) {
-            (_, SensorHealth::Frozen) => self.record(
+            (_, SensorHealth::Frozen) => self.sensor_alarm(
                 out,
-                EventKind::Alarm,
                 t_ns,
-                code,
-                values,
+                i,
+                c.to,
                 format_args!(
-                    "{ch} channel frozen: noise {:.4} m/s² over {ms:.1} ms against the {floor:.4} measured at rest; coils {safe} while it lasts",
-                    c.value * floor
+                    "{ch} channel frozen: noise {noise:.4} m/s² over {ms:.1} ms against the {floor:.4} measured at rest; coils {safe} while it lasts"
                 ),
             ),
-            (_, SensorHealth::Dead) => self.record(
+            (_, SensorHealth::Dead) => self.sensor_alarm(
                 out,
-                EventKind::Alarm,
                 t_ns,
-                code,
-                values,
+                i,
+                c.to,
                 format_args!(
                     "{ch} channel dead: an exact constant for {ms:.1} ms (noise {floor:.4} m/s² at rest); coils {safe} while it lasts"
                 ),
             ),
-            (_, SensorHealth::Noisy) => self.record(
+            (_, SensorHealth::Noisy) => self.sensor_alarm(
                 out,
-                EventKind::Alarm,
                 t_ns,
-                code,
-                values,
+                i,
+                c.to,
                 format_args!(
-                    "{ch} channel noisy: {:.0} % of its sample-to-sample differences past {} σ of the {floor:.4} m/s² floor (a loose cable, or vibration far above the rig's band); control goes on",
-                    100.0 * c.value,
-                    health::NOISY_SIGMAS
+                    "{ch} channel noisy: {pct:.0} % of its sample-to-sample differences past {sigmas} σ of the {floor:.4} m/s² floor (a loose cable, or vibration far above the rig's band); control goes on"
                 ),
             ),
-            (SensorHealth::Noisy, _) => self.record(
+            (SensorHealth::Noisy, _) => self.sensor_alarm(
                 out,
-                EventKind::Alarm,
                 t_ns,
-                code,
-                values,
-                format_args!(
-                    "{ch} channel calm again: {:.1} % past {} σ of the floor",
-                    100.0 * c.value,
-                    health::NOISY_SIGMAS
-                ),
+                i,
+                c.to,
+                format_args!("{ch} channel calm again: {pct:.1} % past {sigmas} σ of the floor"),
             ),
-            _ => self.record(
+            _ => self.sensor_alarm(
                 out,
-                EventKind::Alarm,
                 t_ns,
-                code,
-                values,
+                i,
+                c.to,
                 format_args!(
-                    "{ch} channel back: noise {:.4} m/s² against the {floor:.4} at rest",
-                    c.value * floor
+                    "{ch} channel back: noise {noise:.4} m/s² against the {floor:.4} at rest"
                 ),
             ),
         }
