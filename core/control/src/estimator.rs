@@ -612,13 +612,6 @@ impl Estimator {
         !self.observer.uncertain()
     }
 
-    /// The base acceleration the last estimate took: the observer's through a clip of the
-    /// base channel (found from the mass channel), the reading otherwise.
-    #[inline]
-    pub fn base_input(&self) -> f64 {
-        self.observer.input()
-    }
-
     /// Standard deviation of [`Estimate::amplitude`] at rest for the tuned sensor noise,
     /// at angular frequency `omega`, m.
     pub fn amplitude_noise(&self, omega: f64) -> f64 {

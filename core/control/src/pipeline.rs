@@ -583,20 +583,11 @@ impl Pipeline {
             let raw = self.sensors[0].clipped_value(s.base_accel_mps2);
             base + raw - s.base_accel_mps2
         });
-        let est = self
-            .est
-            .update_partial(base, input, (!clipped[1]).then_some(mass), acting);
         if self.cond.zeroed() {
-            // Through a clip the base watch follows the base acceleration the observer
-            // found from the mass channel, not the rail.
-            let watched = if clipped[0] {
-                self.est.base_input()
-            } else {
-                base
-            };
-            self.base.update(s.t_ns, watched);
+            self.base.update(s.t_ns, input.unwrap_or(base));
         }
-        est
+        self.est
+            .update_partial(base, input, (!clipped[1]).then_some(mass), acting)
     }
 
     /// Which channels of a valid sample are clipped (on a rail, or flagged by the source).
