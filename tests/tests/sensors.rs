@@ -84,12 +84,12 @@ fn base_range(g: f64) -> String {
     format!("[calibration_base]\nsensitivity_mv_per_g = 9.90\nfull_scale_g = {g}\n")
 }
 
-/// A versed sine (τ/T 0.7) clipped on the base channel for 10 ms, on two presets: the
-/// accelerometer's range in rigd's `[calibration_base]` and plant-sim's
-/// `--base-full-scale-g` alike. Ridden through: no fault, the clip reported with its length,
-/// ζ within 0.01 of the unclipped run with the same noise.
+/// A versed sine (τ/T 0.7) clipped on the base channel for 1, 5 and 10 ms (its longest
+/// clip), on two presets: the accelerometer's range in rigd's `[calibration_base]` and
+/// plant-sim's `--base-full-scale-g` alike. Ridden through: no fault, the clip reported with
+/// its length, ζ within 0.01 of the unclipped run with the same noise.
 #[test]
-fn a_shock_clipped_for_10_ms_is_ridden_through() {
+fn shocks_clipped_for_1_5_and_10_ms_are_ridden_through() {
     for preset in [Preset::Nylon12V, Preset::Titanium18V] {
         let pulse = [
             "--pulse",
@@ -105,42 +105,44 @@ fn a_shock_clipped_for_10_ms_is_ridden_through() {
             .as_f64()
             .unwrap();
         let tau = clean.plant["pulse_tau_s"].as_f64().unwrap();
-        let range_g = a * (std::f64::consts::PI * 0.010 / tau).cos() / G;
-        let range = format!("{range_g:.4}");
-        let mut args = pulse.to_vec();
-        args.extend_from_slice(&["--base-full-scale-g", &range]);
-        let clipped = run(
-            &format!("{name}b"),
-            preset,
-            &base_range(range_g),
-            "combined",
-            &args,
-            true,
-        );
-        eprintln!(
-            "{}: range {range_g:.3} g under a {a:.2} m/s² peak: ζ {:.4} (unclipped {:.4}), fault {}",
-            preset.name(),
-            clipped.zeta(),
-            clean.zeta(),
-            clipped.fault()
-        );
-        assert_eq!(clipped.fault(), "none", "{}", clipped.events);
-        assert!(
-            clipped.events.contains("base channel clipped for"),
-            "{}",
-            clipped.events
-        );
-        assert!(
-            (clipped.zeta() - clean.zeta()).abs() <= 0.01,
-            "ζ {} vs {}",
-            clipped.zeta(),
-            clean.zeta()
-        );
-        assert_eq!(
-            clipped.status["sensors"]["base"], "ok",
-            "{}",
-            clipped.status
-        );
+        for ms in [1, 5, 10] {
+            let range_g = a * (std::f64::consts::PI * ms as f64 * 1e-3 / tau).cos() / G;
+            let range = format!("{range_g:.4}");
+            let mut args = pulse.to_vec();
+            args.extend_from_slice(&["--base-full-scale-g", &range]);
+            let clipped = run(
+                &format!("{name}{ms}"),
+                preset,
+                &base_range(range_g),
+                "combined",
+                &args,
+                true,
+            );
+            eprintln!(
+                "{} clipped {ms} ms: range {range_g:.3} g under a {a:.2} m/s² peak: ζ {:.4} (unclipped {:.4}), fault {}",
+                preset.name(),
+                clipped.zeta(),
+                clean.zeta(),
+                clipped.fault()
+            );
+            assert_eq!(clipped.fault(), "none", "{}", clipped.events);
+            assert!(
+                clipped.events.contains("base channel clipped for"),
+                "{}",
+                clipped.events
+            );
+            assert!(
+                (clipped.zeta() - clean.zeta()).abs() <= 0.01,
+                "{ms} ms: ζ {} vs {}",
+                clipped.zeta(),
+                clean.zeta()
+            );
+            assert_eq!(
+                clipped.status["sensors"]["base"], "ok",
+                "{}",
+                clipped.status
+            );
+        }
     }
 }
 
