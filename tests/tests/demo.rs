@@ -2,14 +2,42 @@
 //! word `demo`, off a terminal (lock-step), as JSON. The switching must do what chapter 6
 //! says it does on this pulse, through rigd's real threads and shared memory.
 
-use rig_tests::{run_bin, text};
+use std::time::Duration;
+
+use rig_tests::{run_bin, text, witness};
+
+/// A stop of the machine this long inside the run can have outlasted rigd's 50 ms sample
+/// timeout (the demo is lock-step in sample time, the timeout is wall time): the safe state
+/// then switched the passive rig's coils off and on again, the machine's doing.
+const INCONCLUSIVE_FREEZE_MS: f64 = 30.0;
+
+/// The demo's JSON: run again (twice at most) when its passive rig switched while the
+/// machine stood still for the sample timeout, which is no fault of the demo's.
+fn demo_json() -> serde_json::Value {
+    for attempt in 0..3 {
+        let from = rig_protocol::mono_ns();
+        let out = run_bin("rig-demo", &["demo", "--json", "--duration", "1.5"]);
+        let (stdout, stderr) = text(&out);
+        assert!(out.status.success(), "rig-demo failed: {stderr}");
+        let v: serde_json::Value = serde_json::from_str(&stdout).expect("demo JSON");
+        let to = rig_protocol::mono_ns();
+        witness().catch_up(to, Duration::from_secs(2));
+        let frozen = witness().summary(from, to);
+        let switched = v["passive"]["switch_count"].as_u64() != Some(0);
+        if !switched || attempt == 2 || frozen.max_ms < INCONCLUSIVE_FREEZE_MS {
+            return v;
+        }
+        eprintln!(
+            "the passive rig switched while the machine stood still ({}): repeating",
+            frozen.describe()
+        );
+    }
+    unreachable!("the third attempt returns")
+}
 
 #[test]
 fn the_demo_reproduces_the_thesis_comparison() {
-    let out = run_bin("rig-demo", &["demo", "--json", "--duration", "1.5"]);
-    let (stdout, stderr) = text(&out);
-    assert!(out.status.success(), "rig-demo failed: {stderr}");
-    let v: serde_json::Value = serde_json::from_str(&stdout).expect("demo JSON");
+    let v = demo_json();
     let get = |run: &str, a: &str, b: &str| v[run][a][b].as_f64().unwrap();
     // Passive rig: the wires' own damping (Table 5.1, nylon 12 V: ζ_on = 0.045).
     let z_passive = get("passive", "residual", "zeta_eq");
