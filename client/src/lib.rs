@@ -30,6 +30,7 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
     let mode = name(Mode::from_u32(s.mode), Mode::as_str);
     let coil = name(CoilState::from_u32(s.coil_state), CoilState::as_str);
     let fault = name(FaultCode::from_u32(s.fault), FaultCode::as_str);
+    let (base, mass) = sensors(s);
     let margin = if s.delay_limit_s > 0.0 && s.delay_limit_s.is_finite() {
         format!("{:.0} % of", 100.0 * s.actuation_delay_s / s.delay_limit_s)
     } else {
@@ -38,7 +39,7 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
     format!(
         "rig {rig}: stage {stage}, mode {mode}, armed {}, coils {coil}, fault {fault}\n\
          samples {} ({:.1} Hz){}, lost {}, rejected {}, switches {}, events {}\n\
-         sensors: base {}, mass {}\n\
+         sensors: base {base}, mass {mass}\n\
          σ {:.3}, ζ_eq theory {:.3}, live {:.3}\n\
          actuation delay in use {:.2} ms ({margin} the stability limit {:.2} ms), measured from the coil read-back {:.2} ms\n\
          coil temperature {}, {:.2} W per coil\n\
@@ -56,8 +57,6 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         s.rejected_samples,
         s.switch_count,
         s.events,
-        sensors(s).0,
-        sensors(s).1,
         s.sigma,
         s.zeta_eq_theory,
         s.zeta_eq_live,

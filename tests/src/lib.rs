@@ -454,6 +454,25 @@ impl Rig {
         i
     }
 
+    /// Runs plant-sim (`run` with `args`, which ask for `--json`) to completion within
+    /// `timeout` and returns its summary; a failed run fails the test with the rig's logs.
+    pub fn plant_json(&mut self, args: &[&str], timeout: Duration) -> serde_json::Value {
+        let p = self.plant(args);
+        assert!(
+            self.wait(p, timeout).success(),
+            "plant-sim failed: {}",
+            self.logs()
+        );
+        self.proc(p).json()
+    }
+
+    /// rigd's status as `rigctl status --json` gives it.
+    pub fn status_json(&self) -> serde_json::Value {
+        let out = self.rigctl(&["status", "--json"]);
+        serde_json::from_slice(&out.stdout)
+            .unwrap_or_else(|e| panic!("status: {e}: {}", text(&out).1))
+    }
+
     /// Runs rigctl on this rig to completion (at most 30 s).
     pub fn rigctl(&self, args: &[&str]) -> Output {
         let mut cmd = Command::new(bin("rigctl"));
@@ -632,13 +651,7 @@ pub fn passive_on_maximax_um(name: &str, args: &[&str]) -> f64 {
     let mut rig = Rig::new(name);
     let mut all = vec!["--coil", "on", "--speed", "100", "--json"];
     all.extend_from_slice(args);
-    let p = rig.plant(&all);
-    assert!(
-        rig.wait(p, Duration::from_secs(60)).success(),
-        "{}",
-        rig.logs()
-    );
-    rig.proc(p).json()["maximax"]["rel_disp_m"]
+    rig.plant_json(&all, Duration::from_secs(60))["maximax"]["rel_disp_m"]
         .as_f64()
         .expect("maximax")
         * 1e6

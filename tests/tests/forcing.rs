@@ -53,16 +53,8 @@ fn controlled_env(
     );
     let mut args = vec!["--lockstep", "--json", "--preset", preset.name()];
     args.extend_from_slice(plant_args);
-    let p = rig.plant(&args);
-    assert!(
-        rig.wait(p, Duration::from_secs(180)).success(),
-        "plant-sim failed: {}",
-        rig.logs()
-    );
-    let plant = rig.proc(p).json();
-    let out = rig.rigctl(&["status", "--json"]);
-    let status = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("status: {e}: {}", text(&out).1));
+    let plant = rig.plant_json(&args, Duration::from_secs(180));
+    let status = rig.status_json();
     let events = text(&rig.rigctl(&["events"])).0;
     Run {
         plant,

@@ -10,10 +10,7 @@ use rig_tests::{Pause, Rig, run_bin, text};
 const T_ON: f64 = 1.0 / 17.75; // s, coils-on period of nylon 12 V (Table 5.1)
 
 fn plant_json(rig: &mut Rig, args: &[&str]) -> serde_json::Value {
-    let p = rig.plant(args);
-    let st = rig.wait(p, Duration::from_secs(120));
-    assert!(st.success(), "plant-sim failed: {}", rig.logs());
-    rig.proc(p).json()
+    rig.plant_json(args, Duration::from_secs(120))
 }
 
 fn stop_recorder(rig: &mut Rig, i: usize) -> serde_json::Value {

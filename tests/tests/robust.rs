@@ -41,13 +41,8 @@ fn run(name: &str, rigd_cfg: &str, rigd_args: &[&str], plant_args: &[&str]) -> O
         pargs.extend_from_slice(&["--duration", "1.5"]);
     }
     pargs.extend_from_slice(plant_args);
-    let p = rig.plant(&pargs);
-    let st = rig.wait(p, Duration::from_secs(120));
-    assert!(st.success(), "plant-sim failed: {}", rig.logs());
-    let plant = rig.proc(p).json();
-    let out = rig.rigctl(&["status", "--json"]);
-    let status: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("status: {e}: {}", text(&out).1));
+    let plant = rig.plant_json(&pargs, Duration::from_secs(120));
+    let status = rig.status_json();
     let events = text(&rig.rigctl(&["events"])).0;
     Outcome {
         plant,

@@ -50,16 +50,8 @@ fn run(
     let rec = rig.start_recorder("run.mcap", &[]);
     let mut args = vec!["--lockstep", "--json", "--preset", preset.name()];
     args.extend_from_slice(plant_args);
-    let p = rig.plant(&args);
-    assert!(
-        rig.wait(p, Duration::from_secs(120)).success(),
-        "plant-sim failed: {}",
-        rig.logs()
-    );
-    let plant = rig.proc(p).json();
-    let out = rig.rigctl(&["status", "--json"]);
-    let status = serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("status: {e}: {}", text(&out).1));
+    let plant = rig.plant_json(&args, Duration::from_secs(120));
+    let status = rig.status_json();
     let events = text(&rig.rigctl(&["events"])).0;
     std::thread::sleep(Duration::from_millis(300));
     rig.proc(rec).signal(libc::SIGINT);

@@ -311,14 +311,14 @@ impl Observer {
             0.0
         };
         // x' = Φ x + Γ0 u_prev + Γ1 u, u' = u (+ walk): the held input's two terms, the
-        // last estimate known, this one the state.
+        // last estimate known, this one the state (so only Γ1 couples it in F).
         let mut f = Matrix3::identity();
         f.fixed_view_mut::<2, 2>(0, 0).copy_from(&s.prop.phi);
         f.fixed_view_mut::<2, 1>(0, 2).copy_from(&s.prop.gamma1);
         let mut q = Matrix3::zeros();
         q.fixed_view_mut::<2, 2>(0, 0).copy_from(&s.q);
         q[(2, 2)] = walk;
-        let x = s.prop.phi * self.x + s.prop.gamma0 * self.u_prev + s.prop.gamma1 * a.u;
+        let x = s.prop.step(self.x, self.u_prev, a.u);
         let mut x3 = Vector3::new(x[0], x[1], a.u);
         let mut p = f * a.p * f.transpose() + q;
         if let Some(y) = y {
@@ -570,8 +570,6 @@ pub struct Estimator {
     noise: Noise,
     dt: f64,
     highpass_hz: f64,
-    /// The mass channel was clipped at the last sample: the estimate is a prediction.
-    predicting: bool,
 }
 
 impl Estimator {
@@ -598,7 +596,6 @@ impl Estimator {
             noise,
             dt,
             highpass_hz: hp,
-            predicting: false,
         }
     }
 
@@ -659,7 +656,6 @@ impl Estimator {
         let base_clipped = base_input.is_some();
         let reading = base_accel;
         let base_accel = base_input.unwrap_or(base_accel);
-        self.predicting = mass_accel.is_none();
         let (z, zd) = match mass_accel {
             Some(y) if base_clipped => self.observer.step_input_clipped(base_accel, y, coil_on),
             Some(y) => self.observer.step(base_accel, y, coil_on),
@@ -761,7 +757,6 @@ impl Estimator {
         self.observer.reset();
         self.reset_integrators();
         self.last = Estimate::default();
-        self.predicting = false;
     }
 
     pub fn last(&self) -> Estimate {

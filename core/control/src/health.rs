@@ -276,11 +276,6 @@ impl ChannelWatch {
         }
     }
 
-    /// Samples in the clip under way (0: none).
-    pub fn clip_run(&self) -> u32 {
-        self.clip_run
-    }
-
     pub fn clip_bound(&self) -> u32 {
         self.clip_bound
     }

@@ -464,9 +464,20 @@ impl Pipeline {
         self.est.reset();
         self.decay.reset();
         self.monitor.reset();
+        self.abandon(out, t_ns, why);
+        self.stages.hold();
+    }
+
+    /// A shock or residual stage in progress is abandoned, with its event.
+    fn abandon(&mut self, out: &mut Outcome, t_ns: u64, why: &str) {
         let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
         self.stages.abandon(&mut rec, t_ns, why);
-        self.stages.hold();
+    }
+
+    /// A fault latches, with its event (the safe coil state).
+    fn latch_fault(&mut self, out: &mut Outcome, t_ns: u64, trip: Trip) {
+        let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
+        self.stages.latch_fault(&mut rec, t_ns, trip);
     }
 
     /// Samples missing before `s` (lost, or skipped by the caller): the estimates carried on
@@ -498,9 +509,7 @@ impl Pipeline {
             );
         }
         if !carried_on {
-            let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
-            let why = "estimates lost in a long sample gap";
-            self.stages.abandon(&mut rec, t, why);
+            self.abandon(out, t, "estimates lost in a long sample gap");
         }
         true
     }
@@ -642,9 +651,7 @@ impl Pipeline {
                             value: samples as f64,
                             limit: bound as f64,
                         };
-                        let mut rec =
-                            Recorder::new(&mut self.journal, out, self.intake.sample_seq());
-                        self.stages.latch_fault(&mut rec, s.t_ns, trip);
+                        self.latch_fault(out, s.t_ns, trip);
                     }
                 }
             }
@@ -667,11 +674,7 @@ impl Pipeline {
             }
         }
         match (was_blind, self.blind()) {
-            (false, true) => {
-                let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
-                let why = "a sensor channel is frozen or dead";
-                self.stages.abandon(&mut rec, s.t_ns, why);
-            }
+            (false, true) => self.abandon(out, s.t_ns, "a sensor channel is frozen or dead"),
             (true, false) => {
                 let why = "the sensor channels are back; estimates restarted";
                 self.restart_estimation(s.t_ns, why, out);
@@ -823,8 +826,7 @@ impl Pipeline {
         if let Some(trip) = trip
             && self.stages.stage() != Stage::Fault
         {
-            let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
-            self.stages.latch_fault(&mut rec, s.t_ns, trip);
+            self.latch_fault(out, s.t_ns, trip);
         }
         est
     }
@@ -904,8 +906,7 @@ impl Pipeline {
                     value: t,
                     limit: max,
                 };
-                let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
-                self.stages.latch_fault(&mut rec, s.t_ns, trip);
+                self.latch_fault(out, s.t_ns, trip);
             }
         }
     }
@@ -930,8 +931,7 @@ impl Pipeline {
             if self.stages.stage() == Stage::Residual
                 && let Some(trip) = self.monitor.switched(t, self.period_ns(t))
             {
-                let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
-                self.stages.latch_fault(&mut rec, t, trip);
+                self.latch_fault(out, t, trip);
             }
         }
         let (stage, coil) = (self.stages.stage(), self.stages.coil());
