@@ -7,9 +7,9 @@ use iceoryx2::prelude::PortFactory;
 
 use anyhow::{Result, anyhow, bail};
 use rig_protocol::{
-    ControlError, ControlOp, ControlRequest, ControlResponse, Mode, NodeOptions, ProtocolError,
-    RigName, RigNode, create_node, open_control_existing, read_text, write_text,
+    ControlError, ControlOp, ControlRequest, ControlResponse, Mode, RigName, read_text, write_text,
 };
+use rig_runtime::{NodeOptions, ProtocolError, RigNode, create_node, open_control_existing};
 
 /// How long an operator command may take before rigctl gives up.
 pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(1);

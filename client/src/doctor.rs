@@ -85,7 +85,7 @@ fn memlock() -> Check {
 }
 
 fn rt_throttling() -> Check {
-    let v = rig_protocol::realtime::rt_runtime_us();
+    let v = rig_runtime::realtime::rt_runtime_us();
     check(
         "rt_throttling",
         v == Some(-1),
@@ -154,7 +154,7 @@ fn clock_source() -> Check {
 
 fn stale_resources(rig: &RigName) -> Check {
     let fix = format!("rigctl clean --rig {rig} (refuses while a process of the rig is alive)");
-    let nodes = match rig_protocol::rig_nodes(rig, false) {
+    let nodes = match rig_runtime::rig_nodes(rig, false) {
         Ok(n) => n,
         Err(e) => {
             return check(
@@ -206,7 +206,7 @@ fn rigd_running(rig: &RigName) -> Check {
                 format!(
                     "rigd runs on rig {rig}: stage {stage}, {:.0} samples/s, control thread: {}",
                     s.sample_rate_hz,
-                    rig_protocol::realtime::describe(s.realtime)
+                    rig_runtime::realtime::describe(s.realtime)
                 ),
                 "",
             )
@@ -252,7 +252,7 @@ pub fn run(
     let qualification = match qualify {
         Some(seconds) => {
             let cfg = crate::qualify::load_config(config)?;
-            rig_protocol::say!(
+            rig_runtime::say!(
                 "rigctl doctor: qualifying this machine's latency for {seconds} s at {:.0} Hz",
                 cfg.timing.rate_hz
             );

@@ -14,10 +14,10 @@ pub mod replay;
 pub mod serve;
 pub mod trigger;
 
-use rig_protocol::realtime::flags as rt;
 use rig_protocol::{
     CoilState, FaultCode, Mode, RigStatus, SensorHealth, Stage, ident_flags, sensor_health,
 };
+use rig_runtime::realtime::flags as rt;
 use serde_json::{Value, json};
 
 fn name<T: Copy>(v: Option<T>, f: fn(T) -> &'static str) -> &'static str {
@@ -152,7 +152,7 @@ fn realtime_text(bits: u32) -> String {
     if bits == 0 {
         "real-time state not reported (an older rigd)".into()
     } else {
-        rig_protocol::realtime::describe(bits)
+        rig_runtime::realtime::describe(bits)
     }
 }
 

@@ -10,9 +10,8 @@ use rig_client::ctl::{Ctl, Operator};
 use rig_client::{
     analyze, doctor, export, monitor, plot, record, replay, serve, status_json, status_text,
 };
-use rig_protocol::{
-    ControlOp, Event, EventKind, NodeOptions, RigName, Stage, create_node, open_topic, read_text,
-};
+use rig_protocol::{ControlOp, Event, EventKind, RigName, Stage, read_text};
+use rig_runtime::{NodeOptions, create_node, open_topic};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -209,7 +208,7 @@ fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
         std::thread::sleep(Duration::from_millis(5));
     }
     if !follow && seen == 0 {
-        rig_protocol::say!("no events in the recent history of rig {rig}");
+        rig_runtime::say!("no events in the recent history of rig {rig}");
     }
     Ok(())
 }
@@ -264,7 +263,7 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn clean(rig: &RigName) -> Result<()> {
-    let nodes = rig_protocol::rig_nodes(rig, true)?;
+    let nodes = rig_runtime::rig_nodes(rig, true)?;
     let alive: Vec<String> = nodes
         .iter()
         .filter(|n| n.alive)
@@ -281,7 +280,7 @@ fn clean(rig: &RigName) -> Result<()> {
     }
     let dead = nodes.len();
     let prefix = rig.iceoryx2_prefix();
-    let removed = rig_protocol::remove_prefix_resources(&prefix)
+    let removed = rig_runtime::remove_prefix_resources(&prefix)
         .with_context(|| format!("cannot remove the resources of prefix {prefix}"))?;
     println!(
         "rig {rig}: {dead} dead node(s) cleaned up, {removed} file(s) of prefix {prefix} removed"
@@ -293,7 +292,7 @@ fn main() {
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
         // Not eprintln!: stderr may be a terminal that has gone away.
-        rig_protocol::say!("rigctl: {e:#}");
+        rig_runtime::say!("rigctl: {e:#}");
         std::process::exit(1);
     }
 }

@@ -279,7 +279,7 @@ impl Recording {
             let record = match record.and_then(|r| rec.take(&mut topics, r)) {
                 Ok(r) => r,
                 Err(e) if read > 0 => {
-                    rig_protocol::say!(
+                    rig_runtime::say!(
                         "rigctl: {name} ends early after {read} messages ({e}): the recorder did not finish it"
                     );
                     break;

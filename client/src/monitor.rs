@@ -11,9 +11,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, anyhow};
 use iceoryx2::prelude::PortFactory;
 use rig_protocol::{
-    CoilState, Event, EventKind, FaultCode, Mode, NodeOptions, RigName, RigStatus, Stage,
-    Telemetry, Topic, create_node, open_topic, read_text,
+    CoilState, Event, EventKind, FaultCode, Mode, RigName, RigStatus, Stage, Telemetry, Topic,
+    read_text,
 };
+use rig_runtime::{NodeOptions, create_node, open_topic};
 
 use crate::trigger::{Row, Shot, Trigger};
 
@@ -423,7 +424,7 @@ pub fn run_with_stop(
     };
     if plain {
         if tele_svc.dynamic_config().number_of_publishers() == 0 {
-            rig_protocol::say!(
+            rig_runtime::say!(
                 "rigctl: nobody publishes {rig}/telemetry yet (is rigd running?); waiting"
             );
         }

@@ -4,7 +4,7 @@
 //! On a private rig (`qualify-<pid>`, removed afterwards) a pacer thread plays the DAQ
 //! board: it publishes an [`AccelSample`] at the rig's sample rate in real time and measures
 //! how late each of its wake-ups was and how long the [`CoilCommand`] answering the sample
-//! took to come back. An echo thread plays rigd: the same ports (`rig_protocol::lifecycle`),
+//! took to come back. An echo thread plays rigd: the same ports (`rig_runtime::lifecycle`),
 //! the same real-time options (`timing.*` of the configuration: SCHED_FIFO, mlockall, CPU)
 //! and the same wait (`timing.wait`: event wake-up or busy polling) as rigd's control thread,
 //! and answers every sample at once. What it measures is what the machine and the transport
@@ -17,7 +17,7 @@
 //! - the residual law's stability limit with delay (App. D, fig. E2): the worst round trip
 //!   plus the configured actuation delay must stay below [`DELAY_LIMIT_FRACTION`] of it.
 //!
-//! A freeze witness (`rig_protocol::freeze`) runs meanwhile: on a VM the host stops a vCPU
+//! A freeze witness (`rig_runtime::freeze`) runs meanwhile: on a VM the host stops a vCPU
 //! for ~100 ms at times, and every command in flight then comes back late. The verdict keeps
 //! its rules (a rig on such a machine meets those pauses too) but says how many of the late
 //! commands, and whether the worst round trip, were in flight during a freeze: those are the
@@ -35,15 +35,13 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 use rig_control::config::{Config, WaitMode};
-use rig_protocol::freeze::{Summary, Witness, WitnessOptions};
-use rig_protocol::lifecycle::{
+use rig_protocol::service::ACCEL_BUFFER;
+use rig_protocol::{AccelSample, CoilCommand, CoilState, CommandReason, PROTOCOL_VERSION, RigName};
+use rig_runtime::freeze::{Summary, Witness, WitnessOptions};
+use rig_runtime::lifecycle::{
     self, Flow, OpenError, Task, exclusive_publisher, listener, notifier, subscriber,
 };
-use rig_protocol::service::ACCEL_BUFFER;
-use rig_protocol::{
-    AccelSample, CoilCommand, CoilState, CommandReason, PROTOCOL_VERSION, RigName, RigNode,
-    mono_ns, realtime,
-};
+use rig_runtime::{RigNode, mono_ns, realtime, wait};
 use serde_json::{Value, json};
 
 /// Longest qualification accepted, s (an hour, LinuxCNC's advice for a latency test).
@@ -90,16 +88,7 @@ pub fn parse_seconds(text: &str) -> Result<f64, String> {
 /// rigd's configuration from `path` (its TOML, the same type and validation rigd uses), or
 /// the defaults.
 pub fn load_config(path: Option<&Path>) -> Result<Config> {
-    let cfg = match path {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read the configuration file {}", p.display()))?;
-            Config::from_toml(&text).map_err(|e| anyhow!("{}: {e}", p.display()))?
-        }
-        None => Config::default(),
-    };
-    cfg.validate().map_err(|e| anyhow!("configuration: {e}"))?;
-    Ok(cfg)
+    Ok(rig_runtime::config::load_rigd(path)?)
 }
 
 /// Times in 100 ns bins up to 50 ms, one overflow bin beyond; the maximum is kept exactly.
@@ -267,7 +256,7 @@ impl Freezes {
             }
         }
         Self {
-            summary: rig_protocol::freeze::summarize(merged),
+            summary: rig_runtime::freeze::summarize(merged),
             late_in_freezes: inside,
             late_checked: m.late_spans.len() as u64,
             worst_outside_ns: worst_outside,
@@ -567,9 +556,7 @@ impl Echo {
         let accel_sub = subscriber::<AccelSample>(&node, ACCEL_BUFFER, None)?;
         let accel_listener = listener::<AccelSample>(&node)?;
         let wait = cfg.timing.wait;
-        let rt = cfg
-            .timing
-            .apply_realtime(wait == WaitMode::Busy)
+        let rt = rig_runtime::realtime::apply_timing(&cfg.timing, wait == WaitMode::Busy)
             .map_err(|reason| OpenError::RealtimeRefused { reason })?;
         Ok(Self {
             accel_sub,
@@ -612,19 +599,8 @@ impl Task for Echo {
             let _ = self.coil_notifier.notify();
         }
         if !got {
-            // rigd's idle wait (daemon/src/rt.rs).
-            match self.wait {
-                WaitMode::Busy => std::hint::spin_loop(),
-                WaitMode::Event => {
-                    if self
-                        .accel_listener
-                        .timed_wait(|_| {}, Duration::from_millis(1))
-                        .is_err()
-                    {
-                        std::thread::sleep(Duration::from_millis(1));
-                    }
-                }
-            }
+            // rigd's idle wait, at rigd's turn while samples come.
+            wait::idle(self.wait, &self.accel_listener, Duration::from_millis(1));
         }
         Ok(Flow::Continue)
     }
@@ -756,7 +732,7 @@ impl Pacer {
             if left.is_zero() {
                 break;
             }
-            rig_protocol::service::wait_wakeup(&self.coil_listener, left);
+            rig_runtime::wait_wakeup(&self.coil_listener, left);
         }
         Ok(())
     }
@@ -806,7 +782,7 @@ struct PrivateRig {
 impl Drop for PrivateRig {
     fn drop(&mut self) {
         if std::env::var_os(rig_protocol::service::PREFIX_ENV).is_none() {
-            let _ = rig_protocol::remove_prefix_resources(&self.rig.iceoryx2_prefix());
+            let _ = rig_runtime::remove_prefix_resources(&self.rig.iceoryx2_prefix());
         }
     }
 }

@@ -16,11 +16,12 @@ use anyhow::{Context, Result, anyhow};
 use crossbeam::channel::{Receiver, RecvTimeoutError, Sender, bounded};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
-use rig_protocol::lifecycle::{self, Flow, OpenError, Task, node, subscriber};
 use rig_protocol::{
-    AccelSample, CoilCommand, DaqStatus, Event, RigName, RigNode, RigStatus, SimTruth, Telemetry,
-    Topic, mono_ns, service::RECORDER_BUFFER,
+    AccelSample, CoilCommand, DaqStatus, Event, RigName, RigStatus, SimTruth, Telemetry, Topic,
+    service::RECORDER_BUFFER,
 };
+use rig_runtime::lifecycle::{self, Flow, OpenError, Task, node, subscriber};
+use rig_runtime::{RigNode, mono_ns};
 use serde_json::json;
 
 use crate::mcapfmt;
@@ -453,7 +454,7 @@ fn write_messages(
             Err(RecvTimeoutError::Disconnected) => break,
         }
         while let Ok(s) = silences.try_recv() {
-            rig_protocol::say!(
+            rig_runtime::say!(
                 "rigctl: {} was silent for {:.0} ms (its publisher stopped, stalled or restarted)",
                 NAMES[s.stream],
                 (s.to_ns - s.from_ns) as f64 / 1e6
@@ -554,7 +555,7 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         messages: rx,
         silences: srx,
     } = Feed::start(rig, "rigctl-record", stop.clone())?;
-    rig_protocol::say!(
+    rig_runtime::say!(
         "rigctl: recording rig {} to {}{}",
         rig.as_str(),
         a.out.display(),
@@ -579,7 +580,7 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         "accel_sequence_gaps": counts[0].gaps,
         "skipped_by_rigd": counts[2].skipped,
     });
-    rig_protocol::say!(
+    rig_runtime::say!(
         "rigctl: {} messages in {elapsed:.1} s: accel {} (gaps {}), telemetry {} (gaps {}), \
          coil {}, events {} (gaps {}), truth {} (gaps {}); recorder gaps in all: {total_gaps}",
         written.messages,

@@ -21,12 +21,13 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use rig_protocol::lifecycle::{listener, node, notifier, subscriber};
 use rig_protocol::service::ACCEL_BUFFER;
 use rig_protocol::{
     AccelSample, CoilCommand, CoilState, CommandReason, ControlOp, Event, EventKind, RigName,
-    RigNode, RigStatus, Stage, create_source_publisher, mono_ns, open_topic,
+    RigStatus, Stage,
 };
+use rig_runtime::lifecycle::{listener, node, notifier, subscriber};
+use rig_runtime::{RigNode, create_source_publisher, mono_ns, open_topic};
 use serde_json::{Value, json};
 
 use crate::ctl::Ctl;
@@ -317,7 +318,7 @@ fn drive(
                 c.reason == CommandReason::SampleTimeout as u32
             })?;
             if !timed_out {
-                rig_protocol::say!(
+                rig_runtime::say!(
                     "rigctl replay: the recorded rigd saw its samples stop after seq {} ({ms:.0} \
                      ms); this rigd did not (a shorter silence than its sample timeout): the \
                      decisions after it may differ",
@@ -381,7 +382,7 @@ pub fn run(rig: &RigName, a: &ReplayArgs) -> Result<bool> {
     let mut ctl = Ctl::connect(rig)?;
     let before = ctl.op(ControlOp::GetStatus)?.status;
     if before.samples > 0 {
-        rig_protocol::say!(
+        rig_runtime::say!(
             "rigctl replay: rigd on rig {rig} has already seen {} samples: a fresh rigd gives \
              the recorded decisions (its offsets and estimates start from the recording's)",
             before.samples

@@ -111,7 +111,7 @@ struct Listener {
 impl ServerListener for Listener {
     fn on_subscribe(&self, client: Client, channel: ChannelView) {
         let n = self.subscriptions.fetch_add(1, Ordering::Relaxed) + 1;
-        rig_protocol::say!(
+        rig_runtime::say!(
             "rigctl serve: client {} subscribed {} ({n} subscriptions)",
             u32::from(client.id()),
             channel.topic()
@@ -123,7 +123,7 @@ impl ServerListener for Listener {
             .subscriptions
             .fetch_sub(1, Ordering::Relaxed)
             .saturating_sub(1);
-        rig_protocol::say!(
+        rig_runtime::say!(
             "rigctl serve: client {} unsubscribed {} ({n} subscriptions)",
             u32::from(client.id()),
             channel.topic()
@@ -172,7 +172,7 @@ fn command_service(rig: &RigName) -> Service {
     Service::builder(format!("/{}/command", rig.as_str()), schema).blocking_handler_fn(
         move |req: Request| {
             let answer = command_call(&rig, req.payload()).map_err(|e| format!("{e:#}"));
-            rig_protocol::say!(
+            rig_runtime::say!(
                 "rigctl serve: client {} called command {}: {}",
                 u32::from(req.client_id()),
                 String::from_utf8_lossy(req.payload()),
@@ -219,7 +219,7 @@ pub fn run(rig: &RigName, a: &ServeArgs) -> Result<()> {
         let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
     }
     if a.allow_control && !is_loopback(&host) {
-        rig_protocol::say!(
+        rig_runtime::say!(
             "rigctl serve: --allow-control on {host}: every client that reaches this address \
              can arm, disarm and retune the rig"
         );
@@ -244,7 +244,7 @@ pub fn run(rig: &RigName, a: &ServeArgs) -> Result<()> {
         .start_blocking()
         .map_err(|e| anyhow!("cannot serve Foxglove on {host}:{port}: {e}"))?;
     let feed = Feed::start(rig, "rigctl-serve", stop.clone())?;
-    rig_protocol::say!(
+    rig_runtime::say!(
         "rigctl serve: rig {} on ws://{host}:{} for Foxglove ({}, {}){}",
         rig.as_str(),
         server.port(),
@@ -286,7 +286,7 @@ pub fn run(rig: &RigName, a: &ServeArgs) -> Result<()> {
             "received": counts[i].messages, "forwarded": forwarded[i], "gaps": counts[i].gaps,
             "restarts": counts[i].restarts}))).collect::<serde_json::Map<_, _>>(),
     });
-    rig_protocol::say!(
+    rig_runtime::say!(
         "rigctl serve: {elapsed:.1} s, telemetry {} received, {} forwarded; events {}",
         counts[2].messages,
         forwarded[2],
@@ -329,7 +329,7 @@ fn forward(
             Err(RecvTimeoutError::Disconnected) => break,
         }
         while let Ok(s) = feed.silences.try_recv() {
-            rig_protocol::say!(
+            rig_runtime::say!(
                 "rigctl serve: {} was silent for {:.0} ms (its publisher stopped, stalled or restarted)",
                 NAMES[s.stream],
                 (s.to_ns - s.from_ns) as f64 / 1e6

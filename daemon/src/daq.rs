@@ -28,16 +28,16 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::{FileDescriptorBased, ipc};
 use rig_model::sensor::Calibration;
-use rig_protocol::lifecycle::{
-    self, Flow, OpenError, RunError, Task, listener, node, notifier, publisher, subscriber,
-};
 use rig_protocol::wire::{
     self, ChecksumPolicy, Decoder, Format, Hello, Message, SampleUnwrapper, StreamDecoder,
 };
 use rig_protocol::{
-    AccelSample, CoilCommand, CoilState, DaqStatus, PROTOCOL_VERSION, RigName, RigNode,
-    create_source_publisher, mono_ns, realtime, sample_flags,
+    AccelSample, CoilCommand, CoilState, DaqStatus, PROTOCOL_VERSION, RigName, sample_flags,
 };
+use rig_runtime::lifecycle::{
+    self, Flow, OpenError, RunError, Task, listener, node, notifier, publisher, subscriber,
+};
+use rig_runtime::{RigNode, create_source_publisher, mono_ns, realtime};
 use serde_json::{Value, json};
 
 pub struct DaqOptions {
@@ -413,9 +413,7 @@ impl<'a> DaqTask<'a> {
         // same real-time options (a SCHED_FIFO rigd waiting on a normally scheduled rig-daq
         // got its samples in bursts on a loaded machine, and damped worse). It never spins:
         // poll() waits.
-        let realtime = cfg
-            .timing
-            .apply_realtime(false)
+        let realtime = rig_runtime::realtime::apply_timing(&cfg.timing, false)
             .map_err(|reason| OpenError::RealtimeRefused { reason })?;
         let now = Instant::now();
         Ok(Self {

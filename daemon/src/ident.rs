@@ -9,7 +9,7 @@ use std::time::Duration;
 use crossbeam::channel::{Receiver, RecvTimeoutError, Sender};
 use rig_control::decayfit::DecayFit;
 use rig_control::identify::{Collector, Feed};
-use rig_protocol::lifecycle::{Flow, Task};
+use rig_runtime::lifecycle::{Flow, Task};
 
 /// Feeds queued between the threads: 13 s of samples at 10 kHz, far more than a fit takes.
 pub const FEED_QUEUE: usize = 1 << 17;

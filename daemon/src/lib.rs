@@ -16,8 +16,8 @@ use crossbeam::channel::bounded;
 use crossbeam::queue::ArrayQueue;
 use rig_control::config::Config;
 use rig_protocol::RigName;
-use rig_protocol::freeze::{Witness, WitnessOptions};
-use rig_protocol::lifecycle::{self, Running};
+use rig_runtime::freeze::{Witness, WitnessOptions};
+use rig_runtime::lifecycle::{self, Running};
 
 /// rigd's freeze witness: it only has to tell stalls of the sample timeout's size (≥ 20 ms)
 /// from the machine's, so it looks every 2 ms (0.6 % of a core per CPU on this project's VM,
@@ -34,9 +34,8 @@ const WITNESS: WitnessOptions = WitnessOptions {
 /// Options of one daemon instance.
 pub struct DaemonOptions {
     pub rig: RigName,
-    pub panic_at_seq: Option<u64>,
-    /// Test hook: the control thread sleeps (sample seq, ms).
-    pub stall_at_seq: Option<(u64, u64)>,
+    /// The end-to-end tests' faults ([`rt::TestHooks`]; default: none).
+    pub hooks: rt::TestHooks,
 }
 
 /// A running rigd: its threads and its stop flag.
@@ -70,8 +69,7 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         rig: opt.rig.clone(),
         wait: cfg.timing.wait,
         sample_timeout: Duration::from_millis(cfg.safety.sample_timeout_ms),
-        panic_at_seq: opt.panic_at_seq,
-        stall_at_seq: opt.stall_at_seq,
+        hooks: opt.hooks,
     };
     let rt_channels = rt::RtChannels {
         events: ev_tx,
@@ -142,6 +140,6 @@ impl Daemon {
         if hb == 0 {
             return Duration::ZERO;
         }
-        Duration::from_nanos(rig_protocol::mono_ns().saturating_sub(hb))
+        Duration::from_nanos(rig_runtime::mono_ns().saturating_sub(hb))
     }
 }

@@ -23,14 +23,12 @@ use rig_control::decayfit::DecayFit;
 use rig_control::identify::Feed;
 use rig_control::publish::{self, StatusTiming};
 use rig_control::{Command, Operator, Outcome, Pipeline, Refusal, SampleIn};
-use rig_protocol::lifecycle::{
+use rig_protocol::service::ACCEL_BUFFER;
+use rig_protocol::{AccelSample, CoilCommand, CommandReason, Event, RigName, RigStatus, Telemetry};
+use rig_runtime::lifecycle::{
     Flow, OpenError, Task, exclusive_publisher, listener, node, notifier, publisher, subscriber,
 };
-use rig_protocol::service::ACCEL_BUFFER;
-use rig_protocol::{
-    AccelSample, CoilCommand, CommandReason, Event, RigName, RigNode, RigStatus, Telemetry,
-    mono_ns, realtime,
-};
+use rig_runtime::{RigNode, mono_ns, realtime, wait};
 
 /// A request from the control server, applied between two samples.
 pub enum ToRt {
@@ -141,10 +139,50 @@ pub struct RtOptions {
     pub rig: RigName,
     pub wait: WaitMode,
     pub sample_timeout: Duration,
-    /// Test hook: panic while processing this sample (checks the panic path's safe state).
+    /// The end-to-end tests' faults (acted on only with the `test-hooks` feature).
+    pub hooks: TestHooks,
+}
+
+/// Faults the end-to-end tests inject into the control thread. rigd reads them from the
+/// environment only when built with the `test-hooks` feature (the test package's build); the
+/// rigd a user builds or installs has no such branch in its loop.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct TestHooks {
+    /// Panic while processing this sample (checks the panic path's safe state).
     pub panic_at_seq: Option<u64>,
-    /// Test hook: the control thread sleeps (sample seq, ms) — a stuck thread.
+    /// The control thread sleeps (sample seq, ms): a stuck thread.
     pub stall_at_seq: Option<(u64, u64)>,
+}
+
+impl TestHooks {
+    /// `RIGD_TEST_PANIC_AT_SEQ=<seq>` and `RIGD_TEST_STALL_AT_SEQ=<seq>:<ms>`.
+    #[cfg(feature = "test-hooks")]
+    pub fn from_env() -> Self {
+        let panic_at_seq = std::env::var("RIGD_TEST_PANIC_AT_SEQ")
+            .ok()
+            .and_then(|v| v.parse().ok());
+        let stall_at_seq = std::env::var("RIGD_TEST_STALL_AT_SEQ").ok().and_then(|v| {
+            let (seq, ms) = v.split_once(':')?;
+            Some((seq.parse().ok()?, ms.parse().ok()?))
+        });
+        Self {
+            panic_at_seq,
+            stall_at_seq,
+        }
+    }
+
+    /// Acts on sample `seq`, on the control thread.
+    #[cfg(feature = "test-hooks")]
+    fn at(&self, seq: u64) {
+        if self.panic_at_seq == Some(seq) {
+            panic!("test hook: panic injected at sample {seq}");
+        }
+        if let Some((at, ms)) = self.stall_at_seq
+            && at == seq
+        {
+            std::thread::sleep(Duration::from_millis(ms));
+        }
+    }
 }
 
 /// The control thread as a [`Task`]: its ports, the pipeline and the loop's bookkeeping.
@@ -194,9 +232,7 @@ impl RtTask {
         let accel_sub = subscriber::<AccelSample>(&node, ACCEL_BUFFER, None)?;
         let accel_listener = listener::<AccelSample>(&node)?;
         let telemetry_pub = publisher::<Telemetry>(&node)?;
-        let realtime = cfg
-            .timing
-            .apply_realtime(opt.wait == WaitMode::Busy)
+        let realtime = rig_runtime::realtime::apply_timing(&cfg.timing, opt.wait == WaitMode::Busy)
             .map_err(|reason| OpenError::RealtimeRefused { reason })?;
         let now = Instant::now();
         Ok(Self {
@@ -348,14 +384,8 @@ impl RtTask {
             return;
         }
         self.end_stale_run();
-        if self.opt.panic_at_seq == Some(s.seq) {
-            panic!("test hook: panic injected at sample {}", s.seq);
-        }
-        if let Some((seq, ms)) = self.opt.stall_at_seq
-            && seq == s.seq
-        {
-            std::thread::sleep(Duration::from_millis(ms));
-        }
+        #[cfg(feature = "test-hooks")]
+        self.opt.hooks.at(s.seq);
         let t0 = Instant::now();
         self.pipe.process(
             &SampleIn {
@@ -418,24 +448,15 @@ impl RtTask {
         {
             self.command_safe_state();
         }
-        match self.opt.wait {
-            WaitMode::Busy => std::hint::spin_loop(),
-            WaitMode::Event => {
-                // 1 ms turns keep the sample timeout and operator requests prompt; with the
-                // samples stopped, 10 ms (the source's notification still wakes the thread at
-                // once): a rigd whose source is gone idles at ~0.3 %.
-                let turn = if self.pipe.is_stopped() { 10 } else { 1 };
-                if self
-                    .accel_listener
-                    .timed_wait(|_| {}, Duration::from_millis(turn))
-                    .is_err()
-                {
-                    // A wait that fails at once would make this SCHED_FIFO thread spin and
-                    // starve its core: wait the turn out by sleeping.
-                    std::thread::sleep(Duration::from_millis(turn));
-                }
-            }
-        }
+        // 1 ms turns keep the sample timeout and operator requests prompt; with the samples
+        // stopped, 10 ms (the source's notification still wakes the thread at once): a rigd
+        // whose source is gone idles at ~0.3 %.
+        let turn = if self.pipe.is_stopped() { 10 } else { 1 };
+        wait::idle(
+            self.opt.wait,
+            &self.accel_listener,
+            Duration::from_millis(turn),
+        );
     }
 
     /// The 1 s statistics window and the 10 Hz status snapshot.

@@ -14,13 +14,14 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
 use rig_control::config::Config;
 use rig_control::{ConfigError, Operator, Refusal};
-use rig_protocol::freeze::Witness;
-use rig_protocol::lifecycle::{Flow, OpenError, PortKind, Task, node, publisher};
 use rig_protocol::service::CONTROL_SUFFIX;
 use rig_protocol::{
     ControlError, ControlOp, ControlRequest, ControlResponse, Event, EventKind, Mode,
-    PROTOCOL_VERSION, RigName, RigNode, RigStatus, Stage, open_control, read_text, write_text,
+    PROTOCOL_VERSION, RigName, RigStatus, Stage, read_text, write_text,
 };
+use rig_runtime::freeze::Witness;
+use rig_runtime::lifecycle::{Flow, OpenError, PortKind, Task, node, publisher};
+use rig_runtime::{RigNode, open_control};
 
 use crate::rt::{FromRt, RtShared, ToRt};
 

@@ -16,10 +16,10 @@ use std::time::{Duration, Instant};
 use std::io::Write;
 
 use rig_model::sensor::Rng;
-use rig_protocol::lifecycle::{self, Flow, OpenError, RunError, Task};
 use rig_protocol::wire::{
     self, Decoder, FirmwareName, Format, Hello, Message, StreamDecoder, status,
 };
+use rig_runtime::lifecycle::{self, Flow, OpenError, RunError, Task};
 use serde_json::{Value, json};
 
 use crate::sim::{Produced, SimCore};
@@ -363,7 +363,7 @@ impl<'a> BoardTask<'a> {
             mass: p.mass.counts,
             status: st,
         };
-        self.publish_mono[(p.seq as usize) % RING] = rig_protocol::mono_ns();
+        self.publish_mono[(p.seq as usize) % RING] = rig_runtime::mono_ns();
         self.send(&Message::Sample(sample), true);
     }
 
@@ -391,7 +391,7 @@ impl<'a> BoardTask<'a> {
         } = self;
         decoder.push(&rx[..n], |m| match m {
             Message::CoilCommand(cmd) => {
-                let now = rig_protocol::mono_ns();
+                let now = rig_runtime::mono_ns();
                 let pub_ns = publish_mono[(cmd.answers as usize) % RING];
                 if pub_ns > 0 && now >= pub_ns {
                     let ns = now - pub_ns;
@@ -434,7 +434,7 @@ impl<'a> BoardTask<'a> {
                 self.c
                     .watchdog_after_last_command_ms
                     .push(t.elapsed().as_secs_f64() * 1e3);
-                self.c.watchdog_trip_mono_ns.push(rig_protocol::mono_ns());
+                self.c.watchdog_trip_mono_ns.push(rig_runtime::mono_ns());
             }
         }
     }

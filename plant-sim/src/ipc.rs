@@ -10,25 +10,20 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use rig_protocol::lifecycle::{
-    self, Flow, OpenError, RunError, Task, listener, node, notifier, publisher, subscriber,
-};
 use rig_protocol::service::ACCEL_BUFFER;
 use rig_protocol::{
-    AccelSample, CoilCommand, CommandReason, PROTOCOL_VERSION, RigName, RigNode, SimTruth, Topic,
-    create_source_publisher, mono_ns, open_topic,
+    AccelSample, CoilCommand, CommandReason, PROTOCOL_VERSION, RigName, SimTruth, Topic,
 };
+use rig_runtime::lifecycle::{
+    self, Flow, OpenError, RunError, Task, listener, node, notifier, publisher, subscriber,
+};
+use rig_runtime::{RigNode, create_source_publisher, mono_ns, open_topic, wait};
 
 use crate::sim::{Pace, Produced, SimCore};
 
-/// How the simulator waits for the controller's command in lock-step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum WaitMode {
-    /// Spin on the subscriber (lowest latency, burns a core).
-    Busy,
-    /// Sleep on the `<rig>/coil` wake-up event.
-    Event,
-}
+/// How the simulator waits for the controller's command in lock-step: busy spins on the
+/// subscriber, event sleeps on the `<rig>/coil` wake-up.
+pub use rig_runtime::WaitMode;
 
 pub struct IpcOptions {
     pub rig: RigName,
@@ -220,7 +215,7 @@ impl<'a> IpcTask<'a> {
             self.core.summary.watchdog_trips += 1;
             self.core.safe_state(self.opt.safe_level);
             if !self.opt.quiet {
-                rig_protocol::say!(
+                rig_runtime::say!(
                     "plant-sim: no command for {:?}: watchdog, coils to the safe state",
                     self.opt.watchdog
                 );
@@ -263,14 +258,7 @@ impl<'a> IpcTask<'a> {
                 self.core.summary.resends += 1;
                 sent_at = Instant::now();
             }
-            match self.opt.wait {
-                WaitMode::Busy => std::hint::spin_loop(),
-                WaitMode::Event => {
-                    let _ = self
-                        .coil_listener
-                        .timed_wait(|_| {}, Duration::from_millis(5));
-                }
-            }
+            wait::idle(self.opt.wait, &self.coil_listener, Duration::from_millis(5));
         }
         if self.opt.speed_paced_lockstep {
             // Lock-step, but no faster than `speed` × real time (to watch it).
@@ -291,7 +279,7 @@ impl<'a> IpcTask<'a> {
         // From here on the rig runs in real time until a controller answers.
         self.pace.anchor(p.seq + 1);
         if !self.opt.quiet {
-            rig_protocol::say!(
+            rig_runtime::say!(
                 "plant-sim: no command for sample {} within {:?}: controller lost, coils to \
                  the safe state; running in real time until a controller answers again",
                 p.seq,
@@ -330,7 +318,7 @@ impl<'a> IpcTask<'a> {
                 if self.controlled && !answered && now < spin_until {
                     std::hint::spin_loop();
                 } else {
-                    rig_protocol::service::wait_wakeup(&self.coil_listener, due - now);
+                    rig_runtime::wait_wakeup(&self.coil_listener, due - now);
                 }
             } else if !crate::sim::pace_towards(due, Duration::from_micros(300)) {
                 break;
@@ -349,7 +337,7 @@ impl<'a> IpcTask<'a> {
         self.core.summary.controller_lost = false;
         self.core.summary.lockstep_resumed += 1;
         if !self.opt.quiet {
-            rig_protocol::say!("plant-sim: a controller answers again; lock-step resumed");
+            rig_runtime::say!("plant-sim: a controller answers again; lock-step resumed");
         }
         true
     }
@@ -362,13 +350,13 @@ fn wait_for_controller(
     stop: &AtomicBool,
 ) -> Result<(), OpenError> {
     if !opt.quiet {
-        rig_protocol::say!(
+        rig_runtime::say!(
             "plant-sim: waiting for a controller on {}/coil",
             opt.rig.as_str()
         );
     }
     let coil = open_topic::<CoilCommand>(node)?;
-    let ok = rig_protocol::service::wait_until(opt.connect_timeout, || {
+    let ok = rig_runtime::wait_until(opt.connect_timeout, || {
         stop.load(Ordering::Relaxed) || coil.dynamic_config().number_of_publishers() > 0
     });
     if ok {

@@ -283,25 +283,25 @@ fn scenario(a: &RunArgs) -> Result<Scenario> {
 }
 
 /// The simulation loop's real-time options (none asked: nothing applied, nothing said).
-fn realtime(a: &RunArgs, wait: ipc::WaitMode) -> Result<rig_protocol::realtime::Report> {
+fn realtime(a: &RunArgs, wait: ipc::WaitMode) -> Result<rig_runtime::realtime::Report> {
     if !(0..=99).contains(&a.fifo_priority) {
         anyhow::bail!(
             "--fifo-priority {}: [0, 99] (0 = normal scheduling)",
             a.fifo_priority
         );
     }
-    let rt_req = rig_protocol::realtime::Request {
+    let rt_req = rig_runtime::realtime::Request {
         cpu: a.cpu,
         fifo_priority: a.fifo_priority,
         mlockall: a.mlockall,
         // Lock-step busy-polls in --wait busy; real time spins unless under SCHED_FIFO.
         spins: a.lockstep && wait == ipc::WaitMode::Busy,
     };
-    Ok(if rt_req == rig_protocol::realtime::Request::default() {
-        rig_protocol::realtime::Report::default()
+    Ok(if rt_req == rig_runtime::realtime::Request::default() {
+        rig_runtime::realtime::Report::default()
     } else {
-        let r = rig_protocol::realtime::apply(&rt_req);
-        rig_protocol::say!("plant-sim: {}", r.one_line());
+        let r = rig_runtime::realtime::apply(&rt_req);
+        rig_runtime::say!("plant-sim: {}", r.one_line());
         r
     })
 }
@@ -344,11 +344,8 @@ fn run(a: RunArgs) -> Result<()> {
     if let Some(level) = passive_level {
         sc.initial_coil = if level > 0.5 { "on" } else { "off" }.into();
     }
-    let wait = match a.wait.as_str() {
-        "event" => ipc::WaitMode::Event,
-        "busy" => ipc::WaitMode::Busy,
-        w => anyhow::bail!("--wait {w:?}: use event or busy"),
-    };
+    let wait = ipc::WaitMode::parse(&a.wait)
+        .ok_or_else(|| anyhow::anyhow!("--wait {:?}: use event or busy", a.wait))?;
     let safe_level = on_off("--safe-coil", &a.safe_coil)?;
     let built = if passive_level.is_some() {
         sc.build()?
@@ -387,7 +384,7 @@ fn run(a: RunArgs) -> Result<()> {
         safe_level,
         connect_timeout: Duration::from_secs_f64(a.connect_timeout.max(0.0)),
         quiet: false,
-        event_pacing: rt.flags & rig_protocol::realtime::flags::FIFO != 0,
+        event_pacing: rt.flags & rig_runtime::realtime::flags::FIFO != 0,
     };
     let started = std::time::Instant::now();
     let mut serial_summary = serde_json::Value::Null;
@@ -422,7 +419,7 @@ fn run(a: RunArgs) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
-        rig_protocol::say!(
+        rig_runtime::say!(
             "plant-sim: {} samples in {:.2} s, {} commands, {} switches",
             core.produced(),
             wall,
@@ -440,7 +437,7 @@ fn main() {
         Command::Run(a) => run(*a),
     };
     if let Err(e) = result {
-        rig_protocol::say!("plant-sim: error: {e:#}");
+        rig_runtime::say!("plant-sim: error: {e:#}");
         std::process::exit(2);
     }
 }

@@ -168,7 +168,7 @@ impl SimCore {
         if truth.coil_on() != self.coil_on {
             self.coil_on = truth.coil_on();
             self.summary
-                .coil_changed(rig_protocol::mono_ns(), self.coil_on);
+                .coil_changed(rig_runtime::mono_ns(), self.coil_on);
         }
         self.sensor_faults(t);
         let mut base = self.base.measure(truth.base.accel_mps2);
@@ -247,7 +247,7 @@ impl SimCore {
     /// Applies a command answering `answers_seq`, arriving at simulation time `t_arrival`:
     /// the coil sees it after the actuation delay.
     pub fn command(&mut self, level: f64, t_arrival: f64) {
-        self.summary.command_arrived(rig_protocol::mono_ns());
+        self.summary.command_arrived(rig_runtime::mono_ns());
         let t_apply = t_arrival.max(self.plant.time()) + self.delay;
         self.plant.schedule().at(t_apply, level);
         self.last_level = level;

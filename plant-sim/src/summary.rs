@@ -151,7 +151,7 @@ impl SummaryAcc {
                 if since >= 0.0 {
                     let k = (since / p).floor() as usize;
                     while self.pulse_mono_ns.len() <= k {
-                        self.pulse_mono_ns.push(rig_protocol::mono_ns());
+                        self.pulse_mono_ns.push(rig_runtime::mono_ns());
                     }
                     if since - k as f64 * p >= self.tail_start_s - self.onset_s {
                         if self.pulse_tails.len() <= k {

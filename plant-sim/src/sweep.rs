@@ -272,7 +272,7 @@ fn plot(path: &Option<PathBuf>, panels: Vec<Panel>) -> Result<()> {
     if let Some(p) = path {
         let h = 420 * panels.len() as u32;
         rig_plot::render(p, &panels, 1, 900, h)?;
-        rig_protocol::say!("plot written to {}", p.display());
+        rig_runtime::say!("plot written to {}", p.display());
     }
     Ok(())
 }
@@ -607,14 +607,7 @@ impl LoopAxes {
 
 /// rigd's configuration from a TOML file (None: rigd's defaults).
 pub fn load_config(path: Option<&std::path::Path>) -> Result<Config> {
-    Ok(match path {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read {}", p.display()))?;
-            Config::from_toml(&text).with_context(|| format!("configuration {}", p.display()))?
-        }
-        None => Config::default(),
-    })
+    Ok(rig_runtime::config::load_rigd(path)?)
 }
 
 /// The configuration, model choice, scenario and start of every case.

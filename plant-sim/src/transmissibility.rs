@@ -248,7 +248,7 @@ pub fn run(a: TransmissibilityArgs) -> Result<()> {
     match &a.csv {
         Some(p) => {
             std::fs::write(p, &text).with_context(|| format!("cannot write {}", p.display()))?;
-            rig_protocol::say!("CSV written to {}", p.display());
+            rig_runtime::say!("CSV written to {}", p.display());
         }
         None => {
             let mut out = std::io::stdout().lock();
@@ -335,7 +335,7 @@ fn plot(
         disp = disp.with(Series::dashed("on-off law, model".to_string(), model));
     }
     rig_plot::render(path, &[disp, accel], 1, 900, 840)?;
-    rig_protocol::say!("plot written to {}", path.display());
+    rig_runtime::say!("plot written to {}", path.display());
     Ok(())
 }
 

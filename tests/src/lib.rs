@@ -4,7 +4,7 @@
 
 pub mod ros2;
 
-use rig_protocol::freeze::{Witness, WitnessOptions};
+use rig_runtime::freeze::{Witness, WitnessOptions};
 
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Output, Stdio};
@@ -46,6 +46,9 @@ fn bin_dir() -> &'static PathBuf {
             "rig-client",
             "-p",
             "rig-demo",
+            // rigd's injected faults (`RIGD_TEST_*`), which a user's build does not read.
+            "--features",
+            "rig-daemon/test-hooks",
         ])
         .arg("--target-dir")
         .arg(&target_dir)
@@ -65,7 +68,7 @@ fn bin_dir() -> &'static PathBuf {
     })
 }
 
-/// The test binary's freeze witness (`rig_protocol::freeze`), started with the first rig:
+/// The test binary's freeze witness (`rig_runtime::freeze`), started with the first rig:
 /// every timing bound of the end-to-end tests subtracts the time the machine stood still.
 pub fn witness() -> &'static Witness {
     static W: OnceLock<Witness> = OnceLock::new();
@@ -134,7 +137,7 @@ impl std::fmt::Display for Pause {
 /// and the tests' reports).
 pub fn freezes_since(from_ns: u64) -> String {
     let w = witness();
-    let now = rig_protocol::mono_ns();
+    let now = rig_runtime::mono_ns();
     format!(
         "{} in the last {:.1} s (witness: {})",
         w.summary(from_ns.max(w.started_ns()), now).describe(),
@@ -287,7 +290,7 @@ impl Rig {
             prefix,
             dir,
             procs: Vec::new(),
-            started_ns: rig_protocol::mono_ns(),
+            started_ns: rig_runtime::mono_ns(),
             sensor_alarms_expected: false,
         }
     }
@@ -532,7 +535,7 @@ impl Drop for Rig {
         for p in &mut self.procs {
             p.stop();
         }
-        let _ = rig_protocol::remove_prefix_resources(&self.prefix);
+        let _ = rig_runtime::remove_prefix_resources(&self.prefix);
         // Healthy simulated channels never raise a sensor alarm: one in any test that did
         // not inject a sensor fault is a false alarm of the checks (docs/sensors.md).
         let false_alarms = if self.sensor_alarms_expected || std::thread::panicking() {

@@ -15,12 +15,12 @@ const INCONCLUSIVE_FREEZE_MS: f64 = 30.0;
 /// machine stood still for the sample timeout, which is no fault of the demo's.
 fn demo_json() -> serde_json::Value {
     for attempt in 0..3 {
-        let from = rig_protocol::mono_ns();
+        let from = rig_runtime::mono_ns();
         let out = run_bin("rig-demo", &["demo", "--json", "--duration", "1.5"]);
         let (stdout, stderr) = text(&out);
         assert!(out.status.success(), "rig-demo failed: {stderr}");
         let v: serde_json::Value = serde_json::from_str(&stdout).expect("demo JSON");
-        let to = rig_protocol::mono_ns();
+        let to = rig_runtime::mono_ns();
         witness().catch_up(to, Duration::from_secs(2));
         let frozen = witness().summary(from, to);
         let switched = v["passive"]["switch_count"].as_u64() != Some(0);

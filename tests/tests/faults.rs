@@ -56,7 +56,7 @@ const SLACK_MS: f64 = 40.0;
 const ZETA_BAND: (f64, f64) = (0.09, 0.165);
 
 fn mono_ns() -> u64 {
-    rig_protocol::mono_ns()
+    rig_runtime::mono_ns()
 }
 
 struct Slot;
@@ -754,12 +754,12 @@ const INCONCLUSIVE_FREEZE_MS: f64 = 30.0;
 /// without a freeze is a failure at once, and so is the third.
 fn case_repeated(transport: Transport, target: Target, action: Action) {
     for attempt in 0..3 {
-        let from = rig_protocol::mono_ns();
+        let from = rig_runtime::mono_ns();
         let result = std::panic::catch_unwind(|| case(transport, target, action));
         let Err(panic) = result else {
             return;
         };
-        let to = rig_protocol::mono_ns();
+        let to = rig_runtime::mono_ns();
         witness().catch_up(to, Duration::from_secs(2));
         let frozen = witness().summary(from, to);
         if attempt == 2 || frozen.max_ms < INCONCLUSIVE_FREEZE_MS {

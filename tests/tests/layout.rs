@@ -73,6 +73,7 @@ fn shared_libraries_never_depend_on_a_process_package() {
     ];
     for lib in [
         "rig-protocol",
+        "rig-runtime",
         "rig-model",
         "rig-control",
         "rig-analysis",
@@ -81,6 +82,35 @@ fn shared_libraries_never_depend_on_a_process_package() {
         let deps = normal_deps(lib);
         for p in processes {
             assert!(!deps.iter().any(|d| d == p), "{lib} depends on {p}");
+        }
+    }
+}
+
+#[test]
+fn the_core_and_the_contract_link_no_runtime() {
+    // core/ is pure (no node, no port, no syscall of its own) and the contract is data: a
+    // runtime crate in their trees would mean a core library started doing a process's work.
+    for lib in [
+        "rig-protocol",
+        "rig-model",
+        "rig-control",
+        "rig-analysis",
+        "rig-plot",
+    ] {
+        let deps = normal_deps(lib);
+        for banned in [
+            "rig-runtime",
+            "iceoryx2",
+            "libc",
+            "crossbeam",
+            "serialport",
+            "tracing-subscriber",
+            "ctrlc",
+        ] {
+            assert!(
+                !deps.iter().any(|d| d == banned),
+                "{lib} depends on the runtime crate {banned}"
+            );
         }
     }
 }

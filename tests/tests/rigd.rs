@@ -464,7 +464,7 @@ fn a_bad_configuration_is_rejected_naming_the_key() {
 fn real_time_by_default_and_what_the_thread_got_is_in_the_status() {
     // SAFETY: geteuid has no preconditions.
     let root = unsafe { libc::geteuid() } == 0;
-    let throttled = rig_protocol::realtime::rt_runtime_us().is_some_and(|us| us >= 0);
+    let throttled = rig_runtime::realtime::rt_runtime_us().is_some_and(|us| us >= 0);
     let rt = |rig: &Rig| -> serde_json::Value {
         let out = rig.rigctl(&["status", "--json"]);
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();

@@ -3,6 +3,7 @@
 
 use rig_model::sensor::Calibration;
 use rig_model::{Preset, ResidualForm, RigParams};
+pub use rig_protocol::WaitMode;
 use rig_protocol::{CoilState, Mode};
 use serde::{Deserialize, Serialize};
 
@@ -449,34 +450,6 @@ impl CoilConfig {
     }
 }
 
-/// How the control thread waits for samples.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
-pub enum WaitMode {
-    /// Spin (lowest latency, a whole core).
-    Busy,
-    /// Sleep until the source's wake-up (the default).
-    Event,
-}
-
-impl WaitMode {
-    /// `busy` or `event` (the TOML and command-line spelling).
-    pub fn as_str(self) -> &'static str {
-        match self {
-            WaitMode::Busy => "busy",
-            WaitMode::Event => "event",
-        }
-    }
-
-    pub fn parse(text: &str) -> Option<Self> {
-        match text {
-            "busy" => Some(WaitMode::Busy),
-            "event" => Some(WaitMode::Event),
-            _ => None,
-        }
-    }
-}
-
 /// Whether the control thread asks for its real-time options.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
@@ -536,31 +509,6 @@ impl RealtimePolicy {
             "off" => Some(Self::Off),
             _ => None,
         }
-    }
-}
-
-impl TimingConfig {
-    /// Applies the real-time options to the calling thread (`spins`: it busy-polls). The
-    /// report says what was granted; `Err` when `realtime = "require"` and something was not.
-    pub fn apply_realtime(&self, spins: bool) -> Result<rig_protocol::realtime::Report, String> {
-        use rig_protocol::realtime;
-        if self.realtime == RealtimePolicy::Off {
-            return Ok(realtime::Report::off());
-        }
-        let rt = realtime::apply(&realtime::Request {
-            cpu: usize::try_from(self.cpu).ok(),
-            fifo_priority: self.fifo_priority,
-            mlockall: self.mlockall,
-            spins,
-        });
-        if self.realtime == RealtimePolicy::Require && !rt.refused.is_empty() {
-            return Err(format!(
-                "timing.realtime = \"require\" and the system refused: {} (or set \
-                 timing.realtime = \"auto\" to run with what is granted)",
-                rt.refused.join("; ")
-            ));
-        }
-        Ok(rt)
     }
 }
 

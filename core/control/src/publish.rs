@@ -89,7 +89,7 @@ pub struct StatusTiming {
     /// Pipeline compute time: p99 over the last second and the maximum, ns.
     pub compute_p99_ns: u64,
     pub compute_max_ns: u64,
-    /// `rig_protocol::realtime::flags` of what the control thread got.
+    /// `rig_protocol::realtime_flags` of what the control thread got.
     pub realtime: u32,
 }
 

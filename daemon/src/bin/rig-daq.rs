@@ -6,10 +6,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use rig_control::config::RealtimePolicy;
 use rig_daemon::daq::{DaqConfig, DaqOptions, run};
 use rig_protocol::RigName;
-use tracing_subscriber::EnvFilter;
+use rig_runtime::config::{self, TimingOverrides};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -63,18 +62,12 @@ struct Cli {
 
 /// rig-daq's keys of the configuration file, with the command line's overrides.
 fn load_config(cli: &Cli) -> Result<DaqConfig> {
-    let mut cfg = match &cli.config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read the configuration file {}", p.display()))?;
-            DaqConfig::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
-        }
-        None => DaqConfig::default(),
-    };
-    if let Some(r) = &cli.realtime {
-        cfg.timing.realtime = RealtimePolicy::parse(r)
-            .ok_or_else(|| anyhow::anyhow!("--realtime {r:?}: use auto, require or off"))?;
+    let mut cfg = config::load(cli.config.as_deref(), DaqConfig::from_toml)?;
+    TimingOverrides {
+        realtime: cli.realtime.as_deref(),
+        ..Default::default()
     }
+    .apply(&mut cfg.timing)?;
     Ok(cfg)
 }
 
@@ -108,14 +101,9 @@ fn main_result(cli: Cli) -> Result<()> {
 
 fn main() {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_new(&cli.log).unwrap_or_else(|_| EnvFilter::new("info")))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_target(false)
-        .init();
+    rig_runtime::log::init(&cli.log, "info");
     if let Err(e) = main_result(cli) {
-        rig_protocol::say!("rig-daq: error: {e:#}");
+        rig_runtime::say!("rig-daq: error: {e:#}");
         std::process::exit(2);
     }
 }

@@ -7,11 +7,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use rig_control::config::{Config, RealtimePolicy, parse_word};
+use rig_control::config::Config;
 use rig_daemon::notify::Notifier;
 use rig_daemon::{Daemon, DaemonOptions};
 use rig_protocol::{Mode, RigName, Stage};
-use tracing_subscriber::EnvFilter;
+use rig_runtime::config::{self, TimingOverrides};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -63,14 +63,7 @@ struct Cli {
 }
 
 fn load_config(cli: &Cli) -> Result<Config> {
-    let mut cfg = match &cli.config {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read the configuration file {}", p.display()))?;
-            Config::from_toml(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
-        }
-        None => Config::default(),
-    };
+    let mut cfg = config::load(cli.config.as_deref(), Config::from_toml)?;
     if cli.arm {
         cfg.control.start_armed = true;
     }
@@ -81,19 +74,13 @@ fn load_config(cli: &Cli) -> Result<Config> {
             )
         })?;
     }
-    if let Some(w) = &cli.wait {
-        cfg.timing.wait =
-            parse_word("timing.wait", w).map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
+    TimingOverrides {
+        wait: cli.wait.as_deref(),
+        realtime: cli.realtime.as_deref(),
+        cpu: cli.cpu,
     }
-    if let Some(c) = cli.cpu {
-        cfg.timing.cpu = c.into();
-    }
-    if let Some(r) = &cli.realtime {
-        cfg.timing.realtime = RealtimePolicy::parse(r)
-            .ok_or_else(|| anyhow::anyhow!("--realtime {r:?}: use auto, require or off"))?;
-    }
-    cfg.validate()
-        .map_err(|e| anyhow::anyhow!("configuration: {e}"))?;
+    .apply(&mut cfg.timing)?;
+    cfg.validate().map_err(config::LoadError::from)?;
     Ok(cfg)
 }
 
@@ -145,20 +132,16 @@ fn run(cli: Cli) -> Result<i32> {
         ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
             .context("cannot install the SIGINT/SIGTERM handler")?;
     }
-    let panic_at_seq = std::env::var("RIGD_TEST_PANIC_AT_SEQ")
-        .ok()
-        .and_then(|v| v.parse().ok());
-    let stall_at_seq = std::env::var("RIGD_TEST_STALL_AT_SEQ").ok().and_then(|v| {
-        let (seq, ms) = v.split_once(':')?;
-        Some((seq.parse().ok()?, ms.parse().ok()?))
-    });
+    #[cfg(feature = "test-hooks")]
+    let hooks = rig_daemon::rt::TestHooks::from_env();
+    #[cfg(not(feature = "test-hooks"))]
+    let hooks = rig_daemon::rt::TestHooks::default();
     let sample_timeout = Duration::from_millis(cfg.safety.sample_timeout_ms);
     let daemon = rig_daemon::start(
         cfg,
         DaemonOptions {
             rig: rig.clone(),
-            panic_at_seq,
-            stall_at_seq,
+            hooks,
         },
         stop.clone(),
     )?;
@@ -232,7 +215,7 @@ fn supervise(
                          machine has stood still for {:.0} ms (freeze witness): no commands go \
                          out, so the coils' watchdog puts them in the safe state",
                         silence.as_secs_f64() * 1e3,
-                        rig_protocol::mono_ns().saturating_sub(last) as f64 * 1e-6
+                        rig_runtime::mono_ns().saturating_sub(last) as f64 * 1e-6
                     ),
                     None => tracing::error!(
                         "the control thread has not run for {:.0} ms: no commands go out, so \
@@ -270,16 +253,11 @@ fn service_status(daemon: &Daemon) -> String {
 
 fn main() {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_new(&cli.log).unwrap_or_else(|_| EnvFilter::new("info")))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_target(false)
-        .init();
+    rig_runtime::log::init(&cli.log, "info");
     match run(cli) {
         Ok(code) => std::process::exit(code),
         Err(e) => {
-            rig_protocol::say!("rigd: error: {e:#}");
+            rig_runtime::say!("rigd: error: {e:#}");
             std::process::exit(2);
         }
     }

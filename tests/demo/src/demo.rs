@@ -53,8 +53,7 @@ fn one_run(
         cfg,
         DaemonOptions {
             rig: rig.clone(),
-            panic_at_seq: None,
-            stall_at_seq: None,
+            hooks: Default::default(),
         },
         run_stop.clone(),
     )?;
@@ -144,7 +143,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let result = (|| -> Result<(Value, Value)> {
         let mut passive = Config::default();
         passive.control.mode = rig_protocol::Mode::PassiveOn;
-        rig_protocol::say!(
+        rig_runtime::say!(
             "demo: 1/2 passive rig (coils held on), {} pulse, τ/T = {}",
             a.pulse,
             a.tau_hat
@@ -155,13 +154,13 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         }
         let mut combined = Config::default();
         combined.control.start_armed = true;
-        rig_protocol::say!(
+        rig_runtime::say!(
             "demo: 2/2 combined strategy (shock stage, then the residual on-off law)"
         );
         let c = one_run(&rig, combined, &scenario, terminal, &stop, terminal)?;
         Ok((p, c))
     })();
-    let _ = rig_protocol::remove_prefix_resources(&prefix);
+    let _ = rig_runtime::remove_prefix_resources(&prefix);
     let (p, c) = result?;
     print_comparison(a, &p, &c)
 }

@@ -6,7 +6,6 @@
 mod demo;
 
 use clap::{Parser, Subcommand};
-use tracing_subscriber::EnvFilter;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -39,18 +38,13 @@ enum Command {
 
 fn main() {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(EnvFilter::try_new(&cli.log).unwrap_or_else(|_| EnvFilter::new("warn")))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_target(false)
-        .init();
+    rig_runtime::log::init(&cli.log, "warn");
     let args = match &cli.command {
         Some(Command::Demo(a)) => a,
         None => &cli.args,
     };
     if let Err(e) = demo::run(args) {
-        rig_protocol::say!("rig-demo: error: {e:#}");
+        rig_runtime::say!("rig-demo: error: {e:#}");
         std::process::exit(2);
     }
 }

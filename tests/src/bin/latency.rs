@@ -11,8 +11,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use rig_protocol::freeze::{Summary, Witness};
-use rig_protocol::mono_ns;
+use rig_runtime::freeze::{Summary, Witness};
+use rig_runtime::mono_ns;
 use rig_tests::Rig;
 use serde_json::{Value, json};
 
@@ -173,9 +173,9 @@ fn fail(msg: &str) -> ! {
 /// The iceoryx2 echo in rigd's place: every sample answered at once with a command.
 fn echo_iox(rig: &str, busy: bool, realtime: bool) {
     use rig_protocol::{
-        AccelSample, CoilCommand, CoilState, CommandReason, NodeOptions, PROTOCOL_VERSION, RigName,
-        create_node, open_topic, open_wakeup,
+        AccelSample, CoilCommand, CoilState, CommandReason, PROTOCOL_VERSION, RigName,
     };
+    use rig_runtime::{NodeOptions, create_node, open_topic, open_wakeup};
     let rig = RigName::new(rig).unwrap_or_else(|e| fail(&e.to_string()));
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
@@ -223,7 +223,7 @@ fn echo_iox(rig: &str, busy: bool, realtime: bool) {
                 seq,
                 answers_seq: s.seq,
                 sample_t_ns: s.t_ns,
-                publish_mono_ns: rig_protocol::mono_ns(),
+                publish_mono_ns: rig_runtime::mono_ns(),
                 level: 1.0,
                 version: PROTOCOL_VERSION,
                 state: CoilState::On as u32,
@@ -365,8 +365,8 @@ fn timer_run(seconds: f64) -> RunResult {
 
 /// rigd's default real-time options, SCHED_FIFO 50 and mlockall, for the calling thread
 /// (the echoes, the UDP run's threads, the timer), pinned to `cpu`; `spins`: it busy-polls.
-fn realtime_thread(cpu: &str, spins: bool) -> rig_protocol::realtime::Report {
-    rig_protocol::realtime::apply(&rig_protocol::realtime::Request {
+fn realtime_thread(cpu: &str, spins: bool) -> rig_runtime::realtime::Report {
+    rig_runtime::realtime::apply(&rig_runtime::realtime::Request {
         cpu: cpu.parse().ok(),
         fifo_priority: 50,
         mlockall: true,
@@ -513,7 +513,7 @@ fn udp_run(seconds: f64) -> RunResult {
             if k < 8 {
                 continue;
             }
-            let now = rig_protocol::mono_ns();
+            let now = rig_runtime::mono_ns();
             let seq = u64::from_le_bytes(buf[..8].try_into().unwrap());
             let t = s2[seq as usize].load(Ordering::Relaxed);
             rtts[seq as usize] = now.saturating_sub(t);
@@ -534,7 +534,7 @@ fn udp_run(seconds: f64) -> RunResult {
             if due > now {
                 std::thread::sleep(due - now);
             }
-            sent_at[seq as usize].store(rig_protocol::mono_ns(), Ordering::Relaxed);
+            sent_at[seq as usize].store(rig_runtime::mono_ns(), Ordering::Relaxed);
             let _ = sock.send(&seq.to_le_bytes());
         }
         start_ns

@@ -10,7 +10,7 @@
 
 use std::time::{Duration, Instant};
 
-use rig_protocol::freeze::Summary;
+use rig_runtime::freeze::Summary;
 use rig_tests::{Rig, json_after_ports};
 use serde_json::{Value, json};
 
@@ -77,7 +77,7 @@ fn main() {
     let witness = rig_tests::witness();
 
     let mut rig = Rig::new("soak");
-    let start_ns = rig_protocol::mono_ns();
+    let start_ns = rig_runtime::mono_ns();
     let name = rig.name.clone();
     let link = rig.path("board.tty");
     let dur = format!("{}", total_s + 3.0);
@@ -140,7 +140,7 @@ fn main() {
         } else {
             libc::SIGTERM
         };
-        let at = rig_protocol::mono_ns();
+        let at = rig_runtime::mono_ns();
         rig.proc(rigd).signal(sig);
         rig.wait(rigd, Duration::from_secs(10));
         kills.push((
@@ -165,7 +165,7 @@ fn main() {
         "rigd_kib_before_each_restart": rigd_rss,
     });
     let st = rig.wait(board, Duration::from_secs_f64(total_s + 60.0));
-    let end_ns = rig_protocol::mono_ns();
+    let end_ns = rig_runtime::mono_ns();
     assert!(st.success(), "the board failed: {}", rig.logs());
     let b = json_after_ports(&rig.proc(board).stdout_text());
     rig.proc(daq).signal(libc::SIGINT);

@@ -6,22 +6,10 @@
 
 use std::fmt::Write;
 
-/// Bits of [`crate::RigStatus::realtime`]: what the control thread got.
-pub mod flags {
-    /// The thread runs under SCHED_FIFO.
-    pub const FIFO: u32 = 1;
-    /// The process's memory is locked (mlockall).
-    pub const MEMORY_LOCKED: u32 = 2;
-    /// The thread is pinned to one CPU.
-    pub const PINNED: u32 = 4;
-    /// Something asked for was refused by the system (the log line says what and why).
-    pub const REFUSED: u32 = 8;
-    /// SCHED_FIFO was not taken: the thread busy-polls and the kernel throttles real-time
-    /// threads (`kernel.sched_rt_runtime_us` ≠ −1), which would stop it for tens of ms a second.
-    pub const FIFO_SKIPPED_THROTTLING: u32 = 16;
-    /// Real-time options were switched off (`timing.realtime = "off"`).
-    pub const OFF: u32 = 32;
-}
+use rig_control::config::{RealtimePolicy, TimingConfig};
+
+/// Bits of [`rig_protocol::RigStatus::realtime`] (the contract's).
+pub use rig_protocol::realtime_flags as flags;
 
 /// What a loop thread asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -158,6 +146,29 @@ pub fn lock_memory() -> Result<(), String> {
 /// Applies `req` to the calling thread (mlockall to the whole process).
 pub fn apply(req: &Request) -> Report {
     apply_with(req, rt_runtime_us())
+}
+
+/// Applies a configuration's real-time options (`[timing]`) to the calling thread (`spins`:
+/// it busy-polls). The report says what was granted; `Err` when `timing.realtime =
+/// "require"` and something was not.
+pub fn apply_timing(timing: &TimingConfig, spins: bool) -> Result<Report, String> {
+    if timing.realtime == RealtimePolicy::Off {
+        return Ok(Report::off());
+    }
+    let rt = apply(&Request {
+        cpu: usize::try_from(timing.cpu).ok(),
+        fifo_priority: timing.fifo_priority,
+        mlockall: timing.mlockall,
+        spins,
+    });
+    if timing.realtime == RealtimePolicy::Require && !rt.refused.is_empty() {
+        return Err(format!(
+            "timing.realtime = \"require\" and the system refused: {} (or set \
+             timing.realtime = \"auto\" to run with what is granted)",
+            rt.refused.join("; ")
+        ));
+    }
+    Ok(rt)
 }
 
 fn apply_with(req: &Request, rt_runtime: Option<i64>) -> Report {

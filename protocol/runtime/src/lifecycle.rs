@@ -24,9 +24,9 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
 
-use crate::service::{
-    NodeOptions, ProtocolError, RigName, RigNode, Topic, create_node, open_topic, open_wakeup,
-};
+use rig_protocol::{RigName, Topic};
+
+use crate::node::{NodeOptions, ProtocolError, RigNode, create_node, open_topic, open_wakeup};
 
 /// Which kind of port could not be created (for the message).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
