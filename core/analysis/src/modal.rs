@@ -8,14 +8,15 @@ use crate::error::{AnalysisError, Result, check_positive};
 use crate::spectral::{WelchOptions, frf_estimate};
 
 /// Stiffness ratio `σ = 1 − (f_off/f_on)²` from the natural frequencies with the coils
-/// off and on. (5.1)
+/// off and on. (5.1) ([`rig_model::params::sigma_5_1`])
 pub fn sigma_from_frequencies(f_off: f64, f_on: f64) -> f64 {
-    1.0 - (f_off / f_on) * (f_off / f_on)
+    rig_model::params::sigma_5_1(f_off, f_on)
 }
 
 /// Stiffness ratio `σ = Δk/k = 1 − k_off/k_on` from the two stiffnesses. (3.12)
+/// ([`rig_model::params::sigma_3_12`])
 pub fn sigma_from_stiffness(k_off: f64, k_on: f64) -> f64 {
-    1.0 - k_off / k_on
+    rig_model::params::sigma_3_12(k_off, k_on)
 }
 
 /// Resonance found by the half-power bandwidth method.

@@ -40,7 +40,8 @@ impl DecayFit {
         let r = self.off.omega / self.on.omega;
         let d_on = 2.0 * r * r / self.on.omega * self.sd[0];
         let d_off = 2.0 * r / self.on.omega * self.sd[2];
-        (1.0 - r * r, d_on.hypot(d_off))
+        let sigma = rig_model::params::sigma_5_1(self.off.omega, self.on.omega);
+        (sigma, d_on.hypot(d_off))
     }
 }
 

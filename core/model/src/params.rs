@@ -109,6 +109,19 @@ pub fn damping_constant(zeta: f64, k: f64, m: f64) -> f64 {
     2.0 * zeta * (k * m).sqrt()
 }
 
+/// Stiffness ratio `σ = Δk/k = 1 − k_off/k_on` from the stiffnesses with the coils off and
+/// on (3.12).
+pub fn sigma_3_12(k_off: f64, k_on: f64) -> f64 {
+    1.0 - k_off / k_on
+}
+
+/// Stiffness ratio `σ = 1 − (f_off/f_on)²` from the natural frequencies with the coils off
+/// and on (5.1), in Hz or rad/s alike.
+pub fn sigma_5_1(f_off: f64, f_on: f64) -> f64 {
+    let r = f_off / f_on;
+    1.0 - r * r
+}
+
 /// How the coil drive becomes stiffness.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
@@ -221,7 +234,7 @@ impl RigParams {
 
     /// Stiffness ratio `σ = Δk/k` (3.12).
     pub fn sigma(&self) -> f64 {
-        1.0 - self.k_off_npm / self.k_on_npm
+        sigma_3_12(self.k_off_npm, self.k_on_npm)
     }
 
     /// `Δk`, N/m.
@@ -425,10 +438,7 @@ mod tests {
         for (p, s) in Preset::ALL.into_iter().zip(sigmas) {
             let (f_off, f_on) = p.frequencies_hz();
             assert!((p.params().sigma() - s).abs() < 1.5e-3, "{p:?}");
-            assert!(
-                (1.0 - (f_off / f_on).powi(2) - s).abs() < 1.5e-3,
-                "{p:?} (5.1)"
-            );
+            assert!((sigma_5_1(f_off, f_on) - s).abs() < 1.5e-3, "{p:?} (5.1)");
         }
         assert_eq!(Preset::parse("titanium-18v"), Ok(Preset::Titanium18V));
         assert!(Preset::parse("steel").is_err());
