@@ -43,22 +43,6 @@ pub fn zeta_total_light_damping(zeta: f64, sigma: f64) -> f64 {
     zeta + zeta_eq(sigma)
 }
 
-/// Mean damping ratio of the switching rig with a fixed damper, (4.17):
-/// `ζ_m = ζ/2 (1 + 1/√(1 − σ))`, with `ζ = c/(2√(km))`.
-pub fn zeta_mean(zeta: f64, sigma: f64) -> f64 {
-    0.5 * zeta * (1.0 + 1.0 / (1.0 - sigma).sqrt())
-}
-
-/// Period ratio of the low-stiffness state, `τ̂_low/τ̂_high = √(1 − σ)` (3.13).
-pub fn period_ratio_low_over_high(sigma: f64) -> f64 {
-    (1.0 - sigma).sqrt()
-}
-
-/// Mean period in units of the high-stiffness period, `T_m/T_on = (1 + 1/√(1−σ))/2`.
-pub fn mean_period_over_t_on(sigma: f64) -> f64 {
-    0.5 * (1.0 + 1.0 / (1.0 - sigma).sqrt())
-}
-
 /// Compound model: the mass ratio `μ` for a stiffness ratio σ and frequency ratio Ω (4.43):
 /// `μ = 1 / (1 + Ω²(1/σ − 1))`.
 pub fn mu_for_omega(sigma: f64, omega: f64) -> f64 {

@@ -248,11 +248,6 @@ pub struct CoilCommand {
 }
 
 impl CoilCommand {
-    /// Level as a fraction 0..=1 of the supply, as in [`crate::CoilCommand::level`].
-    pub fn level_fraction(&self) -> f64 {
-        self.level as f64 / u16::MAX as f64
-    }
-
     /// The wire level for a fraction of the supply (clamped to 0..=1, NaN → 0).
     pub fn level_from_fraction(fraction: f64) -> u16 {
         if fraction.is_nan() {
@@ -333,11 +328,6 @@ impl Message {
             Message::Heartbeat(_) => "heartbeat",
             Message::HelloRequest => "hello-request",
         }
-    }
-
-    /// Does this message restart the board's watchdog?
-    pub fn feeds_watchdog(&self) -> bool {
-        matches!(self, Message::CoilCommand(_) | Message::Heartbeat(_))
     }
 
     /// The first field that the decoder would refuse, if any (only a Hello can hold one).
