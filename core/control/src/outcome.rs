@@ -350,16 +350,23 @@ pub struct At {
     pub coil: CoilState,
 }
 
-/// The pipeline's count of the events it issued (their numbering).
+/// The pipeline's count of the events it issued (their numbering), and of those it dropped.
 #[derive(Debug, Clone, Default)]
 pub struct Journal {
     issued: u64,
+    dropped: u64,
 }
 
 impl Journal {
     #[inline]
     pub fn issued(&self) -> u64 {
         self.issued
+    }
+
+    /// Events dropped because their call had already raised [`MAX_EVENTS`] (not numbered).
+    #[inline]
+    pub fn dropped(&self) -> u64 {
+        self.dropped
     }
 }
 
@@ -381,24 +388,79 @@ impl<'a> Recorder<'a> {
         }
     }
 
-    /// One event; dropped when the call's list is full.
-    pub fn record(
-        &mut self,
-        at: At,
-        kind: EventKind,
-        t_ns: u64,
-        code: FaultCode,
-        values: (f64, f64),
-        text: core::fmt::Arguments<'_>,
-    ) {
-        let Some(slot) = self.events.list.get_mut(self.events.n) else {
+    /// An event of `kind` at `t_ns`, stamped with `at`, to be described and recorded:
+    /// `rec.event(at, kind, t_ns).code(c).values(a, b).record(format_args!(…))`.
+    #[inline]
+    pub fn event(&mut self, at: At, kind: EventKind, t_ns: u64) -> EventBuilder<'_> {
+        Recorder {
+            journal: &mut *self.journal,
+            events: &mut *self.events,
+            sample_seq: self.sample_seq,
+        }
+        .into_event(at, kind, t_ns)
+    }
+
+    /// [`Recorder::event`] for a recorder made for this one event.
+    #[inline]
+    pub fn into_event(self, at: At, kind: EventKind, t_ns: u64) -> EventBuilder<'a> {
+        EventBuilder {
+            rec: self,
+            at,
+            kind,
+            t_ns,
+            code: FaultCode::None,
+            values: (0.0, 0.0),
+        }
+    }
+}
+
+/// One event being described: fault code [`FaultCode::None`] and values `(0, 0)` unless
+/// set; [`EventBuilder::record`] adds its text and records it (dropped, and counted in
+/// [`Journal::dropped`], when the call's list is full).
+#[must_use = "an event is recorded by `.record(text)`"]
+pub struct EventBuilder<'a> {
+    rec: Recorder<'a>,
+    at: At,
+    kind: EventKind,
+    t_ns: u64,
+    code: FaultCode,
+    values: (f64, f64),
+}
+
+impl EventBuilder<'_> {
+    /// The fault code that goes with it.
+    #[inline]
+    pub fn code(mut self, code: FaultCode) -> Self {
+        self.code = code;
+        self
+    }
+
+    /// The numbers that go with it ([`Event::values`]).
+    #[inline]
+    pub fn values(mut self, a: f64, b: f64) -> Self {
+        self.values = (a, b);
+        self
+    }
+
+    /// Records the event with its text.
+    pub fn record(self, text: core::fmt::Arguments<'_>) {
+        let Self {
+            rec,
+            at,
+            kind,
+            t_ns,
+            code,
+            values,
+        } = self;
+        let Some(slot) = rec.events.list.get_mut(rec.events.n) else {
+            rec.journal.dropped += 1;
             return;
         };
         let mut t = Text::EMPTY;
         let _ = t.write_fmt(text);
         *slot = Event {
-            seq: self.journal.issued,
-            sample_seq: self.sample_seq,
+            seq: rec.journal.issued,
+            sample_seq: rec.sample_seq,
             t_ns,
             kind,
             code,
@@ -408,8 +470,8 @@ impl<'a> Recorder<'a> {
             coil: at.coil,
             text: t,
         };
-        self.events.n += 1;
-        self.journal.issued += 1;
+        rec.events.n += 1;
+        rec.journal.issued += 1;
     }
 }
 
@@ -433,14 +495,9 @@ mod tests {
             out.begin();
             let mut rec = Recorder::new(&mut j, &mut out, 40 + call);
             for i in 0..MAX_EVENTS + 3 {
-                rec.record(
-                    at(),
-                    EventKind::Alarm,
-                    7,
-                    FaultCode::None,
-                    (i as f64, 0.0),
-                    format_args!("event {i}"),
-                );
+                rec.event(at(), EventKind::Alarm, 7)
+                    .values(i as f64, 0.0)
+                    .record(format_args!("event {i}"));
             }
             let ev = out.events();
             assert_eq!(ev.len(), MAX_EVENTS);
@@ -451,8 +508,38 @@ mod tests {
                 (ev[3].stage_from, ev[3].stage_to),
                 (Stage::Idle, Stage::Armed)
             );
+            assert_eq!(
+                j.dropped(),
+                3 * (call + 1),
+                "the three past the list, counted"
+            );
         }
         assert_eq!(j.issued(), 2 * MAX_EVENTS as u64);
+    }
+
+    #[test]
+    fn an_event_has_no_code_and_zero_values_unless_given() {
+        let mut j = Journal::default();
+        let mut out = Outcome::default();
+        let mut rec = Recorder::new(&mut j, &mut out, 5);
+        rec.event(at(), EventKind::Config, 9)
+            .record(format_args!("plain"));
+        rec.event(at(), EventKind::Fault, 10)
+            .code(FaultCode::Thermal)
+            .values(1.5, -2.0)
+            .record(format_args!("hot {}", 3));
+        let ev = out.events();
+        assert_eq!((ev[0].code, ev[0].values), (FaultCode::None, (0.0, 0.0)));
+        assert_eq!((ev[0].t_ns, ev[0].text()), (9, "plain"));
+        assert_eq!(
+            (ev[1].code, ev[1].values),
+            (FaultCode::Thermal, (1.5, -2.0))
+        );
+        assert_eq!(
+            (ev[1].kind, ev[1].seq, ev[1].text()),
+            (EventKind::Fault, 1, "hot 3")
+        );
+        assert_eq!((j.issued(), j.dropped()), (2, 0));
     }
 
     #[test]

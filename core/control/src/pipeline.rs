@@ -21,7 +21,8 @@ use crate::intake::{Arrival, Intake, SampleIn};
 use crate::law::Law;
 use crate::monitor::{Monitor, Trip};
 use crate::outcome::{
-    Command, Counters, Damping, Delays, Identified, Journal, Outcome, Recorder, Report, Status,
+    Command, Counters, Damping, Delays, EventBuilder, Identified, Journal, Outcome, Recorder,
+    Report, Status,
 };
 use crate::residual::LiveDecay;
 use crate::stages::{Operator, Parts, Refusal, Sample, StageMachine};
@@ -362,14 +363,9 @@ impl Pipeline {
             flags: 0,
         };
         let t = self.intake.last_t_ns();
-        let none = FaultCode::None;
-        self.record(
-            out,
-            EventKind::Identified,
-            t,
-            none,
-            (id.f_on_hz, id.f_off_hz),
-            format_args!(
+        self.event(out, EventKind::Identified, t)
+            .values(id.f_on_hz, id.f_off_hz)
+            .record(format_args!(
                 "identified: f_on {:.2}±{:.2} Hz, f_off {:.2}±{:.2} Hz, σ {:.3}, ζ {:.3}/{:.3}",
                 id.f_on_hz,
                 id.f_on_sd_hz,
@@ -378,21 +374,16 @@ impl Pipeline {
                 sigma,
                 f.on.zeta,
                 f.off.zeta
-            ),
-        );
+            ));
         let d_on = f.on.omega / self.rig.omega_on() - 1.0;
         let d_off = f.off.omega / self.rig.omega_off() - 1.0;
         if d_on.abs().max(d_off.abs()) > self.cfg.monitor.model_margin {
             id.flags |= ident_flags::MODEL_MISMATCH;
             if !was_mismatched {
                 let m = self.cfg.rig.mass_kg;
-                self.record(
-                    out,
-                    EventKind::ModelMismatch,
-                    t,
-                    none,
-                    (d_on, d_off),
-                    format_args!(
+                self.event(out, EventKind::ModelMismatch, t)
+                    .values(d_on, d_off)
+                    .record(format_args!(
                         "f_on {:+.1} %, f_off {:+.1} % off the model: [rig] k_on_npm = {:.1}, \
                          k_off_npm = {:.1}, zeta_on = {:.3}, zeta_off = {:.3}",
                         100.0 * d_on,
@@ -401,25 +392,22 @@ impl Pipeline {
                         m * f.off.omega * f.off.omega,
                         f.on.zeta,
                         f.off.zeta
-                    ),
-                );
+                    ));
             }
         }
         self.identified = id;
     }
 
-    /// Records an event stamped with the stage and coil now, for the last sample taken.
-    fn record(
-        &mut self,
-        out: &mut Outcome,
+    /// An event of `kind` at `t_ns` stamped with the stage and coil now, for the last sample
+    /// taken: `self.event(out, kind, t_ns).code(c).values(a, b).record(format_args!(…))`.
+    fn event<'r>(
+        &'r mut self,
+        out: &'r mut Outcome,
         kind: EventKind,
         t_ns: u64,
-        code: FaultCode,
-        values: (f64, f64),
-        text: core::fmt::Arguments<'_>,
-    ) {
-        let mut rec = Recorder::new(&mut self.journal, out, self.intake.sample_seq());
-        rec.record(self.stages.at(), kind, t_ns, code, values, text);
+    ) -> EventBuilder<'r> {
+        let at = self.stages.at();
+        Recorder::new(&mut self.journal, out, self.intake.sample_seq()).into_event(at, kind, t_ns)
     }
 
     /// A resend or a late duplicate gets the command it got, again; nothing else happens.
@@ -436,17 +424,12 @@ impl Pipeline {
     /// a shock or residual stage in progress is abandoned, counters go on.
     fn new_session(&mut self, s: &SampleIn, last: u64, out: &mut Outcome) {
         let (from_t, to_t) = (self.intake.last_t_ns() as f64 * 1e-9, s.t_ns as f64 * 1e-9);
-        self.record(
-            out,
-            EventKind::Alarm,
-            s.t_ns,
-            FaultCode::None,
-            (s.seq as f64, last as f64),
-            format_args!(
+        self.event(out, EventKind::Alarm, s.t_ns)
+            .values(s.seq as f64, last as f64)
+            .record(format_args!(
                 "source restarted: seq {} at {to_t:.3} s after seq {last} at {from_t:.3} s; new session",
                 s.seq
-            ),
-        );
+            ));
         self.intake.new_session();
         self.delay.forget_pending();
         self.cond.restart(&self.cfg.conditioning);
@@ -499,14 +482,13 @@ impl Pipeline {
         let lost = self.intake.gap_lost();
         if lost > 0 && self.intake.gap_alarm_due(t) {
             let total = self.intake.lost();
-            self.record(
-                out,
-                EventKind::Alarm,
-                t,
-                FaultCode::SequenceGap,
-                (lost as f64, total as f64),
-                format_args!("{lost} samples lost before seq {} ({total} in all)", s.seq),
-            );
+            self.event(out, EventKind::Alarm, t)
+                .code(FaultCode::SequenceGap)
+                .values(lost as f64, total as f64)
+                .record(format_args!(
+                    "{lost} samples lost before seq {} ({total} in all)",
+                    s.seq
+                ));
         }
         if !carried_on {
             self.abandon(out, t, "estimates lost in a long sample gap");
@@ -522,29 +504,18 @@ impl Pipeline {
         self.est = Estimator::with_noise(&self.cfg, dt, noise);
         self.rebuild(dt);
         let (t, configured) = (self.intake.last_t_ns(), self.cfg.timing.rate_hz);
-        self.record(
-            out,
-            EventKind::Alarm,
-            t,
-            FaultCode::None,
-            (1.0 / dt, configured),
-            format_args!(
+        self.event(out, EventKind::Alarm, t)
+            .values(1.0 / dt, configured)
+            .record(format_args!(
                 "source samples at {:.1} Hz, configured {configured:.1} Hz: using the source's rate",
                 1.0 / dt
-            ),
-        );
+            ));
     }
 
     /// Samples came back after a stop: estimation restarts.
     fn resume(&mut self, s: &SampleIn, out: &mut Outcome) {
-        self.record(
-            out,
-            EventKind::SamplesResumed,
-            s.t_ns,
-            FaultCode::None,
-            (0.0, 0.0),
-            format_args!("samples resumed at seq {}", s.seq),
-        );
+        self.event(out, EventKind::SamplesResumed, s.t_ns)
+            .record(format_args!("samples resumed at seq {}", s.seq));
         self.restart_estimation(s.t_ns, "samples resumed; estimates restarted", out);
     }
 
@@ -555,19 +526,14 @@ impl Pipeline {
             return;
         };
         let limit = self.delay_limit_s;
-        self.record(
-            out,
-            EventKind::Config,
-            s.t_ns,
-            FaultCode::None,
-            (d, limit),
-            format_args!(
+        self.event(out, EventKind::Config, s.t_ns)
+            .values(d, limit)
+            .record(format_args!(
                 "actuation delay measured from the coil read-back: {:.2} ms ({:.0} % of the {:.2} ms stability limit); in use",
                 d * 1e3,
                 100.0 * d / limit,
                 limit * 1e3
-            ),
-        );
+            ));
     }
 
     /// A valid sample: the auto-zero while it runs (a clipped sample is no rest), the
@@ -692,8 +658,10 @@ impl Pipeline {
         to: SensorHealth,
         text: core::fmt::Arguments<'_>,
     ) {
-        let values = (i as f64, to as u32 as f64);
-        self.record(out, EventKind::Alarm, t_ns, FaultCode::Sensor, values, text);
+        self.event(out, EventKind::Alarm, t_ns)
+            .code(FaultCode::Sensor)
+            .values(i as f64, to as u32 as f64)
+            .record(text);
     }
 
     /// A channel's health changed: its event.
@@ -769,33 +737,26 @@ impl Pipeline {
     /// The auto-zero concluded: a measurement retunes the estimator and the thresholds.
     fn zeroed(&mut self, z: Zeroed, t_ns: u64, out: &mut Outcome) {
         let Zeroed::Measured { noise, .. } = z else {
-            return self.record(
-                out,
-                EventKind::Alarm,
-                t_ns,
-                FaultCode::None,
-                z.values(),
-                format_args!("{z}"),
-            );
+            let (a, b) = z.values();
+            return self
+                .event(out, EventKind::Alarm, t_ns)
+                .values(a, b)
+                .record(format_args!("{z}"));
         };
         self.retune(noise);
         self.sensors[0].set_floor(noise.base_mps2);
         self.sensors[1].set_floor(noise.mass_mps2);
         let (start, stop) = self.amplitudes_in_force();
-        self.record(
-            out,
-            EventKind::Config,
-            t_ns,
-            FaultCode::None,
-            z.values(),
-            format_args!(
+        let (a, b) = z.values();
+        self.event(out, EventKind::Config, t_ns)
+            .values(a, b)
+            .record(format_args!(
                 "{z}; noise {:.4}/{:.4} m/s² rms; start/stop {:.0}/{:.0} um",
                 noise.base_mps2,
                 noise.mass_mps2,
                 start * 1e6,
                 stop * 1e6
-            ),
-        );
+            ));
     }
 
     /// With `estimator.adapt_noise` the observer is retuned to the noise it really gets (one
@@ -890,16 +851,13 @@ impl Pipeline {
         );
         match crossing {
             Crossing::None => {}
-            Crossing::Warning => self.record(
-                out,
-                EventKind::Alarm,
-                s.t_ns,
-                FaultCode::Thermal,
-                (t, warn),
-                format_args!(
+            Crossing::Warning => self
+                .event(out, EventKind::Alarm, s.t_ns)
+                .code(FaultCode::Thermal)
+                .values(t, warn)
+                .record(format_args!(
                     "coils at {t:.1} °C, above the warning {warn:.1} °C (maximum {max:.1} °C)"
-                ),
-            ),
+                )),
             Crossing::Maximum => {
                 let trip = Trip {
                     code: FaultCode::Thermal,
@@ -920,14 +878,9 @@ impl Pipeline {
         if self.intake.samples() > 1 && coil != self.commands.last.state {
             self.commands.switches += 1;
             self.delay.switched(t, coil == CoilState::On);
-            self.record(
-                out,
-                EventKind::Switch,
-                t,
-                FaultCode::None,
-                (est.z, est.zd),
-                format_args!("coils {coil} ({reason})"),
-            );
+            self.event(out, EventKind::Switch, t)
+                .values(est.z, est.zd)
+                .record(format_args!("coils {coil} ({reason})"));
             if self.stages.stage() == Stage::Residual
                 && let Some(trip) = self.monitor.switched(t, self.period_ns(t))
             {
@@ -1053,14 +1006,8 @@ impl Pipeline {
         }
         let old = core::mem::replace(&mut self.cfg, new);
         self.rebuild(self.intake.period_s());
-        self.record(
-            out,
-            EventKind::Config,
-            self.intake.last_t_ns(),
-            FaultCode::None,
-            (0.0, 0.0),
-            format_args!("parameters changed"),
-        );
+        self.event(out, EventKind::Config, self.intake.last_t_ns())
+            .record(format_args!("parameters changed"));
         Ok(old)
     }
 
@@ -1102,17 +1049,12 @@ impl Pipeline {
         self.intake.skip(count);
         let ms = self.cfg.safety.sample_timeout_ms;
         let total = self.intake.skipped();
-        self.record(
-            out,
-            EventKind::SamplesSkipped,
-            self.intake.last_t_ns(),
-            FaultCode::None,
-            (first as f64, last as f64),
-            format_args!(
+        self.event(out, EventKind::SamplesSkipped, self.intake.last_t_ns())
+            .values(first as f64, last as f64)
+            .record(format_args!(
                 "{count} samples skipped, seq {first}..={last}: older than the {ms} ms sample \
                  timeout when they came ({total} in all)"
-            ),
-        );
+            ));
     }
 
     fn go_stopped(&mut self, out: &mut Outcome, value: f64, text: core::fmt::Arguments) -> bool {
@@ -1122,8 +1064,10 @@ impl Pipeline {
         }
         self.stages.make_safe();
         let t = self.intake.last_t_ns();
-        let code = FaultCode::SampleTimeout;
-        self.record(out, EventKind::SamplesStopped, t, code, (value, 0.0), text);
+        self.event(out, EventKind::SamplesStopped, t)
+            .code(FaultCode::SampleTimeout)
+            .values(value, 0.0)
+            .record(text);
         out.command = self.safe_command(CommandReason::SampleTimeout);
         true
     }
@@ -1200,5 +1144,58 @@ impl Pipeline {
     /// The actuation delay measured from the coil read-back, s (0 until measured).
     pub fn measured_delay_s(&self) -> f64 {
         self.delay.measured_s()
+    }
+
+    /// Events dropped since the start because their call had already raised
+    /// [`crate::outcome::MAX_EVENTS`] (they are in no outcome and not numbered).
+    pub fn events_dropped(&self) -> u64 {
+        self.journal.dropped()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::outcome::MAX_EVENTS;
+
+    #[test]
+    fn events_past_the_list_of_one_sample_are_counted_as_dropped() {
+        let mut pipe = Pipeline::new(Config::default());
+        let mut out = Outcome::default();
+        let sample = SampleIn {
+            seq: 0,
+            t_ns: 0,
+            base_accel_mps2: 0.0,
+            mass_accel_mps2: 0.0,
+            flags: 0,
+        };
+        pipe.process(&sample, &mut out);
+        assert_eq!(pipe.events_dropped(), 0);
+        let issued = pipe.counters().events;
+        // One more call raising MAX_EVENTS + 3 events: the list keeps MAX_EVENTS.
+        out.begin();
+        for i in 0..MAX_EVENTS + 3 {
+            pipe.event(&mut out, EventKind::Alarm, 7)
+                .values(i as f64, 0.0)
+                .record(format_args!("event {i}"));
+        }
+        assert_eq!(out.events().len(), MAX_EVENTS);
+        assert_eq!(
+            out.events()[MAX_EVENTS - 1].text(),
+            format!("event {}", MAX_EVENTS - 1)
+        );
+        assert_eq!(pipe.events_dropped(), 3);
+        assert_eq!(pipe.counters().events, issued + MAX_EVENTS as u64);
+        // The next call starts an empty list; the count goes on.
+        pipe.process(
+            &SampleIn {
+                seq: 1,
+                t_ns: 100_000,
+                ..sample
+            },
+            &mut out,
+        );
+        assert!(out.events().len() < MAX_EVENTS);
+        assert_eq!(pipe.events_dropped(), 3);
     }
 }

@@ -334,18 +334,6 @@ impl StageMachine {
         }
     }
 
-    /// Records an event that is not a fault, stamped with the stage and coil now.
-    pub fn note(
-        &self,
-        rec: &mut Recorder<'_>,
-        kind: EventKind,
-        t_ns: u64,
-        values: (f64, f64),
-        text: core::fmt::Arguments<'_>,
-    ) {
-        rec.record(self.at(), kind, t_ns, FaultCode::None, values, text);
-    }
-
     /// Moves to `to` and records the change (nothing when already there).
     pub fn set_stage(&mut self, rec: &mut Recorder<'_>, to: Stage, t_ns: u64, why: &str) {
         self.transition(rec, to, t_ns, 0.0, why);
@@ -359,14 +347,9 @@ impl StageMachine {
         }
         let from = self.stage;
         let at = At { to, ..self.at() };
-        rec.record(
-            at,
-            EventKind::StageChange,
-            t_ns,
-            FaultCode::None,
-            (value, 0.0),
-            format_args!("{from} -> {to}: {why}"),
-        );
+        rec.event(at, EventKind::StageChange, t_ns)
+            .values(value, 0.0)
+            .record(format_args!("{from} -> {to}: {why}"));
         self.stage = to;
         self.since_ns = t_ns;
     }
@@ -382,20 +365,16 @@ impl StageMachine {
         self.fault = trip.code;
         let safe = self.safe_coil();
         self.coil = safe;
-        rec.record(
-            self.at(),
-            EventKind::Fault,
-            t_ns,
-            trip.code,
-            (trip.value, trip.limit),
-            format_args!(
+        rec.event(self.at(), EventKind::Fault, t_ns)
+            .code(trip.code)
+            .values(trip.value, trip.limit)
+            .record(format_args!(
                 "{}: {}: {:.3} vs limit {:.3}; coils {safe}",
                 trip.code,
                 trip.why(),
                 trip.value,
                 trip.limit
-            ),
-        );
+            ));
         self.set_stage(rec, Stage::Fault, t_ns, "fault latched");
     }
 
@@ -499,13 +478,9 @@ impl StageMachine {
         let ended = self.pulse.track(x, c);
         if let Some(end) = ended {
             let tau = self.pulse.tau_s();
-            rec.record(
-                self.at(),
-                EventKind::StageChange,
-                x.t_ns,
-                FaultCode::None,
-                (tau, 0.0),
-                format_args!(
+            rec.event(self.at(), EventKind::StageChange, x.t_ns)
+                .values(tau, 0.0)
+                .record(format_args!(
                     "pulse ended after {:.2} ms{}",
                     tau * 1e3,
                     match end {
@@ -513,8 +488,7 @@ impl StageMachine {
                         End::TooLong => " (shock.max_duration_s reached)",
                         End::Sustained => " (the base keeps vibrating: a forcing, not a shock)",
                     }
-                ),
-            );
+                ));
         }
         let since_s = (x.t_ns.saturating_sub(self.pulse.onset_ns)) as f64 * 1e-9;
         let on = shock_stage_law(since_s, self.pulse.tau_s(), c.onset_delay_s, c.end_delay_s);
@@ -626,33 +600,26 @@ impl StageMachine {
         self.held = hold.is_some();
         let (lo, hi) = p.forced_band_hz;
         match hold {
-            Some(f) if f.is_nan() => self.note(
-                rec,
-                EventKind::Alarm,
-                x.t_ns,
-                (f64::NAN, lo),
-                format_args!(
+            Some(f) if f.is_nan() => rec
+                .event(self.at(), EventKind::Alarm, x.t_ns)
+                .values(f64::NAN, lo)
+                .record(format_args!(
                     "the base vibrates with no steady frequency: coils held on (stiff), residual law off"
-                ),
-            ),
-            Some(f) => self.note(
-                rec,
-                EventKind::Alarm,
-                x.t_ns,
-                (f, lo),
-                format_args!(
+                )),
+            Some(f) => rec
+                .event(self.at(), EventKind::Alarm, x.t_ns)
+                .values(f, lo)
+                .record(format_args!(
                     "the base vibrates at {f:.2} Hz, outside {lo:.2}-{hi:.2} Hz where switching helps: coils held on (stiff), residual law off"
-                ),
-            ),
+                )),
             None => {
                 p.law.start(x.t_ns, x.est);
-                self.note(
-                    rec,
-                    EventKind::Alarm,
-                    x.t_ns,
-                    (x.base.frequency_hz(x.t_ns).unwrap_or(f64::NAN), lo),
-                    format_args!("base forcing over or within {lo:.2}-{hi:.2} Hz: residual law on"),
-                );
+                let f = x.base.frequency_hz(x.t_ns).unwrap_or(f64::NAN);
+                rec.event(self.at(), EventKind::Alarm, x.t_ns)
+                    .values(f, lo)
+                    .record(format_args!(
+                        "base forcing over or within {lo:.2}-{hi:.2} Hz: residual law on"
+                    ));
             }
         }
         self.held
@@ -780,8 +747,8 @@ impl StageMachine {
             ));
         }
         self.armed = true;
-        let none = (0.0, 0.0);
-        self.note(rec, EventKind::Operator, t_ns, none, format_args!("armed"));
+        rec.event(self.at(), EventKind::Operator, t_ns)
+            .record(format_args!("armed"));
         if matches!(self.stage, Stage::Idle | Stage::Settled) {
             self.set_stage(rec, Stage::Armed, t_ns, "armed by the operator");
         }
@@ -791,14 +758,8 @@ impl StageMachine {
     /// Disarmed: a shock in progress is let go, the coils held as when idle.
     fn disarm(&mut self, rec: &mut Recorder<'_>, t_ns: u64) {
         self.armed = false;
-        let none = (0.0, 0.0);
-        self.note(
-            rec,
-            EventKind::Operator,
-            t_ns,
-            none,
-            format_args!("disarmed"),
-        );
+        rec.event(self.at(), EventKind::Operator, t_ns)
+            .record(format_args!("disarmed"));
         if matches!(self.stage, Stage::Armed | Stage::Settled) || self.busy() {
             self.coil = self.idle;
             self.set_stage(rec, Stage::Idle, t_ns, "disarmed by the operator");
@@ -814,14 +775,9 @@ impl StageMachine {
             return Err(Refusal::Busy(self.stage));
         }
         self.mode = mode;
-        let values = (mode as u32 as f64, 0.0);
-        self.note(
-            rec,
-            EventKind::Config,
-            t_ns,
-            values,
-            format_args!("mode {mode}"),
-        );
+        rec.event(self.at(), EventKind::Config, t_ns)
+            .values(mode as u32 as f64, 0.0)
+            .record(format_args!("mode {mode}"));
         if is_passive(mode) {
             self.coil = self.passive_coil();
             self.set_stage(rec, Stage::Passive, t_ns, "passive mode");
@@ -841,13 +797,8 @@ impl StageMachine {
         let f = self.fault;
         self.fault = FaultCode::None;
         self.armed = false;
-        self.note(
-            rec,
-            EventKind::Operator,
-            t_ns,
-            (0.0, 0.0),
-            format_args!("fault {f} reset by the operator"),
-        );
+        rec.event(self.at(), EventKind::Operator, t_ns)
+            .record(format_args!("fault {f} reset by the operator"));
         self.coil = self.idle;
         let passive = is_passive(self.mode);
         let to = if passive {
