@@ -1,4 +1,4 @@
-//! Payload types of the rig's shared-memory services (DESIGN section 5).
+//! Payload types of the rig's shared-memory services (docs/architecture.md, *Services*).
 //!
 //! Every payload is `#[repr(C)]`, has no implicit padding (explicit `_pad` fields instead, so
 //! the bytes a C++ or Python reader sees are fully defined), starts its 4-byte block with the
@@ -77,7 +77,7 @@ macro_rules! u32_enum {
 }
 
 u32_enum! {
-    /// Controller stage (DESIGN section 4, step 3).
+    /// Controller stage (docs/architecture.md, *The pipeline*, the stage machine).
     Stage {
         /// Running, not armed: the coils are held in the configured idle state.
         Idle = 0 => "idle",

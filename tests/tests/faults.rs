@@ -587,8 +587,8 @@ fn case(transport: Transport, target: Target, action: Action) {
         Some(ms)
     };
     // (For the observers too: a process starting on two cores delays the real-time loop of
-    // a default, non-real-time rigd for a moment — one tap at 0.107 — which is issue 11's
-    // real-time scheduling, not a fault of the loop.)
+    // a default, non-real-time rigd for a moment — one tap at 0.107 — which is the control
+    // thread's real-time scheduling (`timing.realtime`), not a fault of the loop.)
     let zetas = zetas_after(&plant, t_back);
     check_zetas(&label, &zetas, &s.rig);
 

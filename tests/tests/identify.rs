@@ -1,4 +1,4 @@
-//! Online identification end to end (issue 14): rigd identifies the rig from the residual
+//! Online identification end to end: rigd identifies the rig from the residual
 //! decay of one tap, on each of the four presets of Table 5.1, and says so when the rig under
 //! it is not the configured one. plant-sim paces in real time; rigd runs as the harness runs
 //! it (normal scheduling, event wake-up).

@@ -1,7 +1,8 @@
 //! rigd with its default configuration against an imperfect simulated rig (lock-step,
 //! nylon 12 V): an actuation delay nobody configured, sensor noise, the thesis's own
 //! integrator estimator, a tap on the mass in combined mode, and a delay past the App. D
-//! limit that must still fault. Issue 9's acceptance envelope through the real processes.
+//! limit that must still fault. The default configuration's robustness envelope
+//! (`plant-sim sweep closed-loop`) through the real processes.
 
 use std::time::Duration;
 
@@ -209,8 +210,8 @@ fn a_delay_of_1_4_limits_without_compensation_is_latched_within_5_cycles() {
 
 #[test]
 fn a_source_started_again_is_controlled_again_without_restarting_rigd() {
-    // Issue 10's first failure: the second plant-sim run (seq from 0 again) was taken for
-    // duplicates and never controlled.
+    // The new-session handling's first failure: the second plant-sim run (seq from 0 again)
+    // was taken for duplicates and never controlled.
     let mut rig = Rig::new("restart");
     rig.rigd(&["--arm", "--mode", "residual"]);
     for run in 0..2 {

@@ -1,4 +1,4 @@
-//! The coil thermal guard end to end (issue 14): rigd in passive-on (coils held on) with a
+//! The coil thermal guard end to end: rigd in passive-on (coils held on) with a
 //! 2 s thermal time constant at 18 V, plant-sim as the source in real time. The warning
 //! alarm and the thermal fault come at the sample times the first-order model predicts
 //! (±10 %), the coils go off at the plant although `safety.safe_coil = "on"`, `rigctl

@@ -1,6 +1,7 @@
-//! Conditioning of the samples (DESIGN section 4, step 1): NaN, saturated and implausible
-//! samples never reach the law, the accelerometers' offsets and noise are measured over the
-//! first samples at rest (auto-zero), and the thresholds follow the measured noise.
+//! Conditioning of the samples (docs/architecture.md, *The pipeline*): NaN, saturated and
+//! implausible samples never reach the law, the accelerometers' offsets and noise are
+//! measured over the first samples at rest (auto-zero), and the thresholds follow the
+//! measured noise.
 
 use rig_protocol::FaultCode;
 

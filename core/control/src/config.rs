@@ -357,12 +357,12 @@ impl Default for ControlConfig {
     }
 }
 
-/// The coils and their thermal guard (issue 14, [`crate::thermal`]).
+/// The coils and their thermal guard ([`crate::thermal`]).
 ///
 /// Defaults: the thesis's rig at 12 V (nylon-12v, the default preset; set 18 for the 18 V
 /// presets). `resistance_ohm` is one coil's: rig-model's 18.82 Ω (6.5) is the two in
 /// parallel, so taken per coil the model assumes twice the power a coil really takes (7.7
-/// W at 12 V, 17 W at 18 V, as the issue counts): it errs hot. `R_th` 6 K/W and `τ` 300 s
+/// W at 12 V, 17 W at 18 V, V²/18.82 Ω): it errs hot. `R_th` 6 K/W and `τ` 300 s
 /// (a heat capacity of 50 J/K, some 120 g of copper and iron) are a small bobbin in still
 /// air on an aluminium frame; held on, the winding settles at 71 °C at 12 V and would
 /// reach 128 °C at 18 V. The limits are for class B (130 °C) insulation with a 25 K

@@ -1,7 +1,7 @@
-//! Delay handling (DESIGN section 4, step 5; App. D: switching late returns energy): the coil
-//! states commanded over the last actuation delay, the stiffness acting now, the state one
-//! delay ahead, and the delay measured from the source's read-back of the coil (COIL_ON),
-//! adopted once stable.
+//! Delay handling (docs/architecture.md, *The pipeline*; App. D: switching late returns
+//! energy): the coil states commanded over the last actuation delay, the stiffness acting
+//! now, the state one delay ahead, and the delay measured from the source's read-back of
+//! the coil (COIL_ON), adopted once stable.
 
 use nalgebra::{Matrix2, Vector2};
 use rig_model::RigParams;

@@ -1,7 +1,8 @@
-//! The residual law as the controller applies it (DESIGN section 4, step 4): the on-off law
-//! with hysteresis and a minimum dwell ([`ResidualLaw`], 4.3 / 6.3), evaluated on the state
-//! one actuation delay ahead when `delay.compensation = "predictive"` (App. D: switching late
-//! returns energy), or with the observer's model acceleration for the `ẍ·ẋ` form.
+//! The residual law as the controller applies it (docs/architecture.md, *The pipeline*):
+//! the on-off law with hysteresis and a minimum dwell ([`ResidualLaw`], 4.3 / 6.3),
+//! evaluated on the state one actuation delay ahead when
+//! `delay.compensation = "predictive"` (App. D: switching late returns energy), or with the
+//! observer's model acceleration for the `ẍ·ẋ` form.
 
 use rig_model::{ResidualForm, RigParams};
 

@@ -1,7 +1,7 @@
-//! The per-sample controller (DESIGN section 4): intake → condition → estimate → stage
-//! machine → law → delay handling → monitor → command → report, each step a part of its own
-//! module, composed here. Driven by sample time only; allocates nothing, locks nothing, does
-//! no I/O after construction.
+//! The per-sample controller (docs/architecture.md, *The pipeline*): intake → condition →
+//! estimate → stage machine → law → delay handling → monitor → command → report, each step
+//! a part of its own module, composed here. Driven by sample time only; allocates nothing,
+//! locks nothing, does no I/O after construction.
 
 use rig_model::RigParams;
 use rig_protocol::{
@@ -878,9 +878,9 @@ impl Pipeline {
         step.reason
     }
 
-    /// The thermal guard (issue 14): the windings heated by the level held since the last
-    /// sample. Past the warning an alarm, which changes no decision; past the maximum the
-    /// thermal fault, coils off whatever the stage (a shock mid-pulse included).
+    /// The coil thermal guard ([`crate::thermal`]): the windings heated by the level held
+    /// since the last sample. Past the warning an alarm, which changes no decision; past the
+    /// maximum the thermal fault, coils off whatever the stage (a shock mid-pulse included).
     fn guard_coils(&mut self, s: &SampleIn, out: &mut Outcome) {
         let crossing = self.thermal.advance(s.t_ns, self.commands.last.level());
         let (t, warn, max) = (

@@ -1,7 +1,7 @@
-//! The stage machine (DESIGN section 4, step 3): Idle → Armed → Shock → Residual → Settled,
-//! plus Passive and Fault. It decides the coil state each sample (the shock-stage schedule
-//! 3.3, the residual law 4.3 / 6.3, or what the stage holds), takes the operator's commands,
-//! and records every change of stage.
+//! The stage machine (docs/architecture.md, *The pipeline*): Idle → Armed → Shock →
+//! Residual → Settled, plus Passive and Fault. It decides the coil state each sample (the
+//! shock-stage schedule 3.3, the residual law 4.3 / 6.3, or what the stage holds), takes
+//! the operator's commands, and records every change of stage.
 
 use rig_model::RigParams;
 use rig_model::laws::shock_stage_law;

@@ -1,4 +1,4 @@
-//! The coil thermal guard (issue 14): a first-order thermal model of each coil winding from
+//! The coil thermal guard: a first-order thermal model of each coil winding from
 //! the commanded level and the supply voltage, a warning and a maximum temperature.
 //!
 //! Per coil, `C dT/dt = P − (T − T_amb)/R_th` with `P = (level·V)²/R` and `τ = R_th C`: the
@@ -204,7 +204,7 @@ mod tests {
     #[test]
     fn the_power_is_each_coils_at_the_level() {
         let m = ThermalModel::new(&CoilConfig::default());
-        // The issue's 7.7 W at 12 V; 17 W at 18 V.
+        // V²/R of one coil at 18.82 Ω: 7.7 W at 12 V; 17 W at 18 V.
         assert!((m.power_w(1.0) - 144.0 / 18.82).abs() < 1e-12);
         assert!((m.power_w(1.0) - 7.65).abs() < 0.01);
         let m18 = ThermalModel::new(&fast());

@@ -545,7 +545,7 @@ fn operator_commands_while_samples_are_stopped_keep_the_coils_safe_until_they_re
     assert_eq!(pipe.coil(), pipe.config().safety.idle_coil);
 }
 
-/// Online identification (issue 14): the pipeline's feed through the collector, the fit back
+/// Online identification: the pipeline's feed through the collector, the fit back
 /// into the pipeline, as rigd's identification thread does; plant, sensors and noise as
 /// above. Returns the status's identification and the mismatch events' texts.
 fn identify_online(

@@ -1,4 +1,4 @@
-//! The coil thermal guard (issue 14) in the pipeline, in closed loop with the plant model in
+//! The coil thermal guard in the pipeline, in closed loop with the plant model in
 //! sample time: the warning and the fault at the times the first-order model gives, the
 //! coils de-energised, the reset refused while hot, and no decision changed by a warning.
 
