@@ -20,7 +20,7 @@
 //! itself is never hidden by it (`an_injected_rigd_stall_is_charged_to_rigd`).
 //!
 //! Real time (5 kHz; ζ is 0.142 there as at 10 kHz, 0.117 at 2 kHz), taps every 2 s; every
-//! case prints one row of the README's table.
+//! case prints one row of the table in docs/measurements.md.
 
 use std::path::PathBuf;
 use std::sync::Mutex;
@@ -444,7 +444,7 @@ fn sleep_until(t0: Instant, at: Duration) {
     }
 }
 
-/// One process × one action. Prints the README row.
+/// One process × one action. Prints its row of docs/measurements.md's table.
 fn case(transport: Transport, target: Target, action: Action) {
     let _slot = Slot::take();
     let label = format!("{transport:?} {target:?} {action:?}");

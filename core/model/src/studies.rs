@@ -777,7 +777,7 @@ mod delay_tests {
     fn delay_stability_limit() {
         // Fig. E2 gives 0.1176 T_m for σ = 0.5. With the delay on both switches the exact
         // simulation (and an independent fixed-step RK4 check) puts the neutral point at
-        // 0.1084 T_m; at 0.1176 T_m the amplitude grows 4 % per half cycle. See the README.
+        // 0.1084 T_m; at 0.1176 T_m the amplitude grows 4 % per half cycle. See docs/physics.md.
         let limit = max_stable_delay_over_tm(0.5);
         assert!((limit - 0.1084).abs() < 5e-4, "{limit}");
         assert!(delayed_decay_ratio(0.5, 0.0) < 0.5 + 1e-9);
