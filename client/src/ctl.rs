@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::PortFactory;
 
 use anyhow::{Result, anyhow, bail};
+use rig_control::config::RuntimeKey;
 use rig_protocol::{
     ControlError, ControlOp, ControlRequest, ControlResponse, Mode, RigName, read_text, write_text,
 };
@@ -131,16 +132,10 @@ impl Ctl {
     }
 }
 
-/// Names accepted for enumerated parameters, turned into their codes.
+/// A run-time parameter's value: a number, or one of an enumeration's words turned into its
+/// code (the words of rig-control's run-time key table).
 pub fn parse_value(key: &str, value: &str) -> Result<f64> {
-    let named = match (key, value) {
-        ("residual.law", "disp-vel") => Some(0.0),
-        ("residual.law", "accel-vel") => Some(1.0),
-        ("residual.law", "inverted") => Some(2.0),
-        ("delay.compensation", "none") => Some(0.0),
-        ("delay.compensation", "predictive") => Some(1.0),
-        _ => None,
-    };
+    let named = RuntimeKey::find(key).and_then(|k| k.code_of(value));
     if let Some(v) = named {
         return Ok(v);
     }

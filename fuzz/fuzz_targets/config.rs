@@ -121,7 +121,7 @@ fn check_accepted(c: &Config) {
         &back, c,
         "--print-config changed the configuration:\n{printed}"
     );
-    for key in RUNTIME_KEYS {
+    for key in RUNTIME_KEYS.iter().map(|k| k.key) {
         let v = c.get(key).expect("a run-time key has a value");
         assert_eq!(c.with(key, v).as_ref(), Ok(c), "{key} = {v} set to itself");
     }
@@ -145,7 +145,7 @@ fuzz_target!(|data: &[u8]| {
         Input::Changes(changes) => {
             let mut c = Config::default();
             for (i, v) in changes {
-                let key = RUNTIME_KEYS[i as usize % RUNTIME_KEYS.len()];
+                let key = RUNTIME_KEYS[i as usize % RUNTIME_KEYS.len()].key;
                 if let Ok(next) = c.with(key, v) {
                     c = next;
                     check_accepted(&c);

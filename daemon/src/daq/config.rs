@@ -62,15 +62,15 @@ impl DaqConfig {
     /// Checks the keys rig-daq reads with rigd's ranges and messages, and that both channels
     /// describe the one ADC.
     pub fn validate(&self) -> Result<(), DaqConfigError> {
-        // rigd's sections at their (valid) defaults: only rig-daq's keys can fail.
-        Config {
-            calibration_mass: self.calibration_mass,
-            calibration_base: self.calibration_base,
-            timing: self.timing.clone(),
-            safety: self.safety.clone(),
-            ..Config::default()
+        // rigd's own checks of these sections, in rigd's order.
+        for (cal, name) in [
+            (&self.calibration_mass, "calibration_mass"),
+            (&self.calibration_base, "calibration_base"),
+        ] {
+            cal.validate(name).map_err(ConfigError::Parse)?;
         }
-        .validate()?;
+        self.safety.validate()?;
+        self.timing.validate()?;
         if self.calibration_mass.adc_bits != self.calibration_base.adc_bits {
             return Err(DaqConfigError::AdcBitsDiffer);
         }

@@ -1,0 +1,100 @@
+//! `[timing]`: the sample rate and the real-time options of the loop threads (applied by
+//! the runtime, `rig_runtime::realtime::apply_timing`).
+
+use rig_protocol::WaitMode;
+use serde::{Deserialize, Serialize};
+
+use super::ConfigError;
+use super::check::word;
+use super::check::{out_of_range, range};
+
+/// Whether the control thread asks for its real-time options.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
+#[serde(rename_all = "kebab-case")]
+pub enum RealtimePolicy {
+    /// Ask; where the system refuses, run on with normal scheduling and say so in the log
+    /// and in `rigctl status` (the default: a PC without privileges still runs).
+    Auto,
+    /// Ask, and refuse to start when anything asked for is refused (a rig's control PC).
+    Require,
+    /// Ask for nothing (normal scheduling, memory not locked).
+    Off,
+}
+
+/// Real-time options of the control thread.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
+#[serde(deny_unknown_fields, default)]
+pub struct TimingConfig {
+    /// Expected sample rate, Hz (for buffers and the status; control uses sample time).
+    pub rate_hz: f64,
+    /// How the control thread waits for samples: busy (spin) or event (sleep on a wake-up).
+    #[serde(serialize_with = "word::write", deserialize_with = "word::wait")]
+    pub wait: WaitMode,
+    /// CPU to pin the control thread to (-1: no pinning).
+    pub cpu: i32,
+    /// SCHED_FIFO priority of the control thread (0: normal scheduling). Not taken with
+    /// busy-polling while the kernel throttles real-time threads (it would stop the loop
+    /// 50 ms every second): the RT log line says so and how to change it.
+    pub fifo_priority: i32,
+    /// Lock the process's memory (mlockall) so page faults cannot stall the loop.
+    pub mlockall: bool,
+    /// auto (default), require or off: see [`RealtimePolicy`].
+    pub realtime: RealtimePolicy,
+}
+
+impl Default for TimingConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 10_000.0,
+            wait: WaitMode::Event,
+            cpu: -1,
+            // Event wake-up under SCHED_FIFO: p99 ~25 µs against ~0.4 ms without (README).
+            fifo_priority: 50,
+            mlockall: true,
+            realtime: RealtimePolicy::Auto,
+        }
+    }
+}
+
+impl RealtimePolicy {
+    /// `auto`, `require` or `off` (the TOML and command-line spelling).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "auto" => Some(Self::Auto),
+            "require" => Some(Self::Require),
+            "off" => Some(Self::Off),
+            _ => None,
+        }
+    }
+}
+
+impl TimingConfig {
+    /// `timing.*`.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let t = self;
+        range(
+            "timing.rate_hz",
+            t.rate_hz,
+            100.0,
+            100_000.0,
+            "[100, 100000] Hz",
+        )?;
+        if t.cpu < -1 || t.cpu > 1023 {
+            return Err(out_of_range(
+                "timing.cpu",
+                t.cpu,
+                "-1 (no pinning) or a CPU number",
+            ));
+        }
+        if !(0..=99).contains(&t.fifo_priority) {
+            return Err(out_of_range(
+                "timing.fifo_priority",
+                t.fifo_priority,
+                "[0, 99] (0 = normal scheduling)",
+            ));
+        }
+        Ok(())
+    }
+}
