@@ -257,7 +257,12 @@ pub fn run(
                 cfg.timing.rate_hz
             );
             let q = crate::qualify::run(seconds, &cfg)?;
-            all.push(q.check());
+            all.push(Check {
+                name: "latency_qualification",
+                ok: q.ok,
+                detail: q.detail(),
+                fix: q.fix(),
+            });
             Some(q)
         }
         None => None,

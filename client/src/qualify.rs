@@ -508,29 +508,29 @@ impl Qualification {
         s
     }
 
-    /// The doctor's check for it.
-    pub fn check(&self) -> crate::doctor::Check {
-        crate::doctor::Check {
-            name: "latency_qualification",
-            ok: self.ok,
-            detail: format!(
-                "{} s at {:.0} Hz: round trip p99.9 {:.1} µs, max {:.1} µs: {}",
-                self.seconds, self.needs.sample_rate_hz, self.p999_us, self.max_us, self.verdict
-            ),
-            fix: if self.ok {
-                String::new()
-            } else if self.freezes.summary.count > 0 {
-                "the machine itself froze: give the VM dedicated host CPUs or use bare metal; \
+    /// The doctor's finding: what was measured.
+    pub fn detail(&self) -> String {
+        format!(
+            "{} s at {:.0} Hz: round trip p99.9 {:.1} µs, max {:.1} µs: {}",
+            self.seconds, self.needs.sample_rate_hz, self.p999_us, self.max_us, self.verdict
+        )
+    }
+
+    /// The doctor's fix (empty when the machine qualified).
+    pub fn fix(&self) -> String {
+        if self.ok {
+            String::new()
+        } else if self.freezes.summary.count > 0 {
+            "the machine itself froze: give the VM dedicated host CPUs or use bare metal; \
                  then run the doctor's other fixes (SCHED_FIFO and mlockall permitted, no RT \
                  throttling, an isolated CPU in timing.cpu, the performance governor, TSC), \
                  prefer a PREEMPT_RT kernel, then qualify again"
-                    .into()
-            } else {
-                "run the doctor's other fixes first (SCHED_FIFO and mlockall permitted, no RT \
+                .into()
+        } else {
+            "run the doctor's other fixes first (SCHED_FIFO and mlockall permitted, no RT \
                  throttling, an isolated CPU in timing.cpu, the performance governor, TSC), \
                  prefer a PREEMPT_RT kernel and bare metal over a VM, then qualify again"
-                    .into()
-            },
+                .into()
         }
     }
 }
@@ -953,7 +953,7 @@ mod tests {
             "{}",
             q.verdict
         );
-        assert!(!q.check().fix.is_empty());
+        assert!(!q.fix().is_empty());
         // Nothing measured is no qualification.
         assert!(!judge(&Measured::default(), &NEEDS, 1.0, &[]).ok);
     }
@@ -1027,7 +1027,7 @@ mod tests {
             "{}",
             q.text()
         );
-        assert!(q.check().fix.starts_with("the machine itself froze"));
+        assert!(q.fix().starts_with("the machine itself froze"));
         // The same without a freeze: the same verdict's rules, nothing attributed.
         let q = judge(&m, &NEEDS, 1.0, &[]);
         assert!(!q.ok);

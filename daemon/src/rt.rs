@@ -70,7 +70,11 @@ pub struct RtChannels {
 /// Counters the control thread shares (read by the server for logs and the demo).
 #[derive(Debug, Default)]
 pub struct RtShared {
+    /// Events the server's queue had no room for.
     pub events_dropped: std::sync::atomic::AtomicU64,
+    /// Events the pipeline dropped because one sample raised more than it holds
+    /// (`rig_control::outcome::MAX_EVENTS`).
+    pub events_over_limit: std::sync::atomic::AtomicU64,
     pub safe_state_sent: AtomicBool,
     /// CLOCK_MONOTONIC of the control loop's last turn: the supervisor's view of a stall.
     pub heartbeat_mono_ns: std::sync::atomic::AtomicU64,
@@ -469,6 +473,9 @@ impl RtTask {
         }
         if self.last_status.elapsed() >= Duration::from_millis(100) {
             self.last_status = Instant::now();
+            self.shared
+                .events_over_limit
+                .store(self.pipe.events_dropped(), Ordering::Relaxed);
             let status = self.full_status();
             self.shared.stage.store(status.stage, Ordering::Relaxed);
             self.shared

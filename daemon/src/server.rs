@@ -230,6 +230,7 @@ pub struct ServerTask {
     last_status_pub: Instant,
     next_id: u64,
     reported_drops: u64,
+    reported_over_limit: u64,
 }
 
 type ControlServer =
@@ -270,6 +271,7 @@ impl ServerTask {
             last_status_pub: Instant::now(),
             next_id: 1,
             reported_drops: 0,
+            reported_over_limit: 0,
         };
         // The control thread publishes its first status right away; answer nobody before it.
         let t0 = Instant::now();
@@ -328,6 +330,15 @@ impl ServerTask {
                 drops - self.reported_drops
             );
             self.reported_drops = drops;
+        }
+        let over = self.shared.events_over_limit.load(Ordering::Relaxed);
+        if over > self.reported_over_limit {
+            tracing::warn!(
+                "{} events were dropped (more than {} in one sample)",
+                over - self.reported_over_limit,
+                rig_control::outcome::MAX_EVENTS
+            );
+            self.reported_over_limit = over;
         }
         busy
     }

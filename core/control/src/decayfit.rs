@@ -522,7 +522,7 @@ mod tests {
     }
 
     #[test]
-    fn the_engine_s_rl_coils_and_a_misjudged_actuation_delay_keep_the_issue_s_accuracy() {
+    fn the_engine_s_rl_coils_and_a_misjudged_actuation_delay_keep_the_fit_accurate() {
         let tau = core::f64::consts::TAU;
         for preset in PRESETS {
             let p = preset.params();

@@ -50,7 +50,7 @@ impl Default for TimingConfig {
             rate_hz: 10_000.0,
             wait: WaitMode::Event,
             cpu: -1,
-            // Event wake-up under SCHED_FIFO: p99 ~25 µs against ~0.4 ms without (README).
+            // The event wake-up under SCHED_FIFO: the loop latency of docs/measurements.md.
             fifo_priority: 50,
             mlockall: true,
             realtime: RealtimePolicy::Auto,
