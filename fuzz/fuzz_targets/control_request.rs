@@ -32,7 +32,7 @@ fn request(u: &mut Unstructured<'_>) -> arbitrary::Result<ControlRequest> {
         req.mode %= 6;
     }
     if shape & 2 == 0 {
-        let key = RUNTIME_KEYS[usize::from(raw[32]) % RUNTIME_KEYS.len()];
+        let key = RUNTIME_KEYS[usize::from(raw[32]) % RUNTIME_KEYS.len()].key;
         req.key = [0; CONTROL_KEY_LEN];
         write_text(&mut req.key, key);
     }
