@@ -27,7 +27,7 @@ use rig_protocol::{
     RigStatus, Stage,
 };
 use rig_runtime::lifecycle::{listener, node, notifier, subscriber};
-use rig_runtime::{RigNode, create_source_publisher, mono_ns, open_topic};
+use rig_runtime::{RigNode, WaitMode, create_source_publisher, mono_ns, open_topic, wait};
 use serde_json::{Value, json};
 
 use crate::ctl::Ctl;
@@ -275,7 +275,7 @@ impl Source {
                 self.send(*sample)?;
                 sent = Instant::now();
             }
-            let _ = self.coil_wake.timed_wait(|_| {}, Duration::from_millis(5));
+            wait::idle(WaitMode::Event, &self.coil_wake, Duration::from_millis(5));
         }
     }
 }

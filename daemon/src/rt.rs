@@ -512,6 +512,9 @@ impl Task for RtTask {
         let cmd = self.pipe.safe_command(CommandReason::Shutdown);
         self.send_cmd(&cmd);
         self.shared.safe_state_sent.store(true, Ordering::Relaxed);
+        self.shared
+            .events_over_limit
+            .store(self.pipe.events_dropped(), Ordering::Relaxed);
         // Give the subscribers a moment: a port dropped right after sending may lose the sample.
         std::thread::sleep(Duration::from_millis(20));
         self.ch.status.force_push(self.full_status());

@@ -114,3 +114,31 @@ fn the_core_and_the_contract_link_no_runtime() {
         }
     }
 }
+
+#[test]
+fn the_contract_and_the_core_build_without_iceoryx2() {
+    // The workspace's own build turns the contract's `zero-copy` feature on (rig-runtime asks
+    // for it), so only a build of these packages alone shows that nothing in them needs
+    // iceoryx2 unless behind the feature.
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args([
+            "check",
+            "--offline",
+            "--release",
+            "-p",
+            "rig-protocol",
+            "-p",
+            "rig-model",
+            "-p",
+            "rig-control",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("run cargo check");
+    assert!(
+        out.status.success(),
+        "the contract and the core alone do not build:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use rig_runtime::freeze::{Summary, Witness};
-use rig_runtime::mono_ns;
+use rig_runtime::{WaitMode, mono_ns, wait};
 use rig_tests::Rig;
 use serde_json::{Value, json};
 
@@ -233,11 +233,13 @@ fn echo_iox(rig: &str, busy: bool, realtime: bool) {
             let _ = coil_notifier.notify();
         }
         if !got {
-            if busy {
-                std::hint::spin_loop();
+            // rigd's idle wait, at rigd's turn while samples come.
+            let mode = if busy {
+                WaitMode::Busy
             } else {
-                let _ = listener.timed_wait(|_| {}, Duration::from_millis(1));
-            }
+                WaitMode::Event
+            };
+            wait::idle(mode, &listener, Duration::from_millis(1));
         }
     }
 }
