@@ -251,7 +251,7 @@ pub fn run(
     let mut all = checks(rig, port);
     let qualification = match qualify {
         Some(seconds) => {
-            let cfg = crate::qualify::load_config(config)?;
+            let cfg = rig_runtime::config::load_rigd(config)?;
             rig_runtime::say!(
                 "rigctl doctor: qualifying this machine's latency for {seconds} s at {:.0} Hz",
                 cfg.timing.rate_hz

@@ -23,7 +23,6 @@
 //! commands, and whether the worst round trip, were in flight during a freeze: those are the
 //! machine's, not rigd's.
 
-use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -83,12 +82,6 @@ pub fn parse_seconds(text: &str) -> Result<f64, String> {
             "{text}: the qualification lasts more than 0 and at most {MAX_SECONDS} s"
         ))
     }
-}
-
-/// rigd's configuration from `path` (its TOML, the same type and validation rigd uses), or
-/// the defaults.
-pub fn load_config(path: Option<&Path>) -> Result<Config> {
-    Ok(rig_runtime::config::load_rigd(path)?)
 }
 
 /// Times in 100 ns bins up to 50 ms, one overflow bin beyond; the maximum is kept exactly.

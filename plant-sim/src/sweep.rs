@@ -2,7 +2,7 @@
 //! figures. Column names and flags are an interface users' scripts rely on.
 
 use crate::closed_loop::{Case, Row, Start, SweepBase, run_case};
-use rig_control::config::{Config, EstimatorKind};
+use rig_control::config::EstimatorKind;
 use rig_model::ResidualForm;
 use std::io::Write;
 use std::path::PathBuf;
@@ -605,14 +605,9 @@ impl LoopAxes {
     }
 }
 
-/// rigd's configuration from a TOML file (None: rigd's defaults).
-pub fn load_config(path: Option<&std::path::Path>) -> Result<Config> {
-    Ok(rig_runtime::config::load_rigd(path)?)
-}
-
 /// The configuration, model choice, scenario and start of every case.
 fn loop_base(a: &ClosedLoopArgs) -> Result<SweepBase> {
-    let mut config = load_config(a.config.as_deref())?;
+    let mut config = rig_runtime::config::load_rigd(a.config.as_deref())?;
     let fixed_model = match a.model.as_deref() {
         None => false,
         Some("config") => true,

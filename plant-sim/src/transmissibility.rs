@@ -114,7 +114,7 @@ pub fn three(sc: &Scenario, cfg: &Config, mode: Mode, window: (f64, f64)) -> Res
 }
 
 fn config(a: &TransmissibilityArgs, preset: Preset) -> Result<Config> {
-    let mut cfg = crate::sweep::load_config(a.config.as_deref())?;
+    let mut cfg = rig_runtime::config::load_rigd(a.config.as_deref())?;
     cfg.rig = rig_control::config::RigConfig::from_preset(preset);
     if let Some(l) = &a.law {
         cfg.residual.law = match rig_model::ResidualForm::parse(l) {

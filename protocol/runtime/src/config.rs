@@ -51,11 +51,10 @@ pub fn load<T: Default, E: Display>(
     })
 }
 
-/// rigd's configuration from `path` (or the defaults), validated.
+/// rigd's configuration from `path` (its TOML, validated by `Config::from_toml`), or the
+/// defaults (valid by construction).
 pub fn load_rigd(path: Option<&Path>) -> Result<Config, LoadError> {
-    let cfg = load(path, Config::from_toml)?;
-    cfg.validate()?;
-    Ok(cfg)
+    load(path, Config::from_toml)
 }
 
 /// The command line's overrides of `[timing]` (`--wait`, `--realtime`, `--cpu`), each `None`
