@@ -159,6 +159,13 @@ pub struct TestHooks {
 }
 
 impl TestHooks {
+    /// `RIGD_TEST_PANIC_AT_SEQ=<seq>` and `RIGD_TEST_STALL_AT_SEQ=<seq>:<ms>`; none without
+    /// the `test-hooks` feature.
+    #[cfg(not(feature = "test-hooks"))]
+    pub fn from_env() -> Self {
+        Self::default()
+    }
+
     /// `RIGD_TEST_PANIC_AT_SEQ=<seq>` and `RIGD_TEST_STALL_AT_SEQ=<seq>:<ms>`.
     #[cfg(feature = "test-hooks")]
     pub fn from_env() -> Self {

@@ -132,10 +132,7 @@ fn run(cli: Cli) -> Result<i32> {
         ctrlc::set_handler(move || stop.store(true, Ordering::Relaxed))
             .context("cannot install the SIGINT/SIGTERM handler")?;
     }
-    #[cfg(feature = "test-hooks")]
     let hooks = rig_daemon::rt::TestHooks::from_env();
-    #[cfg(not(feature = "test-hooks"))]
-    let hooks = rig_daemon::rt::TestHooks::default();
     let sample_timeout = Duration::from_millis(cfg.safety.sample_timeout_ms);
     let daemon = rig_daemon::start(
         cfg,
