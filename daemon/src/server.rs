@@ -4,7 +4,7 @@
 
 use std::convert::Infallible;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crossbeam::channel::{Receiver, RecvTimeoutError, Sender};
@@ -213,6 +213,15 @@ pub fn decode_request(req: &ControlRequest, mirror: &Config) -> Result<Request, 
     })
 }
 
+/// Warns of the events a counter says were dropped since the last warning.
+fn warn_dropped(count: &AtomicU64, reported: &mut u64, why: impl std::fmt::Display) {
+    let now = count.load(Ordering::Relaxed);
+    if now > *reported {
+        tracing::warn!("{} events were dropped ({why})", now - *reported);
+        *reported = now;
+    }
+}
+
 /// The server as a [`Task`]: its ports, the configuration it mirrors (for `get` and `set`)
 /// and the latest status. Runs until the stop request; its safe step goes on until the
 /// control thread has finished, then publishes what is left.
@@ -323,23 +332,19 @@ impl ServerTask {
             log_event(&e);
             let _ = self.events_pub.send_copy(e);
         }
-        let drops = self.shared.events_dropped.load(Ordering::Relaxed);
-        if drops > self.reported_drops {
-            tracing::warn!(
-                "{} events were dropped (the event queue was full)",
-                drops - self.reported_drops
-            );
-            self.reported_drops = drops;
-        }
-        let over = self.shared.events_over_limit.load(Ordering::Relaxed);
-        if over > self.reported_over_limit {
-            tracing::warn!(
-                "{} events were dropped (more than {} in one sample)",
-                over - self.reported_over_limit,
+        warn_dropped(
+            &self.shared.events_dropped,
+            &mut self.reported_drops,
+            "the event queue was full",
+        );
+        warn_dropped(
+            &self.shared.events_over_limit,
+            &mut self.reported_over_limit,
+            format_args!(
+                "more than {} in one sample",
                 rig_control::outcome::MAX_EVENTS
-            );
-            self.reported_over_limit = over;
-        }
+            ),
+        );
         busy
     }
 
