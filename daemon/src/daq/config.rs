@@ -6,7 +6,7 @@
 //! rigd's commands stop and on exit. rigd's other sections are ignored; the keys read are
 //! checked by rigd's own rules, so a value is refused with the same message by both.
 
-use rig_control::config::{Config, ConfigError, SafetyConfig, TimingConfig};
+use rig_control::config::{Config, ConfigError, SafetyConfig, TimingConfig, validate_calibrations};
 use rig_model::sensor::Calibration;
 use rig_protocol::CoilState;
 use serde::Deserialize;
@@ -63,12 +63,7 @@ impl DaqConfig {
     /// describe the one ADC.
     pub fn validate(&self) -> Result<(), DaqConfigError> {
         // rigd's own checks of these sections, in rigd's order.
-        for (cal, name) in [
-            (&self.calibration_mass, "calibration_mass"),
-            (&self.calibration_base, "calibration_base"),
-        ] {
-            cal.validate(name).map_err(ConfigError::Parse)?;
-        }
+        validate_calibrations(&self.calibration_mass, &self.calibration_base)?;
         self.safety.validate()?;
         self.timing.validate()?;
         if self.calibration_mass.adc_bits != self.calibration_base.adc_bits {

@@ -100,12 +100,7 @@ impl Config {
     /// the value and the allowed range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.rig.validate()?;
-        self.calibration_mass
-            .validate("calibration_mass")
-            .map_err(ConfigError::Parse)?;
-        self.calibration_base
-            .validate("calibration_base")
-            .map_err(ConfigError::Parse)?;
+        validate_calibrations(&self.calibration_mass, &self.calibration_base)?;
         self.conditioning.validate()?;
         self.estimator.validate()?;
         self.shock.validate()?;
@@ -117,6 +112,15 @@ impl Config {
         self.timing.validate()?;
         self.coil.validate()
     }
+}
+
+/// `[calibration_mass]` and `[calibration_base]`, in the file's order, by rig-model's checks
+/// ([`Calibration::validate`]); rigd and rig-daq refuse them alike.
+pub fn validate_calibrations(mass: &Calibration, base: &Calibration) -> Result<(), ConfigError> {
+    mass.validate("calibration_mass")
+        .map_err(ConfigError::Parse)?;
+    base.validate("calibration_base")
+        .map_err(ConfigError::Parse)
 }
 
 #[cfg(test)]
