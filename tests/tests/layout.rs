@@ -4,29 +4,37 @@
 
 use std::process::Command;
 
-/// The packages in `package`'s normal (non-dev, non-build) dependency tree.
-fn normal_deps(package: &str) -> Vec<String> {
+/// The contract and the pure libraries of core/.
+const CONTRACT_AND_CORE: [&str; 5] = [
+    "rig-protocol",
+    "rig-model",
+    "rig-control",
+    "rig-analysis",
+    "rig-plot",
+];
+
+/// Runs `cargo ARGS` (offline) in the workspace; its stdout, or a failure with its stderr.
+fn cargo(args: &[&str]) -> String {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = Command::new(cargo)
-        .args([
-            "tree",
-            "--offline",
-            "-e",
-            "normal",
-            "--prefix",
-            "none",
-            "-p",
-            package,
-        ])
+        .args(args)
+        .arg("--offline")
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
-        .expect("run cargo tree");
+        .expect("run cargo");
     assert!(
         out.status.success(),
-        "cargo tree -p {package}: {}",
+        "cargo {}: {}",
+        args.join(" "),
         String::from_utf8_lossy(&out.stderr)
     );
-    let mut names: Vec<String> = String::from_utf8_lossy(&out.stdout)
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The packages in `package`'s normal (non-dev, non-build) dependency tree.
+fn normal_deps(package: &str) -> Vec<String> {
+    let tree = cargo(&["tree", "-e", "normal", "--prefix", "none", "-p", package]);
+    let mut names: Vec<String> = tree
         .lines()
         .filter_map(|l| l.split_whitespace().next().map(str::to_owned))
         .collect();
@@ -71,14 +79,7 @@ fn shared_libraries_never_depend_on_a_process_package() {
         "rig-tests",
         "rig-demo",
     ];
-    for lib in [
-        "rig-protocol",
-        "rig-runtime",
-        "rig-model",
-        "rig-control",
-        "rig-analysis",
-        "rig-plot",
-    ] {
+    for lib in CONTRACT_AND_CORE.into_iter().chain(["rig-runtime"]) {
         let deps = normal_deps(lib);
         for p in processes {
             assert!(!deps.iter().any(|d| d == p), "{lib} depends on {p}");
@@ -90,13 +91,7 @@ fn shared_libraries_never_depend_on_a_process_package() {
 fn the_core_and_the_contract_link_no_runtime() {
     // core/ is pure (no node, no port, no syscall of its own) and the contract is data: a
     // runtime crate in their trees would mean a core library started doing a process's work.
-    for lib in [
-        "rig-protocol",
-        "rig-model",
-        "rig-control",
-        "rig-analysis",
-        "rig-plot",
-    ] {
+    for lib in CONTRACT_AND_CORE {
         let deps = normal_deps(lib);
         for banned in [
             "rig-runtime",
@@ -119,26 +114,15 @@ fn the_core_and_the_contract_link_no_runtime() {
 fn the_contract_and_the_core_build_without_iceoryx2() {
     // The workspace's own build turns the contract's `zero-copy` feature on (rig-runtime asks
     // for it), so only a build of these packages alone shows that nothing in them needs
-    // iceoryx2 unless behind the feature.
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let out = Command::new(cargo)
-        .args([
-            "check",
-            "--offline",
-            "--release",
-            "-p",
-            "rig-protocol",
-            "-p",
-            "rig-model",
-            "-p",
-            "rig-control",
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run cargo check");
-    assert!(
-        out.status.success(),
-        "the contract and the core alone do not build:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    // iceoryx2 unless behind the feature (`cargo` fails the test with the compiler's errors).
+    cargo(&[
+        "check",
+        "--release",
+        "-p",
+        "rig-protocol",
+        "-p",
+        "rig-model",
+        "-p",
+        "rig-control",
+    ]);
 }
