@@ -515,14 +515,14 @@ impl Qualification {
             String::new()
         } else if self.freezes.summary.count > 0 {
             "the machine itself froze: give the VM dedicated host CPUs or use bare metal; \
-                 then run the doctor's other fixes (SCHED_FIFO and mlockall permitted, no RT \
-                 throttling, an isolated CPU in timing.cpu, the performance governor, TSC), \
-                 prefer a PREEMPT_RT kernel, then qualify again"
+             then run the doctor's other fixes (SCHED_FIFO and mlockall permitted, no RT \
+             throttling, an isolated CPU in timing.cpu, the performance governor, TSC), \
+             prefer a PREEMPT_RT kernel, then qualify again"
                 .into()
         } else {
             "run the doctor's other fixes first (SCHED_FIFO and mlockall permitted, no RT \
-                 throttling, an isolated CPU in timing.cpu, the performance governor, TSC), \
-                 prefer a PREEMPT_RT kernel and bare metal over a VM, then qualify again"
+             throttling, an isolated CPU in timing.cpu, the performance governor, TSC), \
+             prefer a PREEMPT_RT kernel and bare metal over a VM, then qualify again"
                 .into()
         }
     }
