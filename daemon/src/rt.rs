@@ -470,6 +470,14 @@ impl RtTask {
         );
     }
 
+    /// The pipeline's count of events dropped past its per-sample limit, for the server's
+    /// warning (the 10 Hz snapshot, and once more in the safe step).
+    fn share_events_dropped(&self) {
+        self.shared
+            .events_over_limit
+            .store(self.pipe.events_dropped(), Ordering::Relaxed);
+    }
+
     /// The 1 s statistics window and the 10 Hz status snapshot.
     fn bookkeeping(&mut self) {
         if self.window.elapsed() >= Duration::from_secs(1) {
@@ -480,9 +488,7 @@ impl RtTask {
         }
         if self.last_status.elapsed() >= Duration::from_millis(100) {
             self.last_status = Instant::now();
-            self.shared
-                .events_over_limit
-                .store(self.pipe.events_dropped(), Ordering::Relaxed);
+            self.share_events_dropped();
             let status = self.full_status();
             self.shared.stage.store(status.stage, Ordering::Relaxed);
             self.shared
@@ -519,9 +525,7 @@ impl Task for RtTask {
         let cmd = self.pipe.safe_command(CommandReason::Shutdown);
         self.send_cmd(&cmd);
         self.shared.safe_state_sent.store(true, Ordering::Relaxed);
-        self.shared
-            .events_over_limit
-            .store(self.pipe.events_dropped(), Ordering::Relaxed);
+        self.share_events_dropped();
         // Give the subscribers a moment: a port dropped right after sending may lose the sample.
         std::thread::sleep(Duration::from_millis(20));
         self.ch.status.force_push(self.full_status());
