@@ -70,6 +70,27 @@ macro_rules! u32_enum {
             }
         }
 
+        /// As its u32 wire value; an unknown value is an error, never a guess.
+        #[cfg(feature = "serde")]
+        impl serde::Serialize for $name {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_u32(*self as u32)
+            }
+        }
+
+        #[cfg(feature = "serde")]
+        impl<'de> serde::Deserialize<'de> for $name {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                let v = <u32 as serde::Deserialize>::deserialize(d)?;
+                Self::from_u32(v).ok_or_else(|| {
+                    serde::de::Error::custom(format_args!(
+                        "{} has no value {v}",
+                        stringify!($name)
+                    ))
+                })
+            }
+        }
+
         impl core::fmt::Display for $name {
             fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
                 f.write_str(self.as_str())
@@ -181,6 +202,9 @@ u32_enum! {
         /// `value_b`: the first and last sequence number skipped. Not a loss: the source
         /// sent them and the recorder has them.
         SamplesSkipped = 11 => "samples-skipped",
+        /// The controller's state: a snapshot adopted or refused, a replay seeded, the coils
+        /// assumed hot (docs/architecture.md, *State that outlives a rigd*).
+        State = 12 => "state",
     }
 }
 
@@ -222,6 +246,11 @@ u32_enum! {
         GetParam = 5 => "get",
         /// Clears a latched fault (the operator's explicit reset).
         ResetFault = 6 => "reset",
+        /// Publish a snapshot of the controller's state on `<rig>/snapshot` now.
+        Snapshot = 7 => "snapshot",
+        /// Adopt the last snapshot offered on `<rig>/seed` (a replay's seed); refused while a
+        /// source is running.
+        Seed = 8 => "seed",
     }
 }
 
@@ -792,6 +821,82 @@ pub struct DaqStatus {
     pub format: u32,
     /// Board protocol version from its hello.
     pub board_protocol: u32,
+}
+
+/// Room for one encoded controller snapshot in a [`SnapshotFrame`], bytes.
+pub const SNAPSHOT_FRAME_BYTES: usize = 32 * 1024;
+
+/// One controller snapshot: `<rig>/snapshot`, rigd → recorders and a restarted rigd. The
+/// bytes are the snapshot's own versioned, checksummed encoding (PROTOCOL.md part 3); the
+/// frame only carries them.
+#[derive(Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("rig.SnapshotFrame.v3")
+)]
+#[repr(C)]
+pub struct SnapshotFrame {
+    /// CLOCK_MONOTONIC at publish, ns.
+    pub mono_ns: u64,
+    /// The bytes of `bytes` in use.
+    pub len: u32,
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    pub bytes: [u8; SNAPSHOT_FRAME_BYTES],
+}
+
+impl Default for SnapshotFrame {
+    fn default() -> Self {
+        Self {
+            mono_ns: 0,
+            len: 0,
+            version: PROTOCOL_VERSION,
+            bytes: [0; SNAPSHOT_FRAME_BYTES],
+        }
+    }
+}
+
+impl core::fmt::Debug for SnapshotFrame {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("SnapshotFrame")
+            .field("mono_ns", &self.mono_ns)
+            .field("len", &self.len)
+            .field("version", &self.version)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A snapshot offered to rigd as the state to replay from: `<rig>/seed`, rigctl replay →
+/// rigd, adopted on [`ControlOp::Seed`].
+#[derive(Clone, Copy, Default, PartialEq, Debug)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("rig.SeedFrame.v3")
+)]
+#[repr(C)]
+pub struct SeedFrame {
+    pub frame: SnapshotFrame,
+}
+
+impl SnapshotFrame {
+    /// A frame holding `bytes`; `None` when they do not fit.
+    pub fn of(bytes: &[u8], mono_ns: u64) -> Option<Self> {
+        let mut f = Self {
+            mono_ns,
+            ..Self::default()
+        };
+        f.bytes.get_mut(..bytes.len())?.copy_from_slice(bytes);
+        f.len = bytes.len() as u32;
+        Some(f)
+    }
+
+    /// The encoded snapshot (`len` clamped to the frame: a foreign writer cannot make a
+    /// reader run past it).
+    pub fn payload(&self) -> &[u8] {
+        &self.bytes[..(self.len as usize).min(SNAPSHOT_FRAME_BYTES)]
+    }
 }
 
 #[cfg(test)]

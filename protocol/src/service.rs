@@ -7,7 +7,10 @@
 
 use core::fmt;
 
-use crate::payload::{AccelSample, CoilCommand, DaqStatus, Event, RigStatus, SimTruth, Telemetry};
+use crate::payload::{
+    AccelSample, CoilCommand, DaqStatus, Event, RigStatus, SeedFrame, SimTruth, SnapshotFrame,
+    Telemetry,
+};
 
 /// A rig name that cannot name services.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -205,6 +208,36 @@ impl Topic for DaqStatus {
         max_nodes: 16,
         subscriber_max_buffer_size: 16,
         subscriber_max_borrowed_samples: 2,
+        history_size: 1,
+        safe_overflow: true,
+    };
+}
+
+impl Topic for SnapshotFrame {
+    const SUFFIX: &'static str = "snapshot";
+    const SETTINGS: PubSubSettings = PubSubSettings {
+        max_publishers: 1,
+        max_subscribers: 8,
+        max_nodes: 16,
+        // 10 Hz: a recorder that polls at 50 Hz never needs more than a few.
+        subscriber_max_buffer_size: 16,
+        subscriber_max_borrowed_samples: 2,
+        // A subscriber that connects late (a recorder, a replay asking for the
+        // configuration) gets the last one at once.
+        history_size: 1,
+        safe_overflow: true,
+    };
+}
+
+impl Topic for SeedFrame {
+    const SUFFIX: &'static str = "seed";
+    const SETTINGS: PubSubSettings = PubSubSettings {
+        max_publishers: 1,
+        max_subscribers: 2,
+        max_nodes: 8,
+        subscriber_max_buffer_size: 2,
+        subscriber_max_borrowed_samples: 1,
+        // rigd's server takes the seed published before the request that names it.
         history_size: 1,
         safe_overflow: true,
     };

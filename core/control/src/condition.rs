@@ -19,7 +19,7 @@ const MAX_ZERO_RETRIES: u32 = 40;
 const MOVING_RATIO: f64 = 2.0;
 
 /// Sums of the auto-zero window.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 struct Zeroing {
     n: u64,
     sum_base: f64,
@@ -80,7 +80,7 @@ impl Zeroing {
 }
 
 /// What the auto-zero concluded at the end of a window.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Zeroed {
     /// The mass is moving (a restart in the middle of a residual vibration): the window
     /// starts again. Reported at the first retry only.
@@ -130,7 +130,7 @@ impl core::fmt::Display for Zeroed {
 }
 
 /// Offset removal, validity and the auto-zero.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Conditioner {
     base_offset: f64,
     mass_offset: f64,
@@ -140,6 +140,24 @@ pub struct Conditioner {
 }
 
 impl Conditioner {
+    /// A decoded state's offsets and auto-zero sums are numbers.
+    pub fn check(&self) -> Result<(), &'static str> {
+        let z = &self.zero;
+        let sums = [
+            self.base_offset,
+            self.mass_offset,
+            z.sum_base,
+            z.sum_mass,
+            z.sum_sq_base,
+            z.sum_sq_mass,
+        ];
+        if sums.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            Err("an offset")
+        }
+    }
+
     pub fn new(c: &ConditioningConfig) -> Self {
         Self {
             base_offset: c.base_offset_mps2,
@@ -281,7 +299,7 @@ impl Conditioner {
 }
 
 /// Thresholds in force: the configured ones, raised to the measured noise (auto-zero).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Thresholds {
     /// Standard deviation of the amplitude estimate at rest, m.
     pub amp_noise_m: f64,
@@ -291,6 +309,18 @@ pub struct Thresholds {
 }
 
 impl Thresholds {
+    /// Every threshold a finite, non-negative number.
+    pub fn is_finite(&self) -> bool {
+        [
+            self.amp_noise_m,
+            self.start_amplitude_m,
+            self.stop_amplitude_m,
+            self.onset_threshold_mps2,
+        ]
+        .iter()
+        .all(|v| v.is_finite() && *v >= 0.0)
+    }
+
     pub fn configured(cfg: &Config) -> Self {
         Self {
             amp_noise_m: 0.0,

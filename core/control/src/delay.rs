@@ -15,18 +15,29 @@ pub const DELAY_LINE: usize = 16_384;
 
 /// The coil states commanded over the last actuation delay, to know which stiffness acts
 /// now and to predict the state one delay ahead.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct DelayLine {
-    states: Box<[bool; DELAY_LINE]>,
+    /// One bit per sample (a plain copy, no heap: the pipeline's state is copied whole into
+    /// a snapshot slot on the control thread, docs/architecture.md).
+    #[serde(with = "crate::snapshot::array")]
+    states: [u64; DELAY_LINE / 64],
     head: usize,
     /// Delay in samples.
     d: usize,
 }
 
 impl DelayLine {
+    /// Its indices are inside the line (a snapshot's, before adoption).
+    fn check(&self) -> Result<(), &'static str> {
+        if self.head >= DELAY_LINE || self.d >= DELAY_LINE {
+            return Err("the delay line's position");
+        }
+        Ok(())
+    }
+
     pub fn new(initial_on: bool, delay_samples: usize) -> Self {
         Self {
-            states: Box::new([initial_on; DELAY_LINE]),
+            states: [if initial_on { u64::MAX } else { 0 }; DELAY_LINE / 64],
             head: 0,
             d: delay_samples.min(DELAY_LINE - 1),
         }
@@ -44,13 +55,15 @@ impl DelayLine {
     #[inline]
     pub fn push(&mut self, on: bool) {
         self.head = (self.head + 1) % DELAY_LINE;
-        self.states[self.head] = on;
+        let (word, bit) = (self.head / 64, self.head % 64);
+        self.states[word] = (self.states[word] & !(1 << bit)) | (u64::from(on) << bit);
     }
 
     /// The command issued `k` samples ago (0 = the last pushed).
     #[inline]
     pub fn ago(&self, k: usize) -> bool {
-        self.states[(self.head + DELAY_LINE - (k % DELAY_LINE)) % DELAY_LINE]
+        let i = (self.head + DELAY_LINE - (k % DELAY_LINE)) % DELAY_LINE;
+        self.states[i / 64] >> (i % 64) & 1 == 1
     }
 
     /// The stiffness acting now: the command issued one delay ago.
@@ -105,7 +118,7 @@ fn recent_delay(delays: &[f64; DELAY_SAMPLES], n: usize, dt: f64) -> Option<f64>
 }
 
 /// The actuation delay: configured, measured, in use; the stiffness acting; prediction.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Delay {
     cfg: DelayConfig,
     line: DelayLine,
@@ -124,6 +137,20 @@ pub struct Delay {
 }
 
 impl Delay {
+    /// A decoded state's delay: a line inside its bounds, delays of at most the line's
+    /// length at the fastest rate.
+    pub fn check(&self) -> Result<(), &'static str> {
+        self.line.check()?;
+        let ok = |d: f64| d.is_finite() && (0.0..=1.0).contains(&d);
+        if !self.delays.iter().all(|&d| ok(d)) || !ok(self.measured_s) {
+            return Err("a measured delay");
+        }
+        if self.adopted_s.is_some_and(|d| !ok(d)) {
+            return Err("the delay in use");
+        }
+        Ok(())
+    }
+
     /// Before [`Self::configure`]: the coils were `initial_on` for as long as the line holds.
     pub fn new(cfg: &DelayConfig, initial_on: bool) -> Self {
         Self {

@@ -26,7 +26,7 @@ fn pole(corner_hz: f64, dt: f64) -> f64 {
 }
 
 /// First-order leaky integrator `y' = x − ω_c y`, discretised with the trapezoidal rule.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct LeakyIntegrator {
     leak: f64,
     half_dt: f64,
@@ -68,7 +68,7 @@ impl LeakyIntegrator {
 
 /// First-order high-pass `y' = x' − ω_c y` (the AC coupling in front of an analogue
 /// integrator), discretised with the same pole as [`LeakyIntegrator`].
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct HighPass {
     pole: f64,
     y: f64,
@@ -98,7 +98,7 @@ impl HighPass {
 }
 
 /// First-order low-pass `y' = ω_c (x − y)`, discretised with an exact pole.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct LowPass {
     pole: f64,
     y: f64,
@@ -129,7 +129,7 @@ impl LowPass {
 }
 
 /// Velocity and displacement from an acceleration, by two leaky integrators.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct DoubleIntegrator {
     pub vel: LeakyIntegrator,
     pub disp: LeakyIntegrator,
@@ -159,7 +159,7 @@ impl DoubleIntegrator {
 /// One state of the observer: the section's discretisation, its steady-state gain and the
 /// posterior covariance the gain leaves, and what the time-varying filter needs: the
 /// process noise (with the base channel measured, and clipped) and the measurement's.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct ObserverState {
     prop: Propagator,
     h: RowVector2<f64>,
@@ -172,14 +172,14 @@ struct ObserverState {
 /// The filter through a clip: the state augmented with the base acceleration `u`, unknown
 /// while the base channel clips (a random walk the mass channel's spring force reveals:
 /// `z̈ = −(k z + c ż)/m − u`), known while it measures; the covariance of all three.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Augmented {
     u: f64,
     p: Matrix3<f64>,
 }
 
 /// How the augmented filter's input moves and starts, m/s².
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct InputModel {
     /// Standard deviation of the input's change per sample while it is unknown: a signal of
     /// the full scale's amplitude at ten times the rig's frequency, `a_fs·2π·10 f_on·dt`
@@ -196,7 +196,7 @@ struct InputModel {
 }
 
 /// Sensor noise the estimator is tuned for, m/s² rms per sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Noise {
     pub base_mps2: f64,
     pub mass_mps2: f64,
@@ -214,7 +214,7 @@ impl Noise {
 }
 
 /// Steady-state Kalman filter for `[z, ż]` with the base acceleration as input.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Observer {
     on: ObserverState,
     off: ObserverState,
@@ -458,7 +458,7 @@ fn steady_state_gain(
 }
 
 /// What the controller knows of the motion at one sample.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Estimate {
     /// Relative displacement `z = v − ξ`, m.
     pub z: f64,
@@ -503,7 +503,7 @@ impl Estimate {
 }
 
 /// The vibration at one sample, under the stiffness acting.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Motion {
     /// ω of the stiffness acting, rad/s.
     pub omega: f64,
@@ -515,7 +515,7 @@ pub struct Motion {
 
 /// The rig's two springs as the motion needs them: `k` and `ω = √(k/m)` of each coil
 /// state, computed once per configuration rather than per sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Springs {
     mass_kg: f64,
     /// Indexed by the coil state: [off, on].
@@ -547,7 +547,7 @@ impl Springs {
 }
 
 /// The estimator of the pipeline: the selected mass estimator plus the base integrators.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Estimator {
     kind: EstimatorKind,
     observer: Observer,
@@ -573,6 +573,24 @@ pub struct Estimator {
 }
 
 impl Estimator {
+    /// The state estimate and the observer's state are numbers.
+    pub fn is_finite(&self) -> bool {
+        let e = &self.last;
+        self.observer.x.iter().all(|v| v.is_finite())
+            && [
+                e.z,
+                e.zd,
+                e.v,
+                e.vd,
+                e.xi,
+                e.xid,
+                e.base_accel,
+                e.mass_accel,
+            ]
+            .iter()
+            .all(|v| v.is_finite())
+    }
+
     pub fn new(cfg: &Config, dt: f64) -> Self {
         Self::with_noise(cfg, dt, Noise::configured(cfg))
     }

@@ -28,7 +28,7 @@ const BAND_SIGMAS: f64 = 5.0;
 const DRIFT_CORNER_HZ: f64 = 1.0;
 
 /// A second-order Butterworth low-pass (bilinear transform, `Q = 1/√2`).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct LowPass {
     b: [f64; 3],
     a: [f64; 2],
@@ -75,7 +75,7 @@ fn noise_gain(mut hp: HighPass, mut lp: LowPass) -> f64 {
 }
 
 /// The forcing going on now, a first guess while [`BaseWatch::frequency_hz`] cannot tell.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Current {
     /// The frequency of the last whole half period, Hz; or, before one, the most it can be
     /// (`at_most`) for the lobe under way to have lasted as long as it has.
@@ -87,7 +87,7 @@ pub struct Current {
 }
 
 /// What the base is doing, per sample.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BaseWatch {
     hp: HighPass,
     lp: LowPass,
@@ -335,7 +335,7 @@ impl BaseWatch {
 /// has up to three (the versed sine's +, −, + of 3.2); a ringing table's fall below half
 /// within three (ζ = 0.083: 0.77 per lobe); a sustained forcing keeps them coming, so past
 /// [`SUSTAINED_LOBES`] the "pulse" is a vibration, not a shock.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 pub struct StrongLobes {
     seen: u32,
     max: f64,

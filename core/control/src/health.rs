@@ -68,7 +68,7 @@ pub fn block_samples(period_on_s: f64, dt_s: f64) -> u32 {
 }
 
 /// A channel's health changed.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Change {
     pub from: SensorHealth,
     pub to: SensorHealth,
@@ -78,7 +78,7 @@ pub struct Change {
 }
 
 /// A clip ended or passed its bound.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Clip {
     /// Not clipped, and it was not before.
     None,
@@ -93,7 +93,7 @@ pub enum Clip {
 }
 
 /// One channel.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct ChannelWatch {
     lo: f64,
     hi: f64,

@@ -63,7 +63,7 @@ const SKIP_SWITCHES: u32 = 2;
 
 /// Splits the samples into decays: the residual law acting, every sample valid and in order,
 /// from its second switch on.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Splitter {
     len: usize,
     max_len: usize,
@@ -73,6 +73,15 @@ pub struct Splitter {
 }
 
 impl Splitter {
+    /// A decoded state's splitter: its decay no longer than its limit, the limit what a
+    /// rate of at most 1 MHz gives.
+    pub fn check(&self) -> Result<(), &'static str> {
+        if self.len > self.max_len || self.max_len > 10_000_000 {
+            return Err("the decay under way");
+        }
+        Ok(())
+    }
+
     /// Decays longer than `max_s` at `rate_hz` are fitted in parts.
     pub fn new(rate_hz: f64, max_s: f64) -> Self {
         Self {

@@ -35,7 +35,7 @@ pub enum Arrival {
 }
 
 /// Sequence accounting and the sample period.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Intake {
     period_ns: u64,
     period_checked: bool,

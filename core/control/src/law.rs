@@ -22,7 +22,7 @@ fn model_accel(rig: &RigParams, on: bool, z: f64, zd: f64) -> f64 {
 }
 
 /// One decision of the law.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Decision {
     /// Coils on (high stiffness).
     pub on: bool,
@@ -33,7 +33,7 @@ pub struct Decision {
 }
 
 /// The residual law with its delay compensation.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct Law {
     law: ResidualLaw,
     predictive: bool,

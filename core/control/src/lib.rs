@@ -20,11 +20,12 @@ pub mod outcome;
 pub mod pipeline;
 pub mod publish;
 pub mod residual;
+pub mod snapshot;
 pub mod stages;
 pub mod thermal;
 
 pub use config::{Config, ConfigError};
 pub use intake::SampleIn;
 pub use outcome::{Command, Counters, Event, Identified, Outcome, Report, Status, Thermal};
-pub use pipeline::{Pipeline, STALL_TEXT, delay_limit_s};
+pub use pipeline::{Pipeline, PipelineState, STALL_TEXT, delay_limit_s};
 pub use stages::{Operator, Refusal};

@@ -57,7 +57,7 @@ impl Trip {
 
 const SWITCH_RING: usize = 64;
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Monitor {
     pub growth_half_cycles: u32,
     pub growth_ratio: f64,
@@ -68,6 +68,7 @@ pub struct Monitor {
     /// The product of the growth factors of the growing half cycles so far.
     growth: f64,
     growing: u32,
+    #[serde(with = "crate::snapshot::array")]
     switches: [u64; SWITCH_RING],
     n_switches: usize,
     /// `∫ m ξ̈ ż dt` since the last half-cycle boundary, J.

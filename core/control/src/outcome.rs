@@ -10,7 +10,7 @@ use rig_protocol::{CoilState, CommandReason, EVENT_TEXT_LEN, EventKind, FaultCod
 use crate::estimator::Estimate;
 
 /// The coil decision for one sample, or a safe-state command.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Command {
     /// Counts every command the pipeline issued, safe-state ones included.
     pub seq: u64,
@@ -138,7 +138,7 @@ pub struct Status {
 }
 
 /// The rig as the residual decays identify it (all zero until a decay was fitted).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Identified {
     pub f_on_hz: f64,
     pub f_off_hz: f64,
@@ -351,7 +351,7 @@ pub struct At {
 }
 
 /// The pipeline's count of the events it issued (their numbering), and of those it dropped.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct Journal {
     issued: u64,
     dropped: u64,

@@ -48,7 +48,7 @@ fn thermal_max_dt_s(cfg: &Config) -> f64 {
 
 /// The commands issued: their count, the last one (answered again to a duplicate), and how
 /// many changed the coil state.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Commands {
     issued: u64,
     last: Command,
@@ -124,6 +124,122 @@ pub struct Pipeline {
     forced_band_hz: (f64, f64),
     /// The accelerometer channels' health: [base, mass].
     sensors: [ChannelWatch; 2],
+}
+
+/// What a [`Pipeline`] learned and where it is: everything but its configuration and what
+/// follows from it alone (the rig's model, the delay's stability limit, the band limits).
+/// Plain data with no heap, so that the control thread copies it whole into a preallocated
+/// slot ([`Pipeline::save`]) and another thread serialises it ([`crate::snapshot`]).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct PipelineState {
+    springs: Springs,
+    mean_period_s: f64,
+    intake: Intake,
+    cond: Conditioner,
+    thresholds: Thresholds,
+    tuned_noise: Option<Noise>,
+    est: Estimator,
+    stages: StageMachine,
+    law: Law,
+    delay: Delay,
+    monitor: Monitor,
+    decay: LiveDecay,
+    commands: Commands,
+    /// The event counters (events are numbered on across a restart).
+    journal: Journal,
+    predicted: bool,
+    identified: Identified,
+    splitter: Splitter,
+    thermal: ThermalGuard,
+    base: BaseWatch,
+    forced_band_hz: (f64, f64),
+    sensors: [ChannelWatch; 2],
+}
+
+impl PipelineState {
+    /// The last sample taken: its sequence number and source time, ns.
+    pub fn last_seq(&self) -> u64 {
+        self.intake.sample_seq()
+    }
+
+    pub fn last_t_ns(&self) -> u64 {
+        self.intake.last_t_ns()
+    }
+
+    pub fn stage(&self) -> Stage {
+        self.stages.stage()
+    }
+
+    /// The sample period in use, s.
+    pub fn period_s(&self) -> f64 {
+        self.intake.period_s()
+    }
+
+    pub fn thermal(&self) -> &ThermalGuard {
+        &self.thermal
+    }
+
+    /// The checks a decoded state passes before it is adopted: what indexes a buffer is
+    /// inside it, what scales a decision or the coils' model is a number in its range. A
+    /// state this build wrote always passes; a crafted or damaged one that the checksum let
+    /// through is refused by name instead of panicking or running on nonsense.
+    pub fn validate(&self) -> Result<(), String> {
+        let bad = |what: &str| Err(format!("{what} out of range"));
+        let period = self.intake.period_s();
+        if !(1e-6..=1.0).contains(&period) {
+            return bad("the sample period");
+        }
+        if !(self.mean_period_s.is_finite() && self.mean_period_s > 0.0) {
+            return bad("the vibration period");
+        }
+        self.delay.check().map_err(|e| format!("delay: {e}"))?;
+        self.splitter
+            .check()
+            .map_err(|e| format!("identification: {e}"))?;
+        self.cond
+            .check()
+            .map_err(|e| format!("conditioning: {e}"))?;
+        if !self.thresholds.is_finite() {
+            return bad("a threshold");
+        }
+        let t = self.thermal.temperature_c();
+        if !(-100.0..=1000.0).contains(&t) {
+            return bad("the coil temperature");
+        }
+        if !self.est.is_finite() {
+            return bad("an estimate");
+        }
+        Ok(())
+    }
+}
+
+/// Copies the state fields between a [`Pipeline`] and a [`PipelineState`], in either
+/// direction, by one list (a field added to one and not the other does not compile).
+macro_rules! state_fields {
+    ($dst:expr, $src:expr) => {{
+        let (d, s) = ($dst, $src);
+        d.springs = s.springs;
+        d.mean_period_s = s.mean_period_s;
+        d.intake.clone_from(&s.intake);
+        d.cond.clone_from(&s.cond);
+        d.thresholds = s.thresholds;
+        d.tuned_noise = s.tuned_noise;
+        d.est.clone_from(&s.est);
+        d.stages.clone_from(&s.stages);
+        d.law = s.law;
+        d.delay.clone_from(&s.delay);
+        d.monitor.clone_from(&s.monitor);
+        d.decay = s.decay;
+        d.commands = s.commands;
+        d.journal.clone_from(&s.journal);
+        d.predicted = s.predicted;
+        d.identified = s.identified;
+        d.splitter.clone_from(&s.splitter);
+        d.thermal = s.thermal;
+        d.base.clone_from(&s.base);
+        d.forced_band_hz = s.forced_band_hz;
+        d.sensors.clone_from(&s.sensors);
+    }};
 }
 
 /// The channels' names, in the order of [`Pipeline`]'s `sensors`.
@@ -207,6 +323,77 @@ impl Pipeline {
         };
         p.rebuild(dt);
         p
+    }
+
+    /// The state now, for a snapshot ([`crate::snapshot`]).
+    pub fn state(&self) -> PipelineState {
+        PipelineState {
+            springs: self.springs,
+            mean_period_s: self.mean_period_s,
+            intake: self.intake.clone(),
+            cond: self.cond.clone(),
+            thresholds: self.thresholds,
+            tuned_noise: self.tuned_noise,
+            est: self.est.clone(),
+            stages: self.stages.clone(),
+            law: self.law,
+            delay: self.delay.clone(),
+            monitor: self.monitor.clone(),
+            decay: self.decay,
+            commands: self.commands,
+            journal: self.journal.clone(),
+            predicted: self.predicted,
+            identified: self.identified,
+            splitter: self.splitter.clone(),
+            thermal: self.thermal,
+            base: self.base.clone(),
+            forced_band_hz: self.forced_band_hz,
+            sensors: self.sensors.clone(),
+        }
+    }
+
+    /// Copies the state into `slot`: on the control thread, no allocation (the state is
+    /// plain data), 10 times a second and at stage changes.
+    #[inline]
+    pub fn save(&self, slot: &mut PipelineState) {
+        state_fields!(slot, self);
+    }
+
+    /// Carries on from `st`, a state this configuration produced ([`crate::snapshot`] checks
+    /// that, and the state's own consistency, before this is called): the next sample is
+    /// taken as the one after the state's last, a gap bridged like any other. Off the
+    /// per-sample path (a restart's first sample, a replay's seed).
+    pub fn restore(&mut self, st: &PipelineState) {
+        state_fields!(self, st);
+    }
+
+    /// An event about the controller's own state (a snapshot adopted or refused, the coils
+    /// assumed hot), stamped with the last sample taken.
+    pub fn state_event(&mut self, out: &mut Outcome, value: f64, text: core::fmt::Arguments) {
+        out.begin();
+        let t = self.intake.last_t_ns();
+        self.event(out, EventKind::State, t)
+            .values(value, 0.0)
+            .record(text);
+    }
+
+    /// The coils' temperature when no state could be adopted: carried over from a snapshot
+    /// that said how hot they were (cooled over the gap), or assumed at the warning
+    /// temperature when nothing could be trusted. `warned` keeps a warning already raised
+    /// from being raised again; a latched thermal fault is not carried (the next sample
+    /// above the maximum latches it anew, with its event).
+    pub fn set_coil_temperature(&mut self, temperature_c: f64, warned: bool) {
+        self.thermal.set_temperature(temperature_c, warned);
+    }
+
+    /// The level of the safe coil state (what the source's watchdog holds while no rigd
+    /// commands), 0 or 1.
+    pub fn safe_level(&self) -> f64 {
+        if self.stages.safe_coil() == CoilState::On {
+            1.0
+        } else {
+            0.0
+        }
     }
 
     /// Rebuilds what depends on the sample period `dt` (s) and the run-time parameters.

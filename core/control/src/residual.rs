@@ -11,7 +11,7 @@ use rig_model::theory::equivalent_damping_4_13;
 /// `ẍ·ẋ`, `A` the vibration amplitude), so one hysteresis works at every amplitude: a band
 /// `h` delays a switch by about `h/(2π)` of a period, and keeps noise at the crossings from
 /// chattering the coils.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct ResidualLaw {
     pub form: ResidualForm,
     pub hysteresis: f64,
@@ -84,7 +84,7 @@ impl ResidualLaw {
 }
 
 /// Live decay estimate from successive positive peaks of the displacement.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 pub struct LiveDecay {
     prev_vel: f64,
     last_peak: Option<(u64, f64)>,

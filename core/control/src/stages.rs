@@ -77,7 +77,7 @@ fn is_passive(mode: Mode) -> bool {
 
 /// The base's pulse in the shock stage: its onset, its end and the maxima the end is
 /// judged by.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 struct Pulse {
     onset_ns: u64,
     end_ns: Option<u64>,
@@ -87,7 +87,7 @@ struct Pulse {
 }
 
 /// How the shock stage's pulse ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 enum End {
     /// The base came back to rest.
     AtRest,
@@ -203,7 +203,7 @@ pub struct Parts<'a> {
 }
 
 /// What a sample made of the stages.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Step {
     pub reason: CommandReason,
     /// A shock began (the estimator's integrators and the live decay start over).
@@ -226,7 +226,7 @@ impl Step {
 }
 
 /// The stage, the mode, armed or not, the latched fault and the coil state commanded.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct StageMachine {
     stage: Stage,
     mode: Mode,

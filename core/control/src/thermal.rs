@@ -10,7 +10,7 @@ use crate::config::CoilConfig;
 use crate::outcome::Thermal;
 
 /// One coil winding's first-order thermal model.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ThermalModel {
     /// `V`, the supply at level 1, V.
     pub supply_v: f64,
@@ -87,7 +87,7 @@ pub enum Crossing {
 pub const WARN_HYSTERESIS_K: f64 = 2.0;
 
 /// The model with its limits and the time of the last step.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct ThermalGuard {
     pub model: ThermalModel,
     pub warn_c: f64,
@@ -160,6 +160,33 @@ impl ThermalGuard {
     /// The winding is cool enough for the coils to be powered again (below the warning).
     pub fn cooled(&self) -> bool {
         self.model.temperature_c < self.warn_c
+    }
+
+    /// `dt_s` at `level` with no sample (the gap a restarted rigd did not see, while the
+    /// source's watchdog held the safe state), integrated whole: unlike [`Self::advance`],
+    /// the level over the gap is known.
+    pub fn coast(&mut self, dt_s: f64, level: f64) {
+        self.model.step(level, dt_s);
+    }
+
+    /// The winding's temperature from outside the model (a snapshot's, or the warning
+    /// temperature assumed when none can be trusted). `warned`: the warning for this heating
+    /// was raised already. A latched fault is cleared, so that a temperature above the
+    /// maximum latches it anew at the next sample, with its event.
+    pub fn set_temperature(&mut self, temperature_c: f64, warned: bool) {
+        self.model.temperature_c = temperature_c;
+        self.warned = warned;
+        self.tripped = false;
+    }
+
+    /// The warning was raised and the winding has not cooled below it since.
+    pub fn warned(&self) -> bool {
+        self.warned
+    }
+
+    /// The thermal fault is latched.
+    pub fn tripped(&self) -> bool {
+        self.tripped
     }
 
     /// The thermal fault was reset: the next crossing of the maximum trips again.

@@ -15,7 +15,7 @@
 use nalgebra::{Matrix2, Matrix4, Vector2};
 
 /// State-transition matrices of one section `(k, c, m)` over a step `h`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Propagator {
     pub k: f64,
     pub c: f64,

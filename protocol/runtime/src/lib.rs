@@ -59,6 +59,8 @@ mod payload_names {
                 ControlResponse::type_name(),
                 SimTruth::type_name(),
                 DaqStatus::type_name(),
+                SnapshotFrame::type_name(),
+                SeedFrame::type_name(),
             ]
         };
         for name in names {
