@@ -6,7 +6,9 @@ pub mod ident;
 pub mod notify;
 pub mod rt;
 pub mod server;
+pub mod state;
 
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -36,6 +38,13 @@ pub struct DaemonOptions {
     pub rig: RigName,
     /// The end-to-end tests' faults ([`rt::TestHooks`]; default: none).
     pub hooks: rt::TestHooks,
+    /// Where the state file is kept ([`state`]); `None`: nowhere (nothing carried over to
+    /// the next rigd, and nothing found from the last).
+    pub state_dir: Option<PathBuf>,
+    /// The coils are known to be at the ambient temperature (the rig stood unpowered for
+    /// several thermal time constants): otherwise, with no snapshot to trust, rigd assumes
+    /// them at the warning temperature.
+    pub coils_at_ambient: bool,
 }
 
 /// A running rigd: its threads and its stop flag.
@@ -48,6 +57,7 @@ pub struct Daemon {
     rt: Running<rt::RtTask>,
     server: Running<server::ServerTask>,
     ident: Running<ident::IdentTask>,
+    state: Running<state::StateTask>,
 }
 
 /// Starts the control thread and the server; returns once both have created their ports,
@@ -65,11 +75,44 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         Ok(ident::IdentTask::new(feed_rx, fits_tx, model))
     })?;
 
+    // What the last rigd left: judged here, the state carried on at the first sample.
+    let config_toml: Arc<str> = cfg.to_toml().into();
+    let pipe = rig_control::Pipeline::new(cfg.clone());
+    let found = state::find(opt.state_dir.as_deref(), &opt.rig, &config_toml);
+    let coils = state::coil_start(&found, &pipe, state::unix_ns(), opt.coils_at_ambient);
+    let resume = match found {
+        state::Found::Full(s) => {
+            tracing::info!(
+                "snapshot found: seq {} of rig {}, stage {}; carried on if the first sample \
+                 continues its source session",
+                s.header.last_seq,
+                s.header.rig,
+                s.header.stage
+            );
+            Some(s)
+        }
+        state::Found::HeaderOnly { why, .. } => {
+            tracing::warn!("snapshot found, its state not carried on: {why}");
+            None
+        }
+        state::Found::Refused(why) => {
+            tracing::warn!("{why}");
+            None
+        }
+        state::Found::Nothing(why) => {
+            tracing::info!("{why}: a cold start");
+            None
+        }
+    };
+    let (slots, slot_return) = state::slot_pool(&pipe);
     let rt_opts = rt::RtOptions {
         rig: opt.rig.clone(),
         wait: cfg.timing.wait,
         sample_timeout: Duration::from_millis(cfg.safety.sample_timeout_ms),
         hooks: opt.hooks,
+        config_toml,
+        resume,
+        coils,
     };
     let rt_channels = rt::RtChannels {
         events: ev_tx,
@@ -78,11 +121,25 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         responses: resp_tx,
         ident_feed: feed_tx,
         ident_fits: fits_rx,
+        slots,
     };
-    let (rt_cfg, rt_shared) = (cfg.clone(), shared.clone());
+    let rt_shared = shared.clone();
     let (rt, report) = lifecycle::spawn("rigd-control", stop.clone(), move || {
-        rt::RtTask::open(rt_cfg, rt_opts, rt_channels, rt_shared)
+        rt::RtTask::open(pipe, rt_opts, rt_channels, rt_shared)
     })?;
+    let (state_rig, state_dir, state_rt_done) =
+        (opt.rig.clone(), opt.state_dir.clone(), rt.finished());
+    let started = lifecycle::spawn("rigd-state", stop.clone(), move || {
+        state::StateTask::open(state_rig, slot_return, state_dir, state_rt_done)
+    });
+    let state = match started {
+        Ok((state, ())) => state,
+        Err(e) => {
+            stop.store(true, Ordering::Relaxed);
+            let _ = rt.join();
+            return Err(e.into());
+        }
+    };
 
     let witness = Witness::start(WITNESS).ok().map(Arc::new);
     let srv_channels = server::ServerChannels {
@@ -101,6 +158,7 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         Err(e) => {
             stop.store(true, Ordering::Relaxed);
             let _ = rt.join();
+            let _ = state.join();
             return Err(e.into());
         }
     };
@@ -112,6 +170,7 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         rt,
         server,
         ident,
+        state,
     })
 }
 
@@ -123,6 +182,7 @@ impl Daemon {
         self.stop.store(true, Ordering::Relaxed);
         let _ = self.server.join();
         let _ = self.ident.join();
+        let _ = self.state.join();
         match rt {
             Ok(Ok(())) => Ok(()),
             Ok(Err(never)) => match never {},

@@ -22,18 +22,41 @@ use rig_control::config::{Config, WaitMode};
 use rig_control::decayfit::DecayFit;
 use rig_control::identify::Feed;
 use rig_control::publish::{self, StatusTiming};
+use rig_control::snapshot::{self, Reason, Snapshot};
 use rig_control::{Command, Operator, Outcome, Pipeline, Refusal, SampleIn};
 use rig_protocol::service::ACCEL_BUFFER;
-use rig_protocol::{AccelSample, CoilCommand, CommandReason, Event, RigName, RigStatus, Telemetry};
+use rig_protocol::{
+    AccelSample, CoilCommand, CommandReason, Event, RigName, RigStatus, Stage, Telemetry,
+};
 use rig_runtime::lifecycle::{
     Flow, OpenError, Task, exclusive_publisher, listener, node, notifier, publisher, subscriber,
 };
 use rig_runtime::{RigNode, mono_ns, realtime, wait};
 
+use crate::state::{CoilStart, SlotPool};
+
 /// A request from the control server, applied between two samples.
 pub enum ToRt {
-    Op { id: u64, op: Operator },
-    Config { id: u64, cfg: Box<Config> },
+    Op {
+        id: u64,
+        op: Operator,
+    },
+    /// A new configuration and its `--print-config` text (the snapshots carry it).
+    Config {
+        id: u64,
+        cfg: Box<Config>,
+        toml: Arc<str>,
+    },
+    /// Take a snapshot now.
+    Snapshot {
+        id: u64,
+    },
+    /// Carry on from this snapshot (a replay's seed; the server checked its configuration
+    /// and that no source runs).
+    Seed {
+        id: u64,
+        snap: Box<Snapshot>,
+    },
 }
 
 /// The control thread's answer.
@@ -47,6 +70,20 @@ pub enum FromRt {
     Applied {
         id: u64,
         old: Box<Config>,
+        old_toml: Arc<str>,
+        status: RigStatus,
+    },
+    /// A snapshot was taken (false: no slot was free) or a seed adopted (`Err`: why not);
+    /// the seed comes back to be dropped off this thread.
+    Snapshot {
+        id: u64,
+        taken: bool,
+        status: RigStatus,
+    },
+    Seeded {
+        id: u64,
+        result: Result<(), &'static str>,
+        returned: Box<Snapshot>,
         status: RigStatus,
     },
     Refused {
@@ -65,6 +102,8 @@ pub struct RtChannels {
     /// The samples of the residual decays to the identification thread, its fits back.
     pub ident_feed: Sender<Feed>,
     pub ident_fits: Receiver<Option<DecayFit>>,
+    /// Snapshots out in preallocated slots ([`crate::state`]).
+    pub slots: SlotPool,
 }
 
 /// Counters the control thread shares (read by the server for logs and the demo).
@@ -84,6 +123,8 @@ pub struct RtShared {
     /// status, for the service manager's status line.
     pub stage: std::sync::atomic::AtomicU32,
     pub rate_hz_bits: std::sync::atomic::AtomicU64,
+    /// Snapshots not taken because every slot was still with the state thread.
+    pub snapshots_skipped: std::sync::atomic::AtomicU64,
 }
 
 /// Compute-time statistics: a fixed histogram of 10 ns buckets up to 100 µs per window.
@@ -145,6 +186,12 @@ pub struct RtOptions {
     pub sample_timeout: Duration,
     /// The end-to-end tests' faults (acted on only with the `test-hooks` feature).
     pub hooks: TestHooks,
+    /// The configuration's `--print-config` text (carried by every snapshot).
+    pub config_toml: Arc<str>,
+    /// The snapshot a restarted rigd carries on from if its first sample continues the
+    /// snapshot's source session, and how the coils' temperature starts.
+    pub resume: Option<Box<Snapshot>>,
+    pub coils: CoilStart,
 }
 
 /// Faults the end-to-end tests inject into the control thread. rigd reads them from the
@@ -226,16 +273,29 @@ pub struct RtTask {
     /// The samples skipped as too old since the last one taken: first, last seq, count. The
     /// run is one event when it ends (a fresh sample, or a turn without samples).
     stale_run: Option<(u64, u64, u64)>,
+    /// Sample time of the last snapshot and the stage it saw.
+    last_snapshot_t_ns: Option<u64>,
+    last_stage: Stage,
+    /// The snapshot judged at the first sample, kept afterwards (never dropped on this thread).
+    resume: Option<Box<Snapshot>>,
+    judged: Option<Box<Snapshot>>,
+    /// Seeded and waiting for the first sample: the sample timeout does not run (there is no
+    /// source yet, and a stop would not be in the recording the seed came from).
+    awaiting_first_sample: bool,
 }
+
+/// Sample time between two periodic snapshots (10 Hz), ns.
+const SNAPSHOT_PERIOD_NS: u64 = 100_000_000;
 
 impl RtTask {
     /// Creates the control thread's ports and applies its real-time options.
     pub fn open(
-        cfg: Config,
-        opt: RtOptions,
+        pipe: Pipeline,
+        mut opt: RtOptions,
         ch: RtChannels,
         shared: Arc<RtShared>,
     ) -> Result<Self, OpenError> {
+        let cfg = pipe.config();
         let node = node(&opt.rig, "rigd")?;
         // The coil service admits exactly one publisher: this is what refuses a second rigd.
         let coil_pub = exclusive_publisher::<CoilCommand>(&node, "rigd")?;
@@ -246,7 +306,8 @@ impl RtTask {
         let realtime = rig_runtime::realtime::apply_timing(&cfg.timing, opt.wait == WaitMode::Busy)
             .map_err(|reason| OpenError::RealtimeRefused { reason })?;
         let now = Instant::now();
-        Ok(Self {
+        let resume = opt.resume.take();
+        let mut task = Self {
             coil_pub,
             coil_notifier,
             accel_sub,
@@ -258,7 +319,7 @@ impl RtTask {
             opt,
             ch,
             shared,
-            pipe: Pipeline::new(cfg),
+            pipe,
             out: Outcome::default(),
             stats: ComputeStats::new(),
             started: now,
@@ -271,7 +332,119 @@ impl RtTask {
             last_turn: now,
             ident_abort: false,
             stale_run: None,
-        })
+            last_snapshot_t_ns: None,
+            last_stage: Stage::Idle,
+            resume,
+            judged: None,
+            awaiting_first_sample: false,
+        };
+        task.start_coils();
+        Ok(task)
+    }
+
+    /// The coils' temperature at start ([`crate::state::coil_start`]), with its event.
+    fn start_coils(&mut self) {
+        let (p, out) = (&mut self.pipe, &mut self.out);
+        match &self.opt.coils {
+            CoilStart::Ambient => {}
+            CoilStart::Carried {
+                temperature_c: t,
+                warned,
+                gap_s,
+            } => {
+                p.set_coil_temperature(*t, *warned);
+                p.state_event(
+                    out,
+                    *t,
+                    format_args!(
+                        "coils at {t:.1} °C, carried over from the snapshot of {gap_s:.1} s \
+                         ago (the model's cooling at the safe coil level since)"
+                    ),
+                );
+            }
+            CoilStart::AssumedHot { why } => {
+                let warn = p.config().coil.warn_temperature_c;
+                p.set_coil_temperature(warn, true);
+                p.state_event(
+                    out,
+                    warn,
+                    format_args!(
+                        "coils assumed hot ({warn:.1} °C, the warning temperature) until the \
+                         model has cooled them: {why}"
+                    ),
+                );
+            }
+        }
+        self.push_events();
+    }
+
+    /// The first sample after start-up: the snapshot found at start is carried on when the
+    /// sample continues its source session ([`snapshot::continues`]), with its event; its
+    /// coils coast at the safe level over the gap the source's watchdog held.
+    fn judge_resume(&mut self, s: &SampleIn) {
+        let Some(snap) = self.resume.take() else {
+            return;
+        };
+        let h = &snap.header;
+        match snapshot::continues(h, snap.state.period_s(), s) {
+            Ok(()) => {
+                self.pipe.restore(&snap.state);
+                self.pipe.coast_coils_to(s.t_ns);
+                let gap_s = (s.t_ns - h.last_t_ns) as f64 * 1e-9;
+                self.pipe.state_event(
+                    &mut self.out,
+                    h.last_seq as f64,
+                    format_args!(
+                        "carried on from the snapshot at seq {} ({:.3} s of source time \
+                         before seq {}, stage {}): offsets, noise, delay, stage, mode and coils \
+                         carried over; no re-zeroing",
+                        h.last_seq, gap_s, s.seq, h.stage
+                    ),
+                );
+            }
+            Err(why) => self.pipe.state_event(
+                &mut self.out,
+                h.last_seq as f64,
+                format_args!(
+                    "the snapshot at seq {} is not carried on: {why}; a cold start (the coils' \
+                     temperature carried over)",
+                    h.last_seq
+                ),
+            ),
+        }
+        self.push_events();
+        self.judged = Some(snap);
+    }
+
+    /// A snapshot into a free slot for the state thread (none free: skipped, counted).
+    fn take_snapshot(&mut self, reason: Reason) -> bool {
+        self.last_snapshot_t_ns = Some(self.pipe.status().last_t_ns);
+        let Ok(mut slot) = self.ch.slots.free.try_recv() else {
+            self.shared
+                .snapshots_skipped
+                .fetch_add(1, Ordering::Relaxed);
+            return false;
+        };
+        self.pipe.save(&mut slot.state);
+        slot.reason = reason;
+        slot.config = Some(self.opt.config_toml.clone());
+        // The pool holds no more slots than the queue: this never fails.
+        let _ = self.ch.slots.full.try_send(slot);
+        true
+    }
+
+    /// After a sample: the 10 Hz snapshot (sample time) and one at every stage change.
+    fn schedule_snapshot(&mut self, t_ns: u64) {
+        let stage = self.out.report.stage;
+        if stage != self.last_stage {
+            self.last_stage = stage;
+            self.take_snapshot(Reason::Stage);
+        } else if self
+            .last_snapshot_t_ns
+            .is_none_or(|l| t_ns < l || t_ns - l >= SNAPSHOT_PERIOD_NS)
+        {
+            self.take_snapshot(Reason::Periodic);
+        }
     }
 
     fn full_status(&self) -> RigStatus {
@@ -349,12 +522,14 @@ impl RtTask {
                     status: self.full_status(),
                 }
             }
-            ToRt::Config { id, cfg } => match self.pipe.apply_config(cfg, &mut self.out) {
+            ToRt::Config { id, cfg, toml } => match self.pipe.apply_config(cfg, &mut self.out) {
                 Ok(old) => {
                     self.push_events();
+                    let old_toml = std::mem::replace(&mut self.opt.config_toml, toml);
                     FromRt::Applied {
                         id,
                         old,
+                        old_toml,
                         status: self.full_status(),
                     }
                 }
@@ -365,7 +540,47 @@ impl RtTask {
                     status: self.full_status(),
                 },
             },
+            ToRt::Snapshot { id } => FromRt::Snapshot {
+                id,
+                taken: self.take_snapshot(Reason::Request),
+                status: self.full_status(),
+            },
+            ToRt::Seed { id, snap } => {
+                let result = self.seed(&snap);
+                FromRt::Seeded {
+                    id,
+                    result,
+                    returned: snap,
+                    status: self.full_status(),
+                }
+            }
         }
+    }
+
+    /// A replay's seed: carried on from, unless samples are arriving.
+    fn seed(&mut self, snap: &Snapshot) -> Result<(), &'static str> {
+        if !self.pipe.is_stopped() && self.pipe.status().counters.samples > 0 {
+            return Err("samples are arriving (a source is running)");
+        }
+        self.pipe.restore(&snap.state);
+        let h = &snap.header;
+        self.pipe.state_event(
+            &mut self.out,
+            h.last_seq as f64,
+            format_args!(
+                "seeded with the snapshot at seq {} ({} s, stage {}, rig {}): the next sample \
+                 carries on from it",
+                h.last_seq,
+                h.last_t_ns as f64 * 1e-9,
+                h.stage,
+                h.rig
+            ),
+        );
+        self.push_events();
+        self.awaiting_first_sample = true;
+        self.last_stage = h.stage;
+        self.take_snapshot(Reason::Request);
+        Ok(())
     }
 
     /// Takes every waiting sample through the pipeline; returns how many came.
@@ -397,17 +612,19 @@ impl RtTask {
         self.end_stale_run();
         #[cfg(feature = "test-hooks")]
         self.opt.hooks.at(s.seq);
+        let sample = SampleIn {
+            seq: s.seq,
+            t_ns: s.t_ns,
+            base_accel_mps2: s.base_accel_mps2,
+            mass_accel_mps2: s.mass_accel_mps2,
+            flags: s.flags,
+        };
+        self.awaiting_first_sample = false;
+        if self.resume.is_some() {
+            self.judge_resume(&sample);
+        }
         let t0 = Instant::now();
-        self.pipe.process(
-            &SampleIn {
-                seq: s.seq,
-                t_ns: s.t_ns,
-                base_accel_mps2: s.base_accel_mps2,
-                mass_accel_mps2: s.mass_accel_mps2,
-                flags: s.flags,
-            },
-            &mut self.out,
-        );
+        self.pipe.process(&sample, &mut self.out);
         let compute = t0.elapsed().as_nanos() as u64;
         self.send_cmd(&self.out.command);
         if !self.out.duplicate {
@@ -419,6 +636,7 @@ impl RtTask {
             self.push_events();
             self.window_samples += 1;
             self.feed_identification();
+            self.schedule_snapshot(s.t_ns);
         }
     }
 
@@ -454,7 +672,8 @@ impl RtTask {
     /// No sample this turn: the sample timeout, then wait for the next one.
     fn idle(&mut self) {
         self.end_stale_run();
-        if self.last_sample.elapsed() > self.opt.sample_timeout
+        if !self.awaiting_first_sample
+            && self.last_sample.elapsed() > self.opt.sample_timeout
             && self.pipe.samples_stopped(&mut self.out)
         {
             self.command_safe_state();
@@ -525,6 +744,8 @@ impl Task for RtTask {
         let cmd = self.pipe.safe_command(CommandReason::Shutdown);
         self.send_cmd(&cmd);
         self.shared.safe_state_sent.store(true, Ordering::Relaxed);
+        // The last state for the next rigd (the coils' temperature above all).
+        self.take_snapshot(Reason::Shutdown);
         self.share_events_dropped();
         // Give the subscribers a moment: a port dropped right after sending may lose the sample.
         std::thread::sleep(Duration::from_millis(20));

@@ -10,18 +10,21 @@ use std::time::{Duration, Instant};
 use crossbeam::channel::{Receiver, RecvTimeoutError, Sender};
 use crossbeam::queue::ArrayQueue;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::ipc;
+use iceoryx2::service::port_factory::PortFactory as _;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as TopicFactory;
 use rig_control::config::Config;
 use rig_control::{ConfigError, Operator, Refusal};
 use rig_protocol::service::CONTROL_SUFFIX;
 use rig_protocol::{
-    ControlError, ControlOp, ControlRequest, ControlResponse, Event, EventKind, Mode,
-    PROTOCOL_VERSION, RigName, RigStatus, Stage, read_text, write_text,
+    AccelSample, ControlError, ControlOp, ControlRequest, ControlResponse, Event, EventKind, Mode,
+    PROTOCOL_VERSION, RigName, RigStatus, SeedFrame, Stage, read_text, write_text,
 };
 use rig_runtime::freeze::Witness;
-use rig_runtime::lifecycle::{Flow, OpenError, PortKind, Task, node, publisher};
-use rig_runtime::{RigNode, open_control};
+use rig_runtime::lifecycle::{Flow, OpenError, PortKind, Task, node, publisher, subscriber};
+use rig_runtime::{RigNode, open_control, open_topic};
 
 use crate::rt::{FromRt, RtShared, ToRt};
 
@@ -136,6 +139,10 @@ pub enum Request {
         value: f64,
         config: Box<Config>,
     },
+    /// Publish a snapshot of the controller's state now.
+    Snapshot,
+    /// Adopt the snapshot offered on `<rig>/seed` (a replay's starting point).
+    Seed,
 }
 
 /// A request refused by [`decode_request`]: the response's code, value and message.
@@ -195,6 +202,8 @@ pub fn decode_request(req: &ControlRequest, mirror: &Config) -> Result<Request, 
                 return Err(reject(E::BadMode, 0.0, why));
             }
         },
+        ControlOp::Snapshot => Request::Snapshot,
+        ControlOp::Seed => Request::Seed,
         ControlOp::SetParam => {
             let (key, value) = (read_text(&req.key), req.value);
             let config = mirror.with(&key, value).map_err(|e| {
@@ -229,6 +238,10 @@ pub struct ServerTask {
     events_pub: Publisher<ipc::Service, Event, ()>,
     status_pub: Publisher<ipc::Service, RigStatus, ()>,
     server: ControlServer,
+    /// The replay's seeds (`<rig>/seed`) and the source's service, whose publishers say
+    /// whether a source runs.
+    seeds: Subscriber<ipc::Service, SeedFrame, ()>,
+    source: TopicFactory<ipc::Service, AccelSample, ()>,
     _node: RigNode,
     ch: ServerChannels,
     shared: Arc<RtShared>,
@@ -267,10 +280,14 @@ impl ServerTask {
                 rig: rig.to_string(),
                 reason: format!("{e:?}"),
             })?;
+        let seeds = subscriber::<SeedFrame>(&node, 2, None)?;
+        let source = open_topic::<AccelSample>(&node).map_err(OpenError::from)?;
         let mut task = Self {
             events_pub,
             status_pub,
             server,
+            seeds,
+            source,
             _node: node,
             ch,
             shared,
@@ -379,6 +396,101 @@ impl ServerTask {
             ),
             Ok(Request::Operate(op)) => self.operate(id, op),
             Ok(Request::Set { key, value, config }) => self.set_param(id, &key, value, config),
+            Ok(Request::Snapshot) => match self.ask_rt(|rid| ToRt::Snapshot { id: rid }) {
+                Some(FromRt::Snapshot {
+                    taken: true,
+                    status,
+                    ..
+                }) => response(
+                    id,
+                    ControlError::Ok,
+                    status,
+                    0.0,
+                    &format!("snapshot at sample {} published", status.last_seq),
+                ),
+                Some(FromRt::Snapshot { status, .. }) => response(
+                    id,
+                    ControlError::Busy,
+                    status,
+                    0.0,
+                    "no snapshot slot free (the state thread is behind); try again",
+                ),
+                _ => no_answer(id, self.latest, 0.0),
+            },
+            Ok(Request::Seed) => self.seed(id),
+        }
+    }
+
+    /// A replay's seed from `<rig>/seed`: refused while a source runs, for another
+    /// configuration, or when it does not decode; else carried on from by the control
+    /// thread.
+    fn seed(&mut self, id: u64) -> ControlResponse {
+        let latest = self.latest;
+        let refuse = |code, msg: &str| response(id, code, latest, 0.0, msg);
+        match self.source.dynamic_config().number_of_publishers() {
+            0 => {}
+            _ => {
+                return refuse(
+                    ControlError::NotAllowed,
+                    "a source is running on this rig (stop plant-sim or rig-daq first)",
+                );
+            }
+        }
+        let mut frame = None;
+        while let Ok(Some(f)) = self.seeds.receive() {
+            frame = Some(f.frame);
+        }
+        let Some(frame) = frame else {
+            return refuse(
+                ControlError::NotAllowed,
+                "no snapshot offered on <rig>/seed",
+            );
+        };
+        let snap = match rig_control::snapshot::decode(frame.payload()) {
+            Ok(s) => Box::new(s),
+            Err(e) => return refuse(ControlError::OutOfRange, &format!("seed refused: {e}")),
+        };
+        let mine = self.mirror.to_toml();
+        if snap.config_toml != mine {
+            let keys = crate::state::differing_keys(&snap.config_toml, &mine);
+            let msg = format!(
+                "seed refused: made by another configuration ({} key(s): {})",
+                keys.len(),
+                keys.join(", ")
+            );
+            return refuse(ControlError::BadMode, &msg);
+        }
+        match self.ask_rt(|rid| ToRt::Seed { id: rid, snap }) {
+            Some(FromRt::Seeded {
+                result,
+                returned,
+                status,
+                ..
+            }) => {
+                self.latest = status;
+                let (seq, t) = (returned.header.last_seq, returned.header.last_t_ns);
+                drop(returned);
+                match result {
+                    Ok(()) => response(
+                        id,
+                        ControlError::Ok,
+                        status,
+                        seq as f64,
+                        &format!(
+                            "seeded at seq {seq} ({:.3} s): the next sample carries on",
+                            t as f64 * 1e-9
+                        ),
+                    ),
+                    Err(why) => response(
+                        id,
+                        ControlError::NotAllowed,
+                        status,
+                        0.0,
+                        &format!("seed refused: {why}"),
+                    ),
+                }
+            }
+            _ => no_answer(id, self.latest, 0.0),
         }
     }
 
@@ -415,10 +527,20 @@ impl ServerTask {
     /// the control thread.
     fn set_param(&mut self, id: u64, key: &str, value: f64, new: Box<Config>) -> ControlResponse {
         let copy = (*new).clone();
-        match self.ask_rt(|rid| ToRt::Config { id: rid, cfg: new }) {
-            Some(FromRt::Applied { old, status, .. }) => {
+        let toml: Arc<str> = copy.to_toml().into();
+        match self.ask_rt(|rid| ToRt::Config {
+            id: rid,
+            cfg: new,
+            toml,
+        }) {
+            Some(FromRt::Applied {
+                old,
+                old_toml,
+                status,
+                ..
+            }) => {
                 // The old configuration is dropped here, not on the control thread.
-                drop(old);
+                drop((old, old_toml));
                 self.mirror = copy;
                 self.latest = status;
                 tracing::info!(
@@ -465,7 +587,9 @@ impl ServerTask {
                     let rid = match &r {
                         FromRt::Done { id, .. }
                         | FromRt::Applied { id, .. }
-                        | FromRt::Refused { id, .. } => *id,
+                        | FromRt::Refused { id, .. }
+                        | FromRt::Snapshot { id, .. }
+                        | FromRt::Seeded { id, .. } => *id,
                     };
                     if rid == id {
                         return Some(r);

@@ -60,7 +60,8 @@ fn apply(rig: &mut Rig, req: &ControlRequest) {
         }
     };
     match decoded {
-        Request::Status => {}
+        // The snapshot and the seed act on rigd's other ports, not on the pipeline alone.
+        Request::Status | Request::Snapshot | Request::Seed => {}
         Request::Get { key, value } => {
             assert_eq!(
                 rig.pipe.config().get(&key).map(f64::to_bits),

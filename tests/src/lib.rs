@@ -397,6 +397,13 @@ impl Rig {
         if !extra.contains(&"--wait") {
             args.extend_from_slice(&["--wait", "event"]);
         }
+        // The rig's own state directory: a test's rigds carry state over to each other
+        // and to nobody else, and it goes with the scratch directory.
+        let state_dir = self.dir.join("state");
+        let state_dir = state_dir.to_str().expect("UTF-8 scratch path").to_owned();
+        if !extra.contains(&"--state-dir") {
+            args.extend_from_slice(&["--state-dir", &state_dir]);
+        }
         args.extend_from_slice(extra);
         let i = self.spawn("rigd", "rigd", &args, env);
         self.wait_for_rigd(i);

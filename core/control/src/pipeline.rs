@@ -386,6 +386,18 @@ impl Pipeline {
         self.thermal.set_temperature(temperature_c, warned);
     }
 
+    /// The coils' thermal model as it stands.
+    pub fn coil_model(&self) -> crate::thermal::ThermalModel {
+        self.thermal.model
+    }
+
+    /// The coils held at the safe level until sample time `t_ns` that no sample saw (a
+    /// restart's gap, the source's watchdog holding the safe state).
+    pub fn coast_coils_to(&mut self, t_ns: u64) {
+        let level = self.safe_level();
+        self.thermal.coast_to(t_ns, level);
+    }
+
     /// The level of the safe coil state (what the source's watchdog holds while no rigd
     /// commands), 0 or 1.
     pub fn safe_level(&self) -> f64 {

@@ -162,11 +162,16 @@ impl ThermalGuard {
         self.model.temperature_c < self.warn_c
     }
 
-    /// `dt_s` at `level` with no sample (the gap a restarted rigd did not see, while the
-    /// source's watchdog held the safe state), integrated whole: unlike [`Self::advance`],
-    /// the level over the gap is known.
-    pub fn coast(&mut self, dt_s: f64, level: f64) {
-        self.model.step(level, dt_s);
+    /// Until sample time `t_ns` at `level` with no sample (the gap a restarted rigd did not
+    /// see, while the source's watchdog held the safe state), integrated whole: unlike
+    /// [`Self::advance`], the level over the gap is known.
+    pub fn coast_to(&mut self, t_ns: u64, level: f64) {
+        if let Some(last) = self.last_t_ns
+            && t_ns > last
+        {
+            self.model.step(level, (t_ns - last) as f64 * 1e-9);
+        }
+        self.last_t_ns = Some(t_ns);
     }
 
     /// The winding's temperature from outside the model (a snapshot's, or the warning

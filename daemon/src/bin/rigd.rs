@@ -57,6 +57,17 @@ struct Cli {
     /// Pin the control thread to this CPU (overrides timing.cpu).
     #[arg(long, value_name = "CPU")]
     cpu: Option<u16>,
+    /// Where rigd keeps its state between runs (`<rig>.snapshot`, written atomically at
+    /// 10 Hz): a restarted rigd carries on from it without re-zeroing, and takes the coils'
+    /// temperature from it. Default: $STATE_DIRECTORY (systemd), else
+    /// $XDG_STATE_HOME/rigd, else ~/.local/state/rigd; `none` keeps no state.
+    #[arg(long, value_name = "DIR|none")]
+    state_dir: Option<PathBuf>,
+    /// The coils are at the ambient temperature (the rig stood unpowered for several
+    /// coil.thermal_time_constant_s). Without it, and without a snapshot to trust, rigd
+    /// assumes them at coil.warn_temperature_c until its model has cooled them.
+    #[arg(long)]
+    coils_at_ambient: bool,
     /// Log filter (tracing syntax), e.g. info, debug, rig_daemon=debug.
     #[arg(long, default_value = "info")]
     log: String,
@@ -139,6 +150,12 @@ fn run(cli: Cli) -> Result<i32> {
         DaemonOptions {
             rig: rig.clone(),
             hooks,
+            state_dir: match &cli.state_dir {
+                Some(d) if d.as_os_str() == "none" => None,
+                Some(d) => Some(d.clone()),
+                None => rig_daemon::state::default_state_dir(),
+            },
+            coils_at_ambient: cli.coils_at_ambient,
         },
         stop.clone(),
     )?;

@@ -54,6 +54,10 @@ fn one_run(
         DaemonOptions {
             rig: rig.clone(),
             hooks: Default::default(),
+            // Each run is a rig of its own, simulated from rest: nothing to carry over, and
+            // its coils start at the ambient temperature by construction.
+            state_dir: None,
+            coils_at_ambient: true,
         },
         run_stop.clone(),
     )?;

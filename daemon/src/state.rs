@@ -1,0 +1,394 @@
+//! rigd's state outside the control thread (docs/architecture.md, *State that outlives a
+//! rigd*): the snapshots the control thread hands over in preallocated slots are encoded
+//! here, published on `<rig>/snapshot` and written atomically to the state directory; at
+//! start-up the last one written is read back and judged, so that a restarted rigd carries
+//! on where the killed one was, and never takes hot coils for cold ones.
+
+use std::convert::Infallible;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use crossbeam::channel::{Receiver, RecvTimeoutError, Sender, bounded};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::ipc;
+use rig_control::snapshot::{self, Header, Reason, Snapshot, SnapshotError};
+use rig_control::{Pipeline, PipelineState};
+use rig_protocol::{RigName, SNAPSHOT_FRAME_BYTES, SnapshotFrame};
+use rig_runtime::lifecycle::{Flow, OpenError, Task, node, publisher};
+use rig_runtime::{RigNode, mono_ns};
+
+/// One snapshot on its way from the control thread: the state copied in place, why it was
+/// taken, and the configuration text in force (an `Arc` clone: no allocation there).
+pub struct Slot {
+    pub state: PipelineState,
+    pub reason: Reason,
+    pub config: Option<Arc<str>>,
+}
+
+/// Slots in circulation: one being filled, one being encoded, two to spare for a stage
+/// change that follows a periodic snapshot at once.
+pub const SLOTS: usize = 4;
+
+/// The control thread's ends of the slot pool: empty slots to fill, full ones to send.
+pub struct SlotPool {
+    pub free: Receiver<Box<Slot>>,
+    pub full: Sender<Box<Slot>>,
+}
+
+/// The state thread's ends.
+pub struct SlotReturn {
+    pub full: Receiver<Box<Slot>>,
+    pub free: Sender<Box<Slot>>,
+}
+
+/// [`SLOTS`] slots, each made from the pipeline's own state (so that every later copy into
+/// them is a plain copy), and both ends of the pool.
+pub fn slot_pool(pipe: &Pipeline) -> (SlotPool, SlotReturn) {
+    let (free_tx, free_rx) = bounded(SLOTS);
+    let (full_tx, full_rx) = bounded(SLOTS);
+    for _ in 0..SLOTS {
+        let slot = Box::new(Slot {
+            state: pipe.state(),
+            reason: Reason::Periodic,
+            config: None,
+        });
+        free_tx.try_send(slot).expect("the pool holds SLOTS");
+    }
+    (
+        SlotPool {
+            free: free_rx,
+            full: full_tx,
+        },
+        SlotReturn {
+            full: full_rx,
+            free: free_tx,
+        },
+    )
+}
+
+/// The state file of `rig` in `dir`.
+pub fn state_file(dir: &Path, rig: &RigName) -> PathBuf {
+    dir.join(format!("{}.snapshot", rig.as_str()))
+}
+
+/// The state directory when none is given: systemd's `$STATE_DIRECTORY` (the first of
+/// them), else `$XDG_STATE_HOME/rigd`, else `~/.local/state/rigd`.
+pub fn default_state_dir() -> Option<PathBuf> {
+    let env = |k: &str| std::env::var_os(k).filter(|v| !v.is_empty());
+    if let Some(d) = env("STATE_DIRECTORY") {
+        let first = d
+            .to_string_lossy()
+            .split(':')
+            .next()
+            .unwrap_or("")
+            .to_owned();
+        return Some(PathBuf::from(first));
+    }
+    if let Some(d) = env("XDG_STATE_HOME") {
+        return Some(PathBuf::from(d).join("rigd"));
+    }
+    env("HOME").map(|h| PathBuf::from(h).join(".local/state/rigd"))
+}
+
+pub fn unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// What rigd found in its state directory at start-up.
+#[derive(Debug)]
+pub enum Found {
+    /// No state directory, or no file in it.
+    Nothing(String),
+    /// A file that could not be read or was refused: nothing in it is trusted.
+    Refused(String),
+    /// An intact header (the coils' temperature) but no state to carry on: another
+    /// format version, another configuration, or a state that does not decode.
+    HeaderOnly { header: Header, why: String },
+    /// A snapshot this rigd could carry on from, if the source session continues.
+    Full(Box<Snapshot>),
+}
+
+/// Reads and judges the state file: the rig's own, intact, and (for its state) of this
+/// format and made by this configuration (`config_toml`, the `--print-config` text).
+pub fn find(dir: Option<&Path>, rig: &RigName, config_toml: &str) -> Found {
+    let Some(dir) = dir else {
+        return Found::Nothing("no state directory".into());
+    };
+    let path = state_file(dir, rig);
+    let bytes = match std::fs::read(&path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Found::Nothing(format!("no snapshot in {}", dir.display()));
+        }
+        Err(e) => return Found::Refused(format!("cannot read {}: {e}", path.display())),
+    };
+    judge(&bytes, rig, config_toml, &path.display().to_string())
+}
+
+/// [`find`] on the bytes of a file named `name`.
+pub fn judge(bytes: &[u8], rig: &RigName, config_toml: &str, name: &str) -> Found {
+    let header = match snapshot::decode_header(bytes) {
+        Ok(h) => h,
+        Err(e) => return Found::Refused(format!("snapshot {name} refused: {e}")),
+    };
+    if header.rig != rig.as_str() {
+        return Found::Refused(format!(
+            "snapshot {name} is of rig {:?}, not {:?}",
+            header.rig,
+            rig.as_str()
+        ));
+    }
+    match snapshot::decode(bytes) {
+        Ok(s) if s.config_toml == config_toml => Found::Full(Box::new(s)),
+        Ok(s) => {
+            let keys = differing_keys(&s.config_toml, config_toml);
+            Found::HeaderOnly {
+                header,
+                why: format!("it was made by another configuration ({})", keys.join(", ")),
+            }
+        }
+        Err(e @ SnapshotError::Version { .. }) => Found::HeaderOnly {
+            header,
+            why: e.to_string(),
+        },
+        Err(e) => Found::HeaderOnly {
+            header,
+            why: format!("its state was refused: {e}"),
+        },
+    }
+}
+
+/// The dotted keys whose values differ between two configuration texts (missing on one
+/// side counts), in the order of the file.
+pub fn differing_keys(a: &str, b: &str) -> Vec<String> {
+    fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, String)>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    flatten(&key, v, out);
+                }
+            }
+            other => out.push((prefix.to_owned(), other.to_string())),
+        }
+    }
+    let parse = |t: &str| {
+        let mut out = Vec::new();
+        match t.parse::<toml::Table>() {
+            Ok(table) => flatten("", &toml::Value::Table(table), &mut out),
+            Err(_) => out.push(("(unreadable configuration)".into(), t.to_owned())),
+        }
+        out
+    };
+    let (a, b) = (parse(a), parse(b));
+    let mut keys: Vec<String> = Vec::new();
+    for (k, v) in &a {
+        if b.iter().find(|(kb, _)| kb == k).map(|(_, vb)| vb) != Some(v) {
+            keys.push(k.clone());
+        }
+    }
+    for (k, _) in &b {
+        if !a.iter().any(|(ka, _)| ka == k) {
+            keys.push(k.clone());
+        }
+    }
+    keys
+}
+
+/// How the coils' temperature starts.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CoilStart {
+    /// Carried over from a snapshot's header, cooled (or heated) at the safe coil level
+    /// over the `gap_s` since it was taken.
+    Carried {
+        temperature_c: f64,
+        warned: bool,
+        gap_s: f64,
+    },
+    /// Nothing could be trusted: at the warning temperature until the model cools them.
+    AssumedHot { why: String },
+    /// The operator said they are at the ambient temperature (`--coils-at-ambient`).
+    Ambient,
+}
+
+/// The coils' start from what was found: a trusted header's temperature moved on by the
+/// model over the wall-clock time since it was written (the watchdog held the safe coil
+/// state meanwhile, `safe_level`), else hot.
+pub fn coil_start(found: &Found, pipe: &Pipeline, now_unix_ns: u64, at_ambient: bool) -> CoilStart {
+    if at_ambient {
+        return CoilStart::Ambient;
+    }
+    let header = match found {
+        Found::Full(s) => &s.header,
+        Found::HeaderOnly { header, .. } => header,
+        Found::Nothing(why) | Found::Refused(why) => {
+            return CoilStart::AssumedHot { why: why.clone() };
+        }
+    };
+    if now_unix_ns < header.taken_unix_ns {
+        return CoilStart::AssumedHot {
+            why: "the snapshot is dated in the future (the clock was set back)".into(),
+        };
+    }
+    let gap_s = (now_unix_ns - header.taken_unix_ns) as f64 * 1e-9;
+    let mut model = pipe.coil_model();
+    model.temperature_c = header.coil_temperature_c;
+    model.step(pipe.safe_level(), gap_s);
+    CoilStart::Carried {
+        temperature_c: model.temperature_c,
+        warned: header.thermal_warned || header.thermal_tripped,
+        gap_s,
+    }
+}
+
+/// The state thread: encodes the control thread's snapshots, publishes them and keeps the
+/// state file. Slow work only; it never holds up the control thread (a slot it has not
+/// returned yet is a snapshot the control thread skips, and counts).
+pub struct StateTask {
+    rig: RigName,
+    publisher: Publisher<ipc::Service, SnapshotFrame, ()>,
+    _node: RigNode,
+    slots: SlotReturn,
+    file: Option<PathBuf>,
+    /// Set when the control thread is over (its last snapshot is in the queue).
+    rt_done: Arc<AtomicBool>,
+    bytes: Vec<u8>,
+    frame: Box<SnapshotFrame>,
+    last_sync: Option<Instant>,
+    file_error_reported: bool,
+    pub written: u64,
+}
+
+/// The state file is synced to the disk at most this often (a crash of rigd loses nothing
+/// by the rename alone; a power cut loses at most this much, and a torn file is refused by
+/// its checksum).
+const SYNC_EVERY: Duration = Duration::from_secs(1);
+
+impl StateTask {
+    pub fn open(
+        rig: RigName,
+        slots: SlotReturn,
+        dir: Option<PathBuf>,
+        rt_done: Arc<AtomicBool>,
+    ) -> Result<Self, OpenError> {
+        let node = node(&rig, "rigd-state")?;
+        let publisher = publisher::<SnapshotFrame>(&node)?;
+        let file = dir.map(|d| {
+            if let Err(e) = std::fs::create_dir_all(&d) {
+                tracing::warn!("cannot create the state directory {}: {e}", d.display());
+            }
+            state_file(&d, &rig)
+        });
+        Ok(Self {
+            rig,
+            publisher,
+            _node: node,
+            slots,
+            file,
+            rt_done,
+            bytes: Vec::with_capacity(SNAPSHOT_FRAME_BYTES),
+            frame: Box::default(),
+            last_sync: None,
+            file_error_reported: false,
+            written: 0,
+        })
+    }
+
+    fn handle(&mut self, mut slot: Box<Slot>) {
+        let config = slot.config.take();
+        let header = Header::of(&slot.state, slot.reason, unix_ns(), self.rig.as_str());
+        let text = config.as_deref().unwrap_or("");
+        let encoded = snapshot::encode(
+            &header,
+            text,
+            &slot.state,
+            SNAPSHOT_FRAME_BYTES,
+            &mut self.bytes,
+        );
+        // The slot goes back before the slow part (the file).
+        let _ = self.slots.free.try_send(slot);
+        if let Err(e) = encoded {
+            tracing::error!("snapshot not encoded: {e}");
+            return;
+        }
+        self.frame.mono_ns = mono_ns();
+        self.frame.len = self.bytes.len() as u32;
+        self.frame.bytes[..self.bytes.len()].copy_from_slice(&self.bytes);
+        let _ = self.publisher.send_copy(*self.frame);
+        if let Some(path) = self.file.clone() {
+            let sync = self.last_sync.is_none_or(|t| t.elapsed() >= SYNC_EVERY)
+                || header.reason == Reason::Shutdown;
+            match write_atomic(&path, &self.bytes, sync) {
+                Ok(()) => {
+                    self.written += 1;
+                    if sync {
+                        self.last_sync = Some(Instant::now());
+                    }
+                }
+                Err(e) if !self.file_error_reported => {
+                    self.file_error_reported = true;
+                    tracing::warn!(
+                        "cannot write the state file {}: {e} (a restarted rigd will not \
+                         carry on from it, and will assume the coils hot)",
+                        path.display()
+                    );
+                }
+                Err(_) => {}
+            }
+        }
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so that a reader (a
+/// restarted rigd) finds the old file or the new one, never half of one.
+fn write_atomic(path: &Path, bytes: &[u8], sync: bool) -> std::io::Result<()> {
+    let tmp = path.with_extension("snapshot.tmp");
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        if sync {
+            f.sync_data()?;
+        }
+    }
+    std::fs::rename(&tmp, path)
+}
+
+impl Task for StateTask {
+    type Ready = ();
+    type Error = Infallible;
+    type Output = ();
+
+    fn ready(&self) {}
+
+    fn process(&mut self) -> Result<Flow, Infallible> {
+        match self.slots.full.recv_timeout(Duration::from_millis(50)) {
+            Ok(slot) => self.handle(slot),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => return Ok(Flow::Done),
+        }
+        Ok(Flow::Continue)
+    }
+
+    /// Goes on until the control thread has finished (its shutdown snapshot), then writes
+    /// what is left.
+    fn safe(mut self) {
+        let t0 = Instant::now();
+        while !self.rt_done.load(Ordering::Relaxed) && t0.elapsed() < Duration::from_secs(5) {
+            if let Ok(slot) = self.slots.full.recv_timeout(Duration::from_millis(10)) {
+                self.handle(slot);
+            }
+        }
+        while let Ok(slot) = self.slots.full.try_recv() {
+            self.handle(slot);
+        }
+    }
+}
