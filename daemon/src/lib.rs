@@ -79,12 +79,18 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
     let config_toml: Arc<str> = cfg.to_toml().into();
     let pipe = rig_control::Pipeline::new(cfg.clone());
     let found = state::find(opt.state_dir.as_deref(), &opt.rig, &config_toml);
+    let file = opt
+        .state_dir
+        .as_deref()
+        .map_or("no state directory".into(), |d| {
+            state::state_file(d, &opt.rig).display().to_string()
+        });
     let coils = state::coil_start(&found, &pipe, state::unix_ns(), opt.coils_at_ambient);
     let resume = match found {
         state::Found::Full(s) => {
             tracing::info!(
-                "snapshot found: seq {} of rig {}, stage {}; carried on if the first sample \
-                 continues its source session",
+                "{file}: snapshot at seq {} of rig {}, stage {}; carried on if the first \
+                 sample continues its source session",
                 s.header.last_seq,
                 s.header.rig,
                 s.header.stage
@@ -92,15 +98,15 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
             Some(s)
         }
         state::Found::HeaderOnly { why, .. } => {
-            tracing::warn!("snapshot found, its state not carried on: {why}");
+            tracing::warn!("{file}: its state not carried on: {why}");
             None
         }
         state::Found::Refused(why) => {
-            tracing::warn!("{why}");
+            tracing::warn!("{file}: {why}");
             None
         }
         state::Found::Nothing(why) => {
-            tracing::info!("{why}: a cold start");
+            tracing::info!("{file}: {why}, a cold start");
             None
         }
     };

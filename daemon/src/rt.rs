@@ -203,17 +203,21 @@ pub struct TestHooks {
     pub panic_at_seq: Option<u64>,
     /// The control thread sleeps (sample seq, ms): a stuck thread.
     pub stall_at_seq: Option<(u64, u64)>,
+    /// rigd kills itself with SIGKILL at this sample (a crash at an exact point of a run:
+    /// no safe step, no last snapshot).
+    pub kill_at_seq: Option<u64>,
 }
 
 impl TestHooks {
-    /// `RIGD_TEST_PANIC_AT_SEQ=<seq>` and `RIGD_TEST_STALL_AT_SEQ=<seq>:<ms>`; none without
-    /// the `test-hooks` feature.
+    /// `RIGD_TEST_PANIC_AT_SEQ=<seq>`, `RIGD_TEST_STALL_AT_SEQ=<seq>:<ms>` and
+    /// `RIGD_TEST_KILL_AT_SEQ=<seq>`; none without the `test-hooks` feature.
     #[cfg(not(feature = "test-hooks"))]
     pub fn from_env() -> Self {
         Self::default()
     }
 
-    /// `RIGD_TEST_PANIC_AT_SEQ=<seq>` and `RIGD_TEST_STALL_AT_SEQ=<seq>:<ms>`.
+    /// `RIGD_TEST_PANIC_AT_SEQ=<seq>`, `RIGD_TEST_STALL_AT_SEQ=<seq>:<ms>` and
+    /// `RIGD_TEST_KILL_AT_SEQ=<seq>`.
     #[cfg(feature = "test-hooks")]
     pub fn from_env() -> Self {
         let panic_at_seq = std::env::var("RIGD_TEST_PANIC_AT_SEQ")
@@ -223,9 +227,13 @@ impl TestHooks {
             let (seq, ms) = v.split_once(':')?;
             Some((seq.parse().ok()?, ms.parse().ok()?))
         });
+        let kill_at_seq = std::env::var("RIGD_TEST_KILL_AT_SEQ")
+            .ok()
+            .and_then(|v| v.parse().ok());
         Self {
             panic_at_seq,
             stall_at_seq,
+            kill_at_seq,
         }
     }
 
@@ -239,6 +247,12 @@ impl TestHooks {
             && at == seq
         {
             std::thread::sleep(Duration::from_millis(ms));
+        }
+        if self.kill_at_seq == Some(seq) {
+            // SAFETY: kill(2) on this process; nothing after it runs.
+            unsafe {
+                libc::kill(libc::getpid(), libc::SIGKILL);
+            }
         }
     }
 }
@@ -357,8 +371,8 @@ impl RtTask {
                     out,
                     *t,
                     format_args!(
-                        "coils at {t:.1} °C, carried over from the snapshot of {gap_s:.1} s \
-                         ago (the model's cooling at the safe coil level since)"
+                        "coils at {t:.1} °C from the snapshot of {gap_s:.1} s ago (the model \
+                         since: driven 0.2 s, then safe)"
                     ),
                 );
             }
@@ -369,8 +383,8 @@ impl RtTask {
                     out,
                     warn,
                     format_args!(
-                        "coils assumed hot ({warn:.1} °C, the warning temperature) until the \
-                         model has cooled them: {why}"
+                        "coils assumed at {warn:.1} °C (the warning) until the model cools \
+                         them: {why}"
                     ),
                 );
             }
@@ -395,9 +409,8 @@ impl RtTask {
                     &mut self.out,
                     h.last_seq as f64,
                     format_args!(
-                        "carried on from the snapshot at seq {} ({:.3} s of source time \
-                         before seq {}, stage {}): offsets, noise, delay, stage, mode and coils \
-                         carried over; no re-zeroing",
+                        "carried on from the snapshot at seq {} ({:.3} s before seq {}, stage \
+                         {}): no re-zeroing",
                         h.last_seq, gap_s, s.seq, h.stage
                     ),
                 );
@@ -406,8 +419,7 @@ impl RtTask {
                 &mut self.out,
                 h.last_seq as f64,
                 format_args!(
-                    "the snapshot at seq {} is not carried on: {why}; a cold start (the coils' \
-                     temperature carried over)",
+                    "snapshot at seq {} not carried on, a cold start: {why}",
                     h.last_seq
                 ),
             ),
@@ -568,8 +580,7 @@ impl RtTask {
             &mut self.out,
             h.last_seq as f64,
             format_args!(
-                "seeded with the snapshot at seq {} ({} s, stage {}, rig {}): the next sample \
-                 carries on from it",
+                "seeded with the snapshot at seq {} ({:.3} s, stage {}) of rig {}",
                 h.last_seq,
                 h.last_t_ns as f64 * 1e-9,
                 h.stage,

@@ -123,25 +123,21 @@ pub fn find(dir: Option<&Path>, rig: &RigName, config_toml: &str) -> Found {
     let bytes = match std::fs::read(&path) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Found::Nothing(format!("no snapshot in {}", dir.display()));
+            return Found::Nothing("no snapshot".into());
         }
-        Err(e) => return Found::Refused(format!("cannot read {}: {e}", path.display())),
+        Err(e) => return Found::Refused(format!("snapshot unreadable: {e}")),
     };
-    judge(&bytes, rig, config_toml, &path.display().to_string())
+    judge(&bytes, rig, config_toml)
 }
 
-/// [`find`] on the bytes of a file named `name`.
-pub fn judge(bytes: &[u8], rig: &RigName, config_toml: &str, name: &str) -> Found {
+/// [`find`] on a file's bytes. The reasons are short: they go into an event's text.
+pub fn judge(bytes: &[u8], rig: &RigName, config_toml: &str) -> Found {
     let header = match snapshot::decode_header(bytes) {
         Ok(h) => h,
-        Err(e) => return Found::Refused(format!("snapshot {name} refused: {e}")),
+        Err(e) => return Found::Refused(format!("snapshot refused: {e}")),
     };
     if header.rig != rig.as_str() {
-        return Found::Refused(format!(
-            "snapshot {name} is of rig {:?}, not {:?}",
-            header.rig,
-            rig.as_str()
-        ));
+        return Found::Refused(format!("the snapshot is of rig {:?}", header.rig));
     }
     match snapshot::decode(bytes) {
         Ok(s) if s.config_toml == config_toml => Found::Full(Box::new(s)),
@@ -207,8 +203,8 @@ pub fn differing_keys(a: &str, b: &str) -> Vec<String> {
 /// How the coils' temperature starts.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CoilStart {
-    /// Carried over from a snapshot's header, cooled (or heated) at the safe coil level
-    /// over the `gap_s` since it was taken.
+    /// Carried over from a snapshot's header, moved on by the model over the `gap_s` since
+    /// it was taken ([`rig_control::thermal::ThermalModel::coast`]).
     Carried {
         temperature_c: f64,
         warned: bool,
@@ -216,33 +212,35 @@ pub enum CoilStart {
     },
     /// Nothing could be trusted: at the warning temperature until the model cools them.
     AssumedHot { why: String },
-    /// The operator said they are at the ambient temperature (`--coils-at-ambient`).
+    /// Nothing could be trusted, and the operator said they are at the ambient temperature
+    /// (`--coils-at-ambient`).
     Ambient,
 }
 
 /// The coils' start from what was found: a trusted header's temperature moved on by the
-/// model over the wall-clock time since it was written (the watchdog held the safe coil
-/// state meanwhile, `safe_level`), else hot.
+/// model over the wall-clock time since it was written; else hot, or at the ambient
+/// temperature when the operator says so (`at_ambient`, which never overrides a snapshot:
+/// a service manager restarts rigd with the same flags).
 pub fn coil_start(found: &Found, pipe: &Pipeline, now_unix_ns: u64, at_ambient: bool) -> CoilStart {
-    if at_ambient {
-        return CoilStart::Ambient;
-    }
+    let untrusted = |why: String| {
+        if at_ambient {
+            CoilStart::Ambient
+        } else {
+            CoilStart::AssumedHot { why }
+        }
+    };
     let header = match found {
         Found::Full(s) => &s.header,
         Found::HeaderOnly { header, .. } => header,
-        Found::Nothing(why) | Found::Refused(why) => {
-            return CoilStart::AssumedHot { why: why.clone() };
-        }
+        Found::Nothing(why) | Found::Refused(why) => return untrusted(why.clone()),
     };
     if now_unix_ns < header.taken_unix_ns {
-        return CoilStart::AssumedHot {
-            why: "the snapshot is dated in the future (the clock was set back)".into(),
-        };
+        return untrusted("the snapshot is dated in the future (the clock was set back)".into());
     }
     let gap_s = (now_unix_ns - header.taken_unix_ns) as f64 * 1e-9;
     let mut model = pipe.coil_model();
     model.temperature_c = header.coil_temperature_c;
-    model.step(pipe.safe_level(), gap_s);
+    model.coast(gap_s, pipe.safe_level());
     CoilStart::Carried {
         temperature_c: model.temperature_c,
         warned: header.thermal_warned || header.thermal_tripped,

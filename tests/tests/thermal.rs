@@ -63,7 +63,8 @@ fn held_on_coils_warn_and_fault_at_the_model_times_and_reset_waits_until_cooled(
     let mut rig = Rig::new("thermal_guard");
     let cfg_path = rig.write("rigd.toml", CONFIG);
     let (warn_s, max_s) = (model_time_s(90.0), model_time_s(105.0));
-    rig.rigd(&["--config", cfg_path.to_str().unwrap()]);
+    // A fresh rig's coils are at the ambient temperature (else rigd assumes them hot).
+    rig.rigd(&["--config", cfg_path.to_str().unwrap(), "--coils-at-ambient"]);
 
     // 3.3 s of sample time: the fault (model: 2.98 s) and a little cooling, not below 90 °C.
     let p = plant(&mut rig, "3.3");

@@ -391,8 +391,8 @@ impl Pipeline {
         self.thermal.model
     }
 
-    /// The coils held at the safe level until sample time `t_ns` that no sample saw (a
-    /// restart's gap, the source's watchdog holding the safe state).
+    /// The coils until sample time `t_ns`, which no sample showed (a restart's gap):
+    /// [`crate::thermal::ThermalModel::coast`].
     pub fn coast_coils_to(&mut self, t_ns: u64) {
         let level = self.safe_level();
         self.thermal.coast_to(t_ns, level);

@@ -63,6 +63,17 @@ impl ThermalModel {
         self.temperature_c = t_inf + (self.temperature_c - t_inf) * decay;
     }
 
+    /// A gap no rigd saw (a restart's), `gap_s` long, after a snapshot: for its first
+    /// [`UNSEEN_DRIVE_S`] the coils may still have been driven (by the rigd that died, then
+    /// until the source's watchdog acted) and are taken as fully on, which no drive heats
+    /// more; for the rest the watchdog held them at `safe_level`. The model never comes out
+    /// cooler than the coils.
+    pub fn coast(&mut self, gap_s: f64, safe_level: f64) {
+        let driven = gap_s.clamp(0.0, UNSEEN_DRIVE_S);
+        self.step(1.0, driven);
+        self.step(safe_level, (gap_s - driven).max(0.0));
+    }
+
     /// How long from `from_c` at `level` until `to_c` (the analytic inverse of the step
     /// response, `t = −τ ln(1 − (T − T₀)/(T_∞ − T₀))`), s; `None` when never reached.
     pub fn time_to(&self, from_c: f64, to_c: f64, level: f64) -> Option<f64> {
@@ -71,6 +82,11 @@ impl ThermalModel {
         (span != 0.0 && (0.0..1.0).contains(&frac)).then(|| -self.tau_s * (1.0 - frac).ln())
     }
 }
+
+/// How long after its last snapshot a rigd that died may have driven the coils without
+/// the next rigd knowing, s: one snapshot period (10 Hz, docs/architecture.md) and the
+/// source's watchdog (100 ms, plant-sim's and rig-daq's default).
+pub const UNSEEN_DRIVE_S: f64 = 0.2;
 
 /// What a step of the guard found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -162,14 +178,13 @@ impl ThermalGuard {
         self.model.temperature_c < self.warn_c
     }
 
-    /// Until sample time `t_ns` at `level` with no sample (the gap a restarted rigd did not
-    /// see, while the source's watchdog held the safe state), integrated whole: unlike
-    /// [`Self::advance`], the level over the gap is known.
-    pub fn coast_to(&mut self, t_ns: u64, level: f64) {
+    /// Until sample time `t_ns` with no sample (the gap a restarted rigd did not see),
+    /// integrated whole ([`ThermalModel::coast`]).
+    pub fn coast_to(&mut self, t_ns: u64, safe_level: f64) {
         if let Some(last) = self.last_t_ns
             && t_ns > last
         {
-            self.model.step(level, (t_ns - last) as f64 * 1e-9);
+            self.model.coast((t_ns - last) as f64 * 1e-9, safe_level);
         }
         self.last_t_ns = Some(t_ns);
     }

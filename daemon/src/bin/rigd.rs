@@ -63,9 +63,10 @@ struct Cli {
     /// $XDG_STATE_HOME/rigd, else ~/.local/state/rigd; `none` keeps no state.
     #[arg(long, value_name = "DIR|none")]
     state_dir: Option<PathBuf>,
-    /// The coils are at the ambient temperature (the rig stood unpowered for several
-    /// coil.thermal_time_constant_s). Without it, and without a snapshot to trust, rigd
-    /// assumes them at coil.warn_temperature_c until its model has cooled them.
+    /// With no snapshot to trust, take the coils as at the ambient temperature (the rig
+    /// stood unpowered for several coil.thermal_time_constant_s) instead of at
+    /// coil.warn_temperature_c until the model has cooled them. A trusted snapshot's
+    /// temperature always wins.
     #[arg(long)]
     coils_at_ambient: bool,
     /// Log filter (tracing syntax), e.g. info, debug, rig_daemon=debug.
