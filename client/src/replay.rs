@@ -3,6 +3,10 @@
 //! times and flags) in lock-step, each once rigd has answered the one before, and collects
 //! rigd's commands. The pipeline decides from sample time only, so the same configuration
 //! gives the same commands; a changed one shows what the change would have done on real data.
+//! A recording that began inside a source session (or `--from`) starts from the recorded
+//! rigd's snapshot before its first replayed sample: rigd is seeded with it
+//! (docs/architecture.md, *State that outlives a rigd*), so that it carries on from the
+//! recorded state instead of measuring its offsets on other samples.
 //! Where the recorded rigd saw its samples stop (a wall-clock timeout), the replay stops
 //! them as long, so that rigd sees what it saw; the samples it skipped as too old (its
 //! `samples-skipped` events: its loop or the machine stood still) go out aged past any
@@ -35,9 +39,19 @@ use crate::mcapfmt::Recording;
 
 #[derive(Debug, clap::Args, Clone)]
 pub struct ReplayArgs {
-    /// The recording (`rigctl record`); it should start before the source did, so that rigd
-    /// measures its offsets on the same samples.
+    /// The recording (`rigctl record`). One that began inside a source session replays
+    /// from the recorded rigd's first snapshot in it (rigd seeded with it); one that began
+    /// before the source from its first sample.
     pub file: PathBuf,
+    /// Start this many seconds after the recording's first sample: rigd is seeded with the
+    /// last snapshot at or before that time and the replay carries on from there.
+    #[arg(long, value_name = "S")]
+    pub from: Option<f64>,
+    /// Where the running rigd's configuration differs from the recorded one, set it to the
+    /// recorded values first (run-time parameters; any other key needs a rigd started with
+    /// the recorded configuration, `rigctl export FILE --config recorded.toml`).
+    #[arg(long)]
+    pub use_recorded_config: bool,
     /// Compare rigd's commands with the recorded ones, sample by sample (state, level and
     /// reason per answered sample); exit 1 on any mismatch.
     #[arg(long)]

@@ -87,15 +87,23 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
         });
     let coils = state::coil_start(&found, &pipe, state::unix_ns(), opt.coils_at_ambient);
     let resume = match found {
-        state::Found::Full(s) => {
+        state::Found::Full { snap, differs } => {
             tracing::info!(
                 "{file}: snapshot at seq {} of rig {}, stage {}; carried on if the first \
-                 sample continues its source session",
-                s.header.last_seq,
-                s.header.rig,
-                s.header.stage
+                 sample continues its source session{}",
+                snap.header.last_seq,
+                snap.header.rig,
+                snap.header.stage,
+                if differs.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        ", under this configuration (it was made with other {})",
+                        differs.join(", ")
+                    )
+                }
             );
-            Some(s)
+            Some((snap, !differs.is_empty()))
         }
         state::Found::HeaderOnly { why, .. } => {
             tracing::warn!("{file}: its state not carried on: {why}");

@@ -23,7 +23,7 @@ use rig_control::decayfit::DecayFit;
 use rig_control::identify::Feed;
 use rig_control::publish::{self, StatusTiming};
 use rig_control::snapshot::{self, Reason, Snapshot};
-use rig_control::{Command, Operator, Outcome, Pipeline, Refusal, SampleIn};
+use rig_control::{Command, Operator, Outcome, Pipeline, PipelineState, Refusal, SampleIn};
 use rig_protocol::service::ACCEL_BUFFER;
 use rig_protocol::{
     AccelSample, CoilCommand, CommandReason, Event, RigName, RigStatus, Stage, Telemetry,
@@ -52,10 +52,11 @@ pub enum ToRt {
         id: u64,
     },
     /// Carry on from this snapshot (a replay's seed; the server checked its configuration
-    /// and that no source runs).
+    /// and that no source runs); `reconfigure`: it was made with other run-time parameters.
     Seed {
         id: u64,
         snap: Box<Snapshot>,
+        reconfigure: bool,
     },
 }
 
@@ -190,7 +191,7 @@ pub struct RtOptions {
     pub config_toml: Arc<str>,
     /// The snapshot a restarted rigd carries on from if its first sample continues the
     /// snapshot's source session, and how the coils' temperature starts.
-    pub resume: Option<Box<Snapshot>>,
+    pub resume: Option<(Box<Snapshot>, bool)>,
     pub coils: CoilStart,
 }
 
@@ -291,7 +292,7 @@ pub struct RtTask {
     last_snapshot_t_ns: Option<u64>,
     last_stage: Stage,
     /// The snapshot judged at the first sample, kept afterwards (never dropped on this thread).
-    resume: Option<Box<Snapshot>>,
+    resume: Option<(Box<Snapshot>, bool)>,
     judged: Option<Box<Snapshot>>,
     /// Seeded and waiting for the first sample: the sample timeout does not run (there is no
     /// source yet, and a stop would not be in the recording the seed came from).
@@ -396,13 +397,13 @@ impl RtTask {
     /// sample continues its source session ([`snapshot::continues`]), with its event; its
     /// coils coast at the safe level over the gap the source's watchdog held.
     fn judge_resume(&mut self, s: &SampleIn) {
-        let Some(snap) = self.resume.take() else {
+        let Some((snap, reconfigure)) = self.resume.take() else {
             return;
         };
         let h = &snap.header;
         match snapshot::continues(h, snap.state.period_s(), s) {
             Ok(()) => {
-                self.pipe.restore(&snap.state);
+                self.restore(&snap.state, reconfigure);
                 self.pipe.coast_coils_to(s.t_ns);
                 let gap_s = (s.t_ns - h.last_t_ns) as f64 * 1e-9;
                 self.pipe.state_event(
@@ -426,6 +427,14 @@ impl RtTask {
         }
         self.push_events();
         self.judged = Some(snap);
+    }
+
+    fn restore(&mut self, st: &PipelineState, reconfigure: bool) {
+        if reconfigure {
+            self.pipe.restore_reconfigured(st);
+        } else {
+            self.pipe.restore(st);
+        }
     }
 
     /// A snapshot into a free slot for the state thread (none free: skipped, counted).
@@ -557,8 +566,12 @@ impl RtTask {
                 taken: self.take_snapshot(Reason::Request),
                 status: self.full_status(),
             },
-            ToRt::Seed { id, snap } => {
-                let result = self.seed(&snap);
+            ToRt::Seed {
+                id,
+                snap,
+                reconfigure,
+            } => {
+                let result = self.seed(&snap, reconfigure);
                 FromRt::Seeded {
                     id,
                     result,
@@ -570,11 +583,11 @@ impl RtTask {
     }
 
     /// A replay's seed: carried on from, unless samples are arriving.
-    fn seed(&mut self, snap: &Snapshot) -> Result<(), &'static str> {
+    fn seed(&mut self, snap: &Snapshot, reconfigure: bool) -> Result<(), &'static str> {
         if !self.pipe.is_stopped() && self.pipe.status().counters.samples > 0 {
             return Err("samples are arriving (a source is running)");
         }
-        self.pipe.restore(&snap.state);
+        self.restore(&snap.state, reconfigure);
         let h = &snap.header;
         self.pipe.state_event(
             &mut self.out,

@@ -450,17 +450,16 @@ impl ServerTask {
             Ok(s) => Box::new(s),
             Err(e) => return refuse(ControlError::OutOfRange, &format!("seed refused: {e}")),
         };
-        let mine = self.mirror.to_toml();
-        if snap.config_toml != mine {
-            let keys = crate::state::differing_keys(&snap.config_toml, &mine);
-            let msg = format!(
-                "seed refused: made by another configuration ({} key(s): {})",
-                keys.len(),
-                keys.join(", ")
-            );
-            return refuse(ControlError::BadMode, &msg);
-        }
-        match self.ask_rt(|rid| ToRt::Seed { id: rid, snap }) {
+        let differs = match crate::state::fits(&snap, &self.mirror.to_toml()) {
+            Ok(d) => d,
+            Err(why) => return refuse(ControlError::BadMode, &format!("seed refused: {why}")),
+        };
+        let reconfigure = !differs.is_empty();
+        match self.ask_rt(|rid| ToRt::Seed {
+            id: rid,
+            snap,
+            reconfigure,
+        }) {
             Some(FromRt::Seeded {
                 result,
                 returned,
@@ -477,8 +476,13 @@ impl ServerTask {
                         status,
                         seq as f64,
                         &format!(
-                            "seeded at seq {seq} ({:.3} s): the next sample carries on",
-                            t as f64 * 1e-9
+                            "seeded at seq {seq} ({:.3} s){}",
+                            t as f64 * 1e-9,
+                            if reconfigure {
+                                format!(", under this rigd's {}", differs.join(", "))
+                            } else {
+                                String::new()
+                            }
                         ),
                     ),
                     Err(why) => response(

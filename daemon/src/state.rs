@@ -109,8 +109,13 @@ pub enum Found {
     /// An intact header (the coils' temperature) but no state to carry on: another
     /// format version, another configuration, or a state that does not decode.
     HeaderOnly { header: Header, why: String },
-    /// A snapshot this rigd could carry on from, if the source session continues.
-    Full(Box<Snapshot>),
+    /// A snapshot this rigd could carry on from, if the source session continues; made by a
+    /// configuration that differs from this rigd's in these run-time parameters (carried on
+    /// under this rigd's, [`rig_control::Pipeline::restore_reconfigured`]).
+    Full {
+        snap: Box<Snapshot>,
+        differs: Vec<String>,
+    },
 }
 
 /// Reads and judges the state file: the rig's own, intact, and (for its state) of this
@@ -140,14 +145,13 @@ pub fn judge(bytes: &[u8], rig: &RigName, config_toml: &str) -> Found {
         return Found::Refused(format!("the snapshot is of rig {:?}", header.rig));
     }
     match snapshot::decode(bytes) {
-        Ok(s) if s.config_toml == config_toml => Found::Full(Box::new(s)),
-        Ok(s) => {
-            let keys = differing_keys(&s.config_toml, config_toml);
-            Found::HeaderOnly {
-                header,
-                why: format!("it was made by another configuration ({})", keys.join(", ")),
-            }
-        }
+        Ok(s) => match fits(&s, config_toml) {
+            Ok(differs) => Found::Full {
+                snap: Box::new(s),
+                differs,
+            },
+            Err(why) => Found::HeaderOnly { header, why },
+        },
         Err(e @ SnapshotError::Version { .. }) => Found::HeaderOnly {
             header,
             why: e.to_string(),
@@ -159,45 +163,28 @@ pub fn judge(bytes: &[u8], rig: &RigName, config_toml: &str) -> Found {
     }
 }
 
-/// The dotted keys whose values differ between two configuration texts (missing on one
-/// side counts), in the order of the file.
-pub fn differing_keys(a: &str, b: &str) -> Vec<String> {
-    fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, String)>) {
-        match v {
-            toml::Value::Table(t) => {
-                for (k, v) in t {
-                    let key = if prefix.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{prefix}.{k}")
-                    };
-                    flatten(&key, v, out);
-                }
-            }
-            other => out.push((prefix.to_owned(), other.to_string())),
-        }
+/// Whether a snapshot's state can be carried on under `config_toml`: the run-time keys it
+/// differs in (none: the same configuration), or why not (a key that is not a run-time
+/// parameter shapes the state itself: the rate, the estimator, the rig).
+pub fn fits(snap: &Snapshot, config_toml: &str) -> Result<Vec<String>, String> {
+    use rig_control::config::{RuntimeKey, differing_keys, shapes_decisions};
+    if snap.config_toml == config_toml {
+        return Ok(Vec::new());
     }
-    let parse = |t: &str| {
-        let mut out = Vec::new();
-        match t.parse::<toml::Table>() {
-            Ok(table) => flatten("", &toml::Value::Table(table), &mut out),
-            Err(_) => out.push(("(unreadable configuration)".into(), t.to_owned())),
-        }
-        out
-    };
-    let (a, b) = (parse(a), parse(b));
-    let mut keys: Vec<String> = Vec::new();
-    for (k, v) in &a {
-        if b.iter().find(|(kb, _)| kb == k).map(|(_, vb)| vb) != Some(v) {
-            keys.push(k.clone());
-        }
+    let keys: Vec<String> = differing_keys(&snap.config_toml, config_toml)
+        .into_iter()
+        .filter(|k| shapes_decisions(k))
+        .collect();
+    let fixed: Vec<&str> = keys
+        .iter()
+        .map(String::as_str)
+        .filter(|k| RuntimeKey::find(k).is_none())
+        .collect();
+    if fixed.is_empty() {
+        Ok(keys)
+    } else {
+        Err(format!("made by another configuration ({})", fixed.join(", ")))
     }
-    for (k, _) in &b {
-        if !a.iter().any(|(ka, _)| ka == k) {
-            keys.push(k.clone());
-        }
-    }
-    keys
 }
 
 /// How the coils' temperature starts.
@@ -230,7 +217,7 @@ pub fn coil_start(found: &Found, pipe: &Pipeline, now_unix_ns: u64, at_ambient: 
         }
     };
     let header = match found {
-        Found::Full(s) => &s.header,
+        Found::Full { snap, .. } => &snap.header,
         Found::HeaderOnly { header, .. } => header,
         Found::Nothing(why) | Found::Refused(why) => return untrusted(why.clone()),
     };

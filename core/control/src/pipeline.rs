@@ -367,6 +367,14 @@ impl Pipeline {
         state_fields!(self, st);
     }
 
+    /// [`Self::restore`] a state made under a configuration that differs from this one in
+    /// run-time parameters only ([`crate::config::RUNTIME_KEYS`]): what follows from them
+    /// is made anew, as when an operator sets them between shocks ([`Self::apply_config`]).
+    pub fn restore_reconfigured(&mut self, st: &PipelineState) {
+        self.restore(st);
+        self.rebuild(self.intake.period_s());
+    }
+
     /// An event about the controller's own state (a snapshot adopted or refused, the coils
     /// assumed hot), stamped with the last sample taken.
     pub fn state_event(&mut self, out: &mut Outcome, value: f64, text: core::fmt::Arguments) {

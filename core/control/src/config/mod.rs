@@ -123,6 +123,56 @@ pub fn validate_calibrations(mass: &Calibration, base: &Calibration) -> Result<(
         .map_err(ConfigError::Parse)
 }
 
+/// Whether a key shapes what a running pipeline decides. The keys that act only at start
+/// (`control.start_armed`, `control.mode`: the state carries the mode and arming in force)
+/// or on the process around the pipeline (`timing.*` but the rate) do not: a snapshot made
+/// under other values of them carries on unchanged.
+pub fn shapes_decisions(key: &str) -> bool {
+    !matches!(key, "control.start_armed" | "control.mode")
+        && !(key.starts_with("timing.") && key != "timing.rate_hz")
+}
+
+/// The dotted keys whose values differ between two configuration texts (missing on one
+/// side counts), in the order of the file.
+pub fn differing_keys(a: &str, b: &str) -> Vec<String> {
+    fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, String)>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    flatten(&key, v, out);
+                }
+            }
+            other => out.push((prefix.to_owned(), other.to_string())),
+        }
+    }
+    let parse = |t: &str| {
+        let mut out = Vec::new();
+        match t.parse::<toml::Table>() {
+            Ok(table) => flatten("", &toml::Value::Table(table), &mut out),
+            Err(_) => out.push(("(unreadable configuration)".into(), t.to_owned())),
+        }
+        out
+    };
+    let (a, b) = (parse(a), parse(b));
+    let mut keys: Vec<String> = Vec::new();
+    for (k, v) in &a {
+        if b.iter().find(|(kb, _)| kb == k).map(|(_, vb)| vb) != Some(v) {
+            keys.push(k.clone());
+        }
+    }
+    for (k, _) in &b {
+        if !a.iter().any(|(ka, _)| ka == k) {
+            keys.push(k.clone());
+        }
+    }
+    keys
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
