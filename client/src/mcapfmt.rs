@@ -6,12 +6,18 @@
 //! `cdr` encoding: ROS 2 readers decode them without a plugin (checked with the MCAP
 //! project's `mcap-ros2-support`, and by `rig_tests::ros2` from the schema texts alone), while
 //! rigctl reads them back with a single copy.
+//!
+//! Beside the streams, a recording holds rigd's controller snapshots (`<rig>/snapshot`,
+//! [`SNAPSHOT`]) and, in `rigd_config` metadata records ([`CONFIG_METADATA`]), rigd's
+//! effective configuration read from them: what `rigctl replay` needs to start a rigd like
+//! the recorded one, and what `rigctl analyze` and `rigctl export --config` show.
 
 use std::collections::BTreeMap;
 
 use anyhow::{Context, Result, bail};
 use rig_protocol::{
-    AccelSample, CoilCommand, DaqStatus, Event, RigStatus, SimTruth, Telemetry, Topic,
+    AccelSample, CoilCommand, DaqStatus, Event, RigStatus, SimTruth, SnapshotFrame, Telemetry,
+    Topic,
 };
 
 /// A field of a stored payload.
@@ -133,6 +139,59 @@ pub const STREAMS: [Stream; 7] = [ACCEL, COIL, TELEMETRY, EVENTS, STATUS, TRUTH,
 /// The CDR encapsulation header: plain CDR, little-endian.
 pub const CDR_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 
+/// The channel of rigd's controller snapshots.
+///
+/// A snapshot's bytes are its own versioned, checksummed encoding (protocol/PROTOCOL.md
+/// part 3, `rig_control::snapshot`), of any length up to a frame. They are stored as one
+/// ROS 2 `uint8[]` (CDR: the encapsulation header, a u32 length, the bytes) so that every
+/// channel of a recording stays `cdr` with a `ros2msg` schema, which ROS 2 tools and the
+/// recordings' own check (`rig_tests::ros2::check_recording`) expect; what the bytes are is
+/// said by the schema's comments and by the channel's metadata ([`SNAPSHOT_ENCODING`]).
+pub struct SnapshotChannel {
+    pub suffix: &'static str,
+    pub schema: &'static str,
+    pub schema_text: &'static str,
+}
+
+pub const SNAPSHOT: SnapshotChannel = SnapshotChannel {
+    suffix: SnapshotFrame::SUFFIX,
+    schema: "rig_msgs/msg/Snapshot",
+    schema_text: "# A controller snapshot of rigd: the bytes of its own encoding, rig-snapshot-v1\n\
+                  # (protocol/PROTOCOL.md part 3): the RIGSNAP magic, a 128-byte header, rigd's\n\
+                  # effective configuration (TOML), the pipeline state (postcard), CRC-32.\n\
+                  uint8[] data\n",
+};
+
+/// The snapshot channel's metadata key `encoding`: what its `data` bytes are.
+pub const SNAPSHOT_ENCODING: &str = "rig-snapshot-v1";
+
+/// The name of the metadata records of rigd's effective configuration. One is written when
+/// the first snapshot arrives and one more whenever the configuration read from the
+/// snapshots changes (an operator's `rigctl set`), each with the keys
+/// - `toml`: the configuration, exactly what `rigd --print-config` prints, or `error`: why
+///   the snapshot did not give it (damaged, or of a state format this rigctl cannot read);
+/// - `log_time_ns`: the log time of the snapshot it was read from;
+/// - `snapshot`: that snapshot's index among the recorded ones;
+/// - `index`: the record's own index (0, 1, ...);
+/// - `reason` and `rig`: from the snapshot's header, when it has one.
+pub const CONFIG_METADATA: &str = "rigd_config";
+
+/// A snapshot's bytes as stored on [`SNAPSHOT`]'s channel.
+pub fn encode_snapshot(bytes: &[u8], out: &mut Vec<u8>) {
+    out.clear();
+    out.extend_from_slice(&CDR_HEADER);
+    out.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
+    out.extend_from_slice(bytes);
+}
+
+/// The snapshot's bytes of a stored message (None if it is not one).
+pub fn decode_snapshot(data: &[u8]) -> Option<&[u8]> {
+    let (header, rest) = data.split_at_checked(4)?;
+    let (len, bytes) = rest.split_at_checked(4)?;
+    let len = u32::from_le_bytes(len.try_into().ok()?) as usize;
+    (header == CDR_HEADER && bytes.len() == len).then_some(bytes)
+}
+
 impl Stream {
     /// The `ros2msg` schema text.
     pub fn schema_text(&self) -> String {
@@ -244,11 +303,42 @@ pub fn decode<T: Topic>(data: &[u8]) -> Option<T> {
     Some(unsafe { std::ptr::read_unaligned(data[4..].as_ptr() as *const T) })
 }
 
+/// One recorded controller snapshot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SnapshotMessage {
+    /// The source time of the last sample the snapshot's state has taken, ns (its header's
+    /// `last_t_ns`): the clock of the other streams' log times, so a snapshot sorts among
+    /// the samples it follows.
+    pub log_time: u64,
+    /// rigd's CLOCK_MONOTONIC when it published the snapshot, ns.
+    pub publish_time: u64,
+    /// The snapshot in its own encoding (protocol/PROTOCOL.md part 3): what
+    /// `rig_control::snapshot::decode` reads and `SnapshotFrame::of` carries.
+    pub bytes: Vec<u8>,
+}
+
+/// One [`CONFIG_METADATA`] record: rigd's effective configuration from a snapshot on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedConfig {
+    /// The log time of the snapshot it was read from, ns (see [`SnapshotMessage::log_time`]).
+    pub log_time: u64,
+    /// The configuration text (`rigd --print-config`), or why the snapshot did not give it.
+    pub toml: Result<String, String>,
+}
+
 /// All messages of a recording, grouped by stream suffix, in file order.
 pub struct Recording {
     pub rig: String,
     pub messages: BTreeMap<&'static str, Vec<Vec<u8>>>,
+    /// The recorder's metadata (`rigctl.recording`: counts, gaps, silences), every record
+    /// but the configuration's.
     pub metadata: BTreeMap<String, String>,
+    /// rigd's controller snapshots, in file order ([`Recording::snapshots`]).
+    pub snapshots: Vec<SnapshotMessage>,
+    /// rigd's configuration records, in file order ([`Recording::configs`]).
+    pub configs: Vec<RecordedConfig>,
+    /// Messages on the snapshot channel that were not a snapshot's `uint8[]`.
+    damaged_snapshots: usize,
 }
 
 impl Recording {
@@ -271,6 +361,9 @@ impl Recording {
             rig: String::new(),
             messages: BTreeMap::new(),
             metadata: BTreeMap::new(),
+            snapshots: Vec::new(),
+            configs: Vec::new(),
+            damaged_snapshots: 0,
         };
         let mut topics = BTreeMap::new();
         let mut read = 0usize;
@@ -288,6 +381,12 @@ impl Recording {
             };
             read += record as usize;
         }
+        if rec.damaged_snapshots > 0 {
+            rig_runtime::say!(
+                "rigctl: {name}: {} snapshot messages are not a uint8[] of CDR and were skipped",
+                rec.damaged_snapshots
+            );
+        }
         Ok(rec)
     }
 
@@ -303,18 +402,32 @@ impl Recording {
             Record::Channel(c) => {
                 topics.insert(c.id, c.topic);
             }
+            Record::Metadata(m) if m.name == CONFIG_METADATA => {
+                self.configs.push(RecordedConfig::of(m.metadata));
+            }
             Record::Metadata(m) => self.metadata.extend(m.metadata),
             Record::Message { header, data } => {
                 let topic = topics
                     .get(&header.channel_id)
                     .with_context(|| format!("message on unknown channel {}", header.channel_id))?;
-                if let Some(s) = Stream::of_topic(topic) {
-                    if self.rig.is_empty() {
-                        let rig = topic.trim_start_matches('/').split('/').next();
-                        self.rig = rig.unwrap_or_default().to_string();
-                    }
+                let stream = Stream::of_topic(topic);
+                let snapshot = topic.rsplit('/').next() == Some(SNAPSHOT.suffix);
+                if (stream.is_some() || snapshot) && self.rig.is_empty() {
+                    let rig = topic.trim_start_matches('/').split('/').next();
+                    self.rig = rig.unwrap_or_default().to_string();
+                }
+                if let Some(s) = stream {
                     let list = self.messages.entry(s.suffix).or_default();
                     list.push(data.into_owned());
+                } else if snapshot {
+                    match decode_snapshot(&data) {
+                        Some(bytes) => self.snapshots.push(SnapshotMessage {
+                            log_time: header.log_time,
+                            publish_time: header.publish_time,
+                            bytes: bytes.to_vec(),
+                        }),
+                        None => self.damaged_snapshots += 1,
+                    }
                 }
                 return Ok(true);
             }
@@ -329,6 +442,70 @@ impl Recording {
             .get(T::SUFFIX)
             .map(|v| v.iter().filter_map(|d| decode::<T>(d)).collect())
             .unwrap_or_default()
+    }
+
+    /// rigd's controller snapshots in file order (which is the order rigd published them
+    /// in); each one's bytes decode with `rig_control::snapshot::decode` and go back into a
+    /// `SnapshotFrame` with `SnapshotFrame::of`. Empty for a recording made by an older
+    /// rigctl or while no rigd ran.
+    pub fn snapshots(&self) -> &[SnapshotMessage] {
+        &self.snapshots
+    }
+
+    /// Every configuration record in file order: the configuration at the first snapshot,
+    /// then each change (and each snapshot it could not be read from).
+    pub fn configs(&self) -> &[RecordedConfig] {
+        &self.configs
+    }
+
+    /// The configuration rigd had when the recording began (the first one read from a
+    /// snapshot): what `rigd --config` takes to run as the recorded rigd did. None when no
+    /// configuration was recorded.
+    pub fn config(&self) -> Option<&str> {
+        self.configs.iter().find_map(|c| c.toml.as_deref().ok())
+    }
+
+    /// The configurations rigd ran with, in order: (log time of the snapshot it was first
+    /// read from, text), each one different from the one before (a record written after an
+    /// unreadable snapshot that repeats the configuration before it is no change).
+    pub fn config_history(&self) -> Vec<(u64, &str)> {
+        let mut out: Vec<(u64, &str)> = Vec::new();
+        for c in &self.configs {
+            if let Ok(text) = c.toml.as_deref()
+                && out.last().is_none_or(|l| l.1 != text)
+            {
+                out.push((c.log_time, text));
+            }
+        }
+        out
+    }
+
+    /// The configuration in force at `log_time` (ns, the clock of the samples' `t_ns`): the
+    /// last one read from a snapshot at or before it, else the first one.
+    pub fn config_at(&self, log_time: u64) -> Option<&str> {
+        self.configs
+            .iter()
+            .rev()
+            .filter(|c| c.log_time <= log_time)
+            .find_map(|c| c.toml.as_deref().ok())
+            .or_else(|| self.config())
+    }
+}
+
+impl RecordedConfig {
+    /// A record's keys (see [`CONFIG_METADATA`]); a record without `toml` holds its
+    /// `error`, or says that it holds neither.
+    fn of(mut keys: BTreeMap<String, String>) -> Self {
+        let log_time = keys
+            .get("log_time_ns")
+            .and_then(|t| t.parse().ok())
+            .unwrap_or(0);
+        let toml = match (keys.remove("toml"), keys.remove("error")) {
+            (Some(text), _) => Ok(text),
+            (None, Some(e)) => Err(e),
+            (None, None) => Err("the record holds neither a configuration nor an error".into()),
+        };
+        Self { log_time, toml }
     }
 }
 
