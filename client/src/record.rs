@@ -2,11 +2,19 @@
 //! MCAP. A reader thread drains the iceoryx2 subscribers into a bounded queue; the writer
 //! (this thread) compresses and writes. Nothing is dropped silently: every stream's sequence
 //! numbers are checked, and the gaps are printed and written into the file's metadata.
+//!
+//! rigd's controller snapshots (`<rig>/snapshot`, up to 32 KiB each at 10 Hz) take a path of
+//! their own: the reader copies each one's bytes in use into a buffer of its own size on a
+//! short bounded queue ([`Snap`]), so the per-sample queue's messages stay small. The writer
+//! stores them on their channel ([`mcapfmt::SNAPSHOT`]) and writes rigd's effective
+//! configuration, read from them, into the file's metadata ([`mcapfmt::CONFIG_METADATA`]):
+//! at the first snapshot and at every change. A recording then knows the configuration that
+//! made it (docs/architecture.md, *State that outlives a rigd*).
 
 use std::collections::BTreeMap;
 use std::convert::Infallible;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -16,14 +24,16 @@ use anyhow::{Context, Result, anyhow};
 use crossbeam::channel::{Receiver, RecvTimeoutError, Sender, bounded};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ipc;
+use rig_control::snapshot::{self, SnapshotError};
 use rig_protocol::{
-    AccelSample, CoilCommand, DaqStatus, Event, RigName, RigStatus, SimTruth, Telemetry, Topic,
-    service::RECORDER_BUFFER,
+    AccelSample, CoilCommand, ControlOp, DaqStatus, Event, RigName, RigStatus, SimTruth,
+    SnapshotFrame, Telemetry, Topic, service::RECORDER_BUFFER,
 };
 use rig_runtime::lifecycle::{self, Flow, OpenError, Task, node, subscriber};
 use rig_runtime::{RigNode, mono_ns};
 use serde_json::json;
 
+use crate::ctl::Ctl;
 use crate::mcapfmt;
 
 #[derive(Debug, clap::Args, Clone)]
@@ -82,6 +92,32 @@ impl Msg {
             data,
         }
     }
+}
+
+/// One controller snapshot on its way from the reader to the writer: the frame's bytes in
+/// use, never the whole frame.
+pub(crate) struct Snap {
+    /// rigd's CLOCK_MONOTONIC at publish, ns.
+    pub mono_ns: u64,
+    pub bytes: Vec<u8>,
+}
+
+/// Snapshots the writer may lag behind by: 6 s of rigd's 10 Hz, 2 MiB at most.
+const SNAP_QUEUE: usize = 64;
+
+/// The reader's counts of the snapshots.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct SnapshotCount {
+    pub received: u64,
+    /// Found the writer's queue full ([`SNAP_QUEUE`]): not recorded, and said so.
+    pub dropped: u64,
+}
+
+/// What the reader counted: every stream's counters and the snapshots'.
+#[derive(Debug, Clone, Copy)]
+pub struct ReaderCounts {
+    pub streams: [StreamCount; 7],
+    pub snapshots: SnapshotCount,
 }
 
 /// Per-stream counters of the reader.
@@ -245,6 +281,10 @@ pub(crate) struct Reader {
     skips: Skips,
     tx: Sender<Msg>,
     silences: Sender<Silence>,
+    /// The snapshots' subscriber and queue: only for a recorder (`rigctl serve` does not
+    /// forward them).
+    snapshots: Option<(Subscriber<ipc::Service, SnapshotFrame, ()>, Sender<Snap>)>,
+    snapshot_count: SnapshotCount,
     idle_turns: u32,
 }
 
@@ -264,8 +304,14 @@ impl Reader {
         node_name: &str,
         tx: Sender<Msg>,
         silences: Sender<Silence>,
+        snapshots: Option<Sender<Snap>>,
     ) -> Result<Self, OpenError> {
         let node = node(rig, node_name)?;
+        // History 1: the last snapshot rigd published arrives at once, whenever it was.
+        let snapshots = match snapshots {
+            Some(tx) => Some((recorder_subscriber(&node, 1)?, tx)),
+            None => None,
+        };
         Ok(Self {
             accel: recorder_subscriber(&node, 0)?,
             coil: recorder_subscriber(&node, 0)?,
@@ -279,6 +325,8 @@ impl Reader {
             skips: Skips::default(),
             tx,
             silences,
+            snapshots,
+            snapshot_count: SnapshotCount::default(),
             idle_turns: 0,
         })
     }
@@ -347,6 +395,22 @@ impl Reader {
             let _ = self.tx.send(Msg::of(6, &*s, s.mono_ns));
             n += 1;
         }
+        if let Some((sub, tx)) = &self.snapshots {
+            while let Ok(Some(s)) = sub.receive() {
+                self.snapshot_count.received += 1;
+                // The writer may fall behind, but a snapshot must not hold up the samples
+                // behind it: one that finds the queue full is counted, not waited for.
+                let frame: &SnapshotFrame = &s;
+                let snap = Snap {
+                    mono_ns: frame.mono_ns,
+                    bytes: frame.payload().to_vec(),
+                };
+                if tx.try_send(snap).is_err() {
+                    self.snapshot_count.dropped += 1;
+                }
+                n += 1;
+            }
+        }
         (n, per_sample + truth)
     }
 }
@@ -354,8 +418,8 @@ impl Reader {
 impl Task for Reader {
     type Ready = ();
     type Error = Infallible;
-    /// Every stream's counters.
-    type Output = [StreamCount; 7];
+    /// Every stream's counters and the snapshots'.
+    type Output = ReaderCounts;
 
     fn ready(&self) {}
 
@@ -377,61 +441,213 @@ impl Task for Reader {
     }
 
     /// What arrived before the stop is recorded too: drains until the subscribers are empty.
-    fn safe(mut self) -> [StreamCount; 7] {
+    fn safe(mut self) -> ReaderCounts {
         while self.drain() > 0 {}
         self.skips.settle(&mut self.counts[2]);
-        self.counts
+        ReaderCounts {
+            streams: self.counts,
+            snapshots: self.snapshot_count,
+        }
     }
 }
 
 type McapWriter = mcap::Writer<BufWriter<File>>;
 
+/// The channel ids of a recording: one per stream, and the snapshots'.
+struct Channels {
+    streams: [u16; 7],
+    snapshot: u16,
+}
+
 /// Creates the MCAP file with one channel per stream; returns the writer and the channel ids.
-fn create_file(rig: &RigName, out: &Path) -> Result<(McapWriter, [u16; 7])> {
+fn create_file(rig: &RigName, out: &Path) -> Result<(McapWriter, Channels)> {
     let file = File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    start_file(rig, BufWriter::with_capacity(1 << 20, file))
+}
+
+/// [`create_file`] into any writer.
+fn start_file<W: Write + Seek>(rig: &RigName, out: W) -> Result<(mcap::Writer<W>, Channels)> {
     let opts = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .compression_level(1)
         .chunk_size(Some(1 << 20))
         .library(format!("rigctl {}", env!("CARGO_PKG_VERSION")));
     let mut w = opts
-        .create(BufWriter::with_capacity(1 << 20, file))
+        .create(out)
         .map_err(|e| anyhow!("cannot start the MCAP file: {e}"))?;
-    let mut channels = [0u16; 7];
+    let mut streams = [0u16; 7];
     for (i, s) in mcapfmt::STREAMS.iter().enumerate() {
         let schema = w.add_schema(s.schema, "ros2msg", s.schema_text().as_bytes())?;
-        channels[i] = w.add_channel(
+        streams[i] = w.add_channel(
             schema,
             &format!("/{}/{}", rig.as_str(), s.suffix),
             "cdr",
             &BTreeMap::new(),
         )?;
     }
-    Ok((w, channels))
+    let s = &mcapfmt::SNAPSHOT;
+    let schema = w.add_schema(s.schema, "ros2msg", s.schema_text.as_bytes())?;
+    let about = BTreeMap::from([
+        (
+            "encoding".to_string(),
+            mcapfmt::SNAPSHOT_ENCODING.to_string(),
+        ),
+        (
+            "specification".to_string(),
+            "protocol/PROTOCOL.md part 3".to_string(),
+        ),
+    ]);
+    let snapshot = w.add_channel(
+        schema,
+        &format!("/{}/{}", rig.as_str(), s.suffix),
+        "cdr",
+        &about,
+    )?;
+    Ok((w, Channels { streams, snapshot }))
 }
 
-/// What the writer wrote.
-struct Written {
+/// The writer's side of the snapshots: their channel, and rigd's configuration as read from
+/// them, written as a metadata record at the first snapshot and at every change.
+#[derive(Default)]
+struct Snapshots {
+    written: u64,
+    /// The last configuration text recorded.
+    config: Option<String>,
+    /// Some while the last configuration record was an error: its kind. A run of snapshots
+    /// that fail alike is one record, not ten a second (a checksum error's numbers differ
+    /// from one snapshot to the next).
+    failing: Option<std::mem::Discriminant<SnapshotError>>,
+    records: u64,
+    /// Changes of the configuration text after the first.
+    changes: u64,
+    /// Snapshots the configuration could not be read from.
+    unreadable: u64,
+    buf: Vec<u8>,
+}
+
+/// The file being written: its channels, their sequence numbers, the snapshots' state.
+struct Sink<W: Write + Seek> {
+    w: mcap::Writer<W>,
+    channels: Channels,
+    sequence: [u32; 7],
+    snapshots: Snapshots,
+    /// The latest log time written: the time of a snapshot whose header is unreadable.
+    last_log_time: u64,
     messages: u64,
-    silences: Vec<Silence>,
 }
 
-/// Writes the reader's messages until it is over (its queue disconnects); sets `stop` when
-/// the duration has passed. Silences are printed as they are reported.
-fn write_messages(
-    w: &mut McapWriter,
-    channels: &[u16; 7],
+impl<W: Write + Seek> Sink<W> {
+    fn new((w, channels): (mcap::Writer<W>, Channels)) -> Self {
+        Self {
+            w,
+            channels,
+            sequence: [0; 7],
+            snapshots: Snapshots::default(),
+            last_log_time: 0,
+            messages: 0,
+        }
+    }
+
+    fn message(&mut self, m: &Msg) -> Result<()> {
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channels.streams[m.stream],
+            sequence: self.sequence[m.stream],
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+        };
+        self.sequence[m.stream] = self.sequence[m.stream].wrapping_add(1);
+        self.w.write_to_known_channel(&header, m.cdr())?;
+        self.last_log_time = self.last_log_time.max(m.log_time);
+        self.messages += 1;
+        Ok(())
+    }
+
+    /// Stores a snapshot, logged at the source time of its last sample (its header's
+    /// `last_t_ns`, the clock of the other streams' log times; the status stream is logged
+    /// the same way), and records rigd's configuration if it is the first or has changed.
+    fn snapshot(&mut self, snap: &Snap) -> Result<()> {
+        let header = snapshot::decode_header(&snap.bytes);
+        let log_time = header.as_ref().map_or(self.last_log_time, |h| h.last_t_ns);
+        let index = self.snapshots.written;
+        mcapfmt::encode_snapshot(&snap.bytes, &mut self.snapshots.buf);
+        let message = mcap::records::MessageHeader {
+            channel_id: self.channels.snapshot,
+            sequence: index as u32,
+            log_time,
+            publish_time: snap.mono_ns,
+        };
+        self.w
+            .write_to_known_channel(&message, &self.snapshots.buf)?;
+        self.snapshots.written += 1;
+        self.messages += 1;
+        self.last_log_time = self.last_log_time.max(log_time);
+
+        let config = snapshot::decode(&snap.bytes).map(|s| s.config_toml);
+        let s = &mut self.snapshots;
+        let unchanged = match &config {
+            Ok(text) => s.failing.is_none() && s.config.as_ref() == Some(text),
+            Err(e) => {
+                s.unreadable += 1;
+                s.failing == Some(std::mem::discriminant(e))
+            }
+        };
+        if unchanged {
+            return Ok(());
+        }
+        let mut md = BTreeMap::from([
+            ("index".to_string(), s.records.to_string()),
+            ("log_time_ns".to_string(), log_time.to_string()),
+            ("snapshot".to_string(), index.to_string()),
+        ]);
+        if let Ok(h) = &header {
+            md.insert("reason".into(), h.reason.as_str().into());
+            md.insert("rig".into(), h.rig.clone());
+        }
+        match config {
+            Ok(text) => {
+                match &s.config {
+                    None => rig_runtime::say!("rigctl: rigd's configuration recorded"),
+                    Some(last) if *last != text => {
+                        s.changes += 1;
+                        rig_runtime::say!(
+                            "rigctl: rigd's configuration changed (snapshot {index}); recorded"
+                        );
+                    }
+                    Some(_) => {}
+                }
+                md.insert("toml".into(), text.clone());
+                s.config = Some(text);
+                s.failing = None;
+            }
+            Err(e) => {
+                let text = format!("snapshot {index} does not give the configuration: {e}");
+                rig_runtime::say!("rigctl: {text} (its bytes are recorded)");
+                md.insert("error".into(), text);
+                s.failing = Some(std::mem::discriminant(&e));
+            }
+        }
+        s.records += 1;
+        self.w.write_metadata(&mcap::records::Metadata {
+            name: mcapfmt::CONFIG_METADATA.into(),
+            metadata: md,
+        })?;
+        Ok(())
+    }
+}
+
+/// Writes the reader's messages and snapshots until it is over (its queue disconnects);
+/// sets `stop` when the duration has passed. Silences are printed as they are reported.
+/// Returns the silences.
+fn write_messages<W: Write + Seek>(
+    sink: &mut Sink<W>,
     rx: &Receiver<Msg>,
+    snaps: Option<&Receiver<Snap>>,
     silences: &Receiver<Silence>,
     stop: &AtomicBool,
     duration: Option<f64>,
-) -> Result<Written> {
+) -> Result<Vec<Silence>> {
     let started = Instant::now();
-    let mut sequence = [0u32; 7];
-    let mut out = Written {
-        messages: 0,
-        silences: Vec::new(),
-    };
+    let mut out = Vec::new();
     loop {
         if let Some(d) = duration
             && started.elapsed().as_secs_f64() >= d
@@ -439,19 +655,12 @@ fn write_messages(
             stop.store(true, Ordering::Relaxed);
         }
         match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(m) => {
-                let header = mcap::records::MessageHeader {
-                    channel_id: channels[m.stream],
-                    sequence: sequence[m.stream],
-                    log_time: m.log_time,
-                    publish_time: m.publish_time,
-                };
-                sequence[m.stream] = sequence[m.stream].wrapping_add(1);
-                w.write_to_known_channel(&header, m.cdr())?;
-                out.messages += 1;
-            }
+            Ok(m) => sink.message(&m)?,
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => break,
+        }
+        for s in snaps.into_iter().flat_map(Receiver::try_iter) {
+            sink.snapshot(&s)?;
         }
         while let Ok(s) = silences.try_recv() {
             rig_runtime::say!(
@@ -459,21 +668,27 @@ fn write_messages(
                 NAMES[s.stream],
                 (s.to_ns - s.from_ns) as f64 / 1e6
             );
-            out.silences.push(s);
+            out.push(s);
         }
+    }
+    // The reader is gone: what it queued last (rigd's shutdown snapshot) is written too.
+    for s in snaps.into_iter().flat_map(Receiver::try_iter) {
+        sink.snapshot(&s)?;
     }
     Ok(out)
 }
 
-/// The recording's metadata: per-stream counts, gaps, restarts and the silences. Returns
-/// the recorder's gaps in all (accel's are the source's, not the recorder's).
-fn write_metadata(
-    w: &mut McapWriter,
+/// The recording's metadata: per-stream counts, gaps, restarts, the silences and the
+/// snapshots' counts. Returns the recorder's gaps in all (accel's are the source's, not the
+/// recorder's).
+fn write_metadata<W: Write + Seek>(
+    sink: &mut Sink<W>,
     rig: &RigName,
     elapsed: f64,
-    counts: &[StreamCount; 7],
+    all: &ReaderCounts,
     silences: &[Silence],
 ) -> Result<u64> {
+    let counts = &all.streams;
     let mut md = BTreeMap::new();
     md.insert("rig".to_string(), rig.as_str().to_string());
     md.insert("duration_s".to_string(), format!("{elapsed:.3}"));
@@ -501,7 +716,17 @@ fn write_metadata(
         })
         .collect();
     md.insert("silences".to_string(), silence_text.join("; "));
-    w.write_metadata(&mcap::records::Metadata {
+    let s = &sink.snapshots;
+    for (k, v) in [
+        ("snapshot_messages", s.written),
+        ("snapshot_dropped", all.snapshots.dropped),
+        ("snapshot_unreadable", s.unreadable),
+        ("config_records", s.records),
+        ("config_changes", s.changes),
+    ] {
+        md.insert(k.to_string(), v.to_string());
+    }
+    sink.w.write_metadata(&mcap::records::Metadata {
         name: "rigctl.recording".into(),
         metadata: md,
     })?;
@@ -514,27 +739,37 @@ pub(crate) struct Feed {
     pub reader: lifecycle::Running<Reader>,
     pub messages: Receiver<Msg>,
     pub silences: Receiver<Silence>,
+    /// rigd's snapshots, if asked for.
+    pub snapshots: Option<Receiver<Snap>>,
 }
 
 impl Feed {
-    /// Starts the reader thread (node `node_name`) that runs until `stop`.
-    pub fn start(rig: &RigName, node_name: &str, stop: Arc<AtomicBool>) -> Result<Self> {
+    /// Starts the reader thread (node `node_name`) that runs until `stop`; with `snapshots`,
+    /// it subscribes to rigd's snapshots too.
+    pub fn start(
+        rig: &RigName,
+        node_name: &str,
+        stop: Arc<AtomicBool>,
+        snapshots: bool,
+    ) -> Result<Self> {
         let (tx, messages) = bounded::<Msg>(1 << 18);
         let (stx, silences) = bounded::<Silence>(4096);
+        let (snap_tx, snapshots) = snapshots.then(|| bounded::<Snap>(SNAP_QUEUE)).unzip();
         let (rig, node_name) = (rig.clone(), node_name.to_string());
         let thread = format!("{node_name}-reader");
         let (reader, ()) = lifecycle::spawn(&thread, stop, move || {
-            Reader::open(&rig, &node_name, tx, stx)
+            Reader::open(&rig, &node_name, tx, stx, snap_tx)
         })?;
         Ok(Self {
             reader,
             messages,
             silences,
+            snapshots,
         })
     }
 
-    /// Waits for the reader (after `stop`): every stream's counters.
-    pub fn join(reader: lifecycle::Running<Reader>) -> Result<[StreamCount; 7]> {
+    /// Waits for the reader (after `stop`): every stream's counters and the snapshots'.
+    pub fn join(reader: lifecycle::Running<Reader>) -> Result<ReaderCounts> {
         match reader.join() {
             Ok(Ok(counts)) => Ok(counts),
             Ok(Err(never)) => match never {},
@@ -543,8 +778,36 @@ impl Feed {
     }
 }
 
+/// Asks rigd for a snapshot now, so that a recording knows the configuration from its start
+/// rather than from rigd's next one. Without a rigd the recording goes on: the snapshot it
+/// last published (history 1) or the first of one that starts later is recorded instead. A
+/// rigd that refuses the request (one without snapshots) is said so.
+fn request_snapshot(rig: &RigName) {
+    if let Err(e) = Ctl::connect(rig).and_then(|mut c| c.op(ControlOp::Snapshot)) {
+        rig_runtime::say!(
+            "rigctl: no snapshot requested ({e:#}); rigd's configuration is recorded from the \
+             next snapshot that arrives"
+        );
+    }
+}
+
+/// The snapshots' part of the summary.
+fn snapshot_summary(s: &Snapshots, c: &SnapshotCount) -> serde_json::Value {
+    json!({
+        "received": c.received,
+        "written": s.written,
+        "dropped": c.dropped,
+        "unreadable": s.unreadable,
+        "configuration": {
+            "recorded": s.config.is_some(),
+            "records": s.records,
+            "changes": s.changes,
+        },
+    })
+}
+
 pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
-    let (mut w, channels) = create_file(rig, &a.out)?;
+    let mut sink = Sink::new(create_file(rig, &a.out)?);
     let stop = Arc::new(AtomicBool::new(false));
     {
         let s = stop.clone();
@@ -554,7 +817,9 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         reader,
         messages: rx,
         silences: srx,
-    } = Feed::start(rig, "rigctl-record", stop.clone())?;
+        snapshots: snaps,
+    } = Feed::start(rig, "rigctl-record", stop.clone(), true)?;
+    request_snapshot(rig);
     rig_runtime::say!(
         "rigctl: recording rig {} to {}{}",
         rig.as_str(),
@@ -563,27 +828,30 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
             .map_or(" until Ctrl-C".into(), |d| format!(" for {d} s"))
     );
     let started = Instant::now();
-    let written = write_messages(&mut w, &channels, &rx, &srx, &stop, a.duration)?;
-    let counts = Feed::join(reader)?;
+    let silences = write_messages(&mut sink, &rx, snaps.as_ref(), &srx, &stop, a.duration)?;
+    let all = Feed::join(reader)?;
+    let counts = &all.streams;
     let elapsed = started.elapsed().as_secs_f64();
-    let silences = &written.silences;
-    let total_gaps = write_metadata(&mut w, rig, elapsed, &counts, silences)?;
-    w.finish()?;
+    let total_gaps = write_metadata(&mut sink, rig, elapsed, &all, &silences)?;
+    sink.w.finish()?;
+    let snapshots = snapshot_summary(&sink.snapshots, &all.snapshots);
     let summary = json!({
         "file": a.out.display().to_string(),
         "rig": rig.as_str(),
         "duration_s": elapsed,
-        "messages_written": written.messages,
+        "messages_written": sink.messages,
         "streams": NAMES.iter().zip(counts.iter()).map(|(n, c)| (n.to_string(), json!({"messages": c.messages, "gaps": c.gaps, "restarts": c.restarts}))).collect::<serde_json::Map<_, _>>(),
         "silences": silences.iter().map(|s| json!({"stream": NAMES[s.stream], "from_mono_ns": s.from_ns, "to_mono_ns": s.to_ns, "ms": (s.to_ns - s.from_ns) as f64 / 1e6})).collect::<Vec<_>>(),
         "recorder_gaps": total_gaps,
         "accel_sequence_gaps": counts[0].gaps,
         "skipped_by_rigd": counts[2].skipped,
+        "snapshots": snapshots,
     });
     rig_runtime::say!(
         "rigctl: {} messages in {elapsed:.1} s: accel {} (gaps {}), telemetry {} (gaps {}), \
-         coil {}, events {} (gaps {}), truth {} (gaps {}); recorder gaps in all: {total_gaps}",
-        written.messages,
+         coil {}, events {} (gaps {}), truth {} (gaps {}), snapshots {}; recorder gaps in all: \
+         {total_gaps}",
+        sink.messages,
         counts[0].messages,
         counts[0].gaps,
         counts[2].messages,
@@ -593,17 +861,282 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
         counts[3].gaps,
         counts[5].messages,
         counts[5].gaps,
+        sink.snapshots.written,
     );
+    if all.snapshots.dropped > 0 {
+        rig_runtime::say!(
+            "rigctl: {} snapshots dropped: the writer fell {SNAP_QUEUE} behind (the disk is too \
+             slow); the samples were not held up",
+            all.snapshots.dropped
+        );
+    }
+    if sink.snapshots.config.is_none() {
+        rig_runtime::say!(
+            "rigctl: {}: this recording does not know rigd's configuration (rigd was not \
+             running, or publishes no snapshots)",
+            if all.snapshots.received == 0 {
+                "no snapshot of rigd arrived"
+            } else {
+                "no snapshot gave rigd's configuration"
+            }
+        );
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     }
     Ok(())
 }
 
+/// Recordings made by the recorder's own writer, for the tests of this crate.
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::*;
+    use rig_control::snapshot::{Header, Reason};
+    use rig_control::{Config, Outcome, Pipeline, SampleIn};
+    use rig_protocol::SNAPSHOT_FRAME_BYTES;
+
+    /// The bytes of a snapshot as rigd publishes it: of a pipeline of `cfg` that has taken
+    /// `samples` samples, 1 ms apart from 1 ms on.
+    pub fn snapshot_of(cfg: &Config, samples: u64) -> Vec<u8> {
+        let mut p = Pipeline::new(cfg.clone());
+        let mut out = Outcome::default();
+        for seq in 0..samples {
+            let s = SampleIn {
+                seq,
+                t_ns: (seq + 1) * 1_000_000,
+                base_accel_mps2: 0.0,
+                mass_accel_mps2: 0.0,
+                flags: 0,
+            };
+            p.process(&s, &mut out);
+        }
+        let st = p.state();
+        let h = Header::of(&st, Reason::Periodic, 1, "rec-test");
+        let mut v = Vec::new();
+        snapshot::encode(&h, &cfg.to_toml(), &st, SNAPSHOT_FRAME_BYTES, &mut v)
+            .expect("a snapshot fits its frame");
+        v
+    }
+
+    /// What a test recording holds, in file order.
+    pub enum Item {
+        Telemetry(Telemetry),
+        Snapshot(Vec<u8>),
+    }
+
+    /// A recording of `items` written as `rigctl record` writes one, as the file's bytes.
+    pub fn recording(items: &[Item]) -> Vec<u8> {
+        let rig = RigName::new("rec-test").unwrap();
+        let file = std::io::Cursor::new(Vec::new());
+        let mut sink = Sink::new(start_file(&rig, file).unwrap());
+        let mut counts = ReaderCounts {
+            streams: [StreamCount::default(); 7],
+            snapshots: SnapshotCount::default(),
+        };
+        for item in items {
+            match item {
+                Item::Telemetry(t) => {
+                    counts.streams[2].seq(t.seq);
+                    sink.message(&Msg::of(2, t, t.t_ns)).unwrap();
+                }
+                Item::Snapshot(bytes) => {
+                    counts.snapshots.received += 1;
+                    let snap = Snap {
+                        mono_ns: 7_000 + counts.snapshots.received,
+                        bytes: bytes.clone(),
+                    };
+                    sink.snapshot(&snap).unwrap();
+                }
+            }
+        }
+        write_metadata(&mut sink, &rig, 1.0, &counts, &[]).unwrap();
+        sink.w.finish().unwrap();
+        sink.w.into_inner().into_inner()
+    }
+}
+
 #[cfg(test)]
 mod tests {
+    use super::testing::{Item, recording, snapshot_of};
     use super::*;
+    use crate::mcapfmt::Recording;
+    use rig_control::Config;
     use rig_protocol::EventKind;
+
+    /// Snapshots go into the file byte for byte, logged at their last sample's time, and the
+    /// configuration they carry into metadata at the first one and at each change: a damaged
+    /// snapshot is stored and its error recorded, a repeat of the configuration is no record.
+    #[test]
+    fn snapshots_and_the_configuration_round_trip_through_the_file() {
+        let a = Config::default();
+        let mut b = Config::default();
+        b.residual.hysteresis *= 2.0;
+        let (a1, a2, b1) = (
+            snapshot_of(&a, 10),
+            snapshot_of(&a, 20),
+            snapshot_of(&b, 30),
+        );
+        let mut damaged = snapshot_of(&a, 25);
+        damaged[200] ^= 0x55;
+        let tel = |seq: u64| {
+            Item::Telemetry(Telemetry {
+                seq,
+                t_ns: (seq + 1) * 1_000_000,
+                ..Default::default()
+            })
+        };
+        let file = recording(&[
+            tel(0),
+            Item::Snapshot(a1.clone()),
+            tel(1),
+            Item::Snapshot(a2.clone()),
+            Item::Snapshot(damaged.clone()),
+            Item::Snapshot(a2.clone()),
+            Item::Snapshot(b1.clone()),
+            tel(40),
+        ]);
+        let rec = Recording::from_bytes(&file, "round-trip.mcap").unwrap();
+        assert_eq!(rec.rig, "rec-test");
+        assert_eq!(rec.decoded::<Telemetry>().len(), 3);
+        let snaps = rec.snapshots();
+        let bytes: Vec<&[u8]> = snaps.iter().map(|s| &s.bytes[..]).collect();
+        assert_eq!(bytes, [&a1[..], &a2, &damaged, &a2, &b1]);
+        // The damaged one's header is unreadable: it takes the latest log time before it.
+        let times: Vec<u64> = snaps.iter().map(|s| s.log_time).collect();
+        assert_eq!(
+            times,
+            [10_000_000, 20_000_000, 20_000_000, 20_000_000, 30_000_000]
+        );
+        assert_eq!(snaps[0].publish_time, 7_001);
+        let back = rig_control::snapshot::decode(&snaps[4].bytes).unwrap();
+        assert_eq!(back.config_toml, b.to_toml());
+
+        let (ta, tb) = (a.to_toml(), b.to_toml());
+        let configs: Vec<Result<&str, &str>> = rec
+            .configs()
+            .iter()
+            .map(|c| c.toml.as_deref().map_err(String::as_str))
+            .collect();
+        assert_eq!(configs.len(), 4, "{configs:?}");
+        assert_eq!(configs[0], Ok(ta.as_str()));
+        assert!(
+            configs[1].is_err_and(
+                |e| e.starts_with("snapshot 2 does not give the configuration")
+                    && e.contains("checksum")
+            ),
+            "{configs:?}"
+        );
+        assert_eq!(configs[2..], [Ok(ta.as_str()), Ok(tb.as_str())]);
+        assert_eq!(rec.config(), Some(ta.as_str()));
+        assert_eq!(
+            rec.config_history(),
+            [(10_000_000, ta.as_str()), (30_000_000, tb.as_str())]
+        );
+        assert_eq!(rec.config_at(0), Some(ta.as_str()));
+        assert_eq!(rec.config_at(29_999_999), Some(ta.as_str()));
+        assert_eq!(rec.config_at(30_000_000), Some(tb.as_str()));
+        // The recorder's own metadata holds the counts, not the configuration.
+        let md = &rec.metadata;
+        assert!(
+            !md.contains_key("toml") && !md.contains_key("error"),
+            "{md:?}"
+        );
+        assert_eq!(md["snapshot_messages"], "5");
+        assert_eq!(md["snapshot_unreadable"], "1");
+        assert_eq!(md["config_records"], "4");
+        assert_eq!(md["config_changes"], "1");
+        assert_eq!(md["snapshot_dropped"], "0");
+        assert_eq!(md["telemetry_messages"], "3");
+    }
+
+    /// The reader takes a snapshot off `<rig>/snapshot` (here published by the test, on a rig
+    /// of its own, before the recorder subscribed: the service's history of one delivers
+    /// it) onto the snapshots' queue, the frame's bytes in use and nothing more.
+    #[test]
+    fn the_reader_queues_the_snapshots_of_the_rig() {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let rig = RigName::new(&format!("rec-snap-{}", std::process::id())).unwrap();
+        let node = lifecycle::node(&rig, "fake-rigd").unwrap();
+        let publisher = lifecycle::publisher::<SnapshotFrame>(&node).unwrap();
+        let bytes = snapshot_of(&Config::default(), 3);
+        let frame = Box::new(SnapshotFrame::of(&bytes, 123).unwrap());
+        publisher.send_copy(*frame).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let feed = Feed::start(&rig, "rec-test", stop.clone(), true).unwrap();
+        let queue = feed.snapshots.as_ref().unwrap();
+        let started = Instant::now();
+        let snap = loop {
+            // A publisher hands its history to subscribers that came after it when it next
+            // updates its connections.
+            publisher.update_connections().unwrap();
+            match queue.recv_timeout(Duration::from_millis(20)) {
+                Ok(s) => break s,
+                Err(_) if started.elapsed() < Duration::from_secs(10) => {}
+                Err(e) => panic!("no snapshot arrived: {e}"),
+            }
+        };
+        assert_eq!((snap.mono_ns, &snap.bytes), (123, &bytes));
+        stop.store(true, Ordering::Relaxed);
+        let counts = Feed::join(feed.reader).unwrap();
+        assert_eq!(
+            (counts.snapshots.received, counts.snapshots.dropped),
+            (1, 0)
+        );
+        drop((publisher, node));
+        rig_runtime::remove_prefix_resources(&rig.iceoryx2_prefix()).unwrap();
+    }
+
+    /// A recording made by an older rigctl (no snapshot channel, no configuration) and one
+    /// during which no snapshot arrived load as before, with neither.
+    #[test]
+    fn recordings_without_snapshots_still_load() {
+        let mut w = mcap::WriteOptions::new()
+            .create(std::io::Cursor::new(Vec::new()))
+            .unwrap();
+        let s = &mcapfmt::TELEMETRY;
+        let schema = w
+            .add_schema(s.schema, "ros2msg", s.schema_text().as_bytes())
+            .unwrap();
+        let ch = w
+            .add_channel(schema, "/old-rig/telemetry", "cdr", &BTreeMap::new())
+            .unwrap();
+        let mut buf = Vec::new();
+        for seq in 0..5 {
+            let t = Telemetry {
+                seq,
+                ..Default::default()
+            };
+            mcapfmt::encode(&t, &mut buf);
+            let header = mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: seq as u32,
+                log_time: seq,
+                publish_time: seq,
+            };
+            w.write_to_known_channel(&header, &buf).unwrap();
+        }
+        let md = BTreeMap::from([("recorder_gaps".to_string(), "0".to_string())]);
+        w.write_metadata(&mcap::records::Metadata {
+            name: "rigctl.recording".into(),
+            metadata: md,
+        })
+        .unwrap();
+        w.finish().unwrap();
+        let old = w.into_inner().into_inner();
+        let rec = Recording::from_bytes(&old, "old.mcap").unwrap();
+        assert_eq!(
+            (rec.rig.as_str(), rec.decoded::<Telemetry>().len()),
+            ("old-rig", 5)
+        );
+        assert!(rec.snapshots().is_empty() && rec.configs().is_empty());
+        assert_eq!((rec.config(), rec.config_at(3)), (None, None));
+        assert_eq!(rec.metadata["recorder_gaps"], "0");
+
+        let quiet = recording(&[Item::Telemetry(Telemetry::default())]);
+        let rec = Recording::from_bytes(&quiet, "quiet.mcap").unwrap();
+        assert!(rec.snapshots().is_empty() && rec.config().is_none());
+        assert_eq!(rec.metadata["snapshot_messages"], "0");
+    }
 
     fn skipped(a: u64, b: u64) -> Event {
         Event {

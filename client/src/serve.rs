@@ -243,7 +243,7 @@ pub fn run(rig: &RigName, a: &ServeArgs) -> Result<()> {
     let server = server
         .start_blocking()
         .map_err(|e| anyhow!("cannot serve Foxglove on {host}:{port}: {e}"))?;
-    let feed = Feed::start(rig, "rigctl-serve", stop.clone())?;
+    let feed = Feed::start(rig, "rigctl-serve", stop.clone(), false)?;
     rig_runtime::say!(
         "rigctl serve: rig {} on ws://{host}:{} for Foxglove ({}, {}){}",
         rig.as_str(),
@@ -268,7 +268,7 @@ pub fn run(rig: &RigName, a: &ServeArgs) -> Result<()> {
     let Feed {
         reader, messages, ..
     } = feed;
-    let counts = Feed::join(reader)?;
+    let counts = Feed::join(reader)?.streams;
     // What the reader drained at its stop goes out too: nothing received is held back.
     for m in messages.try_iter() {
         send(&m, &channels, &mut decimate, &mut forwarded);
