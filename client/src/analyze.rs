@@ -5,7 +5,9 @@
 //!   ramp-invariant filter, as ISO 18431-4);
 //! - `--on FILE --off FILE`, recordings of broadband excitation with the coils held on and
 //!   off: transmissibility (Welch H1, Hann, 50 % overlap), natural frequencies, half-power
-//!   damping (5.2) and σ from (5.1): the identification of chapter 5.
+//!   damping (5.2) and σ from (5.1): the identification of chapter 5;
+//! - with each, the configuration rigd ran with, as the recording holds it (rigctl record
+//!   reads it from rigd's snapshots), and its changes during the recording.
 
 use std::path::PathBuf;
 
@@ -17,6 +19,7 @@ use rig_analysis::{
 use rig_protocol::{AccelSample, SimTruth, Stage, Telemetry};
 use serde_json::{Value, json};
 
+use crate::export::NO_CONFIG;
 use crate::mcapfmt::Recording;
 
 #[derive(Debug, clap::Args, Clone)]
@@ -180,6 +183,102 @@ fn maximax_json(accel: &[AccelSample], tel: &[Telemetry], truth: &[SimTruth]) ->
     out
 }
 
+/// A configuration's values, flattened: (`section.key`, the value as TOML writes it), in
+/// key order.
+pub fn config_values(text: &str) -> Result<Vec<(String, String)>> {
+    fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, String)>) {
+        for (k, v) in t {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(t) => flatten(&key, t, out),
+                v => out.push((key, v.to_string())),
+            }
+        }
+    }
+    let table: toml::Table = text.parse().context("the recorded configuration")?;
+    let mut out = Vec::new();
+    flatten("", &table, &mut out);
+    Ok(out)
+}
+
+/// What changed from one configuration to the next: (key, before, after), a key missing on
+/// one side as None.
+fn config_changes(before: &str, after: &str) -> Vec<(String, Option<String>, Option<String>)> {
+    let map = |t: &str| -> std::collections::BTreeMap<String, String> {
+        config_values(t).unwrap_or_default().into_iter().collect()
+    };
+    let (a, b) = (map(before), map(after));
+    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+    keys.sort();
+    keys.dedup();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| (k.clone(), a.get(k).cloned(), b.get(k).cloned()))
+        .collect()
+}
+
+/// The configuration rigd ran with, as the recording holds it: the text at the start (and
+/// its values, for scripts), every change, at seconds from `t0_ns` (the first sample's
+/// time), and what kept snapshots from giving it.
+pub fn config_json(rec: &Recording, t0_ns: Option<u64>) -> Value {
+    let history = rec.config_history();
+    let unreadable: Vec<&str> = rec
+        .configs()
+        .iter()
+        .filter_map(|c| c.toml.as_ref().err().map(String::as_str))
+        .collect();
+    let snapshots = rec.snapshots().len();
+    let Some(&(_, first)) = history.first() else {
+        return json!({
+            "recorded": false,
+            "snapshots": snapshots,
+            "note": NO_CONFIG,
+            "unreadable": unreadable,
+        });
+    };
+    let offset_s = |t: u64| t0_ns.map(|t0| (t as f64 - t0 as f64) * 1e-9);
+    let changes: Vec<Value> = history
+        .windows(2)
+        .map(|w| {
+            let changed: Vec<Value> = config_changes(w[0].1, w[1].1)
+                .into_iter()
+                .map(|(key, from, to)| json!({"key": key, "from": from, "to": to}))
+                .collect();
+            json!({
+                "log_time_ns": w[1].0,
+                "offset_s": offset_s(w[1].0),
+                "changed": changed,
+                "toml": w[1].1,
+            })
+        })
+        .collect();
+    let values = first
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|t| serde_json::to_value(t).ok())
+        .unwrap_or(Value::Null);
+    json!({
+        "recorded": true,
+        "snapshots": snapshots,
+        "toml": first,
+        "values": values,
+        "changes": changes,
+        "unreadable": unreadable,
+    })
+}
+
+/// The first sample's time of a recording, ns: samples if it has them, else telemetry.
+fn first_sample_ns(accel: &[AccelSample], tel: &[Telemetry]) -> Option<u64> {
+    accel
+        .first()
+        .map(|s| s.t_ns)
+        .or_else(|| tel.first().map(|t| t.t_ns))
+}
+
 /// The analysis of one shock recording, as JSON.
 pub fn shock(path: &std::path::Path, a: &AnalyzeArgs) -> Result<Value> {
     let rec = Recording::load(path)?;
@@ -220,6 +319,7 @@ pub fn shock(path: &std::path::Path, a: &AnalyzeArgs) -> Result<Value> {
         "residual": residual_decay(&series, &tel, &truth, t_onset, t_end),
         "srs": srs_json(&series, a)?,
         "recording": rec.metadata,
+        "configuration": config_json(&rec, first_sample_ns(&accel, &tel)),
     }))
 }
 
@@ -258,6 +358,7 @@ fn identify(path: &std::path::Path, segment_s: f64) -> Result<Value> {
         "coherence_at_peak": coh,
         "resolution_hz": 1.0 / (nperseg as f64 * dt),
         "segments_overlap": 0.5,
+        "configuration": config_json(&rec, first_sample_ns(&accel, &[])),
     }))
 }
 
@@ -325,6 +426,9 @@ fn print_text(v: &Value) {
             f(&off["coherence_at_peak"])
         );
         println!("  σ = 1 − (f_off/f_on)² = {}  (5.1)", f(&v["sigma"]));
+        for (name, r) in [("coils on ", on), ("coils off", off)] {
+            print!("{}", config_brief(name, &r["configuration"]));
+        }
     }
     let s = if v.get("maximax").is_some() {
         v
@@ -374,6 +478,118 @@ fn print_text(v: &Value) {
         accel_text(&p["maximax_mps2"]),
         p["frequency_hz"].as_f64().unwrap_or(f64::NAN)
     );
+    print!("{}", config_text(&s["configuration"]));
+}
+
+/// The line of width at most this that a section's values are wrapped to.
+const CONFIG_WIDTH: usize = 100;
+
+/// The recorded configuration as text: one line per section with its `key = value`s
+/// (wrapped), then each change by key, then what kept snapshots from giving it.
+pub fn config_text(c: &Value) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let snapshots = c["snapshots"].as_u64().unwrap_or(0);
+    let Some(text) = c["toml"].as_str() else {
+        let _ = writeln!(
+            out,
+            "  configuration: {}{}",
+            c["note"].as_str().unwrap_or(NO_CONFIG),
+            match snapshots {
+                0 => String::new(),
+                n => format!("; none of its {n} snapshots gave it"),
+            }
+        );
+        return out + &unreadable_text(c);
+    };
+    let _ = writeln!(
+        out,
+        "  configuration at the start, from {snapshots} snapshots (rigctl export --config \
+         writes it):"
+    );
+    match config_values(text) {
+        Ok(values) => {
+            let mut sections: Vec<(&str, Vec<String>)> = Vec::new();
+            for (key, value) in &values {
+                let (section, name) = key.rsplit_once('.').unwrap_or(("", key));
+                let item = format!("{name} = {value}");
+                match sections.last_mut() {
+                    Some((s, items)) if *s == section => items.push(item),
+                    _ => sections.push((section, vec![item])),
+                }
+            }
+            for (section, items) in sections {
+                let mut line = format!("    [{section}]");
+                for (i, item) in items.iter().enumerate() {
+                    let sep = if i == 0 { " " } else { ", " };
+                    if line.len() + sep.len() + item.len() > CONFIG_WIDTH && i > 0 {
+                        let _ = writeln!(out, "{line},");
+                        line = format!("      {item}");
+                    } else {
+                        line = format!("{line}{sep}{item}");
+                    }
+                }
+                let _ = writeln!(out, "{line}");
+            }
+        }
+        // Not TOML this build reads: shown as recorded.
+        Err(_) => {
+            for line in text.lines() {
+                let _ = writeln!(out, "    {line}");
+            }
+        }
+    }
+    for ch in c["changes"].as_array().into_iter().flatten() {
+        let at = ch["offset_s"]
+            .as_f64()
+            .map_or(format!("log time {} ns", ch["log_time_ns"]), |t| {
+                format!("{t:.3} s")
+            });
+        let what: Vec<String> = ch["changed"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|k| {
+                let side = |v: &Value| v.as_str().unwrap_or("(none)").to_string();
+                format!(
+                    "{} {} → {}",
+                    k["key"].as_str().unwrap_or("?"),
+                    side(&k["from"]),
+                    side(&k["to"])
+                )
+            })
+            .collect();
+        let _ = writeln!(out, "  configuration changed at {at}: {}", what.join(", "));
+    }
+    out + &unreadable_text(c)
+}
+
+/// One line per recording of an identification: whether it holds its configuration.
+fn config_brief(name: &str, c: &Value) -> String {
+    let snapshots = c["snapshots"].as_u64().unwrap_or(0);
+    let what = if c["recorded"].as_bool() == Some(true) {
+        let changes = c["changes"].as_array().map_or(0, Vec::len);
+        format!(
+            "configuration recorded ({snapshots} snapshots, {changes} change{})",
+            if changes == 1 { "" } else { "s" }
+        )
+    } else {
+        NO_CONFIG.to_string()
+    };
+    format!("  {name}: {what}\n") + &unreadable_text(c)
+}
+
+/// Snapshots the configuration could not be read from, if any.
+fn unreadable_text(c: &Value) -> String {
+    match c["unreadable"].as_array().map(Vec::as_slice) {
+        Some([first, rest @ ..]) => format!(
+            "  {} configuration record{} unreadable, first: {}\n",
+            rest.len() + 1,
+            if rest.is_empty() { "" } else { "s" },
+            first.as_str().unwrap_or("?")
+        ),
+        _ => String::new(),
+    }
 }
 
 #[cfg(test)]
@@ -387,5 +603,132 @@ mod tests {
         assert_eq!(disp_text(&Value::Null), "-");
         assert_eq!(accel_text(&json!(14.981898)), "14.982 m/s² (1.528 g)");
         assert_eq!(ms_text(&json!(0.025)), "25.0 ms");
+    }
+}
+
+#[cfg(test)]
+mod config_tests {
+    use super::*;
+    use crate::record::testing::{Item, TempPath, recording, snapshot_of, temp_path};
+    use rig_control::Config;
+
+    /// 2 s at 1 kHz of a half-sine base pulse and a decaying mass, with rigd's snapshots in
+    /// it (the second after an operator's change) or without.
+    fn shock_recording(name: &str, snapshots: bool) -> TempPath {
+        let a = Config::default();
+        let mut b = Config::default();
+        b.residual.hysteresis = 0.125;
+        let mut items = Vec::new();
+        for seq in 0..2000u64 {
+            let t = seq as f64 * 1e-3;
+            let base = if (0.2..0.22).contains(&t) {
+                50.0 * (std::f64::consts::PI * (t - 0.2) / 0.02).sin()
+            } else {
+                0.0
+            };
+            let mass =
+                (-(t - 0.2).max(0.0) * 3.0).exp() * (2.0 * std::f64::consts::PI * 8.0 * t).sin();
+            items.push(Item::Accel(AccelSample {
+                seq,
+                t_ns: (seq + 1) * 1_000_000,
+                base_accel_mps2: base,
+                mass_accel_mps2: mass,
+                ..Default::default()
+            }));
+            if snapshots && seq == 100 {
+                items.push(Item::Snapshot(snapshot_of(&a, 100)));
+            }
+            if snapshots && seq == 1500 {
+                items.push(Item::Snapshot(snapshot_of(&b, 1500)));
+            }
+        }
+        let path = temp_path(name);
+        std::fs::write(&path, recording(&items)).unwrap();
+        path
+    }
+
+    fn args(file: &std::path::Path) -> AnalyzeArgs {
+        AnalyzeArgs {
+            file: Some(file.to_path_buf()),
+            on: None,
+            off: None,
+            json: true,
+            srs_zeta: 0.05,
+            srs_fmin: 2.0,
+            srs_fmax: 500.0,
+            segment: 4.0,
+        }
+    }
+
+    #[test]
+    fn analyze_shows_the_recorded_configuration_and_its_changes() {
+        let file = shock_recording("analyze-config.mcap", true);
+        let v = shock(&file, &args(&file)).unwrap();
+        let c = &v["configuration"];
+        assert_eq!(c["recorded"], true, "{c:#}");
+        assert_eq!(c["snapshots"], 2);
+        assert_eq!(c["toml"], Config::default().to_toml());
+        assert_eq!(
+            c["values"]["residual"]["hysteresis"],
+            Config::default().residual.hysteresis
+        );
+        let change = &c["changes"][0];
+        // At the snapshot's last sample, 1.5 s after the first sample.
+        assert!(
+            (change["offset_s"].as_f64().unwrap() - 1.499).abs() < 1e-9,
+            "{change:#}"
+        );
+        assert_eq!(
+            change["changed"],
+            json!([{"key": "residual.hysteresis",
+                "from": Config::default().residual.hysteresis.to_string(), "to": "0.125"}])
+        );
+        assert!(v["recording"].get("toml").is_none());
+        let text = config_text(c);
+        assert!(text.contains("configuration at the start"), "{text}");
+        assert!(text.contains("    [residual] "), "{text}");
+        let h = Config::default().residual.hysteresis;
+        assert!(text.contains(&format!("hysteresis = {h}")), "{text}");
+        assert!(
+            text.contains(&format!(
+                "configuration changed at 1.499 s: residual.hysteresis {h} → 0.125"
+            )),
+            "{text}"
+        );
+        assert!(
+            text.lines().all(|l| l.chars().count() <= CONFIG_WIDTH + 20),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn analyze_of_a_recording_without_configuration_says_so() {
+        let file = shock_recording("analyze-none.mcap", false);
+        let v = shock(&file, &args(&file)).unwrap();
+        let c = &v["configuration"];
+        assert_eq!(
+            (&c["recorded"], &c["snapshots"], &c["note"]),
+            (&json!(false), &json!(0), &json!(NO_CONFIG))
+        );
+        assert_eq!(config_text(c), format!("  configuration: {NO_CONFIG}\n"));
+        assert!(v["samples"].as_u64().unwrap() == 2000);
+    }
+
+    #[test]
+    fn configuration_values_flatten_by_section() {
+        let v = config_values("a = 1\n[s]\nx = \"y\"\n[s.t]\nz = [1, 2]\n").unwrap();
+        let v: Vec<(&str, &str)> = v.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+        assert_eq!(v, [("a", "1"), ("s.t.z", "[1, 2]"), ("s.x", "\"y\"")]);
+        assert_eq!(
+            config_changes("[s]\nx = 1\ny = 2\n", "[s]\nx = 1\ny = 3\nw = 4\n"),
+            [
+                ("s.w".to_string(), None, Some("4".to_string())),
+                (
+                    "s.y".to_string(),
+                    Some("2".to_string()),
+                    Some("3".to_string())
+                )
+            ]
+        );
     }
 }

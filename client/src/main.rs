@@ -72,7 +72,9 @@ enum Cmd {
     /// manual runs leave in /dev/shm and /tmp/iceoryx2). Refuses while any process of the
     /// rig is alive.
     Clean {},
-    /// Record samples, telemetry, coil commands, events (and simulator truth) to MCAP.
+    /// Record samples, telemetry, coil commands, events, status (and simulator truth) to
+    /// MCAP, with rigd's snapshots and, in the file's metadata, rigd's effective
+    /// configuration (`rigctl export --config` writes it back out).
     Record {
         #[command(flatten)]
         opts: record::RecordArgs,
@@ -87,13 +89,9 @@ enum Cmd {
     /// mismatch). A fresh rigd with the same configuration gives the same commands, bit for
     /// bit; one with another configuration shows what it would have done on this data.
     Replay(replay::ReplayArgs),
-    /// Export an MCAP recording to CSV files (one per stream).
-    Export {
-        file: PathBuf,
-        /// Directory for the CSV files.
-        #[arg(long, value_name = "DIR")]
-        csv: PathBuf,
-    },
+    /// Export an MCAP recording: CSV files (one per stream) with --csv, rigd's recorded
+    /// configuration (a TOML file for `rigd --config`) with --config.
+    Export(export::ExportArgs),
     /// Plot a recording: time history with the coil state shaded, phase plane, energy.
     Plot {
         file: PathBuf,
@@ -244,7 +242,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Cmd::Export { file, csv } => export::run(&file, &csv),
+        Cmd::Export(a) => export::run(&a),
         Cmd::Plot { file, out } => plot::run(&file, &out),
         Cmd::Analyze(a) => analyze::run(&a),
         Cmd::Doctor {

@@ -920,6 +920,7 @@ pub(crate) mod testing {
 
     /// What a test recording holds, in file order.
     pub enum Item {
+        Accel(AccelSample),
         Telemetry(Telemetry),
         Snapshot(Vec<u8>),
     }
@@ -935,6 +936,10 @@ pub(crate) mod testing {
         };
         for item in items {
             match item {
+                Item::Accel(s) => {
+                    counts.streams[0].seq(s.seq);
+                    sink.message(&Msg::of(0, s, s.t_ns)).unwrap();
+                }
                 Item::Telemetry(t) => {
                     counts.streams[2].seq(t.seq);
                     sink.message(&Msg::of(2, t, t.t_ns)).unwrap();
@@ -952,6 +957,37 @@ pub(crate) mod testing {
         write_metadata(&mut sink, &rig, 1.0, &counts, &[]).unwrap();
         sink.w.finish().unwrap();
         sink.w.into_inner().into_inner()
+    }
+
+    /// A path of its own under the temporary directory, removed (file or directory) when it
+    /// goes out of scope.
+    pub struct TempPath(std::path::PathBuf);
+
+    impl std::ops::Deref for TempPath {
+        type Target = std::path::Path;
+        fn deref(&self) -> &std::path::Path {
+            &self.0
+        }
+    }
+
+    impl AsRef<std::path::Path> for TempPath {
+        fn as_ref(&self) -> &std::path::Path {
+            &self.0
+        }
+    }
+
+    impl Drop for TempPath {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(&self.0);
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    pub fn temp_path(name: &str) -> TempPath {
+        let name = format!("rigctl-test-{}-{name}", std::process::id());
+        let path = TempPath(std::env::temp_dir().join(name));
+        let _ = std::fs::remove_file(&*path);
+        path
     }
 }
 
