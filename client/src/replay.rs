@@ -28,14 +28,16 @@ use iceoryx2::prelude::*;
 use rig_protocol::service::ACCEL_BUFFER;
 use rig_protocol::{
     AccelSample, CoilCommand, CoilState, CommandReason, ControlOp, Event, EventKind, RigName,
-    RigStatus, Stage,
+    RigStatus, SeedFrame, SnapshotFrame, Stage, read_text, sample_flags,
 };
-use rig_runtime::lifecycle::{listener, node, notifier, subscriber};
+use rig_control::config::{Config, RuntimeKey, differing_keys};
+use rig_control::snapshot::{self, Snapshot};
+use rig_runtime::lifecycle::{self, listener, node, notifier, subscriber};
 use rig_runtime::{RigNode, WaitMode, create_source_publisher, mono_ns, open_topic, wait};
 use serde_json::{Value, json};
 
 use crate::ctl::Ctl;
-use crate::mcapfmt::Recording;
+use crate::mcapfmt::{Recording, SnapshotMessage};
 
 #[derive(Debug, clap::Args, Clone)]
 pub struct ReplayArgs {
@@ -378,37 +380,217 @@ fn switching_json(s: &Switching) -> Value {
     json!({"switches": s.switches, "on_fraction": s.on_fraction, "shocks": s.shocks})
 }
 
+/// Where a replay starts: the first sample replayed and the snapshot rigd is seeded with
+/// (none: a cold start, the recording began with its source session).
+struct Start {
+    first: usize,
+    seed: Option<(Snapshot, Vec<u8>)>,
+}
+
+/// The start of a replay: from `--from` (seconds after the first sample) or the
+/// recording's beginning, the last snapshot at or before it whose next sample is in the
+/// recording; a recording that began with its source session (its first sample is a new
+/// session's) replays from a cold start instead when not asked for a later point.
+fn start_of(
+    samples: &[AccelSample],
+    snapshots: &[SnapshotMessage],
+    from_s: Option<f64>,
+) -> Result<Start> {
+    let first = &samples[0];
+    let session_start = first.flags & sample_flags::NEW_SESSION != 0;
+    if from_s.is_none_or(|f| f <= 0.0) && session_start {
+        return Ok(Start {
+            first: 0,
+            seed: None,
+        });
+    }
+    let decoded: Vec<(Snapshot, &[u8])> = snapshots
+        .iter()
+        .filter_map(|m| match snapshot::decode(&m.bytes) {
+            Ok(s) => Some((s, m.bytes.as_slice())),
+            Err(e) => {
+                rig_runtime::say!("rigctl replay: a recorded snapshot is unreadable: {e}");
+                None
+            }
+        })
+        // The sample after the snapshot's state must be in the recording.
+        .filter(|(s, _)| s.header.last_seq + 1 >= first.seq)
+        .filter(|(s, _)| samples.last().is_some_and(|l| l.seq > s.header.last_seq))
+        .collect();
+    let chosen = match from_s {
+        Some(f) => {
+            let at = first.t_ns.saturating_add((f.max(0.0) * 1e9) as u64);
+            decoded.into_iter().rfind(|(s, _)| s.header.last_t_ns <= at)
+        }
+        None => decoded.into_iter().next(),
+    };
+    let Some((snap, bytes)) = chosen else {
+        if session_start {
+            bail!(
+                "no snapshot of rigd at or before --from {} s in the recording: it began \
+                 with its source session, so a replay without --from starts at its beginning",
+                from_s.unwrap_or(0.0)
+            );
+        }
+        bail!(
+            "no snapshot of rigd {} in the recording to start from (recorded by an older \
+             rigctl, or no rigd ran); it began inside a source session (seq {}), where a \
+             fresh rigd would measure its offsets on other samples than the recorded one did",
+            from_s.map_or("at its beginning".into(), |f| format!("at or before {f} s")),
+            first.seq
+        );
+    };
+    let first = samples.partition_point(|s| s.seq <= snap.header.last_seq);
+    Ok(Start {
+        first,
+        seed: Some((snap, bytes.to_vec())),
+    })
+}
+
+/// The configuration of the rigd on `rig`, from a snapshot it publishes on request.
+fn running_config(rig: &RigName, ctl: &mut Ctl) -> Result<String> {
+    let node = node(rig, "rigctl-replay-config")?;
+    let sub = subscriber::<SnapshotFrame>(&node, 4, None)?;
+    let asked = mono_ns();
+    ctl.op(ControlOp::Snapshot)
+        .context("cannot ask rigd for a snapshot (its configuration)")?;
+    let t0 = Instant::now();
+    while t0.elapsed() < ANSWER_TIMEOUT {
+        while let Ok(Some(f)) = sub.receive() {
+            if f.mono_ns >= asked {
+                let s = snapshot::decode(SnapshotFrame::payload(&f))
+                    .context("rigd's own snapshot")?;
+                return Ok(s.config_toml);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    bail!("rigd published no snapshot within {ANSWER_TIMEOUT:?} of the request")
+}
+
+/// Sets the running rigd's run-time parameters that differ to the recorded values; fails
+/// naming the others.
+fn use_recorded(ctl: &mut Ctl, recorded: &str, differs: &[String], file: &str) -> Result<()> {
+    let rec = Config::from_toml(recorded).context("the recorded configuration")?;
+    let fixed: Vec<&str> = differs
+        .iter()
+        .map(String::as_str)
+        .filter(|k| RuntimeKey::find(k).is_none())
+        .collect();
+    if !fixed.is_empty() {
+        bail!(
+            "{} differ(s) from the recording and is not a run-time parameter: start rigd \
+             with the recorded configuration (`rigctl export {file} --config recorded.toml`, \
+             then `rigd --config recorded.toml`)",
+            fixed.join(", ")
+        );
+    }
+    for k in differs {
+        let v = rec.get(k)?;
+        ctl.set(k, v)
+            .with_context(|| format!("cannot set {k} = {v} on rigd"))?;
+        rig_runtime::say!("rigctl replay: {k} = {v} (the recorded value)");
+    }
+    Ok(())
+}
+
+/// Offers `bytes` on `<rig>/seed` and asks rigd to carry on from it.
+fn seed(rig: &RigName, ctl: &mut Ctl, bytes: &[u8]) -> Result<String> {
+    let node = node(rig, "rigctl-replay-seed")?;
+    let publisher = lifecycle::publisher::<SeedFrame>(&node)?;
+    let frame = SnapshotFrame::of(bytes, mono_ns())
+        .with_context(|| format!("the snapshot ({} bytes) does not fit a frame", bytes.len()))?;
+    publisher
+        .send_copy(SeedFrame { frame })
+        .map_err(|e| anyhow!("cannot offer the seed: {e:?}"))?;
+    let r = ctl.op(ControlOp::Seed).context("rigd refused the seed")?;
+    Ok(read_text(&r.message))
+}
+
 pub fn run(rig: &RigName, a: &ReplayArgs) -> Result<bool> {
     let recording = Recording::load(&a.file)?;
-    let samples = recording.decoded::<AccelSample>();
-    if samples.is_empty() {
+    let all = recording.decoded::<AccelSample>();
+    if all.is_empty() {
         bail!(
             "{} has no {}/accel samples to replay",
             a.file.display(),
             recording.rig
         );
     }
-    let recorded = answers(&recording.decoded::<CoilCommand>());
+    let file = a.file.display().to_string();
+    let start = start_of(&all, recording.snapshots(), a.from)?;
+    let samples = &all[start.first..];
+    if samples.is_empty() {
+        bail!("no recorded sample after the snapshot to start from");
+    }
+    let from_seq = samples[0].seq;
+    let recorded: BTreeMap<u64, Answer> = answers(&recording.decoded::<CoilCommand>())
+        .into_iter()
+        .filter(|(seq, _)| *seq >= from_seq)
+        .collect();
     let events = recording.decoded::<Event>();
     let stops = recorded_stops(&events);
     let skips = recorded_skips(&events);
     let skipped: u64 = samples.iter().filter(|s| in_ranges(&skips, s.seq)).count() as u64;
     let mut ctl = Ctl::connect(rig)?;
-    let before = ctl.op(ControlOp::GetStatus)?.status;
-    if before.samples > 0 {
+    // The configuration the recorded decisions were made with, against the running rigd's.
+    let recorded_config = match &start.seed {
+        Some((s, _)) => Some(s.config_toml.clone()),
+        None => recording.config_at(samples[0].t_ns).map(str::to_owned),
+    };
+    let mut differs = Vec::new();
+    if let Some(rc) = &recorded_config {
+        differs = differing_keys(rc, &running_config(rig, &mut ctl)?);
+        if a.use_recorded_config && !differs.is_empty() {
+            use_recorded(&mut ctl, rc, &differs, &file)?;
+            let left = differing_keys(rc, &running_config(rig, &mut ctl)?);
+            if !left.is_empty() {
+                bail!("rigd's configuration still differs in {}", left.join(", "));
+            }
+        } else if !differs.is_empty() {
+            rig_runtime::say!(
+                "rigctl replay: rigd's configuration differs from the recorded one in {} \
+                 (--use-recorded-config replays with the recorded one)",
+                differs.join(", ")
+            );
+        }
+    } else {
         rig_runtime::say!(
-            "rigctl replay: rigd on rig {rig} has already seen {} samples: a fresh rigd gives \
-             the recorded decisions (its offsets and estimates start from the recording's)",
-            before.samples
+            "rigctl replay: the recording does not say how rigd was configured (recorded by \
+             an older rigctl): mismatches may be a configuration's"
         );
     }
+    let seeded = match &start.seed {
+        Some((snap, bytes)) => {
+            let msg = seed(rig, &mut ctl, bytes)?;
+            rig_runtime::say!("rigctl replay: {msg}");
+            Some(json!({
+                "seq": snap.header.last_seq,
+                "t_s": snap.header.last_t_ns as f64 * 1e-9,
+                "stage": snap.header.stage.as_str(),
+                "reason": snap.header.reason.as_str(),
+            }))
+        }
+        None => {
+            let before = ctl.op(ControlOp::GetStatus)?.status;
+            if before.samples > 0 {
+                rig_runtime::say!(
+                    "rigctl replay: rigd on rig {rig} has already seen {} samples: a fresh \
+                     rigd gives the recorded decisions (its offsets and estimates start \
+                     from the recording's)",
+                    before.samples
+                );
+            }
+            None
+        }
+    };
     let stop = Arc::new(AtomicBool::new(false));
     {
         let s = stop.clone();
         let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
     }
     let started = Instant::now();
-    let replayed = answers(&drive(rig, &samples, &stops, &skips, &stop)?);
+    let replayed = answers(&drive(rig, samples, &stops, &skips, &stop)?);
     let elapsed = started.elapsed().as_secs_f64();
     let after: RigStatus = ctl.op(ControlOp::GetStatus)?.status;
     let recorded_status = recording.decoded::<RigStatus>().last().copied();
@@ -421,8 +603,11 @@ pub fn run(rig: &RigName, a: &ReplayArgs) -> Result<bool> {
         .map_or(0, |l| l.seq.saturating_sub(samples[0].seq) + 1)
         - samples.len() as u64;
     let report = json!({
-        "file": a.file.display().to_string(),
+        "file": file,
         "rig": rig.as_str(),
+        "seeded": seeded,
+        "config_differs": differs,
+        "config": if a.use_recorded_config { "recorded" } else { "rigd's" },
         "samples": samples.len(),
         "recording_gaps": lost,
         "sample_stops": stops.len(),
@@ -471,9 +656,31 @@ fn report_text(r: &Value) -> String {
             m["replayed"]["reason"].as_str().unwrap_or("?"),
         ),
     };
+    let seeded = match &r["seeded"] {
+        Value::Null => "from a cold start (the recording began with its source session)\n".into(),
+        s => format!(
+            "seeded with the recorded snapshot at seq {} ({:.3} s, stage {}), replayed from \
+             the sample after it\n",
+            s["seq"],
+            s["t_s"].as_f64().unwrap_or(0.0),
+            s["stage"].as_str().unwrap_or("?")
+        ),
+    };
+    let config = match r["config_differs"].as_array() {
+        Some(k) if !k.is_empty() => format!(
+            "configuration: {} differ(s) from the recorded one: {} ({} used)\n",
+            k.len(),
+            k.iter()
+                .filter_map(Value::as_str)
+                .collect::<Vec<_>>()
+                .join(", "),
+            r["config"].as_str().unwrap_or("?")
+        ),
+        _ => "configuration: the recorded one\n".into(),
+    };
     format!(
-        "replayed {} samples of {} in {:.2} s ({} recorded gap(s), {} sample stop(s) and {} \
-         skipped sample(s) reproduced)\n\
+        "{seeded}{config}replayed {} samples of {} in {:.2} s ({} recorded gap(s), {} sample \
+         stop(s) and {} skipped sample(s) reproduced)\n\
          compared {}: {} mismatch(es), {} answered in one run only\n{first}\
          recorded: {}\nreplayed: {}\nζ_eq live: recorded {}, replayed {}\n",
         r["samples"],
