@@ -25,13 +25,13 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use rig_control::config::{Config, RuntimeKey, differing_keys, shapes_decisions};
+use rig_control::snapshot::{self, Snapshot};
 use rig_protocol::service::ACCEL_BUFFER;
 use rig_protocol::{
     AccelSample, CoilCommand, CoilState, CommandReason, ControlOp, Event, EventKind, RigName,
     RigStatus, SeedFrame, SnapshotFrame, Stage, read_text, sample_flags,
 };
-use rig_control::config::{Config, RuntimeKey, differing_keys};
-use rig_control::snapshot::{self, Snapshot};
 use rig_runtime::lifecycle::{self, listener, node, notifier, subscriber};
 use rig_runtime::{RigNode, WaitMode, create_source_publisher, mono_ns, open_topic, wait};
 use serde_json::{Value, json};
@@ -458,8 +458,8 @@ fn running_config(rig: &RigName, ctl: &mut Ctl) -> Result<String> {
     while t0.elapsed() < ANSWER_TIMEOUT {
         while let Ok(Some(f)) = sub.receive() {
             if f.mono_ns >= asked {
-                let s = snapshot::decode(SnapshotFrame::payload(&f))
-                    .context("rigd's own snapshot")?;
+                let s =
+                    snapshot::decode(SnapshotFrame::payload(&f)).context("rigd's own snapshot")?;
                 return Ok(s.config_toml);
             }
         }
@@ -538,12 +538,19 @@ pub fn run(rig: &RigName, a: &ReplayArgs) -> Result<bool> {
         Some((s, _)) => Some(s.config_toml.clone()),
         None => recording.config_at(samples[0].t_ns).map(str::to_owned),
     };
-    let mut differs = Vec::new();
+    // Keys that act only at start-up or on the process (`control.start_armed`, `timing.*`)
+    // are listed apart: the decisions do not depend on them.
+    let (mut differs, mut start_only) = (Vec::new(), Vec::new());
     if let Some(rc) = &recorded_config {
-        differs = differing_keys(rc, &running_config(rig, &mut ctl)?);
+        (differs, start_only) = differing_keys(rc, &running_config(rig, &mut ctl)?)
+            .into_iter()
+            .partition(|k| shapes_decisions(k));
         if a.use_recorded_config && !differs.is_empty() {
             use_recorded(&mut ctl, rc, &differs, &file)?;
-            let left = differing_keys(rc, &running_config(rig, &mut ctl)?);
+            let left: Vec<String> = differing_keys(rc, &running_config(rig, &mut ctl)?)
+                .into_iter()
+                .filter(|k| shapes_decisions(k))
+                .collect();
             if !left.is_empty() {
                 bail!("rigd's configuration still differs in {}", left.join(", "));
             }
@@ -607,6 +614,7 @@ pub fn run(rig: &RigName, a: &ReplayArgs) -> Result<bool> {
         "rig": rig.as_str(),
         "seeded": seeded,
         "config_differs": differs,
+        "config_differs_start_only": start_only,
         "config": if a.use_recorded_config { "recorded" } else { "rigd's" },
         "samples": samples.len(),
         "recording_gaps": lost,
@@ -677,6 +685,16 @@ fn report_text(r: &Value) -> String {
             r["config"].as_str().unwrap_or("?")
         ),
         _ => "configuration: the recorded one\n".into(),
+    };
+    let config = match r["config_differs_start_only"].as_array() {
+        Some(k) if !k.is_empty() => format!(
+            "{config}  (also differ, acting only at start-up: {})\n",
+            k.iter()
+                .filter_map(Value::as_str)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        _ => config,
     };
     format!(
         "{seeded}{config}replayed {} samples of {} in {:.2} s ({} recorded gap(s), {} sample \

@@ -588,6 +588,10 @@ impl RtTask {
             return Err("samples are arriving (a source is running)");
         }
         self.restore(&snap.state, reconfigure);
+        // The seed replaces what the state directory offered for the first sample.
+        if let Some((found, _)) = self.resume.take() {
+            self.judged.get_or_insert(found);
+        }
         let h = &snap.header;
         self.pipe.state_event(
             &mut self.out,

@@ -183,7 +183,10 @@ pub fn fits(snap: &Snapshot, config_toml: &str) -> Result<Vec<String>, String> {
     if fixed.is_empty() {
         Ok(keys)
     } else {
-        Err(format!("made by another configuration ({})", fixed.join(", ")))
+        Err(format!(
+            "made by another configuration ({})",
+            fixed.join(", ")
+        ))
     }
 }
 

@@ -110,3 +110,132 @@ fn a_recorded_real_time_run_replays_bit_for_bit_and_a_changed_threshold_shows() 
     assert_ne!(m["recorded"]["state"], m["replayed"]["state"], "{r:#}");
     assert_eq!(m["recorded"]["reason"], "law", "{r:#}");
 }
+
+/// Starts `rigctl record` into `file` once `rigd`'s status says `stage` (polled), for the
+/// rest of the run; returns its index.
+fn record_from(rig: &mut Rig, file: &str, stage: Option<&str>) -> usize {
+    if let Some(want) = stage {
+        let t0 = std::time::Instant::now();
+        while rig.status_json()["stage"].as_str() != Some(want) {
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "rigd never reached stage {want}: {}",
+                rig.logs()
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    rig.start_recorder(file, &[])
+}
+
+/// Replays `file` into a fresh rigd on `rig` (`set`: a parameter changed first; `extra`:
+/// replay options); the exit status and the JSON report.
+fn replay_into(rig: &mut Rig, file: &str, set: Option<&str>, extra: &[&str]) -> (bool, Value) {
+    let d = rig.rigd(&["--state-dir", "none"]);
+    assert!(rig.rigctl(&["arm"]).status.success());
+    if let Some(a) = set {
+        let out = rig.rigctl(&["set", a]);
+        assert!(out.status.success(), "{}", text(&out).1);
+    }
+    let mut args = vec!["replay", file, "--check", "--json"];
+    args.extend_from_slice(extra);
+    let out = rig.rigctl(&args);
+    rig.proc(d).signal(libc::SIGTERM);
+    rig.wait(d, Duration::from_secs(10));
+    let (stdout, stderr) = text(&out);
+    eprintln!("{stderr}");
+    let report: Value =
+        serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("{e}: {stdout}\n{stderr}"));
+    (out.status.success(), report)
+}
+
+#[test]
+fn recordings_begun_at_any_point_of_a_session_replay_bit_for_bit_from_their_snapshots() {
+    let mut rig = Rig::new("replaymid");
+    rig.rigd(&["--arm"]);
+    // Lock-step paced at 0.15 of real time, so that the recorders start where they are
+    // meant to: in the auto-zero, inside the shock stage (a 0.1 s half-sine of 2 g is 0.67 s
+    // of wall clock), inside the residual decay. The shock at 0.25 s, 10
+    // samples lost at 1.5 s, a 200 ms silence of the source at 2.0 s (rigd's sample timeout
+    // fires).
+    let p = rig.plant(&[
+        "--lockstep",
+        "--speed",
+        "0.15",
+        "--pulse",
+        "half-sine",
+        "--tau",
+        "0.1",
+        "--amplitude",
+        "20",
+        "--onset",
+        "0.25",
+        "--duration",
+        "3.5",
+        "--noise",
+        "0.004",
+        "--fault",
+        "drop@1.5+0.001",
+        "--fault",
+        "stall@2.0+0.2",
+        "--json",
+    ]);
+    let early = record_from(&mut rig, "early.mcap", Some("armed"));
+    let shock = record_from(&mut rig, "shock.mcap", Some("shock"));
+    let residual = record_from(&mut rig, "residual.mcap", Some("residual"));
+    assert!(
+        rig.wait(p, Duration::from_secs(120)).success(),
+        "{}",
+        rig.logs()
+    );
+    for r in [early, shock, residual] {
+        rig.proc(r).signal(libc::SIGINT);
+        assert!(rig.wait(r, Duration::from_secs(30)).success());
+    }
+    rig.proc(0).signal(libc::SIGTERM);
+    rig.wait(0, Duration::from_secs(10));
+
+    for (file, stage) in [
+        ("early.mcap", ["idle", "armed"]),
+        ("shock.mcap", ["shock", "shock"]),
+        ("residual.mcap", ["residual", "residual"]),
+    ] {
+        let path = rig.path(file);
+        let (ok, r) = replay_into(&mut rig, path.to_str().unwrap(), None, &[]);
+        eprintln!("{file}: {r:#}");
+        assert!(ok, "{file}: {r:#}");
+        let seeded = r["seeded"]["stage"].as_str().unwrap_or("cold");
+        assert!(stage.contains(&seeded), "{file}: seeded in {seeded}: {r:#}");
+        assert_eq!(r["mismatches"], 0, "{file}: {r:#}");
+        assert_eq!(r["unanswered"], 0, "{file}: {r:#}");
+        assert!(r["compared"].as_u64().unwrap() > 20_000, "{file}: {r:#}");
+        assert!(r["sample_stops"].as_u64().unwrap() >= 1, "{file}: {r:#}");
+        assert!(r["recording_gaps"].as_u64().unwrap() >= 10, "{file}: {r:#}");
+    }
+
+    // From halfway through: the last snapshot before it.
+    let early = rig.path("early.mcap");
+    let early = early.to_str().unwrap();
+    let (ok, r) = replay_into(&mut rig, early, None, &["--from", "1.7"]);
+    eprintln!("--from 1.7: {r:#}");
+    assert!(ok, "{r:#}");
+    assert_eq!(r["mismatches"], 0, "{r:#}");
+    let t = r["seeded"]["t_s"].as_f64().unwrap();
+    assert!((1.5..=1.8).contains(&t), "{r:#}");
+
+    // Another hysteresis: the key is named, and the recorded one replays exactly.
+    let (ok, r) = replay_into(&mut rig, early, Some("residual.hysteresis=0.2"), &[]);
+    assert!(!ok && r["mismatches"].as_u64().unwrap() > 0, "{r:#}");
+    assert_eq!(
+        r["config_differs"],
+        serde_json::json!(["residual.hysteresis"])
+    );
+    let (ok, r) = replay_into(
+        &mut rig,
+        early,
+        Some("residual.hysteresis=0.2"),
+        &["--use-recorded-config"],
+    );
+    assert!(ok, "{r:#}");
+    assert_eq!(r["mismatches"], 0, "{r:#}");
+}
