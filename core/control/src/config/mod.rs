@@ -128,8 +128,9 @@ pub fn validate_calibrations(mass: &Calibration, base: &Calibration) -> Result<(
 /// or on the process around the pipeline (`timing.*` but the rate) do not: a snapshot made
 /// under other values of them carries on unchanged.
 pub fn shapes_decisions(key: &str) -> bool {
-    !matches!(key, "control.start_armed" | "control.mode")
-        && !(key.starts_with("timing.") && key != "timing.rate_hz")
+    let start_only = matches!(key, "control.start_armed" | "control.mode");
+    let process = key.starts_with("timing.") && key != "timing.rate_hz";
+    !(start_only || process)
 }
 
 /// The dotted keys whose values differ between two configuration texts (missing on one
@@ -176,6 +177,21 @@ pub fn differing_keys(a: &str, b: &str) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn differing_keys_name_each_changed_dotted_key_and_only_those() {
+        let a = Config::default();
+        let mut b = a.clone();
+        b.residual.hysteresis *= 2.0;
+        b.control.start_armed = !b.control.start_armed;
+        let keys = differing_keys(&a.to_toml(), &b.to_toml());
+        assert_eq!(keys, ["control.start_armed", "residual.hysteresis"]);
+        assert!(differing_keys(&a.to_toml(), &a.to_toml()).is_empty());
+        assert!(!shapes_decisions("control.start_armed") && !shapes_decisions("timing.cpu"));
+        assert!(shapes_decisions("timing.rate_hz") && shapes_decisions("residual.hysteresis"));
+        // A key only one side has counts.
+        assert_eq!(differing_keys("[x]\na = 1\n", ""), ["x.a"]);
+    }
     use rig_protocol::{CoilState, Mode};
 
     #[test]
