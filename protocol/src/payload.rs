@@ -1004,6 +1004,29 @@ mod tests {
     }
 
     #[test]
+    fn snapshot_frames_layout() {
+        assert_eq!(size_of::<SnapshotFrame>(), 32_784);
+        assert_eq!(align_of::<SnapshotFrame>(), 8);
+        assert_eq!(offset_of!(SnapshotFrame, mono_ns), 0);
+        assert_eq!(offset_of!(SnapshotFrame, len), 8);
+        assert_eq!(offset_of!(SnapshotFrame, version), 12);
+        assert_eq!(offset_of!(SnapshotFrame, bytes), 16);
+        assert_eq!(size_of::<SeedFrame>(), 32_784);
+        assert_eq!(align_of::<SeedFrame>(), 8);
+        assert_eq!(offset_of!(SeedFrame, frame), 0);
+    }
+
+    #[test]
+    fn a_snapshot_frame_holds_what_fits_and_clamps_a_foreign_length() {
+        let f = SnapshotFrame::of(b"RIGSNAP", 7).unwrap();
+        assert_eq!((f.mono_ns, f.len, f.version), (7, 7, PROTOCOL_VERSION));
+        assert_eq!(f.payload(), b"RIGSNAP");
+        assert!(SnapshotFrame::of(&[0; SNAPSHOT_FRAME_BYTES + 1], 0).is_none());
+        let foreign = SnapshotFrame { len: u32::MAX, ..f };
+        assert_eq!(foreign.payload().len(), SNAPSHOT_FRAME_BYTES);
+    }
+
+    #[test]
     fn text_round_trip_truncates_on_char_boundary() {
         let mut buf = [0u8; 5];
         write_text(&mut buf, "abcé!"); // é is 2 bytes: only "abc" + é fits in 5

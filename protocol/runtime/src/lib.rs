@@ -89,6 +89,8 @@ mod payload_names {
                 (ControlResponse::type_name(), size_of::<ControlResponse>()),
                 (SimTruth::type_name(), size_of::<SimTruth>()),
                 (DaqStatus::type_name(), size_of::<DaqStatus>()),
+                (SnapshotFrame::type_name(), size_of::<SnapshotFrame>()),
+                (SeedFrame::type_name(), size_of::<SeedFrame>()),
             ]
         };
         for (name, size) in cases {
