@@ -151,11 +151,16 @@ impl Conditioner {
             z.sum_sq_base,
             z.sum_sq_mass,
         ];
-        if sums.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            Err("an offset")
+        if !sums.iter().all(|v| v.is_finite()) {
+            return Err("an offset");
         }
+        // Counted per sample (`+= 1`): a run's counts, not ones at the brink of overflow.
+        if !crate::snapshot::counts(&[z.n, self.rejected])
+            || !crate::snapshot::small_counts(&[z.retries, self.invalid_run])
+        {
+            return Err("a sample count");
+        }
+        Ok(())
     }
 
     pub fn new(c: &ConditioningConfig) -> Self {

@@ -141,6 +141,10 @@ impl Delay {
     /// length at the fastest rate.
     pub fn check(&self) -> Result<(), &'static str> {
         self.line.check()?;
+        // Each measurement adds one (the ring's index).
+        if !crate::snapshot::counts(&[self.n_delays as u64]) {
+            return Err("the measurement count");
+        }
         let ok = |d: f64| d.is_finite() && (0.0..=1.0).contains(&d);
         if !self.delays.iter().all(|&d| ok(d)) || !ok(self.measured_s) {
             return Err("a measured delay");

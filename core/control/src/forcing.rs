@@ -117,6 +117,16 @@ pub struct BaseWatch {
 }
 
 impl BaseWatch {
+    /// A decoded state's half-period count is one a run reaches (each half period adds one).
+    pub fn check(&self) -> Result<(), &'static str> {
+        if !crate::snapshot::counts(&[self.n_halves as u64])
+            || !crate::snapshot::small_counts(&[self.lobes])
+        {
+            return Err("a half-period count");
+        }
+        Ok(())
+    }
+
     /// For samples `dt` apart: the rig's band up to `cutoff_hz`, the base channel's noise
     /// `noise_mps2` rms (unfiltered), and quiet after `quiet_after_s` without forcing.
     pub fn new(dt: f64, cutoff_hz: f64, noise_mps2: f64, quiet_after_s: f64) -> Self {
@@ -346,6 +356,14 @@ pub struct StrongLobes {
 pub const SUSTAINED_LOBES: u32 = 5;
 
 impl StrongLobes {
+    /// A decoded state's lobe counts are ones a pulse reaches (each strong lobe adds one).
+    pub fn check(&self) -> Result<(), &'static str> {
+        if !crate::snapshot::small_counts(&[self.seen, self.strong]) {
+            return Err("a lobe count");
+        }
+        Ok(())
+    }
+
     /// Counting starts now (a shock's onset).
     pub fn start(w: &BaseWatch) -> Self {
         Self {

@@ -127,6 +127,27 @@ pub struct ChannelWatch {
 }
 
 impl ChannelWatch {
+    /// A decoded state's channel watch: its counts are ones a run reaches (each sample adds
+    /// one; `clip_bound + 1` is compared with a run), the Δ² history at most 2 (the next
+    /// sample adds one to it).
+    pub fn check(&self) -> Result<(), &'static str> {
+        let c = [
+            self.clip_bound,
+            self.clip_run,
+            self.episode_total,
+            self.episode_longest,
+            self.off_rail,
+            self.block,
+            self.n,
+            self.noisy_n,
+            self.noisy_exceed,
+        ];
+        if !crate::snapshot::small_counts(&c) || self.history > 2 {
+            return Err("a sensor check's count");
+        }
+        Ok(())
+    }
+
     /// For the channel's calibration, the clip bound and the block, in samples.
     pub fn new(cal: &Calibration, clip_bound: u32, block: u32) -> Self {
         let mut w = Self {

@@ -79,6 +79,10 @@ impl Splitter {
         if self.len > self.max_len || self.max_len > 10_000_000 {
             return Err("the decay under way");
         }
+        // Each switch of the residual run adds one.
+        if !crate::snapshot::small_counts(&[self.switches]) {
+            return Err("the switch count");
+        }
         Ok(())
     }
 

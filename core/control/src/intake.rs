@@ -54,6 +54,21 @@ pub struct Intake {
 }
 
 impl Intake {
+    /// A decoded state's sample counts are ones a run reaches (each sample adds to them).
+    pub fn check(&self) -> Result<(), &'static str> {
+        let c = [
+            self.samples,
+            self.lost,
+            self.pending_skipped,
+            self.skipped,
+            self.gap_lost,
+        ];
+        if !crate::snapshot::counts(&c) {
+            return Err("a sample count");
+        }
+        Ok(())
+    }
+
     /// For the configured sample period.
     pub fn new(period_ns: u64) -> Self {
         Self {

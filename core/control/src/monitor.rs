@@ -80,6 +80,17 @@ pub struct Monitor {
 }
 
 impl Monitor {
+    /// A decoded state's counts are ones a run reaches: each switch adds one to
+    /// `n_switches` (the ring's index), each growing half cycle one to `growing`.
+    pub fn check(&self) -> Result<(), &'static str> {
+        if !crate::snapshot::counts(&[self.n_switches as u64])
+            || !crate::snapshot::small_counts(&[self.growing])
+        {
+            return Err("a switch count");
+        }
+        Ok(())
+    }
+
     pub fn new(
         growth_half_cycles: u32,
         growth_ratio: f64,

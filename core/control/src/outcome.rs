@@ -358,6 +358,14 @@ pub struct Journal {
 }
 
 impl Journal {
+    /// A decoded state's event counts are ones a run reaches (each event adds one).
+    pub fn check(&self) -> Result<(), &'static str> {
+        if !crate::snapshot::counts(&[self.issued, self.dropped]) {
+            return Err("an event count");
+        }
+        Ok(())
+    }
+
     #[inline]
     pub fn issued(&self) -> u64 {
         self.issued

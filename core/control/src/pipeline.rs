@@ -193,6 +193,24 @@ impl PipelineState {
             return bad("the vibration period");
         }
         self.delay.check().map_err(|e| format!("delay: {e}"))?;
+        // The counts each sample, command, switch, event or decay adds one to: those of a
+        // run, not ones at the brink of overflow (snapshot::MAX_COUNT).
+        self.intake.check().map_err(|e| format!("intake: {e}"))?;
+        self.journal.check().map_err(|e| format!("events: {e}"))?;
+        let c = &self.commands;
+        let i = &self.identified;
+        if !crate::snapshot::counts(&[c.issued, c.switches, i.samples])
+            || !crate::snapshot::small_counts(&[i.decays, i.refused])
+        {
+            return bad("a command or identification count");
+        }
+        self.monitor.check().map_err(|e| format!("monitor: {e}"))?;
+        self.decay.check().map_err(|e| format!("live decay: {e}"))?;
+        self.stages.check().map_err(|e| format!("stages: {e}"))?;
+        self.base.check().map_err(|e| format!("base watch: {e}"))?;
+        for (name, s) in CHANNELS.iter().zip(&self.sensors) {
+            s.check().map_err(|e| format!("{name} channel: {e}"))?;
+        }
         self.splitter
             .check()
             .map_err(|e| format!("identification: {e}"))?;
@@ -1344,6 +1362,40 @@ impl Pipeline {
 mod tests {
     use super::*;
     use crate::outcome::MAX_EVENTS;
+    use crate::snapshot;
+
+    /// Found by the fuzz target snapshot: an intact snapshot whose event count was at
+    /// u64::MAX passed the checks, and the first event after adoption (the coils made safe
+    /// when samples stopped) overflowed `issued += 1`. Counts past what a run reaches are
+    /// refused now (snapshot::MAX_COUNT), one within them adopted.
+    #[test]
+    fn a_snapshot_with_an_event_count_at_the_brink_of_overflow_is_refused() {
+        let cfg = Config::default();
+        let mut pipe = Pipeline::new(cfg.clone());
+        let mut st = pipe.state();
+        // Journal's fields are its own: set them through its serde form (two u64s).
+        let journal = |issued: u64| {
+            postcard::from_bytes::<Journal>(&postcard::to_allocvec(&(issued, 0u64)).unwrap())
+                .unwrap()
+        };
+        st.journal = journal(u64::MAX);
+        let e = st.validate().unwrap_err();
+        assert!(e.contains("event count"), "{e}");
+        let header = snapshot::Header::of(&st, snapshot::Reason::Request, 0, "t");
+        let mut bytes = Vec::new();
+        snapshot::encode(&header, &cfg.to_toml(), &st, 1 << 20, &mut bytes).unwrap();
+        assert!(matches!(
+            snapshot::decode(&bytes),
+            Err(snapshot::SnapshotError::Invalid(_))
+        ));
+        st.journal = journal(snapshot::MAX_COUNT);
+        st.validate().unwrap();
+        pipe.restore(&st);
+        let mut out = Outcome::default();
+        pipe.process(&SampleIn::default(), &mut out);
+        assert!(pipe.samples_stopped(&mut out));
+        assert!(pipe.status().counters.events > snapshot::MAX_COUNT);
+    }
 
     #[test]
     fn events_past_the_list_of_one_sample_are_counted_as_dropped() {

@@ -95,6 +95,14 @@ pub struct LiveDecay {
 }
 
 impl LiveDecay {
+    /// A decoded state's peak count is one a run reaches (each peak adds one).
+    pub fn check(&self) -> Result<(), &'static str> {
+        if !crate::snapshot::small_counts(&[self.peaks]) {
+            return Err("the peak count");
+        }
+        Ok(())
+    }
+
     /// The vibration's period: the one measured, else `mean_period_s` (the rig's `T_m`), ns.
     #[inline]
     pub fn period_ns_or(&self, mean_period_s: f64) -> u64 {

@@ -43,6 +43,25 @@ const RIG_LEN: usize = 64;
 /// the drift of what is carried.
 pub const RESUME_MAX_GAP_S: f64 = 10.0;
 
+/// The largest count (samples, events, commands, switches, measurements) a decoded state
+/// may hold. 2^53 samples are 28 000 years at 10 kHz, so no run reaches it; a crafted or
+/// damaged state beyond it is refused, because the next `+= 1` on it could overflow (a
+/// panic with overflow checks, a count that wraps to 0 without).
+pub(crate) const MAX_COUNT: u64 = 1 << 53;
+/// The same for the counts kept in a u32 (runs, blocks, episodes, lobes, peaks, decays):
+/// each restarts long before it, and one below it has 2^31 increments to go.
+pub(crate) const MAX_COUNT_U32: u32 = 1 << 31;
+
+/// Every count within [`MAX_COUNT`] (a `usize` count passed `as u64`).
+pub(crate) fn counts(values: &[u64]) -> bool {
+    values.iter().all(|&v| v <= MAX_COUNT)
+}
+
+/// Every u32 count within [`MAX_COUNT_U32`].
+pub(crate) fn small_counts(values: &[u32]) -> bool {
+    values.iter().all(|&v| v <= MAX_COUNT_U32)
+}
+
 /// Why a snapshot was taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Reason {

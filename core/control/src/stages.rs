@@ -245,6 +245,11 @@ pub struct StageMachine {
 }
 
 impl StageMachine {
+    /// A decoded state's stage machine: the shock's lobe counts ([`StrongLobes::check`]).
+    pub fn check(&self) -> Result<(), &'static str> {
+        self.pulse.lobes.check()
+    }
+
     /// At start: passive in a passive mode, else armed if `control.start_armed`.
     pub fn new(cfg: &Config) -> Self {
         let mode = cfg.control.mode;
