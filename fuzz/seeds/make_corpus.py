@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
 """Builds the seed corpora fuzz/corpus/<target>/ from real data.
 
-Usage (from the repository root, after `cargo build --release`):
+Usage (from the repository root, after `cargo build --release` and
+`cargo build --release -p rig-control --example snapshot_seed`):
     python3 fuzz/seeds/make_corpus.py target/release
 Captures plant-sim's board in both wire formats (clean, and with --serial-corrupt and
 --serial-drop), makes a small recording with rigd + plant-sim + `rigctl record`, exports it
-to CSV for a pulse file, and prints the presets' configurations from `rigd --print-config`.
+to CSV for a pulse file, prints the presets' configurations from `rigd --print-config`, and
+encodes controller snapshots along a closed-loop session (examples/snapshot_seed.rs).
 Each seed is prefixed with the byte(s) its target reads first (see fuzz_targets/*.rs).
 """
 import csv, os, pathlib, subprocess, sys, tempfile
@@ -69,4 +71,11 @@ with open(tmp / "csv" / "accel.csv") as f:
     rows = [(int(r["t_ns"]) * 1e-9, float(r["base_accel_mps2"])) for r in csv.DictReader(f)]
 text = "t_s,base_accel_mps2\n" + "".join(f"{t:.6f},{a}\n" for t, a in rows)
 put("pulse_csv", "recorded_base", bytes([0]) + text.encode())
+# Controller snapshots at the first sample of each stage of a session. The target reads a
+# mode byte (0: the bytes as they are, 1: their CRC made right) and a u16 length first.
+snaps = tmp / "snapshots"
+subprocess.run([bin_dir / "examples" / "snapshot_seed", snaps], check=True, capture_output=True)
+for f in sorted(snaps.iterdir()):
+    data = f.read_bytes()
+    put("snapshot", f"real_{f.name}", bytes([0]) + len(data).to_bytes(2, "little") + data)
 print(f"corpus in {corpus}")
