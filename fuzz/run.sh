@@ -37,13 +37,15 @@ fi
 # 512, ~1.3k/s at 4096 for ASCII). 1024 bytes of sample stream are ~100 samples, more
 # than the invalid-sample run (20) that latches a fault, and 4096 bytes ~500, enough for the
 # sensor checks (a 10-sample auto-zero, then blocks of 64; a clip's bound is 100); the MCAP
-# seeds are a real recording of 12 kB (30 samples of every stream).
+# seeds are a real recording of 12 kB (30 samples of every stream); a controller snapshot
+# is ~6.3 kB, and its patched forms and the samples after adoption need a few hundred more.
 max_len() {
     case $1 in
         wire_binary | wire_ascii) echo 256 ;;
         config | pulse_csv) echo 8192 ;;
         control_request) echo 1024 ;;
         pipeline_samples) echo 4096 ;;
+        snapshot) echo 16384 ;;
         mcap_reader) echo 16384 ;;
         *) echo 4096 ;;
     esac
