@@ -839,10 +839,10 @@ pub const SNAPSHOT_FRAME_BYTES: usize = 32 * 1024;
 pub struct SnapshotFrame {
     /// CLOCK_MONOTONIC at publish, ns.
     pub mono_ns: u64,
-    /// The bytes of `bytes` in use.
-    pub len: u32,
     /// [`PROTOCOL_VERSION`].
     pub version: u32,
+    /// The bytes of `bytes` in use.
+    pub len: u32,
     pub bytes: [u8; SNAPSHOT_FRAME_BYTES],
 }
 
@@ -1008,8 +1008,8 @@ mod tests {
         assert_eq!(size_of::<SnapshotFrame>(), 32_784);
         assert_eq!(align_of::<SnapshotFrame>(), 8);
         assert_eq!(offset_of!(SnapshotFrame, mono_ns), 0);
-        assert_eq!(offset_of!(SnapshotFrame, len), 8);
-        assert_eq!(offset_of!(SnapshotFrame, version), 12);
+        assert_eq!(offset_of!(SnapshotFrame, version), 8);
+        assert_eq!(offset_of!(SnapshotFrame, len), 12);
         assert_eq!(offset_of!(SnapshotFrame, bytes), 16);
         assert_eq!(size_of::<SeedFrame>(), 32_784);
         assert_eq!(align_of::<SeedFrame>(), 8);
