@@ -353,12 +353,15 @@ impl RtTask {
             judged: None,
             awaiting_first_sample: false,
         };
-        task.start_coils();
+        // The temperature at once (the status shows it before any sample); its event now,
+        // or at the first sample when a snapshot may be carried on: its events then
+        // continue the numbering of the rigd that wrote it.
+        task.start_coils(task.resume.is_none());
         Ok(task)
     }
 
     /// The coils' temperature at start ([`crate::state::coil_start`]), with its event.
-    fn start_coils(&mut self) {
+    fn start_coils(&mut self, event: bool) {
         let (p, out) = (&mut self.pipe, &mut self.out);
         match &self.opt.coils {
             CoilStart::Ambient => {}
@@ -368,6 +371,9 @@ impl RtTask {
                 gap_s,
             } => {
                 p.set_coil_temperature(*t, *warned);
+                if !event {
+                    return;
+                }
                 p.state_event(
                     out,
                     *t,
@@ -380,6 +386,9 @@ impl RtTask {
             CoilStart::AssumedHot { why } => {
                 let warn = p.config().coil.warn_temperature_c;
                 p.set_coil_temperature(warn, true);
+                if !event {
+                    return;
+                }
                 p.state_event(
                     out,
                     warn,
@@ -416,14 +425,18 @@ impl RtTask {
                     ),
                 );
             }
-            Err(why) => self.pipe.state_event(
-                &mut self.out,
-                h.last_seq as f64,
-                format_args!(
-                    "snapshot at seq {} not carried on, a cold start: {why}",
-                    h.last_seq
-                ),
-            ),
+            Err(why) => {
+                self.pipe.state_event(
+                    &mut self.out,
+                    h.last_seq as f64,
+                    format_args!(
+                        "snapshot at seq {} not carried on, a cold start: {why}",
+                        h.last_seq
+                    ),
+                );
+                self.push_events();
+                self.start_coils(true);
+            }
         }
         self.push_events();
         self.judged = Some(snap);

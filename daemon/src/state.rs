@@ -380,3 +380,109 @@ impl Task for StateTask {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_control::config::Config;
+
+    fn rig() -> RigName {
+        RigName::new("state-unit").unwrap()
+    }
+
+    fn encoded(cfg: &Config, pipe: &Pipeline, rig: &str, taken_unix_ns: u64) -> Vec<u8> {
+        let st = pipe.state();
+        let h = Header::of(&st, Reason::Periodic, taken_unix_ns, rig);
+        let mut b = Vec::new();
+        snapshot::encode(&h, &cfg.to_toml(), &st, SNAPSHOT_FRAME_BYTES, &mut b).unwrap();
+        b
+    }
+
+    #[test]
+    fn a_snapshot_is_judged_by_rig_checksum_and_configuration() {
+        let cfg = Config::default();
+        let pipe = Pipeline::new(cfg.clone());
+        let toml = cfg.to_toml();
+        let good = encoded(&cfg, &pipe, "state-unit", 0);
+        assert!(matches!(
+            judge(&good, &rig(), &toml),
+            Found::Full { ref differs, .. } if differs.is_empty()
+        ));
+        // Another rig's: nothing in it is trusted.
+        let other = encoded(&cfg, &pipe, "other", 0);
+        assert!(matches!(judge(&other, &rig(), &toml), Found::Refused(w) if w.contains("other")));
+        // Damaged: refused by the checksum.
+        let mut bad = good.clone();
+        bad[200] ^= 1;
+        assert!(matches!(judge(&bad, &rig(), &toml), Found::Refused(w) if w.contains("checksum")));
+        // Another run-time parameter: carried on under this configuration, the key named.
+        let mut run_time = cfg.clone();
+        run_time.residual.hysteresis *= 2.0;
+        assert!(matches!(
+            judge(&good, &rig(), &run_time.to_toml()),
+            Found::Full { ref differs, .. } if differs == &["residual.hysteresis"]
+        ));
+        // Another rig model: the header only (the coils), the key named.
+        let mut fixed = cfg.clone();
+        fixed.rig.mass_kg *= 1.1;
+        assert!(matches!(
+            judge(&good, &rig(), &fixed.to_toml()),
+            Found::HeaderOnly { ref why, .. } if why.contains("rig.mass_kg")
+        ));
+    }
+
+    #[test]
+    fn the_coils_start_from_a_trusted_header_or_hot_and_never_cooler() {
+        let mut cfg = Config::default();
+        cfg.coil.thermal_time_constant_s = 10.0;
+        let mut pipe = Pipeline::new(cfg.clone());
+        pipe.set_coil_temperature(80.0, false);
+        let taken = 1_000_000_000_000;
+        let found = judge(
+            &encoded(&cfg, &pipe, "state-unit", taken),
+            &rig(),
+            &cfg.to_toml(),
+        );
+        // 10 s later: 0.2 s driven fully, then 9.8 s at the safe level (off), the model's
+        // own steps.
+        let mut m = pipe.coil_model();
+        m.step(1.0, 0.2);
+        m.step(0.0, 9.8);
+        match coil_start(&found, &pipe, taken + 10_000_000_000, true) {
+            CoilStart::Carried {
+                temperature_c,
+                gap_s,
+                ..
+            } => {
+                assert!((gap_s - 10.0).abs() < 1e-9);
+                assert!((temperature_c - m.temperature_c).abs() < 1e-9);
+                assert!(temperature_c > cfg.coil.ambient_c + 1.0);
+            }
+            other => panic!("{other:?}"),
+        }
+        // A clock set back: nothing to trust.
+        assert!(matches!(
+            coil_start(&found, &pipe, taken - 1, false),
+            CoilStart::AssumedHot { .. }
+        ));
+        // No snapshot: hot, or at ambient when the operator says so.
+        let none = Found::Nothing("no snapshot".into());
+        assert!(matches!(
+            coil_start(&none, &pipe, taken, false),
+            CoilStart::AssumedHot { .. }
+        ));
+        assert_eq!(coil_start(&none, &pipe, taken, true), CoilStart::Ambient);
+    }
+
+    #[test]
+    fn the_state_file_is_written_whole_or_not_at_all() {
+        let dir = std::env::temp_dir().join(format!("rigd-state-unit-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = state_file(&dir, &rig());
+        write_atomic(&path, b"first", true).unwrap();
+        write_atomic(&path, b"second", false).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"second");
+        assert!(!path.with_extension("snapshot.tmp").exists());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

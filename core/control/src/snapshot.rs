@@ -435,3 +435,71 @@ pub(crate) mod array {
         d.deserialize_tuple(N, Elements::<T, N>(PhantomData))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn header(last_seq: u64, last_t_ns: u64) -> Header {
+        Header {
+            format: FORMAT_VERSION,
+            reason: Reason::Periodic,
+            taken_unix_ns: 0,
+            last_seq,
+            last_t_ns,
+            stage: Stage::Residual,
+            coil_temperature_c: 25.0,
+            thermal_warned: false,
+            thermal_tripped: false,
+            rig: "r".into(),
+        }
+    }
+
+    fn sample(seq: u64, t_ns: u64, flags: u32) -> SampleIn {
+        SampleIn {
+            seq,
+            t_ns,
+            flags,
+            ..SampleIn::default()
+        }
+    }
+
+    #[test]
+    fn a_sample_continues_a_snapshot_only_in_its_own_session_and_within_the_bound() {
+        // 10 kHz: snapshot at seq 1000 (0.1 s).
+        let h = header(1000, 100_000_000);
+        let dt = 1e-4;
+        assert_eq!(continues(&h, dt, &sample(1001, 100_100_000, 0)), Ok(()));
+        // A restart's gap of 1 s, the time agreeing with the samples.
+        assert_eq!(continues(&h, dt, &sample(11_000, 1_100_000_000, 0)), Ok(()));
+        assert_eq!(
+            continues(
+                &h,
+                dt,
+                &sample(11_000, 1_100_000_000, sample_flags::NEW_SESSION)
+            ),
+            Err(Discontinuity::NewSession)
+        );
+        assert!(matches!(
+            continues(&h, dt, &sample(1000, 100_000_000, 0)),
+            Err(Discontinuity::NotAfter { .. })
+        ));
+        assert!(matches!(
+            continues(&h, dt, &sample(1001, 90_000_000, 0)),
+            Err(Discontinuity::TimeNotAfter { .. })
+        ));
+        // A restarted source that happens to be past the old sequence number: its time
+        // does not agree with that many samples.
+        assert!(matches!(
+            continues(&h, dt, &sample(5000, 150_000_000, 0)),
+            Err(Discontinuity::Inconsistent { .. })
+        ));
+        // Past the bound.
+        let late = 1000 + (RESUME_MAX_GAP_S / dt) as u64 + 10;
+        let t = 100_000_000 + (late - 1000) * 100_000;
+        assert!(matches!(
+            continues(&h, dt, &sample(late, t, 0)),
+            Err(Discontinuity::TooOld { .. })
+        ));
+    }
+}

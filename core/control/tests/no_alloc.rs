@@ -1,7 +1,7 @@
 //! The per-sample path allocates nothing: a counting global allocator watches the pipeline
 //! through a whole shock (onset, shock stage, residual law, switches, events, settle), a
 //! sequence gap, NaN samples and a fault, and the sensor paths (clipped, frozen, dead and
-//! noisy channels).
+//! noisy channels), with the state copied into a snapshot slot as rigd does (10 Hz).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -68,6 +68,8 @@ fn drive_with(
     let mut pipe = Pipeline::new(cfg);
     let mut out = Outcome::default();
     pipe.operator(Operator::Arm, &mut out).unwrap();
+    // rigd's snapshot slot, made once; the copies into it are counted with the samples.
+    let mut slot = pipe.state();
     let mut stages = Vec::with_capacity(64);
     let mut faults = Vec::with_capacity(64);
     let mut level = 1.0;
@@ -96,6 +98,9 @@ fn drive_with(
         COUNTING.store(true, Ordering::Relaxed);
         pipe.process(&s, &mut out);
         let st = pipe.status();
+        if i % 1000 == 0 {
+            pipe.save(&mut slot);
+        }
         COUNTING.store(false, Ordering::Relaxed);
         allocs += ALLOCS.load(Ordering::Relaxed);
         sensor_alarms += out
