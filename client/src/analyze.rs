@@ -16,6 +16,7 @@ use rig_analysis::{
     DecayOptions, DecayPeaks, SrsOptions, WelchOptions, log_decrement, log_frequencies, maximax,
     shock_response_spectrum, sigma_from_frequencies, transmissibility,
 };
+use rig_control::config::{flat_values, value_changes};
 use rig_protocol::{AccelSample, SimTruth, Stage, Telemetry};
 use serde_json::{Value, json};
 
@@ -183,44 +184,6 @@ fn maximax_json(accel: &[AccelSample], tel: &[Telemetry], truth: &[SimTruth]) ->
     out
 }
 
-/// A configuration's values, flattened: (`section.key`, the value as TOML writes it), in
-/// key order.
-pub fn config_values(text: &str) -> Result<Vec<(String, String)>> {
-    fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, String)>) {
-        for (k, v) in t {
-            let key = if prefix.is_empty() {
-                k.clone()
-            } else {
-                format!("{prefix}.{k}")
-            };
-            match v {
-                toml::Value::Table(t) => flatten(&key, t, out),
-                v => out.push((key, v.to_string())),
-            }
-        }
-    }
-    let table: toml::Table = text.parse().context("the recorded configuration")?;
-    let mut out = Vec::new();
-    flatten("", &table, &mut out);
-    Ok(out)
-}
-
-/// What changed from one configuration to the next: (key, before, after), a key missing on
-/// one side as None.
-fn config_changes(before: &str, after: &str) -> Vec<(String, Option<String>, Option<String>)> {
-    let map = |t: &str| -> std::collections::BTreeMap<String, String> {
-        config_values(t).unwrap_or_default().into_iter().collect()
-    };
-    let (a, b) = (map(before), map(after));
-    let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
-    keys.sort();
-    keys.dedup();
-    keys.into_iter()
-        .filter(|k| a.get(*k) != b.get(*k))
-        .map(|k| (k.clone(), a.get(k).cloned(), b.get(k).cloned()))
-        .collect()
-}
-
 /// The configuration rigd ran with, as the recording holds it: the text at the start (and
 /// its values, for scripts), every change, at seconds from `t0_ns` (the first sample's
 /// time), and what kept snapshots from giving it.
@@ -244,7 +207,7 @@ pub fn config_json(rec: &Recording, t0_ns: Option<u64>) -> Value {
     let changes: Vec<Value> = history
         .windows(2)
         .map(|w| {
-            let changed: Vec<Value> = config_changes(w[0].1, w[1].1)
+            let changed: Vec<Value> = value_changes(w[0].1, w[1].1)
                 .into_iter()
                 .map(|(key, from, to)| json!({"key": key, "from": from, "to": to}))
                 .collect();
@@ -507,7 +470,7 @@ pub fn config_text(c: &Value) -> String {
         "  configuration at the start, from {snapshots} snapshots (rigctl export --config \
          writes it):"
     );
-    match config_values(text) {
+    match flat_values(text).context("the recorded configuration") {
         Ok(values) => {
             let mut sections: Vec<(&str, Vec<String>)> = Vec::new();
             for (key, value) in &values {
@@ -716,11 +679,11 @@ mod config_tests {
 
     #[test]
     fn configuration_values_flatten_by_section() {
-        let v = config_values("a = 1\n[s]\nx = \"y\"\n[s.t]\nz = [1, 2]\n").unwrap();
+        let v = flat_values("a = 1\n[s]\nx = \"y\"\n[s.t]\nz = [1, 2]\n").unwrap();
         let v: Vec<(&str, &str)> = v.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
         assert_eq!(v, [("a", "1"), ("s.t.z", "[1, 2]"), ("s.x", "\"y\"")]);
         assert_eq!(
-            config_changes("[s]\nx = 1\ny = 2\n", "[s]\nx = 1\ny = 3\nw = 4\n"),
+            value_changes("[s]\nx = 1\ny = 2\n", "[s]\nx = 1\ny = 3\nw = 4\n"),
             [
                 ("s.w".to_string(), None, Some("4".to_string())),
                 (

@@ -133,45 +133,53 @@ pub fn shapes_decisions(key: &str) -> bool {
     !(start_only || process)
 }
 
-/// The dotted keys whose values differ between two configuration texts (missing on one
-/// side counts), in the order of the file.
-pub fn differing_keys(a: &str, b: &str) -> Vec<String> {
-    fn flatten(prefix: &str, v: &toml::Value, out: &mut Vec<(String, String)>) {
-        match v {
-            toml::Value::Table(t) => {
-                for (k, v) in t {
-                    let key = if prefix.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{prefix}.{k}")
-                    };
-                    flatten(&key, v, out);
-                }
+/// A configuration text's values, flattened: (`section.key`, the value as TOML writes it),
+/// in key order. rigctl shows a recorded configuration by them; rigd and the replay compare
+/// two by [`value_changes`].
+pub fn flat_values(text: &str) -> Result<Vec<(String, String)>, toml::de::Error> {
+    fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, String)>) {
+        for (k, v) in t {
+            let key = if prefix.is_empty() {
+                k.clone()
+            } else {
+                format!("{prefix}.{k}")
+            };
+            match v {
+                toml::Value::Table(t) => flatten(&key, t, out),
+                v => out.push((key, v.to_string())),
             }
-            other => out.push((prefix.to_owned(), other.to_string())),
         }
     }
-    let parse = |t: &str| {
-        let mut out = Vec::new();
-        match t.parse::<toml::Table>() {
-            Ok(table) => flatten("", &toml::Value::Table(table), &mut out),
-            Err(_) => out.push(("(unreadable configuration)".into(), t.to_owned())),
-        }
-        out
+    let table: toml::Table = text.parse()?;
+    let mut out = Vec::new();
+    flatten("", &table, &mut out);
+    Ok(out)
+}
+
+/// What differs from one configuration text to another: (key, before, after) in key order,
+/// a key missing on one side as None (an unreadable text has no values).
+pub fn value_changes(before: &str, after: &str) -> Vec<(String, Option<String>, Option<String>)> {
+    let map = |t: &str| -> std::collections::BTreeMap<String, String> {
+        flat_values(t).unwrap_or_default().into_iter().collect()
     };
-    let (a, b) = (parse(a), parse(b));
-    let mut keys: Vec<String> = Vec::new();
-    for (k, v) in &a {
-        if b.iter().find(|(kb, _)| kb == k).map(|(_, vb)| vb) != Some(v) {
-            keys.push(k.clone());
-        }
-    }
-    for (k, _) in &b {
-        if !a.iter().any(|(ka, _)| ka == k) {
-            keys.push(k.clone());
-        }
-    }
-    keys
+    let (a, b) = (map(before), map(after));
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    keys.into_iter()
+        .filter(|k| a.get(*k) != b.get(*k))
+        .map(|k| (k.clone(), a.get(k).cloned(), b.get(k).cloned()))
+        .collect()
+}
+
+/// The dotted keys whose values differ between two configuration texts (missing on one
+/// side counts), in key order; an unreadable text is named first.
+pub fn differing_keys(a: &str, b: &str) -> Vec<String> {
+    let unreadable = [a, b].iter().any(|t| flat_values(t).is_err());
+    let keys = value_changes(a, b).into_iter().map(|(k, _, _)| k);
+    unreadable
+        .then(|| "(unreadable configuration)".to_string())
+        .into_iter()
+        .chain(keys)
+        .collect()
 }
 
 #[cfg(test)]
