@@ -50,29 +50,13 @@ fn a_recorded_real_time_run_replays_bit_for_bit_and_a_changed_threshold_shows() 
     let file = rig.path("run.mcap");
     let file = file.to_str().unwrap();
 
-    // A fresh rigd, same configuration: every answer the same.
-    let replay = |rig: &mut Rig, set: Option<&str>| -> (bool, Value) {
-        let d = rig.rigd(&[]);
-        assert!(rig.rigctl(&["arm"]).status.success());
-        if let Some(a) = set {
-            let out = rig.rigctl(&["set", a]);
-            assert!(out.status.success(), "{}", text(&out).1);
-        }
-        let out = rig.rigctl(&["replay", file, "--check", "--json"]);
-        rig.proc(d).signal(libc::SIGTERM);
-        rig.wait(d, Duration::from_secs(10));
-        let (stdout, stderr) = text(&out);
-        eprintln!("{stderr}");
-        let report: Value =
-            serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("{e}: {stdout}\n{stderr}"));
-        (out.status.success(), report)
-    };
     // The recorded rigd is gone: a new one may take its place.
     let first = 0;
     rig.proc(first).signal(libc::SIGTERM);
     rig.wait(first, Duration::from_secs(10));
 
-    let (ok, r) = replay(&mut rig, None);
+    // A fresh rigd, same configuration: every answer the same.
+    let (ok, r) = replay_into(&mut rig, file, None, &[]);
     eprintln!("same configuration: {r:#}");
     assert!(ok, "{r:#}");
     let samples = r["samples"].as_u64().unwrap();
@@ -102,7 +86,7 @@ fn a_recorded_real_time_run_replays_bit_for_bit_and_a_changed_threshold_shows() 
     );
 
     // A wider hysteresis band: the residual law switches at other samples.
-    let (ok, r) = replay(&mut rig, Some("residual.hysteresis=0.2"));
+    let (ok, r) = replay_into(&mut rig, file, Some("residual.hysteresis=0.2"), &[]);
     eprintln!("residual.hysteresis=0.2: {r:#}");
     assert!(!ok, "--check exits 1 on mismatches");
     assert!(r["mismatches"].as_u64().unwrap() > 0, "{r:#}");
