@@ -442,12 +442,14 @@ impl RtTask {
         self.judged = Some(snap);
     }
 
+    /// The pipeline carries on from `st`; the stage it is in is no stage change.
     fn restore(&mut self, st: &PipelineState, reconfigure: bool) {
         if reconfigure {
             self.pipe.restore_reconfigured(st);
         } else {
             self.pipe.restore(st);
         }
+        self.last_stage = st.stage();
     }
 
     /// A snapshot into a free slot for the state thread (none free: skipped, counted).
@@ -619,7 +621,6 @@ impl RtTask {
         );
         self.push_events();
         self.awaiting_first_sample = true;
-        self.last_stage = h.stage;
         self.take_snapshot(Reason::Request);
         Ok(())
     }
