@@ -78,18 +78,13 @@ fn base() -> &'static Base {
             let t = i as f64 / rate;
             plant.advance_to(t);
             let o = plant.observe();
-            let s = SampleIn {
-                seq: i,
-                t_ns: i * period_ns,
-                base_accel_mps2: base.measure(o.base.accel_mps2).accel_mps2,
-                mass_accel_mps2: mass.measure(o.vdd).accel_mps2,
-                flags: sample_flags::SIMULATED
-                    | if o.coil_on() {
-                        sample_flags::COIL_ON
-                    } else {
-                        0
-                    },
-            };
+            let s = SampleIn::simulated(
+                i,
+                i * period_ns,
+                base.measure(o.base.accel_mps2).accel_mps2,
+                mass.measure(o.vdd).accel_mps2,
+                o.coil_on(),
+);
             p.process(&s, &mut out);
             plant.schedule().at(t + 1.0 / rate, out.command.level());
             let stage = out.report.stage;

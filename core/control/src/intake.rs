@@ -15,6 +15,27 @@ pub struct SampleIn {
     pub flags: u32,
 }
 
+impl SampleIn {
+    /// A sample as a simulated source gives it (flagged simulated, and with the coil
+    /// read-back): what the in-process closed loops of the tests, the examples and the fuzz
+    /// targets feed the pipeline.
+    pub fn simulated(
+        seq: u64,
+        t_ns: u64,
+        base_accel_mps2: f64,
+        mass_accel_mps2: f64,
+        coil_on: bool,
+    ) -> Self {
+        Self {
+            seq,
+            t_ns,
+            base_accel_mps2,
+            mass_accel_mps2,
+            flags: sample_flags::SIMULATED | if coil_on { sample_flags::COIL_ON } else { 0 },
+        }
+    }
+}
+
 /// A sample this many sequence numbers behind the last one, with its own sample time, is a
 /// duplicate (lock-step resend, late delivery); further back, or with another time, the
 /// source started a new session.

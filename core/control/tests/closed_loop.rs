@@ -98,18 +98,13 @@ fn run(cfg: Config, sc: Scenario, control: Option<Mode>) -> Run {
         {
             m = f64::NAN;
         }
-        let s = SampleIn {
-            seq: i,
-            t_ns: (t * 1e9).round() as u64,
-            base_accel_mps2: base.measure(o.base.accel_mps2).accel_mps2,
-            mass_accel_mps2: m,
-            flags: sample_flags::SIMULATED
-                | if o.coil_on() {
-                    sample_flags::COIL_ON
-                } else {
-                    0
-                },
-        };
+        let s = SampleIn::simulated(
+            i,
+            (t * 1e9).round() as u64,
+            base.measure(o.base.accel_mps2).accel_mps2,
+            m,
+            o.coil_on(),
+        );
         pipe.process(&s, &mut out);
         for e in out.events() {
             if e.kind == EventKind::Fault {
@@ -576,18 +571,13 @@ fn identify_online(
         let t = i as f64 / RATE;
         plant.advance_to(t);
         let o = plant.observe();
-        let s = SampleIn {
-            seq: i,
-            t_ns: (t * 1e9).round() as u64,
-            base_accel_mps2: base.measure(o.base.accel_mps2).accel_mps2,
-            mass_accel_mps2: mass.measure(o.vdd).accel_mps2,
-            flags: sample_flags::SIMULATED
-                | if o.coil_on() {
-                    sample_flags::COIL_ON
-                } else {
-                    0
-                },
-        };
+        let s = SampleIn::simulated(
+            i,
+            (t * 1e9).round() as u64,
+            base.measure(o.base.accel_mps2).accel_mps2,
+            mass.measure(o.vdd).accel_mps2,
+            o.coil_on(),
+        );
         pipe.process(&s, &mut out);
         plant.schedule().at(t, out.command.level());
         if let Some(fit) = collector.push(out.ident, Some(pipe.model())) {

@@ -8,7 +8,7 @@ use rig_control::snapshot::{self, Header, Reason, SnapshotError};
 use rig_control::{Operator, Outcome, Pipeline, SampleIn};
 use rig_model::sensor::{Accelerometer, SensorParams};
 use rig_model::{Plant, Preset, Pulse};
-use rig_protocol::{Mode, Stage, sample_flags};
+use rig_protocol::{Mode, Stage};
 
 const RATE: f64 = 2_000.0;
 
@@ -34,18 +34,13 @@ fn session(cfg: &Config, seconds: f64) -> (Vec<SampleIn>, Vec<String>, Vec<Stage
         let t = i as f64 / RATE;
         plant.advance_to(t);
         let o = plant.observe();
-        let s = SampleIn {
-            seq: i,
-            t_ns: (t * 1e9).round() as u64,
-            base_accel_mps2: base.measure(o.base.accel_mps2).accel_mps2,
-            mass_accel_mps2: mass.measure(o.vdd).accel_mps2,
-            flags: sample_flags::SIMULATED
-                | if o.coil_on() {
-                    sample_flags::COIL_ON
-                } else {
-                    0
-                },
-        };
+        let s = SampleIn::simulated(
+            i,
+            (t * 1e9).round() as u64,
+            base.measure(o.base.accel_mps2).accel_mps2,
+            mass.measure(o.vdd).accel_mps2,
+            o.coil_on(),
+        );
         pipe.process(&s, &mut out);
         plant.schedule().at(t + 1.0 / RATE, out.command.level());
         samples.push(s);

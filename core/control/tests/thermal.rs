@@ -7,7 +7,7 @@ use rig_control::thermal::ThermalModel;
 use rig_control::{Event, Operator, Outcome, Pipeline, Refusal, SampleIn};
 use rig_model::sensor::{Accelerometer, SensorParams};
 use rig_model::{Plant, Preset, Pulse};
-use rig_protocol::{CoilState, EventKind, FaultCode, Mode, Stage, sample_flags};
+use rig_protocol::{CoilState, EventKind, FaultCode, Mode, Stage};
 
 const RATE: f64 = 10_000.0;
 
@@ -52,18 +52,13 @@ impl Loop {
             let t = self.t();
             self.plant.advance_to(t);
             let o = self.plant.observe();
-            let s = SampleIn {
-                seq: self.i,
-                t_ns: (t * 1e9).round() as u64,
-                base_accel_mps2: self.base.measure(o.base.accel_mps2).accel_mps2,
-                mass_accel_mps2: self.mass.measure(o.vdd).accel_mps2,
-                flags: sample_flags::SIMULATED
-                    | if o.coil_on() {
-                        sample_flags::COIL_ON
-                    } else {
-                        0
-                    },
-            };
+            let s = SampleIn::simulated(
+                self.i,
+                (t * 1e9).round() as u64,
+                self.base.measure(o.base.accel_mps2).accel_mps2,
+                self.mass.measure(o.vdd).accel_mps2,
+                o.coil_on(),
+            );
             self.pipe.process(&s, &mut self.out);
             self.events.extend_from_slice(self.out.events());
             self.coil.push(self.out.command.state);
