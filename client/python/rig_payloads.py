@@ -138,7 +138,7 @@ class RigStatus(ctypes.Structure):
         ("thermal_state", ctypes.c_uint32),
         ("ident_refused", ctypes.c_uint32),
         ("sensor_health", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
+        ("wait_fallbacks", ctypes.c_uint32),
     ]
 
 

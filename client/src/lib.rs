@@ -44,7 +44,7 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
          actuation delay in use {:.2} ms ({margin} the stability limit {:.2} ms), measured from the coil read-back {:.2} ms\n\
          coil temperature {}, {:.2} W per coil\n\
          compute p99 {:.2} µs, max {:.2} µs, uptime {:.1} s\n\
-         control thread: {}\n",
+         control thread: {}{}\n",
         if s.armed != 0 { "yes" } else { "no" },
         s.samples,
         s.sample_rate_hz,
@@ -68,7 +68,15 @@ pub fn status_text(rig: &str, s: &RigStatus) -> String {
         s.compute_p99_ns as f64 / 1e3,
         s.compute_max_ns as f64 / 1e3,
         s.uptime_s,
-        realtime_text(s.realtime)
+        realtime_text(s.realtime),
+        if s.wait_fallbacks > 0 {
+            format!(
+                "; the anticipating wait fell back to the event wake-up {} times",
+                s.wait_fallbacks
+            )
+        } else {
+            String::new()
+        }
     ) + &identified_text(s)
 }
 
@@ -160,6 +168,7 @@ fn realtime_text(bits: u32) -> String {
 pub fn status_json(rig: &str, s: &RigStatus) -> Value {
     let mut v = status_json_core(rig, s);
     v["sensors"] = sensors_json(s);
+    v["wait_fallbacks"] = s.wait_fallbacks.into();
     v
 }
 

@@ -111,7 +111,7 @@ pub const STATUS: Stream = Stream {
         ident_zeta_off: F64, ident_zeta_eq: F64, ident_f_on_sd_hz: F64, ident_f_off_sd_hz: F64,
         ident_sigma_sd: F64, ident_switch_offset_s: F64, coil_temperature_c: F64,
         coil_power_w: F64, ident_samples: U64, ident_decays: U32, ident_flags: U32,
-        thermal_state: U32, ident_refused: U32, sensor_health: U32, reserved: U32),
+        thermal_state: U32, ident_refused: U32, sensor_health: U32, wait_fallbacks: U32),
     size: size_of::<RigStatus>(),
 };
 

@@ -126,6 +126,54 @@ pub struct RtShared {
     pub rate_hz_bits: std::sync::atomic::AtomicU64,
     /// Snapshots not taken because every slot was still with the state thread.
     pub snapshots_skipped: std::sync::atomic::AtomicU64,
+    /// The anticipating wait's counters (`rig_runtime::wait::WaitStats`), for the log at exit.
+    pub wait: WaitShared,
+}
+
+/// [`wait::WaitStats`] shared with the server (copied at the 10 Hz status).
+#[derive(Debug, Default)]
+pub struct WaitShared {
+    pub anticipated: std::sync::atomic::AtomicU64,
+    pub caught: std::sync::atomic::AtomicU64,
+    pub late_wakes: std::sync::atomic::AtomicU64,
+    pub fallbacks: std::sync::atomic::AtomicU64,
+    pub budget_spent: std::sync::atomic::AtomicU64,
+    pub locks_lost: std::sync::atomic::AtomicU64,
+    pub margin_ns: std::sync::atomic::AtomicU64,
+    pub window_ns: std::sync::atomic::AtomicU64,
+}
+
+impl WaitShared {
+    fn store(&self, s: &wait::WaitStats) {
+        let r = Ordering::Relaxed;
+        self.anticipated.store(s.anticipated, r);
+        self.caught.store(s.caught, r);
+        self.late_wakes.store(s.late_wakes, r);
+        self.fallbacks.store(s.fallbacks, r);
+        self.budget_spent.store(s.budget_spent, r);
+        self.locks_lost.store(s.locks_lost, r);
+        self.margin_ns.store(s.margin_ns, r);
+        self.window_ns.store(s.window_ns, r);
+    }
+
+    /// The counters in a line for the log.
+    pub fn describe(&self) -> String {
+        let r = Ordering::Relaxed;
+        format!(
+            "{} waits anticipated: {} samples caught polling, {} already there at the wake \
+             (the timer later than the margin), {} fallbacks to the event wake-up ({} with \
+             the polling budget spent), {} locks on the source's schedule lost; margin {:.1} \
+             µs, window {:.1} µs",
+            self.anticipated.load(r),
+            self.caught.load(r),
+            self.late_wakes.load(r),
+            self.fallbacks.load(r),
+            self.budget_spent.load(r),
+            self.locks_lost.load(r),
+            self.margin_ns.load(r) as f64 / 1e3,
+            self.window_ns.load(r) as f64 / 1e3,
+        )
+    }
 }
 
 /// Compute-time statistics: a fixed histogram of 10 ns buckets up to 100 µs per window.
@@ -268,6 +316,8 @@ pub struct RtTask {
     telemetry_pub: Publisher<ipc::Service, Telemetry, ()>,
     _node: RigNode,
     realtime: realtime::Report,
+    /// How the loop waits for the next sample (`timing.wait`).
+    waiter: wait::Waiter,
     opt: RtOptions,
     ch: RtChannels,
     shared: Arc<RtShared>,
@@ -318,6 +368,8 @@ impl RtTask {
         let accel_sub = subscriber::<AccelSample>(&node, ACCEL_BUFFER, None)?;
         let accel_listener = listener::<AccelSample>(&node)?;
         let telemetry_pub = publisher::<Telemetry>(&node)?;
+        // The anticipating wait polls at most half of every second: it needs no exemption
+        // from SCHED_FIFO under RT throttling (`rig_runtime::wait::Waiter`).
         let realtime = rig_runtime::realtime::apply_timing(&cfg.timing, opt.wait == WaitMode::Busy)
             .map_err(|reason| OpenError::RealtimeRefused { reason })?;
         let now = Instant::now();
@@ -330,6 +382,7 @@ impl RtTask {
             telemetry_pub,
             _node: node,
             realtime,
+            waiter: wait::Waiter::new(opt.wait),
             timeout_ns: opt.sample_timeout.as_nanos() as u64,
             opt,
             ch,
@@ -490,6 +543,8 @@ impl RtTask {
             compute_p99_ns: self.stats.p99_ns,
             compute_max_ns: self.stats.max_ns,
             realtime: self.realtime.flags,
+            // Wrapping, as the field says.
+            wait_fallbacks: self.waiter.stats().fallbacks as u32,
         };
         publish::status(&self.pipe.status(), &timing)
     }
@@ -632,6 +687,7 @@ impl RtTask {
             let recv = mono_ns();
             let s: AccelSample = *sample;
             drop(sample);
+            self.waiter.arrived(s.seq, s.t_ns, s.publish_mono_ns, recv);
             got += 1;
             self.last_sample = Instant::now();
             self.on_sample(&s, recv);
@@ -724,9 +780,12 @@ impl RtTask {
         // stopped, 10 ms (the source's notification still wakes the thread at once): a rigd
         // whose source is gone idles at ~0.3 %.
         let turn = if self.pipe.is_stopped() { 10 } else { 1 };
-        wait::idle(
-            self.opt.wait,
+        let sub = &self.accel_sub;
+        // An error here (the port's connection broken) is no sample: the wait then sleeps
+        // on the wake-up rather than spin.
+        self.waiter.idle(
             &self.accel_listener,
+            || sub.has_samples().unwrap_or(false),
             Duration::from_millis(turn),
         );
     }
@@ -755,6 +814,7 @@ impl RtTask {
             self.shared
                 .rate_hz_bits
                 .store(status.sample_rate_hz.to_bits(), Ordering::Relaxed);
+            self.shared.wait.store(&self.waiter.stats());
             self.ch.status.force_push(status);
         }
     }
@@ -789,6 +849,7 @@ impl Task for RtTask {
         // The last state for the next rigd (the coils' temperature above all).
         self.take_snapshot(Reason::Shutdown);
         self.share_events_dropped();
+        self.shared.wait.store(&self.waiter.stats());
         // Give the subscribers a moment: a port dropped right after sending may lose the sample.
         std::thread::sleep(Duration::from_millis(20));
         self.ch.status.force_push(self.full_status());

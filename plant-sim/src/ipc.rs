@@ -50,6 +50,9 @@ pub struct IpcOptions {
     /// until the next sample is due (a SCHED_FIFO loop must not spin all the time: RT
     /// throttling would stop it).
     pub event_pacing: bool,
+    /// Real time: each sample published up to this long after it is due (uniform).
+    pub jitter: Duration,
+    pub jitter_seed: u64,
 }
 
 const RING: usize = 1 << 16;
@@ -132,6 +135,8 @@ struct IpcTask<'a> {
     pace: Pace,
     last_command_wall: Instant,
     watchdog_tripped: bool,
+    /// The jitter's generator (xorshift64).
+    jitter_state: u64,
 }
 
 impl<'a> IpcTask<'a> {
@@ -169,6 +174,7 @@ impl<'a> IpcTask<'a> {
             pace: Pace::new(dt / opt.speed),
             last_command_wall: Instant::now(),
             watchdog_tripped: false,
+            jitter_state: opt.jitter_seed | 1,
         })
     }
 
@@ -220,6 +226,23 @@ impl<'a> IpcTask<'a> {
                     self.opt.watchdog
                 );
             }
+        }
+    }
+
+    /// Holds the sample back for a pseudo-random part of `jitter` (spinning: a sleep would
+    /// add the timer's own lateness).
+    fn jitter(&mut self) {
+        let x = &mut self.jitter_state;
+        *x ^= *x << 13;
+        *x ^= *x >> 7;
+        *x ^= *x << 17;
+        let until = Instant::now()
+            + self
+                .opt
+                .jitter
+                .mul_f64((*x >> 11) as f64 / (1u64 << 53) as f64);
+        while Instant::now() < until {
+            std::hint::spin_loop();
         }
     }
 
@@ -396,6 +419,9 @@ impl Task for IpcTask<'_> {
             self.pace.shift(d);
         }
         let mut sample = sample_of(&p);
+        if !self.opt.lockstep && !self.opt.jitter.is_zero() {
+            self.jitter();
+        }
         if p.send {
             self.send_sample(&mut sample)?;
         }

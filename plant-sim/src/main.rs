@@ -110,6 +110,11 @@ struct RunArgs {
     /// Lock-step: wait for the command answering sample n before producing n+1.
     #[arg(long)]
     lockstep: bool,
+    /// Real time: publish each sample up to this long after it is due, µs (uniform, seeded
+    /// by --seed): a source whose own process wakes late (what the controller's
+    /// anticipating wait must absorb).
+    #[arg(long, value_name = "US", default_value_t = 0.0)]
+    jitter_us: f64,
     /// Pace at this multiple of real time (e.g. 4 runs a 40 s scenario in 10 s wall time;
     /// the sample clock is unchanged). With --lockstep, any value other than 1 also paces
     /// the lock-step (deterministic, and slow enough to watch).
@@ -344,7 +349,10 @@ fn run(a: RunArgs) -> Result<()> {
     if let Some(level) = passive_level {
         sc.initial_coil = if level > 0.5 { "on" } else { "off" }.into();
     }
+    // plant-sim waits for commands, which come when the controller answers: there is no
+    // period of theirs to anticipate.
     let wait = ipc::WaitMode::parse(&a.wait)
+        .filter(|w| *w != ipc::WaitMode::Anticipate)
         .ok_or_else(|| anyhow::anyhow!("--wait {:?}: use event or busy", a.wait))?;
     let safe_level = on_off("--safe-coil", &a.safe_coil)?;
     let built = if passive_level.is_some() {
@@ -370,6 +378,9 @@ fn run(a: RunArgs) -> Result<()> {
     if !(a.speed > 0.0 && a.speed <= 1000.0) {
         anyhow::bail!("--speed {}: must be in (0, 1000]", a.speed);
     }
+    if !(0.0..=100_000.0).contains(&a.jitter_us) {
+        anyhow::bail!("--jitter-us {}: must be in [0, 100000]", a.jitter_us);
+    }
     let rt = realtime(&a, wait)?;
     let opts = ipc::IpcOptions {
         rig: rig.clone(),
@@ -385,6 +396,8 @@ fn run(a: RunArgs) -> Result<()> {
         connect_timeout: Duration::from_secs_f64(a.connect_timeout.max(0.0)),
         quiet: false,
         event_pacing: rt.flags & rig_runtime::realtime::flags::FIFO != 0,
+        jitter: Duration::from_secs_f64(a.jitter_us * 1e-6),
+        jitter_seed: sc.seed,
     };
     let started = std::time::Instant::now();
     let mut serial_summary = serde_json::Value::Null;

@@ -654,8 +654,11 @@ pub struct RigStatus {
     pub ident_refused: u32,
     /// Each accelerometer channel's health: [`sensor_health::pack`].
     pub sensor_health: u32,
-    /// Reserved (explicit padding, 0).
-    pub reserved: u32,
+    /// Times the anticipating wait (`timing.wait = "anticipate"`) expected a sample that did
+    /// not come within its poll window, or had spent its polling budget, and fell back to the
+    /// event wake-up, since rigd started (wrapping; 0 in the other modes, and from an older
+    /// rigd, for which this was padding).
+    pub wait_fallbacks: u32,
 }
 
 /// Capacity of [`ControlRequest::key`], bytes.

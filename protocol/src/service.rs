@@ -282,14 +282,20 @@ pub enum WaitMode {
     Busy,
     /// Sleep until the publisher's wake-up (the default).
     Event,
+    /// Learn the source's period and phase from the arrivals, sleep on a timer until a margin
+    /// before the next sample is due, poll for it for a bounded time, and fall back to the
+    /// wake-up when it does not come (`rig_runtime::wait::Waiter`). A loop without a periodic
+    /// source to learn (plant-sim's lock-step, a replay) waits as `Event` does.
+    Anticipate,
 }
 
 impl WaitMode {
-    /// `busy` or `event` (the TOML and command-line spelling).
+    /// `busy`, `event` or `anticipate` (the TOML and command-line spelling).
     pub fn as_str(self) -> &'static str {
         match self {
             WaitMode::Busy => "busy",
             WaitMode::Event => "event",
+            WaitMode::Anticipate => "anticipate",
         }
     }
 
@@ -297,6 +303,7 @@ impl WaitMode {
         match text {
             "busy" => Some(WaitMode::Busy),
             "event" => Some(WaitMode::Event),
+            "anticipate" => Some(WaitMode::Anticipate),
             _ => None,
         }
     }

@@ -91,6 +91,8 @@ pub struct StatusTiming {
     pub compute_max_ns: u64,
     /// `rig_protocol::realtime_flags` of what the control thread got.
     pub realtime: u32,
+    /// The anticipating wait's fallbacks to the event wake-up (`RigStatus::wait_fallbacks`).
+    pub wait_fallbacks: u32,
 }
 
 /// The status snapshot.
@@ -140,7 +142,7 @@ pub fn status(s: &Status, timing: &StatusTiming) -> RigStatus {
         thermal_state: s.thermal.state,
         ident_refused: s.identified.refused,
         sensor_health: rig_protocol::sensor_health::pack(s.sensors[0], s.sensors[1]),
-        reserved: 0,
+        wait_fallbacks: timing.wait_fallbacks,
     }
 }
 
@@ -196,9 +198,11 @@ mod tests {
                 compute_p99_ns: 80,
                 compute_max_ns: 900,
                 realtime: 3,
+                wait_fallbacks: 17,
             },
         );
         assert_eq!((st.uptime_s, st.sample_rate_hz), (2.5, 9999.0));
+        assert_eq!(st.wait_fallbacks, 17);
         assert_eq!(
             (st.compute_p99_ns, st.compute_max_ns, st.realtime),
             (80, 900, 3)

@@ -46,7 +46,8 @@ struct Cli {
     /// Operating mode: combined, shock, residual, passive-on, passive-off.
     #[arg(long)]
     mode: Option<String>,
-    /// How the control thread waits for samples: event or busy (overrides timing.wait).
+    /// How the control thread waits for samples: event, anticipate or busy (overrides
+    /// timing.wait).
     #[arg(long)]
     wait: Option<String>,
     /// Real-time options of the control thread: auto (ask for SCHED_FIFO and mlockall, run
@@ -145,6 +146,7 @@ fn run(cli: Cli) -> Result<i32> {
             .context("cannot install the SIGINT/SIGTERM handler")?;
     }
     let hooks = rig_daemon::rt::TestHooks::from_env();
+    let anticipates = cfg.timing.wait == rig_runtime::WaitMode::Anticipate;
     let sample_timeout = Duration::from_millis(cfg.safety.sample_timeout_ms);
     let daemon = rig_daemon::start(
         cfg,
@@ -188,7 +190,11 @@ fn run(cli: Cli) -> Result<i32> {
     supervise(&daemon, &stop, sample_timeout, &mut notifier);
     notifier.stopping();
     stop.store(true, Ordering::Relaxed);
+    let shared = daemon.shared.clone();
     let result = daemon.join();
+    if anticipates {
+        tracing::info!("anticipating wait: {}", shared.wait.describe());
+    }
     match result {
         Ok(()) => {
             tracing::info!("rigd stopped; safe coil state commanded");

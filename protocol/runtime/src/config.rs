@@ -130,7 +130,7 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(
-            e.contains("timing.wait") && e.contains("busy or event"),
+            e.contains("timing.wait") && e.contains("busy, event or anticipate"),
             "{e}"
         );
         let e = TimingOverrides {

@@ -12,6 +12,7 @@
 //!
 //! docs/architecture.md describes the processes, threads and services built on it.
 
+pub mod anticipate;
 pub mod clock;
 pub mod config;
 pub mod freeze;

@@ -85,6 +85,8 @@ fn one_run(
         connect_timeout: Duration::from_secs(10),
         quiet: true,
         event_pacing: false,
+        jitter: Duration::ZERO,
+        jitter_seed: 0,
     };
     let plant_stop = stop.clone();
     let done = Arc::new(AtomicBool::new(false));

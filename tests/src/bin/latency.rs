@@ -1,10 +1,11 @@
 //! End-to-end loop latency of rigd against the bare transports, in one run on one machine:
-//! sample published by plant-sim (real time, 10 kHz) → the command answering it received
-//! by plant-sim, with rigd in the loop (event wake-up, busy polling), with a trivial echo
-//! over the same iceoryx2 services in rigd's place (the bare transport, same two modes),
-//! and a UDP loopback echo paced the same way.
+//! sample published by plant-sim (real time, 10 kHz by default) → the command answering it
+//! received by plant-sim, with rigd in the loop (event wake-up, anticipating wait, busy
+//! polling), with a trivial echo over the same iceoryx2 services in rigd's place (the bare
+//! transport, same three modes), and a UDP loopback echo paced the same way; with the CPU
+//! time each controller's loop thread used.
 //!
-//! `cargo run --release -p rig-tests --bin latency -- [--seconds S] [--runs LIST] [--json]`
+//! `cargo run --release -p rig-tests --bin latency -- [--seconds S] [--rate HZ] [--runs LIST] [--json]`
 
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -18,11 +19,13 @@ use serde_json::{Value, json};
 
 /// The default runs; `lockstep-event` and `lockstep-busy` (throughput in steps/s, the
 /// plant waiting for every command) are asked for by name.
-const DEFAULT_RUNS: [&str; 6] = [
+const DEFAULT_RUNS: [&str; 8] = [
     "timer",
     "rigd-event",
+    "rigd-anticipate",
     "rigd-busy",
     "echo-event",
+    "echo-anticipate",
     "echo-busy",
     "udp-echo",
 ];
@@ -33,7 +36,12 @@ const OTHER_RUNS: [&str; 4] = [
     "lockstep-event",
     "lockstep-busy",
 ];
-const RATE_HZ: f64 = 10_000.0;
+/// The sample rate of every run (`--rate`), Hz.
+static RATE: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
+
+fn rate_hz() -> f64 {
+    *RATE.get().unwrap_or(&10_000.0)
+}
 /// The controller's loop thread (rigd or an echo) and plant-sim on CPUs of their own, so that
 /// neither's scheduling lands in the other's figures (with two CPUs: one each).
 const CONTROLLER_CPU: &str = "1";
@@ -45,9 +53,11 @@ const HELP: &str =
     "latency: loop latency of rigd and of the bare transports, same run, same machine
 
   --seconds S   measured length of each run, over all its rounds (default 10)
+  --rate HZ     sample rate of every run, in [1000, 100000] (default 10000)
   --runs LIST   comma-separated, from timer (how late a SCHED_FIFO sleep wakes: the
-                machine's floor), rigd-event, rigd-busy, echo-event, echo-busy, udp-echo
-                (the default), rigd-event-normal, echo-event-normal (real-time options off:
+                machine's floor), rigd-event, rigd-anticipate, rigd-busy, echo-event,
+                echo-anticipate, echo-busy, udp-echo (the default), rigd-event-normal,
+                echo-event-normal (real-time options off:
                 normal scheduling, memory not locked), lockstep-event, lockstep-busy (rigd and
                 plant-sim in lock-step: throughput)
   --rounds R    split each run into R slices run round-robin with the others (default 5):
@@ -55,12 +65,14 @@ const HELP: &str =
                 the rounds' medians, max and late cover all rounds
   --json        one JSON object: {\"runs\": [{\"name\", \"p50_us\", \"p99_us\", \"p999_us\",
                 \"max_us\", \"max_at_s\", \"max_start_us\", \"late\", \"late_pct\",
-                \"samples\", \"steps_per_s\", \"freezes\": {\"count\", \"max_ms\",
-                \"total_ms\"}}], \"rigd_over_echo\": {...}, \"machine\": {...},
-                \"freeze_witness\"}
+                \"samples\", \"steps_per_s\", \"cpu_pct\", \"freezes\": {\"count\",
+                \"max_ms\", \"total_ms\"}}], \"rigd_over_echo\": {...},
+                \"anticipate\": {...}, \"machine\": {...}, \"freeze_witness\"}
 
-Each run paces samples at 10 kHz in real time; a command (or datagram) that comes back after
-the next sample was due is late. rigd runs with its default configuration (timing.realtime
+Each run paces samples at the rate in real time; a command (or datagram) that comes back after
+the next sample was due is late. cpu is the share of one core the controller's loop thread
+(rigd's rigd-control, the echo's only thread) used over the measured samples: busy-poll is
+a whole core, the event wake-up and the anticipating wait what their sleeps leave. rigd runs with its default configuration (timing.realtime
 auto: SCHED_FIFO 50 and mlockall where permitted; busy-poll takes SCHED_FIFO only without RT
 throttling), the echoes with the same options, plant-sim with SCHED_FIFO 40 and mlockall,
 polling for the answer for half a period, then sleeping on the command wake-up; the
@@ -86,6 +98,9 @@ struct RunResult {
     late: u64,
     samples: u64,
     steps_per_s: f64,
+    /// Share of one core the controller's loop thread used, %, over the measured samples
+    /// (0: no controller thread, or not measured).
+    cpu_pct: f64,
     /// CLOCK_MONOTONIC span of the measured samples (one round's; a combined run keeps the
     /// worst round's).
     span_ns: (u64, u64),
@@ -100,6 +115,7 @@ impl RunResult {
                "max_start_us": self.max_start_us, "late": self.late,
                "late_pct": 100.0 * self.late as f64 / (self.samples.max(1) as f64),
                "samples": self.samples, "steps_per_s": self.steps_per_s,
+               "cpu_pct": self.cpu_pct,
                "freezes": {"count": self.freezes.count, "max_ms": self.freezes.max_ms,
                            "total_ms": self.freezes.total_ms}})
     }
@@ -171,7 +187,7 @@ fn fail(msg: &str) -> ! {
 }
 
 /// The iceoryx2 echo in rigd's place: every sample answered at once with a command.
-fn echo_iox(rig: &str, busy: bool, realtime: bool) {
+fn echo_iox(rig: &str, mode: WaitMode, realtime: bool) {
     use rig_protocol::{
         AccelSample, CoilCommand, CoilState, CommandReason, PROTOCOL_VERSION, RigName,
     };
@@ -210,13 +226,15 @@ fn echo_iox(rig: &str, busy: bool, realtime: bool) {
         .expect("listener");
     if realtime {
         // rigd's defaults, so that the comparison is of the loops and not of their scheduling.
-        let r = realtime_thread(CONTROLLER_CPU, busy);
+        let r = realtime_thread(CONTROLLER_CPU, mode == WaitMode::Busy);
         eprintln!("echo: {}", r.one_line());
     }
     let mut seq = 0;
+    let mut waiter = wait::Waiter::new(mode);
     while !stop.load(Ordering::Relaxed) {
         let mut got = false;
         while let Ok(Some(s)) = accel_sub.receive() {
+            waiter.arrived(s.seq, s.t_ns, s.publish_mono_ns, rig_runtime::mono_ns());
             got = true;
             seq += 1;
             let _ = coil_pub.send_copy(CoilCommand {
@@ -234,12 +252,11 @@ fn echo_iox(rig: &str, busy: bool, realtime: bool) {
         }
         if !got {
             // rigd's idle wait, at rigd's turn while samples come.
-            let mode = if busy {
-                WaitMode::Busy
-            } else {
-                WaitMode::Event
-            };
-            wait::idle(mode, &listener, Duration::from_millis(1));
+            waiter.idle(
+                &listener,
+                || accel_sub.has_samples().unwrap_or(false),
+                Duration::from_millis(1),
+            );
         }
     }
 }
@@ -260,7 +277,7 @@ fn echo_udp(port: u16) {
 
 /// Statistics of round trips in send order, the first second (warm-up) apart.
 fn percentiles(name: &str, rtts: &[u64], period_ns: u64, span_ns: (u64, u64)) -> RunResult {
-    let warm = ((WARM_UP_S * RATE_HZ) as usize).min(rtts.len());
+    let warm = ((WARM_UP_S * rate_hz()) as usize).min(rtts.len());
     let max_start_us = rtts[..warm].iter().max().map_or(0.0, |x| *x as f64 / 1e3);
     let steady = &rtts[warm..];
     let (mut max_i, mut max_v) = (0, 0);
@@ -285,11 +302,12 @@ fn percentiles(name: &str, rtts: &[u64], period_ns: u64, span_ns: (u64, u64)) ->
         p99_us: p(0.99),
         p999_us: p(0.999),
         max_us: max_v as f64 / 1e3,
-        max_at_s: (warm + max_i) as f64 / RATE_HZ,
+        max_at_s: (warm + max_i) as f64 / rate_hz(),
         max_start_us,
         late,
         samples: v.len() as u64,
         steps_per_s: 0.0,
+        cpu_pct: 0.0,
         span_ns,
         freezes: Summary::default(),
     }
@@ -319,6 +337,7 @@ fn combine(rounds: &[RunResult]) -> RunResult {
         late: rounds.iter().map(|r| r.late).sum(),
         samples: rounds.iter().map(|r| r.samples).sum(),
         steps_per_s: med(|r| r.steps_per_s),
+        cpu_pct: med(|r| r.cpu_pct),
         span_ns: worst.span_ns,
         freezes: sum_freezes(&rounds.iter().map(|r| r.freezes).collect::<Vec<_>>()),
     }
@@ -326,7 +345,7 @@ fn combine(rounds: &[RunResult]) -> RunResult {
 
 fn print_row(label: &str, res: &RunResult) {
     println!(
-        "{:<20} {:>8.1} {:>8.1} {:>9.1} {:>9.1} {:>6.2}s {:>7.2}% {:>7} {:>8.0}µs {:>9.0}  {}",
+        "{:<20} {:>8.1} {:>8.1} {:>9.1} {:>9.1} {:>6.2}s {:>7.2}% {:>7} {:>8.0}µs {:>9.0} {:>5.1}%  {}",
         label,
         res.p50_us,
         res.p99_us,
@@ -337,6 +356,7 @@ fn print_row(label: &str, res: &RunResult) {
         res.samples,
         res.max_start_us,
         res.steps_per_s,
+        res.cpu_pct,
         freezes_cell(&res.freezes)
     );
 }
@@ -346,8 +366,8 @@ fn print_row(label: &str, res: &RunResult) {
 fn timer_run(seconds: f64) -> RunResult {
     std::thread::spawn(move || {
         let _ = realtime_thread(CONTROLLER_CPU, false);
-        let period = Duration::from_secs_f64(1.0 / RATE_HZ);
-        let n = ((seconds + WARM_UP_S) * RATE_HZ) as usize;
+        let period = Duration::from_secs_f64(1.0 / rate_hz());
+        let n = ((seconds + WARM_UP_S) * rate_hz()) as usize;
         let mut late_ns = vec![0u64; n];
         let (start, start_ns) = (Instant::now(), mono_ns());
         for (i, l) in late_ns.iter_mut().enumerate() {
@@ -381,43 +401,33 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
     let mut rig = Rig::new("latency");
     let rig_name = rig.name.clone();
     let _echo;
-    match name {
-        // The default configuration (the harness would switch real time off otherwise).
-        "rigd-event" | "lockstep-event" => {
-            rig.rigd(&[
+    // The controller's loop thread: (process, thread name; None: the main thread).
+    let controller: (i32, Option<&str>) = match name {
+        // The default configuration but the wait (the harness would switch real time off
+        // otherwise); `-normal`: real time off.
+        n if n.starts_with("rigd-") || n.starts_with("lockstep-") => {
+            let mode = n.split('-').nth(1).unwrap_or("event");
+            let rt = if n.ends_with("-normal") {
+                "off"
+            } else {
+                "auto"
+            };
+            let i = rig.rigd(&[
                 "--arm",
                 "--wait",
-                "event",
+                mode,
                 "--realtime",
-                "auto",
+                rt,
                 "--cpu",
                 CONTROLLER_CPU,
             ]);
-        }
-        "rigd-busy" | "lockstep-busy" => {
-            rig.rigd(&[
-                "--arm",
-                "--wait",
-                "busy",
-                "--realtime",
-                "auto",
-                "--cpu",
-                CONTROLLER_CPU,
-            ]);
-        }
-        "rigd-event-normal" => {
-            rig.rigd(&[
-                "--arm",
-                "--wait",
-                "event",
-                "--realtime",
-                "off",
-                "--cpu",
-                CONTROLLER_CPU,
-            ]);
+            (rig.proc(i).pid(), Some("rigd-control"))
         }
         _ => {
-            let mode = if name == "echo-busy" { "busy" } else { "event" };
+            let mode = name
+                .strip_prefix("echo-")
+                .and_then(|m| m.split('-').next())
+                .unwrap_or("event");
             let rt = if name.ends_with("-normal") {
                 "normal"
             } else {
@@ -431,8 +441,9 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
                     .spawn()
                     .expect("start the echo"),
             );
+            (_echo.0.id() as i32, None)
         }
-    }
+    };
     // One second of warm-up before the measured ones.
     let dur = (seconds + WARM_UP_S).to_string();
     let mut p = vec![
@@ -455,8 +466,11 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
         "lockstep-busy" => p.extend_from_slice(&["--lockstep", "--wait", "busy"]),
         _ => {}
     }
+    let rate = rate_hz().to_string();
+    p.extend_from_slice(&["--rate", &rate]);
     let spawned_ns = mono_ns();
     let i = rig.plant(&p);
+    let cpu = cpu_sampler(controller, seconds);
     rig.wait(i, Duration::from_secs_f64(seconds * 3.0 + 30.0));
     let ended_ns = mono_ns();
     let j = rig.proc(i).json();
@@ -477,9 +491,50 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
         late: l["late"].as_u64().unwrap_or(0),
         samples: l["count"].as_u64().unwrap_or(0),
         steps_per_s: j["steps_per_second"].as_f64().unwrap_or(0.0),
+        cpu_pct: cpu.join().unwrap_or(0.0),
         span_ns,
         freezes: Summary::default(),
     }
+}
+
+/// CPU time of a thread of process `pid` so far, ns (`comm`: the thread's name; None: the
+/// main thread), from the scheduler's own account (`/proc/…/schedstat`: ns, not ticks).
+fn thread_cpu_ns(pid: i32, comm: Option<&str>) -> Option<u64> {
+    let tid = match comm {
+        None => pid.to_string(),
+        Some(c) => std::fs::read_dir(format!("/proc/{pid}/task"))
+            .ok()?
+            .flatten()
+            .find(|t| std::fs::read_to_string(t.path().join("comm")).is_ok_and(|n| n.trim() == c))?
+            .file_name()
+            .to_string_lossy()
+            .into_owned(),
+    };
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/schedstat")).ok()?;
+    stat.split_whitespace().next()?.parse().ok()
+}
+
+/// The share of one core the controller thread uses over a run's measured samples, %: read
+/// once the plant's warm-up second (and its start, 0.3 s) is over and again 0.1 s before its
+/// last sample.
+fn cpu_sampler(
+    (pid, comm): (i32, Option<&'static str>),
+    seconds: f64,
+) -> std::thread::JoinHandle<f64> {
+    std::thread::spawn(move || {
+        let t0 = Instant::now();
+        let from = Duration::from_secs_f64(WARM_UP_S + 0.3);
+        let to = Duration::from_secs_f64(WARM_UP_S + (seconds - 0.1).max(0.4));
+        std::thread::sleep(from);
+        let (Some(c0), a) = (thread_cpu_ns(pid, comm), Instant::now()) else {
+            return 0.0;
+        };
+        std::thread::sleep(to.saturating_sub(t0.elapsed()));
+        let (Some(c1), b) = (thread_cpu_ns(pid, comm), Instant::now()) else {
+            return 0.0;
+        };
+        100.0 * c1.saturating_sub(c0) as f64 / (b - a).as_nanos().max(1) as f64
+    })
 }
 
 /// A UDP echo process, datagrams paced like the samples; round trip per datagram.
@@ -499,8 +554,8 @@ fn udp_run(seconds: f64) -> RunResult {
     let rx = sock.try_clone().expect("clone");
     rx.set_read_timeout(Some(Duration::from_millis(200)))
         .expect("timeout");
-    let n = ((seconds + WARM_UP_S) * RATE_HZ) as u64;
-    let period = Duration::from_secs_f64(1.0 / RATE_HZ);
+    let n = ((seconds + WARM_UP_S) * rate_hz()) as u64;
+    let period = Duration::from_secs_f64(1.0 / rate_hz());
     let sent_at: Arc<Vec<std::sync::atomic::AtomicU64>> = Arc::new(
         (0..n)
             .map(|_| std::sync::atomic::AtomicU64::new(0))
@@ -584,9 +639,12 @@ fn main() {
             .get(i + 1)
             .cloned()
             .unwrap_or_else(|| fail("--echo-iox RIG MODE"));
-        let busy = a.get(i + 2).is_some_and(|m| m == "busy");
+        let mode = a
+            .get(i + 2)
+            .and_then(|m| WaitMode::parse(m))
+            .unwrap_or_else(|| fail("--echo-iox RIG MODE: busy, event or anticipate"));
         let realtime = a.get(i + 3).is_none_or(|m| m != "normal");
-        echo_iox(&rig, busy, realtime);
+        echo_iox(&rig, mode, realtime);
         return;
     }
     if let Some(p) = value_of("--echo-udp") {
@@ -595,10 +653,21 @@ fn main() {
     }
     for x in &a {
         if x.starts_with("--")
-            && !matches!(x.as_str(), "--seconds" | "--runs" | "--json" | "--rounds")
+            && !matches!(
+                x.as_str(),
+                "--seconds" | "--runs" | "--json" | "--rounds" | "--rate"
+            )
         {
             fail(&format!("unknown option {x}"));
         }
+    }
+    if let Some(r) = value_of("--rate") {
+        let hz = r
+            .parse()
+            .ok()
+            .filter(|v: &f64| (1_000.0..=100_000.0).contains(v))
+            .unwrap_or_else(|| fail(&format!("--rate {r:?}: a rate in [1000, 100000] Hz")));
+        let _ = RATE.set(hz);
     }
     let seconds: f64 = value_of("--seconds")
         .map(|s| {
@@ -631,12 +700,13 @@ fn main() {
     let witness = rig_tests::witness();
     if !as_json {
         println!(
-            "loop latency at {RATE_HZ:.0} Hz, {seconds} s per run in {rounds} interleaved rounds \
-             (nylon 12 V, combined strategy)"
+            "loop latency at {:.0} Hz, {seconds} s per run in {rounds} interleaved rounds \
+             (nylon 12 V, combined strategy)",
+            rate_hz()
         );
         println!("freeze witness: {}", witness.how());
         println!(
-            "{:<20} {:>8} {:>8} {:>9} {:>9} {:>7} {:>8} {:>7} {:>10} {:>9}  freezes",
+            "{:<20} {:>8} {:>8} {:>9} {:>9} {:>7} {:>8} {:>7} {:>10} {:>9} {:>6}  freezes",
             "run",
             "p50 µs",
             "p99 µs",
@@ -646,7 +716,8 @@ fn main() {
             "late",
             "samples",
             "start max",
-            "steps/s"
+            "steps/s",
+            "cpu"
         );
     }
     // Interleaved rounds: the host's noise changes from minute to minute (a VM's vCPU wakes
@@ -688,6 +759,24 @@ fn main() {
             .collect();
         Some((median(p50), median(p99)))
     };
+    // The anticipating rigd against busy-poll and the bare event wake-up, round by round.
+    let per_round = |a: &str, b: &str| -> Option<f64> {
+        let (i, j) = (
+            runs.iter().position(|r| r == a)?,
+            runs.iter().position(|r| r == b)?,
+        );
+        Some(median(
+            by_round
+                .iter()
+                .map(|r| r[i].p99_us / r[j].p99_us.max(1e-9))
+                .collect(),
+        ))
+    };
+    let anticipate = json!({
+        "p99_over_rigd_busy": per_round("rigd-anticipate", "rigd-busy"),
+        "p99_over_echo_event": per_round("rigd-anticipate", "echo-event"),
+        "late_pct_in_quiet_rounds": quiet_late_pct(&runs, &by_round),
+    });
     if as_json {
         let mut ratio = serde_json::Map::new();
         for mode in ["event", "busy"] {
@@ -696,11 +785,12 @@ fn main() {
             }
         }
         let out = json!({
-            "rate_hz": RATE_HZ,
+            "rate_hz": rate_hz(),
             "seconds": seconds,
             "rounds": rounds,
             "runs": results.iter().map(RunResult::json).collect::<Vec<_>>(),
             "rigd_over_echo": ratio,
+            "anticipate": anticipate,
             "machine": machine(),
             "freeze_witness": witness.how(),
         });
@@ -720,7 +810,30 @@ fn main() {
             );
         }
     }
+    if let Some(b) = anticipate["p99_over_rigd_busy"].as_f64() {
+        println!("rigd-anticipate / rigd-busy p99 (median of the rounds' ratios): {b:.2}×");
+    }
+    if let Some(e) = anticipate["p99_over_echo_event"].as_f64() {
+        println!("rigd-anticipate / echo-event p99 (median of the rounds' ratios): {e:.2}×");
+    }
+    if let Some(l) = anticipate["late_pct_in_quiet_rounds"].as_f64() {
+        println!("rigd-anticipate late in the rounds whose timer p99 is under 20 µs: {l:.3} %");
+    }
     println!("machine: {}", machine());
+}
+
+/// rigd-anticipate's late share, %, over the rounds in which the machine's timer floor
+/// (the `timer` run of the same round) had a p99 under 20 µs; None without such a round.
+fn quiet_late_pct(runs: &[String], by_round: &[Vec<RunResult>]) -> Option<f64> {
+    let t = runs.iter().position(|r| r == "timer")?;
+    let a = runs.iter().position(|r| r == "rigd-anticipate")?;
+    let quiet: Vec<&RunResult> = by_round
+        .iter()
+        .filter(|r| r[t].p99_us < 20.0)
+        .map(|r| &r[a])
+        .collect();
+    let samples: u64 = quiet.iter().map(|r| r.samples).sum();
+    (samples > 0).then(|| 100.0 * quiet.iter().map(|r| r.late).sum::<u64>() as f64 / samples as f64)
 }
 
 #[cfg(test)]
@@ -755,6 +868,7 @@ mod tests {
             late: 1,
             samples: 100,
             steps_per_s: 0.0,
+            cpu_pct: 20.0,
             span_ns: (0, 1),
             freezes,
         };

@@ -40,7 +40,7 @@ macro_rules! word {
 word! {
     CoilState => "on or off",
     Mode => "combined, shock, residual, passive-on or passive-off",
-    WaitMode => "busy or event",
+    WaitMode => "busy, event or anticipate",
 }
 
 /// The setting `key` from its word (a command-line override, or the TOML through

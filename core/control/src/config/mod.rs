@@ -317,7 +317,7 @@ mod tests {
             parse_word::<WaitMode>("timing.wait", "sleep")
                 .unwrap_err()
                 .to_string(),
-            "timing.wait = \"sleep\" is out of range: busy or event"
+            "timing.wait = \"sleep\" is out of range: busy, event or anticipate"
         );
     }
 
