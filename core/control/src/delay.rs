@@ -91,17 +91,55 @@ impl DelayLine {
     }
 }
 
-/// Switches over which the measured actuation delay is a median.
+/// Switches kept: the ring of measurements a snapshot carries.
 const DELAY_SAMPLES: usize = 16;
-/// The measured delay in use is the median of this many recent switches: one that a latency
-/// spike of the transport delayed (or up to three in a row) changes nothing, while a real
-/// change of the rig's delay is followed from the fifth switch on.
-const DELAY_RECENT: usize = 7;
+/// The delay in use is the floor of this many recent switches (see [`recent_delay`]): four
+/// of them spiked change nothing, and a real increase of the rig's delay is followed once
+/// all five show it.
+const DELAY_RECENT: usize = 5;
 
-/// The delay to adopt from the measurements `delays` (a ring of `DELAY_SAMPLES`, `n` so
-/// far): the median of the last `DELAY_RECENT` (at least three), when the measurements next
-/// to it agree within two samples and 10 %; `None` while they do not.
-fn recent_delay(delays: &[f64; DELAY_SAMPLES], n: usize, dt: f64) -> Option<f64> {
+/// The delay to adopt from the measurements `delays` (a ring of `DELAY_SAMPLES`, `n` so far,
+/// sample period `dt`) while `adopted` is in use: the floor of the last `DELAY_RECENT`;
+/// `None` while it is neither confirmed nor a decrease.
+///
+/// Why the floor and not a median. A measurement is the time from a switch command to the
+/// first sample whose read-back shows it: the rig's actuation delay, rounded up to the next
+/// sample, plus whatever latency the command and the sample met on the way (a process woken
+/// late, a command that reached the plant late, docs/measurements.md *Loop latency*). That
+/// latency only ever adds: nothing makes a command reach the coils before the rig's own
+/// delay has passed (and a switch superseded before it showed, whose read-back would be the
+/// older state, is not measured, [`Delay::switched`]). So the true delay is the smallest
+/// measurement and the spikes are all above it. A median of seven followed them as soon as
+/// four agreed loosely, which a rigd started under sustained CPU load saw at once (0.8-3 ms
+/// adopted for a 0.4 ms delay, kept for the next switches); the over-prediction damped taps
+/// to ζ 0.09-0.12 instead of 0.14 (App. D: a switch at the wrong instant returns energy;
+/// docs/measurements.md *Faults, crashes and restarts*).
+///
+/// The rule: sort the last five; the smallest is the delay. It is adopted when it is below
+/// the delay in use (one measurement proves a shorter delay), else when the next-smallest
+/// agrees with it within two samples and 10 % (read-back quantisation, the command's phase
+/// in its sample, the rig's own jitter); before five are in (a start), when all of them
+/// agree. What it rejects and how fast it follows:
+///
+/// - any four spiked measurements of five: the clean one is the floor and is either the
+///   delay in use or below it; only five spiked in a row that agree move it, and the next
+///   clean switch brings it back;
+/// - at a start, three agreeing switches adopt an unknown delay at the third, as the median
+///   did; a start-up burst of agreeing spikes is adopted then too (nothing tells the two
+///   apart), and the first clean switch after it corrects it;
+/// - a real decrease of the rig's delay is adopted at the first switch that shows it, a
+///   real increase at the fifth (the floor rises only when all five did).
+///
+/// A pure function of the measurements, which are in sample time: a replay of a recording
+/// takes the same decisions (docs/architecture.md, *State that outlives a rigd*).
+/// `core/control/tests/delay_study.rs` measures it against the median on spiked sequences
+/// (docs/measurements.md, *The delay read-back under load*).
+fn recent_delay(
+    delays: &[f64; DELAY_SAMPLES],
+    n: usize,
+    dt: f64,
+    adopted: Option<f64>,
+) -> Option<f64> {
     let k = n.min(DELAY_RECENT);
     if k < 3 {
         return None;
@@ -112,9 +150,15 @@ fn recent_delay(delays: &[f64; DELAY_SAMPLES], n: usize, dt: f64) -> Option<f64>
     }
     let sorted = &mut recent[..k];
     sorted.sort_unstable_by(f64::total_cmp);
-    let median = sorted[k / 2];
-    let tol = 2.0 * dt + 0.1 * median;
-    (sorted[k / 2 + 1] - sorted[k / 2 - 1] <= tol).then_some(median)
+    let floor = sorted[0];
+    // A full window: the next-smallest confirms; a start: every one does.
+    let confirming = if k == DELAY_RECENT {
+        sorted[1]
+    } else {
+        sorted[k - 1]
+    };
+    let confirmed = confirming - floor <= 2.0 * dt + 0.1 * floor;
+    (confirmed || adopted.is_some_and(|a| floor < a)).then_some(floor)
 }
 
 /// The actuation delay: configured, measured, in use; the stiffness acting; prediction.
@@ -192,8 +236,8 @@ impl Delay {
             .unwrap_or(self.cfg.actuation_delay_s)
     }
 
-    /// The delay measured from the coil read-back (median of the last switches), s; 0 until
-    /// measured.
+    /// The delay measured from the coil read-back (the floor of the last switches, whether
+    /// or not confirmed yet, see [`recent_delay`]), s; 0 until measured.
     pub fn measured_s(&self) -> f64 {
         self.measured_s
     }
@@ -225,10 +269,15 @@ impl Delay {
     }
 
     /// A switch to `on` was commanded at `t_ns`: its delay is measured when the read-back
-    /// shows it.
+    /// shows it. One commanded while the last is still pending measures neither: the
+    /// read-back shows the older state, and the time to that is no delay of the rig (it
+    /// would be the one measurement shorter than the delay, [`recent_delay`]).
     #[inline]
     pub fn switched(&mut self, t_ns: u64, on: bool) {
-        self.pending_switch = Some((t_ns, on));
+        self.pending_switch = match self.pending_switch {
+            Some(_) => None,
+            None => Some((t_ns, on)),
+        };
     }
 
     /// A new session of the source: a switch still pending is not its to show.
@@ -261,36 +310,34 @@ impl Delay {
         self.measured(t_ns.saturating_sub(t0) as f64 * 1e-9, dt)
     }
 
-    /// A switch took `d` s to show: the median of the last ones is the delay measured.
+    /// A switch took `d` s to show: the smallest of the last ones is the delay measured
+    /// (latency only adds to a measurement, [`recent_delay`]).
     fn measured(&mut self, d: f64, dt: f64) -> Option<f64> {
         self.delays[self.n_delays % DELAY_SAMPLES] = d;
         self.n_delays += 1;
-        let n = self.n_delays.min(DELAY_SAMPLES);
-        let mut sorted = self.delays;
-        sorted[..n].sort_unstable_by(f64::total_cmp);
-        self.measured_s = sorted[n / 2];
+        let k = self.n_delays.min(DELAY_RECENT);
+        self.measured_s = (0..k)
+            .map(|i| self.delays[(self.n_delays - 1 - i) % DELAY_SAMPLES])
+            .fold(f64::INFINITY, f64::min);
         self.adopt(dt)
     }
 
     /// Adopts the measured delay for prediction (and, without a read-back, for the
-    /// stiffness acting now) once it is stable: the median of the recent switches, see
-    /// [`recent_delay`]. Adopted at once, also in the middle of the residual law: an
+    /// stiffness acting now) once it is stable: the confirmed floor of the recent switches,
+    /// see [`recent_delay`]. Adopted at once, also in the middle of the residual law: an
     /// unknown delay is what makes the law unstable (App. D), and a prediction horizon
     /// that grows by a few samples is a small change of the switching instant.
     fn adopt(&mut self, dt: f64) -> Option<f64> {
         if !self.cfg.use_measured {
             return None;
         }
-        let median = recent_delay(&self.delays, self.n_delays, dt)?;
-        if self
-            .adopted_s
-            .is_some_and(|a| (median - a).abs() < 1.5 * dt)
-        {
+        let floor = recent_delay(&self.delays, self.n_delays, dt, self.adopted_s)?;
+        if self.adopted_s.is_some_and(|a| (floor - a).abs() < 1.5 * dt) {
             return None;
         }
-        self.adopted_s = Some(median);
+        self.adopted_s = Some(floor);
         self.line.set_delay((self.in_use_s() / dt).round() as usize);
-        Some(median)
+        Some(floor)
     }
 }
 
@@ -306,7 +353,7 @@ mod tests {
         let mut out = Vec::new();
         for (n, &v) in values.iter().enumerate() {
             ring[n % DELAY_SAMPLES] = v;
-            if let Some(d) = recent_delay(&ring, n + 1, 1e-4) {
+            if let Some(d) = recent_delay(&ring, n + 1, 1e-4, using) {
                 using = Some(d);
             }
             out.push(using);
@@ -317,25 +364,60 @@ mod tests {
     #[test]
     fn a_latency_spike_is_not_adopted_and_a_real_change_is() {
         let dt = 1e-4;
-        // Three agreeing switches: adopted at once.
+        let near = |d: Option<f64>, want: f64| d.is_some_and(|d| (d - want).abs() < 1e-9);
+        // Three agreeing switches: adopted at once, the smallest of them.
         let r = in_use(&[1e-3, 1e-3 + dt, 1e-3]);
         assert_eq!(r[..2], [None, None]);
-        assert!((r[2].unwrap() - 1e-3).abs() <= dt);
-        // A steady 1 ms, then a spike of three switches at 4.8 ms (CI load): 1 ms stays in
+        assert!(near(r[2], 1e-3), "{r:?}");
+        // A steady 1 ms, then a spike of four switches at 4.8 ms (CI load): 1 ms stays in
         // use throughout and after.
         let mut v = vec![1e-3; 7];
-        v.extend([4.8e-3; 3]);
+        v.extend([4.8e-3; 4]);
         v.extend([1e-3; 3]);
         for (i, d) in in_use(&v).iter().enumerate().skip(2) {
-            assert!((d.unwrap() - 1e-3).abs() < 1e-9, "switch {i}: {d:?}");
+            assert!(near(*d, 1e-3), "switch {i}: {d:?}");
         }
+        // Four spikes that agree with the clean switch left among the last five (a 0.3 ms
+        // spike on 2 ms is within the tolerance): the clean one is the value.
+        let mut v = vec![2e-3; 5];
+        v.extend([2.3e-3; 4]);
+        assert!(in_use(&v).iter().skip(2).all(|&d| near(d, 2e-3)));
+        // Five agreeing spikes in a row are a real change to the rule; the next clean switch
+        // brings it back.
+        let mut v = vec![1e-3; 5];
+        v.extend([3e-3; 5]);
+        v.push(1e-3);
+        let r = in_use(&v);
+        assert!(near(r[8], 1e-3) && near(r[9], 3e-3));
+        assert!(near(r[10], 1e-3), "{:?}", r[10]);
         // The rig's delay really goes from 1 to 3 ms: followed from the fifth switch on.
         let mut v = vec![1e-3; 7];
         v.extend([3e-3; 6]);
         let r = in_use(&v);
-        assert!((r[10].unwrap() - 1e-3).abs() < 1e-9);
-        assert!((r[11].unwrap() - 3e-3).abs() < 1e-9, "{:?}", r[11]);
-        assert!((r[12].unwrap() - 3e-3).abs() < 1e-9);
+        assert!(near(r[10], 1e-3));
+        assert!(near(r[11], 3e-3), "{:?}", r[11]);
+        assert!(near(r[12], 3e-3));
+        // And from 3 back to 1 ms: from the first switch on (latency cannot shorten one).
+        let mut v = vec![3e-3; 7];
+        v.extend([1e-3; 3]);
+        let r = in_use(&v);
+        assert!(
+            near(r[6], 3e-3) && near(r[7], 1e-3) && near(r[9], 1e-3),
+            "{r:?}"
+        );
+        // A start under load, the first three spiked and scattered: nothing adopted until
+        // two clean ones are among the last five.
+        let r = in_use(&[2.1e-3, 1.4e-3, 3.0e-3, 4e-4, 4e-4 + dt]);
+        assert!(r[..4].iter().all(Option::is_none), "{r:?}");
+        assert!(near(r[4], 4e-4), "{r:?}");
+        // The first three spiked and agreeing (sustained load): no rule tells them from a
+        // real delay, so they are adopted at the third switch, and the first clean one
+        // corrects them.
+        let r = in_use(&[2.0e-3, 2.1e-3, 2.05e-3, 4e-4, 2.2e-3]);
+        assert!(
+            near(r[2], 2.0e-3) && near(r[3], 4e-4) && near(r[4], 4e-4),
+            "{r:?}"
+        );
         // Scattered measurements: nothing adopted.
         let r = in_use(&[1e-3, 3e-3, 5e-3, 2e-3, 6e-3]);
         assert!(r.iter().all(Option::is_none), "{r:?}");
@@ -408,6 +490,26 @@ mod tests {
             d.predict(1e-3, 0.0).is_none(),
             "no delay: nothing to predict"
         );
+    }
+
+    #[test]
+    fn a_switch_superseded_before_it_showed_is_not_measured() {
+        let mut d = delay(DelayConfig::default());
+        // Switches at 0, 10, 20 ms (off, on, off), 4 ms each: adopted.
+        switches(&mut d, &[4, 4, 4]);
+        assert!((d.in_use_s() - 0.004).abs() < 1e-12);
+        // On at 30 ms and off again at 31 ms, before the read-back showed the first: it
+        // still shows off, which is no delay of the rig (it would measure 0.1 ms).
+        d.switched(30 * MS, true);
+        d.switched(31 * MS, false);
+        assert_eq!(d.observe(31 * MS + MS / 10, 0, DT), None);
+        assert!((d.measured_s() - 0.004).abs() < 1e-12, "{}", d.measured_s());
+        // The next switch is measured again.
+        d.switched(40 * MS, true);
+        assert_eq!(d.observe(43 * MS, 0, DT), None);
+        assert_eq!(d.observe(44 * MS, sample_flags::COIL_ON, DT), None);
+        assert!((d.in_use_s() - 0.004).abs() < 1e-12);
+        assert_eq!(d.n_delays, 4);
     }
 
     #[test]

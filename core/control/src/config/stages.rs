@@ -212,7 +212,8 @@ pub struct DelayConfig {
     pub actuation_delay_s: f64,
     pub compensation: Compensation,
     /// Use the delay measured from the source's coil read-back (COIL_ON) instead of
-    /// `actuation_delay_s`, once the measurement is stable (three switches agreeing).
+    /// `actuation_delay_s`, once the measurement is stable (the floor of the last five
+    /// switches confirmed by the next; at a start, three switches agreeing).
     pub use_measured: bool,
     /// When the source reports the coil state (COIL_ON), the estimator models the stiffness
     /// that the read-back shows, not the one commanded a configured delay ago.
