@@ -146,6 +146,51 @@ pub fn freezes_since(from_ns: u64) -> String {
     )
 }
 
+/// Busy loops beside a rig: CPU load the test itself makes, the way another job on the
+/// machine would (normal scheduling, like the rig's processes in these tests). Threads of the
+/// test process, so they cannot outlive it; each stops when the guard is dropped (the end of
+/// the case, or its panic unwinding) or after `at_most`, whichever comes first.
+pub struct BusyLoops {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<u64>>,
+}
+
+impl BusyLoops {
+    pub fn start(n: usize, at_most: Duration) -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let threads = (0..n)
+            .map(|i| {
+                let stop = stop.clone();
+                std::thread::Builder::new()
+                    .name(format!("busy-{i}"))
+                    .spawn(move || {
+                        let start = Instant::now();
+                        let mut x = 0u64;
+                        while !stop.load(Ordering::Relaxed) && start.elapsed() < at_most {
+                            for _ in 0..10_000 {
+                                x = std::hint::black_box(
+                                    x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                                );
+                            }
+                        }
+                        x
+                    })
+                    .expect("start a busy loop")
+            })
+            .collect();
+        Self { stop, threads }
+    }
+}
+
+impl Drop for BusyLoops {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
 /// Path of one of the project's binaries (rigd, rig-daq, plant-sim, rigctl, rig-demo).
 pub fn bin(name: &str) -> PathBuf {
     let p = bin_dir().join(name);

@@ -99,8 +99,8 @@ const DELAY_SAMPLES: usize = 16;
 const DELAY_RECENT: usize = 5;
 
 /// The delay to adopt from the measurements `delays` (a ring of `DELAY_SAMPLES`, `n` so far,
-/// sample period `dt`) while `adopted` is in use: the floor of the last `DELAY_RECENT`;
-/// `None` while it is neither confirmed nor a decrease.
+/// sample period `dt`): the floor of the last `DELAY_RECENT`; `None` while it is not
+/// confirmed.
 ///
 /// Why the floor and not a median. A measurement is the time from a switch command to the
 /// first sample whose read-back shows it: the rig's actuation delay, rounded up to the next
@@ -108,38 +108,38 @@ const DELAY_RECENT: usize = 5;
 /// late, a command that reached the plant late, docs/measurements.md *Loop latency*). That
 /// latency only ever adds: nothing makes a command reach the coils before the rig's own
 /// delay has passed (and a switch superseded before it showed, whose read-back would be the
-/// older state, is not measured, [`Delay::switched`]). So the true delay is the smallest
-/// measurement and the spikes are all above it. A median of seven followed them as soon as
+/// older state, is not measured, [`Delay::switched`]). So the true delay is the floor of
+/// the measurements and the spikes are all above it. A median of seven followed them as soon as
 /// four agreed loosely, which a rigd started under sustained CPU load saw at once (0.8-3 ms
 /// adopted for a 0.4 ms delay, kept for the next switches); the over-prediction damped taps
 /// to ζ 0.09-0.12 instead of 0.14 (App. D: a switch at the wrong instant returns energy;
 /// docs/measurements.md *Faults, crashes and restarts*).
 ///
-/// The rule: sort the last five; the smallest is the delay. It is adopted when it is below
-/// the delay in use (one measurement proves a shorter delay), else when the next-smallest
+/// The rule: sort the last five; the smallest is the delay, adopted when the next-smallest
 /// agrees with it within two samples and 10 % (read-back quantisation, the command's phase
 /// in its sample, the rig's own jitter); before five are in (a start), when all of them
-/// agree. What it rejects and how fast it follows:
+/// agree. The confirmation is for the measurements that do come out short: a switch the
+/// plant's own watchdog (or rig-daq's safe state while rigd was silent) had already made,
+/// whose read-back shows at once (0.2 ms for 0.4 ms seen on the serial path under load).
+/// What it rejects and how fast it follows:
 ///
-/// - any four spiked measurements of five: the clean one is the floor and is either the
-///   delay in use or below it; only five spiked in a row that agree move it, and the next
-///   clean switch brings it back;
+/// - up to three spiked measurements of five always (the two smallest are clean), and four
+///   unless the lowest spike is within the tolerance of the clean one (then the clean one
+///   is still the value); only five spiked in a row that agree move it, and two clean
+///   switches bring it back;
+/// - one short measurement, unless it is within the tolerance (then that is the error);
 /// - at a start, three agreeing switches adopt an unknown delay at the third, as the median
 ///   did; a start-up burst of agreeing spikes is adopted then too (nothing tells the two
-///   apart), and the first clean switch after it corrects it;
-/// - a real decrease of the rig's delay is adopted at the first switch that shows it, a
-///   real increase at the fifth (the floor rises only when all five did).
+///   apart), and two clean switches among the last five correct it;
+/// - a real increase of the rig's delay is adopted at the fifth switch that shows it (the
+///   floor rises only when all five did), a real decrease at the second (at the first when
+///   the old delay is within the tolerance of the new).
 ///
 /// A pure function of the measurements, which are in sample time: a replay of a recording
 /// takes the same decisions (docs/architecture.md, *State that outlives a rigd*).
 /// `core/control/tests/delay_study.rs` measures it against the median on spiked sequences
 /// (docs/measurements.md, *The delay read-back under load*).
-fn recent_delay(
-    delays: &[f64; DELAY_SAMPLES],
-    n: usize,
-    dt: f64,
-    adopted: Option<f64>,
-) -> Option<f64> {
+fn recent_delay(delays: &[f64; DELAY_SAMPLES], n: usize, dt: f64) -> Option<f64> {
     let k = n.min(DELAY_RECENT);
     if k < 3 {
         return None;
@@ -157,8 +157,7 @@ fn recent_delay(
     } else {
         sorted[k - 1]
     };
-    let confirmed = confirming - floor <= 2.0 * dt + 0.1 * floor;
-    (confirmed || adopted.is_some_and(|a| floor < a)).then_some(floor)
+    (confirming - floor <= 2.0 * dt + 0.1 * floor).then_some(floor)
 }
 
 /// The actuation delay: configured, measured, in use; the stiffness acting; prediction.
@@ -331,7 +330,7 @@ impl Delay {
         if !self.cfg.use_measured {
             return None;
         }
-        let floor = recent_delay(&self.delays, self.n_delays, dt, self.adopted_s)?;
+        let floor = recent_delay(&self.delays, self.n_delays, dt)?;
         if self.adopted_s.is_some_and(|a| (floor - a).abs() < 1.5 * dt) {
             return None;
         }
@@ -353,7 +352,7 @@ mod tests {
         let mut out = Vec::new();
         for (n, &v) in values.iter().enumerate() {
             ring[n % DELAY_SAMPLES] = v;
-            if let Some(d) = recent_delay(&ring, n + 1, 1e-4, using) {
+            if let Some(d) = recent_delay(&ring, n + 1, 1e-4) {
                 using = Some(d);
             }
             out.push(using);
@@ -382,14 +381,14 @@ mod tests {
         let mut v = vec![2e-3; 5];
         v.extend([2.3e-3; 4]);
         assert!(in_use(&v).iter().skip(2).all(|&d| near(d, 2e-3)));
-        // Five agreeing spikes in a row are a real change to the rule; the next clean switch
-        // brings it back.
+        // Five agreeing spikes in a row are a real change to the rule; two clean switches
+        // bring it back.
         let mut v = vec![1e-3; 5];
         v.extend([3e-3; 5]);
-        v.push(1e-3);
+        v.extend([1e-3; 2]);
         let r = in_use(&v);
-        assert!(near(r[8], 1e-3) && near(r[9], 3e-3));
-        assert!(near(r[10], 1e-3), "{:?}", r[10]);
+        assert!(near(r[8], 1e-3) && near(r[9], 3e-3) && near(r[10], 3e-3));
+        assert!(near(r[11], 1e-3), "{:?}", r[11]);
         // The rig's delay really goes from 1 to 3 ms: followed from the fifth switch on.
         let mut v = vec![1e-3; 7];
         v.extend([3e-3; 6]);
@@ -397,25 +396,31 @@ mod tests {
         assert!(near(r[10], 1e-3));
         assert!(near(r[11], 3e-3), "{:?}", r[11]);
         assert!(near(r[12], 3e-3));
-        // And from 3 back to 1 ms: from the first switch on (latency cannot shorten one).
+        // And from 3 back to 1 ms: from the second switch on.
         let mut v = vec![3e-3; 7];
         v.extend([1e-3; 3]);
         let r = in_use(&v);
         assert!(
-            near(r[6], 3e-3) && near(r[7], 1e-3) && near(r[9], 1e-3),
+            near(r[7], 3e-3) && near(r[8], 1e-3) && near(r[9], 1e-3),
             "{r:?}"
         );
+        // One short measurement (a switch the plant's watchdog had already made): not
+        // adopted, there is no second one to confirm it.
+        let mut v = vec![1e-3; 7];
+        v.push(2e-4);
+        v.extend([1e-3; 3]);
+        assert!(in_use(&v).iter().skip(2).all(|&d| near(d, 1e-3)));
         // A start under load, the first three spiked and scattered: nothing adopted until
         // two clean ones are among the last five.
         let r = in_use(&[2.1e-3, 1.4e-3, 3.0e-3, 4e-4, 4e-4 + dt]);
         assert!(r[..4].iter().all(Option::is_none), "{r:?}");
         assert!(near(r[4], 4e-4), "{r:?}");
         // The first three spiked and agreeing (sustained load): no rule tells them from a
-        // real delay, so they are adopted at the third switch, and the first clean one
-        // corrects them.
-        let r = in_use(&[2.0e-3, 2.1e-3, 2.05e-3, 4e-4, 2.2e-3]);
+        // real delay, so they are adopted at the third switch, and two clean ones correct
+        // them.
+        let r = in_use(&[2.0e-3, 2.1e-3, 2.05e-3, 4e-4, 4e-4]);
         assert!(
-            near(r[2], 2.0e-3) && near(r[3], 4e-4) && near(r[4], 4e-4),
+            near(r[2], 2.0e-3) && near(r[3], 2.0e-3) && near(r[4], 4e-4),
             "{r:?}"
         );
         // Scattered measurements: nothing adopted.
