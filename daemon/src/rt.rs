@@ -707,7 +707,6 @@ impl RtTask {
             });
             return;
         }
-        self.end_stale_run();
         #[cfg(feature = "test-hooks")]
         self.opt.hooks.at(s.seq);
         let sample = SampleIn {
@@ -721,6 +720,9 @@ impl RtTask {
         if self.resume.is_some() {
             self.judge_resume(&sample);
         }
+        // After the judgment: the run's event is numbered as the events of the state
+        // carried on (or of the cold start), not before it.
+        self.end_stale_run();
         let t0 = Instant::now();
         self.pipe.process(&sample, &mut self.out);
         let compute = t0.elapsed().as_nanos() as u64;
@@ -738,8 +740,12 @@ impl RtTask {
         }
     }
 
-    /// A run of skipped samples ended: its event (replays skip the same samples by it).
+    /// A run of skipped samples ended: its event (replays skip the same samples by it). Not
+    /// while the snapshot found at start waits for its judgment at the first fresh sample.
     fn end_stale_run(&mut self) {
+        if self.resume.is_some() {
+            return;
+        }
         if let Some((first, last, count)) = self.stale_run.take() {
             self.pipe.samples_skipped(first, last, count, &mut self.out);
             self.push_events();

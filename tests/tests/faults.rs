@@ -9,7 +9,9 @@
 //!   rigd's silence (plus 40 ms for a loaded two-core machine);
 //! - commands reach the plant again within 1 s of the restart, and every tap that comes
 //!   1 s or more after it is damped (ζ 0.09-0.165, twice the passive rig's; 0.142 undisturbed,
-//!   0.045 passive);
+//!   0.045 passive); the serial cases that restart rigd run beside two busy loops and must
+//!   damp as an undisturbed rig does (ζ 0.13-0.165), and a rigd started fresh beside them
+//!   must adopt the true actuation delay;
 //! - the recorder that survives records the silence it saw and loses nothing itself;
 //! - processes whose peer is gone do not spin: less than 15 % of a core (`IDLE_CPU`);
 //! - each fault is in the logs with its cause.
@@ -26,7 +28,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use rig_tests::{Pause, Rig, coil_on_at, json_after_ports, time_to_safe_ms, witness};
+use rig_tests::{BusyLoops, Pause, Rig, coil_on_at, json_after_ports, time_to_safe_ms, witness};
 use serde_json::Value;
 
 /// One rig at a time: each is four to five real-time processes, and a second one on a
@@ -50,10 +52,27 @@ const DAQ_TIMEOUT_MS: f64 = 50.0;
 const SLACK_MS: f64 = 40.0;
 /// 0.142 undisturbed at 5 kHz; passive, the rig gives 0.045, so twice that still proves the
 /// law acts. The lower bound allows for what the default, non-real-time scheduling does on a
-/// loaded two-core machine: ~1 ms of latency jitter on the serial loop (0.115 seen), and a
-/// latency spike that three agreeing read-back measurements adopted as a 4.8 ms delay, whose
-/// over-prediction gave 0.102 once (the delay measurement does not yet come back down).
+/// loaded two-core machine to the cases that run without load of their own: ~1 ms of
+/// latency jitter on the serial loop (0.115 seen).
 const ZETA_BAND: (f64, f64) = (0.09, 0.165);
+/// The serial cases that restart rigd run beside [`BUSY_LOOPS`] busy loops: the rigd that
+/// starts (or restarts) there measures its actuation delay from spiked read-backs. The
+/// median of recent switches adopted those spikes (0.8-3 ms for 0.4 ms) and the
+/// over-prediction damped taps to 0.09-0.119; the floor of them rejects the spikes
+/// (`rig_control::delay`, docs/measurements.md *The delay read-back under load*), and these
+/// cases must damp as the undisturbed rig does, less the loop's own jitter.
+const LOADED_ZETA_BAND: (f64, f64) = (0.13, 0.165);
+/// Busy loops beside the loaded cases: one per core of the two-core machine.
+const BUSY_LOOPS: usize = 2;
+/// A bound on the busy loops of one case (they stop with it, this is the backstop).
+const BUSY_AT_MOST: Duration = Duration::from_secs(90);
+
+/// The busy loops of a loaded case, started once the binaries are built (the harness builds
+/// them at their first use, which would otherwise run beside the loops and outlast them).
+fn busy_loops() -> BusyLoops {
+    rig_tests::bin("rigd");
+    BusyLoops::start(BUSY_LOOPS, BUSY_AT_MOST)
+}
 
 fn mono_ns() -> u64 {
     rig_runtime::mono_ns()
@@ -113,13 +132,28 @@ struct Setup {
     rec: usize,
     mon: usize,
     recordings: u32,
+    /// The rig runs as deployed on a loaded PC ([`Rt::Deployed`]).
+    rt: Rt,
+}
+
+/// How the rig's loop processes are scheduled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Rt {
+    /// The harness's default: real time off (parallel tests must not starve each other).
+    Off,
+    /// As on the rig's control PC beside other work: rigd and rig-daq with their real-time
+    /// options (`--realtime auto`: SCHED_FIFO, memory locked), the board (plant-sim
+    /// `--serial`, hardware of its own in a lab) SCHED_FIFO below them. Without them two
+    /// busy loops starve the loop itself: samples stopped for 50 ms again and again
+    /// (`samples-stopped`) and the taps went undamped (ζ 0.03-0.06).
+    Deployed,
 }
 
 fn link(rig: &Rig) -> PathBuf {
     rig.path("board.tty")
 }
 
-fn start_plant(rig: &mut Rig, transport: Transport, duration: &str) -> usize {
+fn start_plant(rig: &mut Rig, transport: Transport, duration: &str, rt: Rt) -> usize {
     let l = link(rig);
     let mut args = vec![
         "--rate",
@@ -137,6 +171,9 @@ fn start_plant(rig: &mut Rig, transport: Transport, duration: &str) -> usize {
     if transport == Transport::Serial {
         args.extend_from_slice(&["--serial", "--link", l.to_str().unwrap()]);
     }
+    if rt == Rt::Deployed {
+        args.extend_from_slice(&["--fifo-priority", "40", "--mlockall"]);
+    }
     let _ = std::fs::remove_file(&l);
     let i = rig.plant(&args);
     if transport == Transport::Serial {
@@ -145,19 +182,22 @@ fn start_plant(rig: &mut Rig, transport: Transport, duration: &str) -> usize {
     i
 }
 
-fn start_daq(rig: &mut Rig) -> usize {
+fn start_daq(rig: &mut Rig, rt: Rt) -> usize {
     let name = rig.name.clone();
     let l = link(rig);
-    rig.spawn(
-        "rig-daq",
-        "rig-daq",
-        &["--rig", &name, "--port", l.to_str().unwrap(), "--json"],
-        &[],
-    )
+    let mut args = vec!["--rig", &name, "--port", l.to_str().unwrap(), "--json"];
+    if rt == Rt::Deployed {
+        args.extend_from_slice(&["--realtime", "auto"]);
+    }
+    rig.spawn("rig-daq", "rig-daq", &args, &[])
 }
 
-fn start_rigd(rig: &mut Rig, env: &[(&str, &str)]) -> usize {
-    rig.rigd_env(&["--arm", "--mode", "residual"], env)
+fn start_rigd(rig: &mut Rig, env: &[(&str, &str)], rt: Rt) -> usize {
+    let mut args = vec!["--arm", "--mode", "residual"];
+    if rt == Rt::Deployed {
+        args.extend_from_slice(&["--realtime", "auto"]);
+    }
+    rig.rigd_env(&args, env)
 }
 
 fn start_monitor(rig: &mut Rig) -> usize {
@@ -171,18 +211,18 @@ fn start_monitor(rig: &mut Rig) -> usize {
 }
 
 impl Setup {
-    fn start(test: &str, transport: Transport) -> Self {
-        Self::start_env(test, transport, &[])
+    fn start(test: &str, transport: Transport, rt: Rt) -> Self {
+        Self::start_env(test, transport, &[], rt)
     }
 
     /// With environment variables for the first rigd (its test hooks).
-    fn start_env(test: &str, transport: Transport, rigd_env: &[(&str, &str)]) -> Self {
+    fn start_env(test: &str, transport: Transport, rigd_env: &[(&str, &str)], rt: Rt) -> Self {
         let mut rig = Rig::new(test);
-        let rigd = start_rigd(&mut rig, rigd_env);
+        let rigd = start_rigd(&mut rig, rigd_env, rt);
         let rec = rig.start_recorder("rec0.mcap", &[]);
         let mon = start_monitor(&mut rig);
-        let plant = start_plant(&mut rig, transport, DURATION);
-        let daq = (transport == Transport::Serial).then(|| start_daq(&mut rig));
+        let plant = start_plant(&mut rig, transport, DURATION, rt);
+        let daq = (transport == Transport::Serial).then(|| start_daq(&mut rig, rt));
         Self {
             rig,
             transport,
@@ -192,6 +232,7 @@ impl Setup {
             rec,
             mon,
             recordings: 1,
+            rt,
         }
     }
 
@@ -208,10 +249,10 @@ impl Setup {
     fn restart(&mut self, t: Target) {
         match t {
             Target::Source => {
-                self.plant = start_plant(&mut self.rig, self.transport, RESTARTED_DURATION)
+                self.plant = start_plant(&mut self.rig, self.transport, RESTARTED_DURATION, self.rt)
             }
-            Target::Rigd => self.rigd = start_rigd(&mut self.rig, &[]),
-            Target::Daq => self.daq = Some(start_daq(&mut self.rig)),
+            Target::Rigd => self.rigd = start_rigd(&mut self.rig, &[], self.rt),
+            Target::Daq => self.daq = Some(start_daq(&mut self.rig, self.rt)),
             Target::Monitor => self.mon = start_monitor(&mut self.rig),
             Target::Recorder => {
                 let f = format!("rec{}.mcap", self.recordings);
@@ -379,7 +420,7 @@ fn zetas_after(plant: &Value, t: u64) -> Taps {
     taps
 }
 
-fn check_zetas(label: &str, taps: &Taps, rig: &Rig) {
+fn check_zetas(label: &str, taps: &Taps, rig: &Rig, band: (f64, f64)) {
     let z = &taps.zetas;
     if z.is_empty() && !taps.excused.is_empty() {
         // Every tap after the restart met a freeze of the machine: nothing to judge the law
@@ -397,8 +438,8 @@ fn check_zetas(label: &str, taps: &Taps, rig: &Rig) {
     );
     for &v in z {
         assert!(
-            (ZETA_BAND.0..=ZETA_BAND.1).contains(&v),
-            "{label}: ζ {v:.3} outside {ZETA_BAND:?} after the restart: {z:?}\n{}",
+            (band.0..=band.1).contains(&v),
+            "{label}: ζ {v:.3} outside {band:?} after the restart: {z:?}\n{}",
             rig.logs()
         );
     }
@@ -447,8 +488,19 @@ fn sleep_until(t0: Instant, at: Duration) {
 /// One process × one action. Prints its row of docs/measurements.md's table.
 fn case(transport: Transport, target: Target, action: Action) {
     let _slot = Slot::take();
-    let label = format!("{transport:?} {target:?} {action:?}");
-    let mut s = Setup::start(&format!("f{transport:?}{target:?}{action:?}"), transport);
+    // A rigd that starts again on the serial path does so beside CPU hogs.
+    let loaded = transport == Transport::Serial && target == Target::Rigd;
+    let _load = loaded.then(busy_loops);
+    let label = format!(
+        "{transport:?} {target:?} {action:?}{}",
+        if loaded { " (2 busy loops)" } else { "" }
+    );
+    let rt = if loaded { Rt::Deployed } else { Rt::Off };
+    let mut s = Setup::start(
+        &format!("f{transport:?}{target:?}{action:?}"),
+        transport,
+        rt,
+    );
     let t0 = Instant::now();
     sleep_until(t0, Duration::from_secs_f64(FAULT_AT_S));
 
@@ -590,7 +642,9 @@ fn case(transport: Transport, target: Target, action: Action) {
     // a default, non-real-time rigd for a moment — one tap at 0.107 — which is the control
     // thread's real-time scheduling (`timing.realtime`), not a fault of the loop.)
     let zetas = zetas_after(&plant, t_back);
-    check_zetas(&label, &zetas, &s.rig);
+    let band = if loaded { LOADED_ZETA_BAND } else { ZETA_BAND };
+    check_zetas(&label, &zetas, &s.rig, band);
+    let delays = delays_in_use(&s.rig);
 
     // The surviving recorder saw the silence and lost nothing itself.
     let mut silence = String::from("-");
@@ -654,7 +708,8 @@ fn case(transport: Transport, target: Target, action: Action) {
         .map(|c| format!("{} {:.1} %", c.name, c.share * 100.0))
         .collect();
     eprintln!(
-        "FAULT-ROW | {transport:?} | {target:?} | {action:?} | {} | {} | {} | {silence} | {} |",
+        "FAULT-ROW | {transport:?}{} | {target:?} | {action:?} | {} | {} | {} | {silence} | {} | {delays}",
+        if loaded { " + 2 busy loops" } else { "" },
         safe_ms.map_or("-".into(), |v| format!("{v:.0} ms")),
         again_ms.map_or("-".into(), |v| format!("{v:.0} ms")),
         zetas.describe(),
@@ -670,15 +725,19 @@ fn case(transport: Transport, target: Target, action: Action) {
 /// (rigd, then the source) or the other: no manual cleanup in between.
 fn restart_order(transport: Transport, controller_first: bool) {
     let _slot = Slot::take();
+    let loaded = transport == Transport::Serial;
+    let _load = loaded.then(busy_loops);
     let label = format!(
-        "{transport:?} kill all, restart {}",
+        "{transport:?}{} kill all, restart {}",
+        if loaded { " (2 busy loops)" } else { "" },
         if controller_first {
             "rigd first"
         } else {
             "source first"
         }
     );
-    let mut s = Setup::start(&format!("o{transport:?}{controller_first}"), transport);
+    let rt = if loaded { Rt::Deployed } else { Rt::Off };
+    let mut s = Setup::start(&format!("o{transport:?}{controller_first}"), transport, rt);
     let t0 = Instant::now();
     sleep_until(t0, Duration::from_secs_f64(FAULT_AT_S));
     for t in [
@@ -724,7 +783,9 @@ fn restart_order(transport: Transport, controller_first: bool) {
         s.rig.logs()
     );
     let zetas = zetas_after(&plant, t_back);
-    check_zetas(&label, &zetas, &s.rig);
+    let band = if loaded { LOADED_ZETA_BAND } else { ZETA_BAND };
+    check_zetas(&label, &zetas, &s.rig, band);
+    let delays = delays_in_use(&s.rig);
     assert_eq!(rec["recorder_gaps"].as_u64(), Some(0), "{label}: {rec}");
     assert!(
         rec["streams"]["telemetry"]["messages"]
@@ -734,7 +795,8 @@ fn restart_order(transport: Transport, controller_first: bool) {
         "{label}: the restarted recorder got no telemetry: {rec}"
     );
     eprintln!(
-        "FAULT-ROW | {transport:?} | all | kill, restart {} | - | {again:.0} ms | {} | - | - |",
+        "FAULT-ROW | {transport:?}{} | all | kill, restart {} | - | {again:.0} ms | {} | - | - | {delays}",
+        if loaded { " + 2 busy loops" } else { "" },
         if controller_first {
             "rigd first"
         } else {
@@ -753,9 +815,16 @@ const INCONCLUSIVE_FREEZE_MS: f64 = 30.0;
 /// A case, repeated (at most twice) when it failed while the machine froze. A failure
 /// without a freeze is a failure at once, and so is the third.
 fn case_repeated(transport: Transport, target: Target, action: Action) {
+    repeated(&format!("{transport:?} {target:?} {action:?}"), || {
+        case(transport, target, action)
+    });
+}
+
+/// `run` under the rule of [`case_repeated`].
+fn repeated(label: &str, run: impl Fn() + std::panic::RefUnwindSafe) {
     for attempt in 0..3 {
         let from = rig_runtime::mono_ns();
-        let result = std::panic::catch_unwind(|| case(transport, target, action));
+        let result = std::panic::catch_unwind(&run);
         let Err(panic) = result else {
             return;
         };
@@ -766,7 +835,7 @@ fn case_repeated(transport: Transport, target: Target, action: Action) {
             std::panic::resume_unwind(panic);
         }
         eprintln!(
-            "{transport:?} {target:?} {action:?}: failed while the machine stood still ({}): repeating",
+            "{label}: failed while the machine stood still ({}): repeating",
             frozen.describe()
         );
     }
@@ -815,12 +884,110 @@ fn ipc_kill_all_restart_source_first() {
 
 #[test]
 fn serial_kill_all_restart_rigd_first() {
-    restart_order(Transport::Serial, true);
+    repeated("serial kill all, restart rigd first", || {
+        restart_order(Transport::Serial, true)
+    });
 }
 
 #[test]
 fn serial_kill_all_restart_source_first() {
-    restart_order(Transport::Serial, false);
+    repeated("serial kill all, restart source first", || {
+        restart_order(Transport::Serial, false)
+    });
+}
+
+/// rigd's actuation delay in use and measured, for a case's row ("in use 0.40 ms, measured
+/// 0.40 ms").
+fn delays_in_use(rig: &Rig) -> String {
+    let st = rig.status_json();
+    format!(
+        "delay in use {:.2} ms, measured {:.2} ms",
+        st["actuation_delay_s"].as_f64().unwrap_or(f64::NAN) * 1e3,
+        st["measured_delay_s"].as_f64().unwrap_or(f64::NAN) * 1e3
+    )
+}
+
+/// The actuation delay of this serial rig as rigd measures it undisturbed (0.40 ms, every
+/// look of an unloaded run): plant-sim's own delay is 0 and its coil reaches half current
+/// 0.09 ms after a command, which the lock-step path measures as one sample (0.2 ms at
+/// 5 kHz); the board adds one: a command that answers sample n arrives after the board
+/// sent it and is applied from sample n+1, so the read-back shows it from n+2.
+const SERIAL_TRUE_DELAY_S: f64 = 0.4e-3;
+/// The error of the delay in use this test allows: a sixth of the nylon rig's App. D limit.
+const DELAY_ERROR_S: f64 = 0.3e-3;
+/// Taps at 0.5, 2.5, 4.5 and 6.5 s.
+const LOADED_START_DURATION: &str = "7.5";
+
+/// A rigd started fresh (no snapshot: the rig's state directory is new) beside two busy
+/// loops on the serial path measures its actuation delay from read-backs that the load
+/// spikes, and from the fifth switch on the delay in use is the true one within 0.3 ms.
+#[test]
+fn serial_rigd_started_under_load_adopts_the_true_delay() {
+    repeated("serial rigd started under load", started_under_load);
+}
+
+fn started_under_load() {
+    let _slot = Slot::take();
+    let _load = busy_loops();
+    let mut rig = Rig::new("fstartloaded");
+    assert!(!rig.path("state").exists(), "a fresh state directory");
+    start_rigd(&mut rig, &[], Rt::Deployed);
+    let plant = start_plant(
+        &mut rig,
+        Transport::Serial,
+        LOADED_START_DURATION,
+        Rt::Deployed,
+    );
+    start_daq(&mut rig, Rt::Deployed);
+    // rigd's status while the taps come: the switches so far, the delay in use, measured.
+    let mut seen: Vec<(u64, f64, f64)> = Vec::new();
+    while rig.proc(plant).is_running() {
+        let st = rig.status_json();
+        if let (Some(n), Some(u), Some(m)) = (
+            st["switch_count"].as_u64(),
+            st["actuation_delay_s"].as_f64(),
+            st["measured_delay_s"].as_f64(),
+        ) {
+            seen.push((n, u, m));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let st = rig.wait(plant, Duration::from_secs(60));
+    assert!(st.success(), "plant failed: {}", rig.logs());
+    let j = json_after_ports(&rig.proc(plant).stdout_text());
+    let taps = zetas_after(&j, 0);
+    let after_5: Vec<_> = seen.iter().filter(|s| s.0 >= 5).collect();
+    let in_use: Vec<f64> = after_5.iter().map(|s| s.1 * 1e3).collect();
+    let lo = in_use.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = in_use.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let last = seen.last().copied().unwrap_or_default();
+    eprintln!(
+        "serial rigd started beside {BUSY_LOOPS} busy loops: {} switches; delay in use from \
+         the 5th switch on {lo:.2}-{hi:.2} ms over {} looks (true {:.2} ms), at the end {:.2} \
+         ms, measured {:.2} ms; ζ of the taps {}",
+        last.0,
+        after_5.len(),
+        SERIAL_TRUE_DELAY_S * 1e3,
+        last.1 * 1e3,
+        last.2 * 1e3,
+        taps.describe()
+    );
+    assert!(
+        after_5.len() >= 10,
+        "too few looks after the 5th switch: {seen:?}\n{}",
+        rig.logs()
+    );
+    for &&(n, u, m) in &after_5 {
+        assert!(
+            (u - SERIAL_TRUE_DELAY_S).abs() <= DELAY_ERROR_S,
+            "after {n} switches the delay in use is {:.2} ms (measured {:.2} ms), true {:.2} \
+             ms\n{}",
+            u * 1e3,
+            m * 1e3,
+            SERIAL_TRUE_DELAY_S * 1e3,
+            rig.logs()
+        );
+    }
 }
 
 /// The witness hides no stall of rigd's own: its control thread held 300 ms at one sample
@@ -837,6 +1004,7 @@ fn an_injected_rigd_stall_is_charged_to_rigd() {
         "fstall",
         Transport::Ipc,
         &[("RIGD_TEST_STALL_AT_SEQ", &hook)],
+        Rt::Off,
     );
     let plant = s.plant_json();
     let charged = charged_command_pauses(&plant, PLANT_WATCHDOG_MS / 2.0);
