@@ -536,7 +536,7 @@ struct Echo {
     coil_pub: Publisher<ipc::Service, CoilCommand, ()>,
     coil_notifier: Notifier<ipc::Service>,
     _node: RigNode,
-    wait: WaitMode,
+    waiter: wait::Waiter,
     rt: realtime::Report,
     seq: u64,
 }
@@ -557,7 +557,7 @@ impl Echo {
             coil_pub,
             coil_notifier,
             _node: node,
-            wait,
+            waiter: wait::Waiter::new(wait),
             rt,
             seq: 0,
         })
@@ -577,6 +577,8 @@ impl Task for Echo {
         let mut got = false;
         while let Some(s) = self.accel_sub.receive().map_err(|e| format!("{e:?}"))? {
             got = true;
+            self.waiter
+                .arrived(s.seq, s.t_ns, s.publish_mono_ns, mono_ns());
             self.seq += 1;
             let _ = self.coil_pub.send_copy(CoilCommand {
                 seq: self.seq,
@@ -593,7 +595,12 @@ impl Task for Echo {
         }
         if !got {
             // rigd's idle wait, at rigd's turn while samples come.
-            wait::idle(self.wait, &self.accel_listener, Duration::from_millis(1));
+            let sub = &self.accel_sub;
+            self.waiter.idle(
+                &self.accel_listener,
+                || sub.has_samples().unwrap_or(false),
+                Duration::from_millis(1),
+            );
         }
         Ok(Flow::Continue)
     }

@@ -190,7 +190,13 @@ impl<'a> IpcTask<'a> {
             let late = c.answers_seq + 1 < current_seq;
             let summary = &mut self.core.summary;
             if pub_ns > 0 && now >= pub_ns && c.answers_seq + RING as u64 > current_seq {
-                summary.latency(c.answers_seq as f64 * self.dt, now - pub_ns, late);
+                // Late for the latency figures: back after the next sample was due (one
+                // period of wall time), whatever the simulator did meanwhile; `late`
+                // above also counts answers that met a burst catching up after the
+                // simulator itself woke late.
+                let period_ns = self.dt / self.opt.speed * 1e9;
+                let due_late = (now - pub_ns) as f64 > period_ns;
+                summary.latency(c.answers_seq as f64 * self.dt, now - pub_ns, due_late);
             }
             summary.commands_received += 1;
             if late {

@@ -148,6 +148,13 @@ fn run(cli: Cli) -> Result<i32> {
     let hooks = rig_daemon::rt::TestHooks::from_env();
     let anticipates = cfg.timing.wait == rig_runtime::WaitMode::Anticipate;
     let sample_timeout = Duration::from_millis(cfg.safety.sample_timeout_ms);
+    // Before any thread starts: they inherit it, and the control thread pins itself there.
+    if rig_runtime::realtime::keep_off_cpu(cfg.timing.cpu) {
+        tracing::info!(
+            "rigd's other threads keep off CPU {}: the control thread has it to itself",
+            cfg.timing.cpu
+        );
+    }
     let daemon = rig_daemon::start(
         cfg,
         DaemonOptions {

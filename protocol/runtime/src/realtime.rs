@@ -120,6 +120,36 @@ pub fn pin_current_thread(cpu: usize) -> Result<(), String> {
     Ok(())
 }
 
+/// Keeps the calling thread, and the threads it starts from now on, off `cpu` (the control
+/// thread's, `timing.cpu`), when another CPU is there to run on; returns whether it did.
+///
+/// A SCHED_FIFO thread that sleeps leaves its CPU to whatever else is runnable, and when it
+/// wakes it preempts a normal thread only at that thread's next preemption point: a
+/// helper thread of the same process inside a long system call (the state thread writing
+/// and syncing its snapshot, the server publishing) delays the wake-up of the control
+/// thread by the rest of that call (rigd's p99.9 loop latency was 300-425 µs with its helpers
+/// free to run on the control CPU, against 74-102 µs for a bare echo). The control thread
+/// pins itself to `cpu` afterwards, which this does not restrict.
+pub fn keep_off_cpu(cpu: i32) -> bool {
+    let Ok(cpu) = usize::try_from(cpu) else {
+        return false;
+    };
+    // SAFETY: cpu_set_t is plain data; sched_getaffinity fills it and CPU_ISSET/CPU_CLR
+    // stay inside it (indices below CPU_SETSIZE); pid 0 is the calling thread.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if cpu >= libc::CPU_SETSIZE as usize
+            || libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0
+            || !libc::CPU_ISSET(cpu, &set)
+            || libc::CPU_COUNT(&set) < 2
+        {
+            return false;
+        }
+        libc::CPU_CLR(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
 /// SCHED_FIFO at `priority` for the calling thread.
 pub fn fifo_current_thread(priority: i32) -> Result<(), String> {
     let param = libc::sched_param {
@@ -205,13 +235,15 @@ fn apply_with(req: &Request, rt_runtime: Option<i64>) -> Report {
             r.flags |= flags::FIFO_SKIPPED_THROTTLING;
             r.refused.push(format!(
                 "SCHED_FIFO: not with busy-polling under RT throttling (kernel.sched_rt_runtime_us \
-                 = {}; use the event wake-up, or sysctl kernel.sched_rt_runtime_us=-1)",
+                 = {}; use the anticipating wait or the event wake-up, or sysctl \
+                 kernel.sched_rt_runtime_us=-1)",
                 rt_runtime.unwrap_or(0)
             ));
             r.lines.push(format!(
                 "SCHED_FIFO skipped: a busy-polling thread under RT throttling \
                  (kernel.sched_rt_runtime_us = {}) would be stopped for {} ms every second; \
-                 use the event wake-up (timing.wait = \"event\", recommended), or switch the \
+                 use the anticipating wait (timing.wait = \"anticipate\", the default) or the \
+                 event wake-up (\"event\"), or switch the \
                  throttling off with `sysctl kernel.sched_rt_runtime_us=-1` on a rig PC whose \
                  other cores keep the system alive",
                 rt_runtime.unwrap_or(0),

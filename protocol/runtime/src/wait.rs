@@ -126,7 +126,7 @@ pub struct Waiter {
 }
 
 /// The quantiles of the timer's lateness (the margin) and of the arrivals' (the window).
-const MARGIN_QUANTILE: f64 = 0.95;
+const MARGIN_QUANTILE: f64 = 0.99;
 const WINDOW_QUANTILE: f64 = 0.999;
 /// Bounds of the margin and the window, ns, and the polling budget per second.
 const MARGIN_MIN_NS: u64 = 2_000;

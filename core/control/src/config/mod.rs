@@ -305,7 +305,7 @@ mod tests {
             "safe_coil = \"off\"",
             "idle_coil = \"on\"",
             "mode = \"combined\"",
-            "wait = \"event\"",
+            "wait = \"anticipate\"",
         ] {
             assert!(printed.contains(line), "{line} in\n{printed}");
         }

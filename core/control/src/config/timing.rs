@@ -29,7 +29,9 @@ pub enum RealtimePolicy {
 pub struct TimingConfig {
     /// Expected sample rate, Hz (for buffers and the status; control uses sample time).
     pub rate_hz: f64,
-    /// How the control thread waits for samples: busy (spin) or event (sleep on a wake-up).
+    /// How the control thread waits for samples: anticipate (sleep on a timer until just
+    /// before the next sample is due, then poll for it; the default), event (sleep on the
+    /// source's wake-up) or busy (spin).
     #[serde(serialize_with = "word::write", deserialize_with = "word::wait")]
     pub wait: WaitMode,
     /// CPU to pin the control thread to (-1: no pinning).
@@ -48,7 +50,9 @@ impl Default for TimingConfig {
     fn default() -> Self {
         Self {
             rate_hz: 10_000.0,
-            wait: WaitMode::Event,
+            // It wins over the event wake-up at its tail for a fifth of a core (the table in
+            // docs/measurements.md, *Loop latency*), and keeps SCHED_FIFO under RT throttling.
+            wait: WaitMode::Anticipate,
             cpu: -1,
             // The event wake-up under SCHED_FIFO: the loop latency of docs/measurements.md.
             fifo_priority: 50,
