@@ -23,11 +23,15 @@
 //! is not anticipated, and every wait for it is an event wait.
 //!
 //! The schedule anticipates only while it is *locked*: [`LOCK_AFTER`] arrivals in a row
-//! within `[−P/4, +max(P/4, 20 µs)]` of their prediction. It restarts, unlocked, on a sample
+//! within `[−P/4, +max(P/4, 20 µs)]` of their prediction; once locked, an arrival is late
+//! only past `+max(P/2, 20 µs)`. It restarts, unlocked, on a sample
 //! that is not the next one (a gap, a new session, a restarted source), on a sample-time
-//! step that changed (a new rate), on an arrival more than `P/4` early (a phase jump, a
-//! burst catching up) and after [`UNLOCK_AFTER_LATE`] late arrivals in a row (a stall, a
-//! source re-anchored later); each restart while locked is a lost lock, counted.
+//! step that changed (a new rate), on an arrival more than `P/4` early (a phase jump) and
+//! after [`UNLOCK_AFTER_LATE`] late arrivals in a row a period apart (a source re-anchored
+//! later); each restart while locked is a lost lock, counted. Late arrivals closer together
+//! than half a period are a source catching up on the schedule it keeps (after a stall of
+//! its own): the lock holds through them, and the waits meanwhile poll their window and fall
+//! back, one each.
 
 /// Arrivals in a row on their prediction before the schedule is trusted.
 pub const LOCK_AFTER: u32 = 16;
@@ -55,6 +59,8 @@ pub struct Schedule {
     next_seq: u64,
     next_ns: f64,
     last_t_ns: u64,
+    /// The last arrival, ns.
+    last_arrival_ns: f64,
     /// Arrivals in a row on their prediction, late ones in a row.
     on_time: u32,
     late: u32,
@@ -85,12 +91,24 @@ impl Schedule {
         }
         let p = self.period_ns;
         let err = a - self.next_ns;
+        // Closer to the last arrival than half a period: a source catching up on its own
+        // schedule after it was held up, which it keeps (plant-sim bursts out what it owes,
+        // a board's FIFO drains).
+        let catching_up = a - self.last_arrival_ns < p / 2.0;
+        self.last_arrival_ns = a;
         if err < -p / 4.0 {
             self.restart(seq, a, step);
             return;
         }
-        if err > (p / 4.0).max(MIN_LATE_TOLERANCE_NS) {
-            self.late += 1;
+        // Strict to take the lock, looser to keep it: a noisy machine's source, late by a
+        // third of a period now and then, is still this schedule.
+        let tolerance = if self.locked() { p / 2.0 } else { p / 4.0 };
+        if err > tolerance.max(MIN_LATE_TOLERANCE_NS) {
+            // Late on the schedule still held: only late arrivals a period apart are a
+            // source that moved to a later phase.
+            if !catching_up {
+                self.late += 1;
+            }
             if self.late >= UNLOCK_AFTER_LATE {
                 self.restart(seq, a, step);
                 return;
@@ -145,6 +163,7 @@ impl Schedule {
         self.baseline = None;
         self.next_seq = seq + 1;
         self.next_ns = a + self.period_ns;
+        self.last_arrival_ns = a;
         if step == 0 {
             // Without a step the period is not known to hold: no prediction yet.
             self.period_ns = 0.0;
@@ -328,15 +347,25 @@ mod tests {
             s.arrived(q, t, x);
         }
         assert!(s.locked());
-        // A stall of 5 ms: the samples come late (then a burst catching up): lock lost.
+        // A stall of 1 ms, then a burst catching up on the schedule: the lock holds.
         let (q0, t0, x0) = a[a.len() - 1];
+        for k in 1..=10 {
+            s.arrived(q0 + k, t0 + k * 100_000, x0 + 1_000_000 + k * 1_000);
+            assert!(s.locked(), "{k}");
+        }
+        s.arrived(q0 + 11, t0 + 11 * 100_000, x0 + 11 * 100_000 + 2_000);
+        assert!(s.locked());
+        assert_eq!(s.lost, 0);
+        let (q0, t0, x0) = (q0 + 11, t0 + 11 * 100_000, x0 + 11 * 100_000);
+        // A stall of 5 ms after which the source re-anchors its schedule there (arrivals a
+        // period apart, all late): lock lost at the third.
         for k in 1..=3 {
-            s.arrived(q0 + k, t0 + k * 100_000, x0 + 5_000_000 + k * 1_000);
+            s.arrived(q0 + k, t0 + k * 100_000, x0 + 5_000_000 + k * 100_000);
         }
         assert!(!s.locked());
         assert_eq!(s.lost, 1);
         // The source carries on on its new phase: locked again after LOCK_AFTER + 1.
-        let base = x0 + 5_003_000;
+        let base = x0 + 5_000_000 + 3 * 100_000;
         for k in 4..(4 + LOCK_AFTER as u64) {
             assert!(!s.locked(), "{k}");
             s.arrived(q0 + k, t0 + k * 100_000, base + (k - 3) * 100_000);
@@ -362,7 +391,7 @@ mod tests {
         let (q, t, x) = a[99];
         s.arrived(q + 1, t + 50_000, x + 50_000);
         assert!(!s.locked(), "a step of 50 µs after 100 µs ones");
-        // An irregular source (arrivals anywhere in the period) never locks.
+        // An irregular source (arrivals anywhere in 0.9 of the period) is seldom locked.
         let mut s = Schedule::default();
         let mut rng = Rng(11);
         let mut locked = 0;
@@ -374,7 +403,9 @@ mod tests {
             );
             locked += s.locked() as u32;
         }
-        assert!(locked < 100, "locked {locked} times of 10000");
+        // Sixteen arrivals in a row inside a quarter period happen now and then (2 % of the
+        // samples here); each such lock ends within a few samples.
+        assert!(locked < 500, "locked {locked} times of 10000");
     }
 
     #[test]
