@@ -189,16 +189,16 @@ pub fn start(cfg: Config, opt: DaemonOptions, stop: Arc<AtomicBool>) -> Result<D
 }
 
 impl Daemon {
-    /// Waits for both threads. Returns an error if the control thread panicked (after it
-    /// commanded the safe state).
-    pub fn join(self) -> Result<()> {
+    /// Waits for both threads; returns what the control thread's wait did. An error if the
+    /// control thread panicked (after it commanded the safe state).
+    pub fn join(self) -> Result<rig_runtime::wait::WaitStats> {
         let rt = self.rt.join();
         self.stop.store(true, Ordering::Relaxed);
         let _ = self.server.join();
         let _ = self.ident.join();
         let _ = self.state.join();
         match rt {
-            Ok(Ok(())) => Ok(()),
+            Ok(Ok(stats)) => Ok(stats),
             Ok(Err(never)) => match never {},
             Err(_) => bail!("the control thread panicked; the safe coil state was commanded"),
         }

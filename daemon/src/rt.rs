@@ -126,54 +126,6 @@ pub struct RtShared {
     pub rate_hz_bits: std::sync::atomic::AtomicU64,
     /// Snapshots not taken because every slot was still with the state thread.
     pub snapshots_skipped: std::sync::atomic::AtomicU64,
-    /// The anticipating wait's counters (`rig_runtime::wait::WaitStats`), for the log at exit.
-    pub wait: WaitShared,
-}
-
-/// [`wait::WaitStats`] shared with the server (copied at the 10 Hz status).
-#[derive(Debug, Default)]
-pub struct WaitShared {
-    pub anticipated: std::sync::atomic::AtomicU64,
-    pub caught: std::sync::atomic::AtomicU64,
-    pub late_wakes: std::sync::atomic::AtomicU64,
-    pub fallbacks: std::sync::atomic::AtomicU64,
-    pub budget_spent: std::sync::atomic::AtomicU64,
-    pub locks_lost: std::sync::atomic::AtomicU64,
-    pub margin_ns: std::sync::atomic::AtomicU64,
-    pub window_ns: std::sync::atomic::AtomicU64,
-}
-
-impl WaitShared {
-    fn store(&self, s: &wait::WaitStats) {
-        let r = Ordering::Relaxed;
-        self.anticipated.store(s.anticipated, r);
-        self.caught.store(s.caught, r);
-        self.late_wakes.store(s.late_wakes, r);
-        self.fallbacks.store(s.fallbacks, r);
-        self.budget_spent.store(s.budget_spent, r);
-        self.locks_lost.store(s.locks_lost, r);
-        self.margin_ns.store(s.margin_ns, r);
-        self.window_ns.store(s.window_ns, r);
-    }
-
-    /// The counters in a line for the log.
-    pub fn describe(&self) -> String {
-        let r = Ordering::Relaxed;
-        format!(
-            "{} waits anticipated: {} samples caught polling, {} already there at the wake \
-             (the timer later than the margin), {} fallbacks to the event wake-up ({} with \
-             the polling budget spent), {} locks on the source's schedule lost; margin {:.1} \
-             µs, window {:.1} µs",
-            self.anticipated.load(r),
-            self.caught.load(r),
-            self.late_wakes.load(r),
-            self.fallbacks.load(r),
-            self.budget_spent.load(r),
-            self.locks_lost.load(r),
-            self.margin_ns.load(r) as f64 / 1e3,
-            self.window_ns.load(r) as f64 / 1e3,
-        )
-    }
 }
 
 /// Compute-time statistics: a fixed histogram of 10 ns buckets up to 100 µs per window.
@@ -820,7 +772,6 @@ impl RtTask {
             self.shared
                 .rate_hz_bits
                 .store(status.sample_rate_hz.to_bits(), Ordering::Relaxed);
-            self.shared.wait.store(&self.waiter.stats());
             self.ch.status.force_push(status);
         }
     }
@@ -830,7 +781,8 @@ impl Task for RtTask {
     /// What the real-time setup granted (rigd logs it).
     type Ready = realtime::Report;
     type Error = Infallible;
-    type Output = ();
+    /// What the wait did over the thread's life (rigd's exit line).
+    type Output = wait::WaitStats;
 
     fn ready(&self) -> realtime::Report {
         self.realtime.clone()
@@ -848,16 +800,16 @@ impl Task for RtTask {
     }
 
     /// Whatever ended the loop (stop request or panic), the coils go to the safe state.
-    fn safe(mut self) {
+    fn safe(mut self) -> wait::WaitStats {
         let cmd = self.pipe.safe_command(CommandReason::Shutdown);
         self.send_cmd(&cmd);
         self.shared.safe_state_sent.store(true, Ordering::Relaxed);
         // The last state for the next rigd (the coils' temperature above all).
         self.take_snapshot(Reason::Shutdown);
         self.share_events_dropped();
-        self.shared.wait.store(&self.waiter.stats());
         // Give the subscribers a moment: a port dropped right after sending may lose the sample.
         std::thread::sleep(Duration::from_millis(20));
         self.ch.status.force_push(self.full_status());
+        self.waiter.stats()
     }
 }

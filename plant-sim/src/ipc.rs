@@ -135,8 +135,8 @@ struct IpcTask<'a> {
     pace: Pace,
     last_command_wall: Instant,
     watchdog_tripped: bool,
-    /// The jitter's generator (xorshift64).
-    jitter_state: u64,
+    /// The jitter's generator.
+    jitter_rng: rig_model::sensor::Rng,
 }
 
 impl<'a> IpcTask<'a> {
@@ -174,7 +174,7 @@ impl<'a> IpcTask<'a> {
             pace: Pace::new(dt / opt.speed),
             last_command_wall: Instant::now(),
             watchdog_tripped: false,
-            jitter_state: opt.jitter_seed | 1,
+            jitter_rng: rig_model::sensor::Rng::new(opt.jitter_seed),
         })
     }
 
@@ -238,15 +238,7 @@ impl<'a> IpcTask<'a> {
     /// Holds the sample back for a pseudo-random part of `jitter` (spinning: a sleep would
     /// add the timer's own lateness).
     fn jitter(&mut self) {
-        let x = &mut self.jitter_state;
-        *x ^= *x << 13;
-        *x ^= *x >> 7;
-        *x ^= *x << 17;
-        let until = Instant::now()
-            + self
-                .opt
-                .jitter
-                .mul_f64((*x >> 11) as f64 / (1u64 << 53) as f64);
+        let until = Instant::now() + self.opt.jitter.mul_f64(self.jitter_rng.uniform());
         while Instant::now() < until {
             std::hint::spin_loop();
         }

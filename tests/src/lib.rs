@@ -650,6 +650,35 @@ pub fn json_after_ports(out: &str) -> serde_json::Value {
 
 /// Coil state at the plant at `t` and the time it next went safe (off), from the
 /// transitions of the plant's summary; the coils start on.
+/// One thread of a process: its name (`comm`), its id and the CPU time it has used, ns.
+#[derive(Debug, Clone)]
+pub struct ThreadCpu {
+    pub comm: String,
+    pub tid: i32,
+    pub ns: u64,
+}
+
+/// The CPU time of each thread of process `pid`: the ns the scheduler accounts
+/// (`/proc/PID/task/*/schedstat`), far finer than the 10 ms ticks of `stat`. Empty once the
+/// process is gone.
+pub fn thread_cpu(pid: i32) -> Vec<ThreadCpu> {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return Vec::new();
+    };
+    tasks
+        .flatten()
+        .filter_map(|t| {
+            let stat = std::fs::read_to_string(t.path().join("schedstat")).ok()?;
+            let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
+            Some(ThreadCpu {
+                comm: comm.trim().to_string(),
+                tid: t.file_name().to_str()?.parse().ok()?,
+                ns: stat.split_whitespace().next()?.parse().ok()?,
+            })
+        })
+        .collect()
+}
+
 pub fn time_to_safe_ms(plant: &serde_json::Value, t: u64) -> Option<f64> {
     let tr = plant["coil_transitions_mono_ns"].as_array().unwrap();
     let mut on = true;

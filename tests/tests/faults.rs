@@ -294,23 +294,11 @@ impl Setup {
     }
 }
 
-/// CPU time of each thread of a process, s, by thread name: the ns the scheduler accounts
-/// (`/proc/PID/task/*/schedstat`), far finer than the 10 ms ticks of `stat`.
+/// CPU time of each thread of a process, s, by "name/tid" ([`rig_tests::thread_cpu`]).
 fn thread_cpu_s(pid: i32) -> Vec<(String, f64)> {
-    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
-        return Vec::new();
-    };
-    tasks
-        .flatten()
-        .filter_map(|t| {
-            let ns = std::fs::read_to_string(t.path().join("schedstat")).ok()?;
-            let ns = ns.split_whitespace().next()?.parse::<f64>().ok()?;
-            let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
-            Some((
-                format!("{}/{}", comm.trim(), t.file_name().to_string_lossy()),
-                ns / 1e9,
-            ))
-        })
+    rig_tests::thread_cpu(pid)
+        .into_iter()
+        .map(|t| (format!("{}/{}", t.comm, t.tid), t.ns as f64 / 1e9))
         .collect()
 }
 

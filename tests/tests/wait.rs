@@ -32,14 +32,12 @@ fn lockstep(name: &str, wait: &str) -> (Value, Value) {
 /// rigd's status once its 10 Hz status has counted `samples` (or after 5 s: the count it
 /// reached then, for the assertion to show).
 fn settled_status(rig: &Rig, samples: u64) -> Value {
-    let start = std::time::Instant::now();
-    loop {
-        let s = rig.status_json();
-        if s["samples"].as_u64() >= Some(samples) || start.elapsed() > Duration::from_secs(5) {
-            return s;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut s = Value::Null;
+    rig_runtime::wait_until(Duration::from_secs(5), || {
+        s = rig.status_json();
+        s["samples"].as_u64() >= Some(samples)
+    });
+    s
 }
 
 #[test]

@@ -197,13 +197,11 @@ fn run(cli: Cli) -> Result<i32> {
     supervise(&daemon, &stop, sample_timeout, &mut notifier);
     notifier.stopping();
     stop.store(true, Ordering::Relaxed);
-    let shared = daemon.shared.clone();
-    let result = daemon.join();
-    if anticipates {
-        tracing::info!("anticipating wait: {}", shared.wait.describe());
-    }
-    match result {
-        Ok(()) => {
+    match daemon.join() {
+        Ok(stats) => {
+            if anticipates {
+                tracing::info!("anticipating wait: {stats}");
+            }
             tracing::info!("rigd stopped; safe coil state commanded");
             Ok(0)
         }

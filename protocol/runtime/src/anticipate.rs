@@ -255,26 +255,17 @@ impl Quantile {
 mod tests {
     use super::*;
 
-    /// A small deterministic generator (xorshift64*), uniform in [0, 1).
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> f64 {
-            self.0 ^= self.0 >> 12;
-            self.0 ^= self.0 << 25;
-            self.0 ^= self.0 >> 27;
-            (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use rig_model::sensor::Rng;
 
     /// Arrivals of a source at `rate_hz` whose clock runs `ppm` fast against ours, with
     /// its own lateness uniform in [0, `jitter_us`): (seq, sample time, arrival).
     fn source(rate_hz: f64, ppm: f64, jitter_us: f64, n: u64, seed: u64) -> Vec<(u64, u64, u64)> {
         let step = (1e9 / rate_hz) as u64;
         let p = step as f64 / (1.0 + ppm * 1e-6);
-        let mut rng = Rng(seed);
+        let mut rng = Rng::new(seed);
         (0..n)
             .map(|i| {
-                let a = 1e9 + i as f64 * p + rng.next() * jitter_us * 1e3;
+                let a = 1e9 + i as f64 * p + rng.uniform() * jitter_us * 1e3;
                 (i, i * step, a as u64)
             })
             .collect()
@@ -328,7 +319,7 @@ mod tests {
                     );
                     assert!(worst.0 <= 2000.0, "{rate} {ppm} {jitter_us}: {worst:?}");
                     // About J/23 above the envelope (CREEP), J/6 at the worst of thousands
-                    // of samples (measured: 0.167-0.18 J); the drift is gone (0.0 µs).
+                    // of samples (measured: 0.157-0.173 J); the drift is gone (0.0 µs).
                     if worst.1 > 2000.0 + jitter_us * 1e3 / 4.0 {
                         bad.push((rate, ppm, jitter_us, worst));
                     }
@@ -393,17 +384,17 @@ mod tests {
         assert!(!s.locked(), "a step of 50 µs after 100 µs ones");
         // An irregular source (arrivals anywhere in 0.9 of the period) is seldom locked.
         let mut s = Schedule::default();
-        let mut rng = Rng(11);
+        let mut rng = Rng::new(11);
         let mut locked = 0;
         for i in 0..10_000u64 {
             s.arrived(
                 i,
                 i * 100_000,
-                1_000_000_000 + i * 100_000 + (rng.next() * 90_000.0) as u64,
+                1_000_000_000 + i * 100_000 + (rng.uniform() * 90_000.0) as u64,
             );
             locked += s.locked() as u32;
         }
-        // Sixteen arrivals in a row inside a quarter period happen now and then (2 % of the
+        // Sixteen arrivals in a row inside a quarter period happen now and then (4 % of the
         // samples here); each such lock ends within a few samples.
         assert!(locked < 500, "locked {locked} times of 10000");
     }

@@ -93,6 +93,27 @@ pub struct WaitStats {
     pub window_ns: u64,
 }
 
+impl core::fmt::Display for WaitStats {
+    /// The counters in a line for the log.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "{} waits anticipated: {} samples caught polling, {} already there at the wake \
+             (the timer later than the margin), {} fallbacks to the event wake-up ({} with \
+             the polling budget spent), {} locks on the source's schedule lost; margin {:.1} \
+             µs, window {:.1} µs",
+            self.anticipated,
+            self.caught,
+            self.late_wakes,
+            self.fallbacks,
+            self.budget_spent,
+            self.locks_lost,
+            self.margin_ns as f64 / 1e3,
+            self.window_ns as f64 / 1e3,
+        )
+    }
+}
+
 /// The wait of a loop fed by a periodic source, in any [`WaitMode`]: busy spins, event sleeps
 /// on the wake-up, and anticipate learns the source's schedule from the arrivals
 /// ([`crate::anticipate::Schedule`]) and
@@ -107,8 +128,9 @@ pub struct WaitStats {
 /// [2 µs, min(0.4 P, 100 µs)]: a timer that woke later than the margin finds the sample
 /// there (it costs that wake's lateness, as event would), one that woke in time polls for
 /// margin + the source's lateness; beyond 100 µs a wake is the host's preemption, which no
-/// affordable margin hides. The window is the p99 of the arrivals' lateness after their
-/// prediction plus 2 µs, within [5 µs, min(0.25 P, 100 µs)]. Polling is budgeted to half of
+/// affordable margin hides. The window is the p99.9 of the arrivals' lateness after their
+/// prediction plus 2 µs, within [5 µs, min(0.4 P, 100 µs)] (it costs CPU only when a sample
+/// is late). Polling is budgeted to half of
 /// every second (a SCHED_FIFO thread under the kernel's RT throttling must leave time): past
 /// it, the wait sleeps on the event wake-up until the second is over. So the CPU time is at
 /// most half a core whatever the source does, and about (margin + lateness + the loop's
@@ -149,10 +171,6 @@ impl Waiter {
             stats: WaitStats::default(),
             slack_set: false,
         }
-    }
-
-    pub fn mode(&self) -> WaitMode {
-        self.mode
     }
 
     /// What the anticipating wait did so far.

@@ -498,20 +498,12 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
 }
 
 /// CPU time of a thread of process `pid` so far, ns (`comm`: the thread's name; None: the
-/// main thread), from the scheduler's own account (`/proc/…/schedstat`: ns, not ticks).
+/// main thread).
 fn thread_cpu_ns(pid: i32, comm: Option<&str>) -> Option<u64> {
-    let tid = match comm {
-        None => pid.to_string(),
-        Some(c) => std::fs::read_dir(format!("/proc/{pid}/task"))
-            .ok()?
-            .flatten()
-            .find(|t| std::fs::read_to_string(t.path().join("comm")).is_ok_and(|n| n.trim() == c))?
-            .file_name()
-            .to_string_lossy()
-            .into_owned(),
-    };
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/schedstat")).ok()?;
-    stat.split_whitespace().next()?.parse().ok()
+    rig_tests::thread_cpu(pid)
+        .into_iter()
+        .find(|t| comm.map_or(t.tid == pid, |c| t.comm == c))
+        .map(|t| t.ns)
 }
 
 /// The share of one core the controller thread uses over a run's measured samples, %: read
