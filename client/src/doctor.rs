@@ -84,6 +84,29 @@ fn memlock() -> Check {
     )
 }
 
+fn cpu_latency() -> Check {
+    // access(2) asks what this account may do with the device, without holding a request.
+    // SAFETY: the path is a NUL-terminated literal.
+    let writable = unsafe { libc::access(c"/dev/cpu_dma_latency".as_ptr(), libc::W_OK) } == 0;
+    check(
+        "cpu_latency",
+        writable,
+        if writable {
+            "/dev/cpu_dma_latency is writable: rigd holds the CPUs' wake-up latency at \
+             timing.cpu_latency_us while it runs"
+                .into()
+        } else {
+            format!(
+                "/dev/cpu_dma_latency is not writable by this account: {}; idle CPUs may sleep \
+                 in states slow to leave, which every sleeping loop's wake-up then waits for",
+                std::io::Error::last_os_error()
+            )
+        },
+        "install deploy/udev/60-rig-cpu-latency.rules (the rig group may write the device), \
+         or run rigd as root",
+    )
+}
+
 fn rt_throttling() -> Check {
     let v = rig_runtime::realtime::rt_runtime_us();
     check(
@@ -225,6 +248,7 @@ pub fn checks(rig: &RigName, port: Option<&str>) -> Vec<Check> {
     let mut all = vec![
         rt_priority(),
         memlock(),
+        cpu_latency(),
         rt_throttling(),
         isolated_cpus(),
         cpu_governor(),

@@ -226,6 +226,7 @@ fn status_json_core(rig: &str, s: &RigStatus) -> Value {
             "refused": s.realtime & rt::REFUSED != 0,
             "fifo_skipped_throttling": s.realtime & rt::FIFO_SKIPPED_THROTTLING != 0,
             "off": s.realtime & rt::OFF != 0,
+            "cpu_latency_held": s.realtime & rt::CPU_LATENCY_HELD != 0,
             "text": realtime_text(s.realtime),
         },
     })

@@ -641,6 +641,8 @@ impl Pacer {
             fifo_priority: PACER_FIFO,
             mlockall: true,
             spins: false,
+            // The echo holds the configuration's (timing.cpu_latency_us) for the machine.
+            cpu_latency_us: None,
         });
         let warmup = (WARMUP_S * needs.sample_rate_hz).round() as u64;
         Ok(Self {

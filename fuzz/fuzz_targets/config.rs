@@ -107,7 +107,9 @@ fn documented_ranges(c: &Config) {
     let t = &c.timing;
     within("rate_hz", t.rate_hz, 100.0, 100_000.0);
     assert!(
-        (-1..=1023).contains(&t.cpu) && (0..=99).contains(&t.fifo_priority),
+        (-1..=1023).contains(&t.cpu)
+            && (0..=99).contains(&t.fifo_priority)
+            && (-1..=100_000).contains(&t.cpu_latency_us),
         "{t:?}"
     );
 }

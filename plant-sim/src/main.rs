@@ -301,6 +301,9 @@ fn realtime(a: &RunArgs, wait: ipc::WaitMode) -> Result<rig_runtime::realtime::R
         mlockall: a.mlockall,
         // Lock-step busy-polls in --wait busy; real time spins unless under SCHED_FIFO.
         spins: a.lockstep && wait == ipc::WaitMode::Busy,
+        // The controller asks for it (timing.cpu_latency_us): the request is the whole
+        // machine's, and the plant's options stay those it is given.
+        cpu_latency_us: None,
     };
     Ok(if rt_req == rig_runtime::realtime::Request::default() {
         rig_runtime::realtime::Report::default()

@@ -307,6 +307,9 @@ pub mod realtime_flags {
     pub const FIFO_SKIPPED_THROTTLING: u32 = 16;
     /// Real-time options were switched off (`timing.realtime = "off"`).
     pub const OFF: u32 = 32;
+    /// The CPUs' wake-up latency is held down for the loop (`timing.cpu_latency_us`, the
+    /// kernel's PM QoS request): idle CPUs stay out of the sleep states slow to leave.
+    pub const CPU_LATENCY_HELD: u32 = 64;
 }
 
 /// One accelerometer sample: `<rig>/accel`, source (rig-daq or plant-sim) → rigd.

@@ -450,6 +450,7 @@ fn doctor_names_what_the_pc_lacks_and_finds_a_crashed_rigd() {
         [
             "clock_source",
             "cpu_governor",
+            "cpu_latency",
             "isolated_cpus",
             "memlock",
             "rigd",

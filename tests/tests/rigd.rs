@@ -484,6 +484,12 @@ fn real_time_by_default_and_what_the_thread_got_is_in_the_status() {
             log.contains("RT: mlockall: ok; SCHED_FIFO priority 50: ok"),
             "{log}"
         );
+        // The CPUs' wake-up latency is held while rigd runs (timing.cpu_latency_us = 0):
+        // the device reads the request in force, the lowest anyone holds.
+        assert_eq!(r["cpu_latency_held"], true, "{r}\n{log}");
+        assert!(log.contains("CPU wake-up latency ≤ 0 µs: ok"), "{log}");
+        let held = std::fs::read("/dev/cpu_dma_latency").unwrap();
+        assert_eq!(i32::from_ne_bytes(held[..4].try_into().unwrap()), 0);
     } else {
         // Refused: rigd runs on and says why.
         assert_eq!(r["refused"], true, "{r}\n{log}");

@@ -22,6 +22,9 @@ pub struct Request {
     pub mlockall: bool,
     /// The thread busy-polls (never sleeps): SCHED_FIFO only without RT throttling.
     pub spins: bool,
+    /// Hold the CPUs' wake-up latency at most this many µs while the process lives
+    /// ([`hold_cpu_latency`]; None: leave the idle states to the kernel).
+    pub cpu_latency_us: Option<u32>,
 }
 
 /// What was asked and what happened.
@@ -73,6 +76,9 @@ pub fn describe(bits: u32) -> String {
     }
     if bits & flags::PINNED != 0 {
         parts.push("pinned");
+    }
+    if bits & flags::CPU_LATENCY_HELD != 0 {
+        parts.push("CPU wake-up latency held");
     }
     if bits & flags::REFUSED != 0 {
         parts.push("REFUSED in part (see rigd's RT log line)");
@@ -150,6 +156,52 @@ pub fn keep_off_cpu(cpu: i32) -> bool {
     }
 }
 
+/// The open PM QoS request of the process ([`hold_cpu_latency`]): the kernel keeps it as
+/// long as the file is open, and drops it when the process ends, however it ends.
+static CPU_LATENCY: std::sync::Mutex<Option<std::fs::File>> = std::sync::Mutex::new(None);
+
+/// Asks the kernel to keep every CPU's wake-up latency at most `us` µs (the PM QoS request
+/// of `/dev/cpu_dma_latency`, as cyclictest does) until the process ends or
+/// [`release_cpu_latency`] is called; a second call replaces the first request.
+///
+/// A sleeping loop thread is woken on its CPU; when that CPU has gone idle, the wake-up
+/// first waits for the CPU to leave its idle state. On a PC that is a C-state exit (tens to
+/// hundreds of µs for the deep ones); in a VM it is the vCPU's halt, which the host resumes
+/// when it gets to it. With a request of 0 µs the idle CPUs poll instead (cpuidle's POLL
+/// state), the core stays free for any thread that becomes runnable, and the loop thread's
+/// own CPU time does not change. Measured on the 2-vCPU VM of docs/measurements.md (*Loop
+/// latency*), 10 kHz: the timer floor's p99 81 → 43-54 µs, the anticipating rigd's p99
+/// 87-104 → 25-26 µs and its late share 0.6-1.1 % → 0.04-0.13 %.
+pub fn hold_cpu_latency(us: u32) -> Result<(), String> {
+    use std::io::Write as _;
+    let us = i32::try_from(us).map_err(|_| format!("{us} µs is beyond the request's range"))?;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .map_err(|e| {
+            let hint = match e.kind() {
+                std::io::ErrorKind::PermissionDenied => {
+                    " (root only by default: run as root, or give the service's group write \
+                     access with the udev rule in deploy/udev/)"
+                }
+                std::io::ErrorKind::NotFound => " (this kernel has no PM QoS device)",
+                _ => "",
+            };
+            format!("/dev/cpu_dma_latency: {e}{hint}")
+        })?;
+    // The device takes the request as a binary s32, in µs.
+    f.write_all(&us.to_ne_bytes())
+        .map_err(|e| format!("/dev/cpu_dma_latency: {e}"))?;
+    *CPU_LATENCY.lock().unwrap_or_else(|p| p.into_inner()) = Some(f);
+    Ok(())
+}
+
+/// Drops the request of [`hold_cpu_latency`], if any (the idle states are the kernel's
+/// again).
+pub fn release_cpu_latency() {
+    CPU_LATENCY.lock().unwrap_or_else(|p| p.into_inner()).take();
+}
+
 /// SCHED_FIFO at `priority` for the calling thread.
 pub fn fifo_current_thread(priority: i32) -> Result<(), String> {
     let param = libc::sched_param {
@@ -190,6 +242,7 @@ pub fn apply_timing(timing: &TimingConfig, spins: bool) -> Result<Report, String
         fifo_priority: timing.fifo_priority,
         mlockall: timing.mlockall,
         spins,
+        cpu_latency_us: u32::try_from(timing.cpu_latency_us).ok(),
     });
     if timing.realtime == RealtimePolicy::Require && !rt.refused.is_empty() {
         return Err(format!(
@@ -258,6 +311,14 @@ fn apply_with(req: &Request, rt_runtime: Option<i64>) -> Report {
             );
         }
     }
+    if let Some(us) = req.cpu_latency_us {
+        step(
+            &mut r,
+            &format!("CPU wake-up latency ≤ {us} µs"),
+            flags::CPU_LATENCY_HELD,
+            hold_cpu_latency(us),
+        );
+    }
     r
 }
 
@@ -286,6 +347,33 @@ mod tests {
         );
         assert_eq!(r.flags, flags::PINNED);
         assert!(pin_current_thread(100_000).is_err());
+    }
+
+    #[test]
+    fn the_cpu_latency_request_is_held_and_refused_with_the_fix() {
+        // SAFETY: geteuid has no preconditions.
+        let root = unsafe { libc::geteuid() } == 0;
+        let r = apply(&Request {
+            cpu_latency_us: Some(7),
+            ..Request::default()
+        });
+        if root {
+            assert_eq!(r.flags, flags::CPU_LATENCY_HELD, "{r:?}");
+            assert!(r.one_line().contains("CPU wake-up latency ≤ 7 µs: ok"));
+            // Reading the device gives the machine's request in force: the lowest held by
+            // anyone, so at most ours while ours is held.
+            let held = || -> i32 {
+                let b = std::fs::read("/dev/cpu_dma_latency").unwrap();
+                i32::from_ne_bytes(b[..4].try_into().unwrap())
+            };
+            assert!(held() <= 7, "{}", held());
+            assert!(describe(r.flags).contains("wake-up latency held"));
+            release_cpu_latency();
+        } else {
+            assert_eq!(r.flags, flags::REFUSED, "{r:?}");
+            assert!(r.one_line().contains("udev rule"), "{}", r.one_line());
+        }
+        assert!(hold_cpu_latency(u32::MAX).unwrap_err().contains("beyond"));
     }
 
     #[test]

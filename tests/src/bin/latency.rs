@@ -42,6 +42,22 @@ static RATE: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
 fn rate_hz() -> f64 {
     *RATE.get().unwrap_or(&10_000.0)
 }
+/// The CPU wake-up latency every run's loop asks for (`--cpu-latency-us`; rigd's
+/// `timing.cpu_latency_us`), µs; None: not asked.
+static CPU_LATENCY: std::sync::OnceLock<Option<u32>> = std::sync::OnceLock::new();
+
+fn cpu_latency_us() -> Option<u32> {
+    *CPU_LATENCY.get().unwrap_or(&Some(0))
+}
+
+/// `--cpu-latency-us`'s spelling: µs, or `off`.
+fn parse_cpu_latency(s: &str) -> Option<Option<u32>> {
+    if s == "off" {
+        Some(None)
+    } else {
+        s.parse().ok().filter(|v| *v <= 100_000).map(Some)
+    }
+}
 /// The controller's loop thread (rigd or an echo) and plant-sim on CPUs of their own, so that
 /// neither's scheduling lands in the other's figures (with two CPUs: one each).
 const CONTROLLER_CPU: &str = "1";
@@ -54,6 +70,9 @@ const HELP: &str =
 
   --seconds S   measured length of each run, over all its rounds (default 10)
   --rate HZ     sample rate of every run, in [1000, 100000] (default 10000)
+  --cpu-latency-us N|off
+                the CPU wake-up latency every loop holds while it runs, µs (rigd's
+                timing.cpu_latency_us; default 0, as rigd's); off: idle CPUs may halt
   --runs LIST   comma-separated, from timer (how late a SCHED_FIFO sleep wakes: the
                 machine's floor), rigd-event, rigd-anticipate, rigd-busy, echo-event,
                 echo-anticipate, echo-busy, udp-echo (the default), rigd-event-normal,
@@ -393,7 +412,12 @@ fn realtime_thread(cpu: &str, spins: bool) -> rig_runtime::realtime::Report {
         fifo_priority: 50,
         mlockall: true,
         spins,
+        cpu_latency_us: cpu_latency_us(),
     })
+}
+
+fn cpu_latency_word() -> String {
+    cpu_latency_us().map_or("off".into(), |us| us.to_string())
 }
 
 /// plant-sim against rigd or the echo: its own latency figures.
@@ -412,6 +436,8 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
             } else {
                 "auto"
             };
+            let lat = cpu_latency_us().map_or(-1, i64::from);
+            let cfg = rig.write("rigd.toml", &format!("[timing]\ncpu_latency_us = {lat}\n"));
             let i = rig.rigd(&[
                 "--arm",
                 "--wait",
@@ -420,6 +446,8 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
                 rt,
                 "--cpu",
                 CONTROLLER_CPU,
+                "--config",
+                cfg.to_str().expect("UTF-8 scratch path"),
             ]);
             (rig.proc(i).pid(), Some("rigd-control"))
         }
@@ -437,6 +465,7 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
             _echo = Guard(
                 Command::new(exe)
                     .args(["--echo-iox", &rig_name, mode, rt])
+                    .args(["--cpu-latency-us", &cpu_latency_word()])
                     .stdin(Stdio::null())
                     .spawn()
                     .expect("start the echo"),
@@ -626,6 +655,14 @@ fn main() {
         println!("{HELP}");
         return;
     }
+    if let Some(l) = value_of("--cpu-latency-us") {
+        let v = parse_cpu_latency(&l).unwrap_or_else(|| {
+            fail(&format!(
+                "--cpu-latency-us {l:?}: µs in [0, 100000], or off"
+            ))
+        });
+        let _ = CPU_LATENCY.set(v);
+    }
     if let Some(i) = a.iter().position(|x| x == "--echo-iox") {
         let rig = a
             .get(i + 1)
@@ -647,7 +684,7 @@ fn main() {
         if x.starts_with("--")
             && !matches!(
                 x.as_str(),
-                "--seconds" | "--runs" | "--json" | "--rounds" | "--rate"
+                "--seconds" | "--runs" | "--json" | "--rounds" | "--rate" | "--cpu-latency-us"
             )
         {
             fail(&format!("unknown option {x}"));
@@ -698,6 +735,12 @@ fn main() {
         );
         println!("freeze witness: {}", witness.how());
         println!(
+            "CPU wake-up latency held by every loop: {}",
+            cpu_latency_us().map_or("none (idle CPUs may halt)".into(), |us| format!(
+                "≤ {us} µs"
+            ))
+        );
+        println!(
             "{:<20} {:>8} {:>8} {:>9} {:>9} {:>7} {:>8} {:>7} {:>10} {:>9} {:>6}  freezes",
             "run",
             "p50 µs",
@@ -726,6 +769,9 @@ fn main() {
                 _ => plant_run(r, slice),
             }
             .with_freezes(witness);
+            // The timer's and the UDP run's threads held it in this process: the next run
+            // asks for its own.
+            rig_runtime::realtime::release_cpu_latency();
             if !as_json && rounds > 1 {
                 print_row(&format!("{} #{}", res.name, round + 1), &res);
             }
@@ -778,6 +824,7 @@ fn main() {
         }
         let out = json!({
             "rate_hz": rate_hz(),
+            "cpu_latency_us": cpu_latency_us(),
             "seconds": seconds,
             "rounds": rounds,
             "runs": results.iter().map(RunResult::json).collect::<Vec<_>>(),

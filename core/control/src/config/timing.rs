@@ -44,6 +44,11 @@ pub struct TimingConfig {
     pub mlockall: bool,
     /// auto (default), require or off: see [`RealtimePolicy`].
     pub realtime: RealtimePolicy,
+    /// Hold every CPU's wake-up latency at most this many µs while rigd runs (the kernel's
+    /// PM QoS request, `/dev/cpu_dma_latency`; -1: leave the idle states to the kernel).
+    /// 0 keeps idle CPUs polling rather than halting, so a sleeping loop wakes without a
+    /// C-state exit or, in a VM, a halted vCPU's resume (docs/operating.md, *Real time*).
+    pub cpu_latency_us: i32,
 }
 
 impl Default for TimingConfig {
@@ -58,6 +63,9 @@ impl Default for TimingConfig {
             fifo_priority: 50,
             mlockall: true,
             realtime: RealtimePolicy::Auto,
+            // The anticipating wait sleeps most of every period: a wake-up from a halted
+            // CPU cost it a p99 of 87-104 µs against 25-26 µs (docs/measurements.md).
+            cpu_latency_us: 0,
         }
     }
 }
@@ -97,6 +105,13 @@ impl TimingConfig {
                 "timing.fifo_priority",
                 t.fifo_priority,
                 "[0, 99] (0 = normal scheduling)",
+            ));
+        }
+        if !(-1..=100_000).contains(&t.cpu_latency_us) {
+            return Err(out_of_range(
+                "timing.cpu_latency_us",
+                t.cpu_latency_us,
+                "-1 (not asked) or [0, 100000] µs",
             ));
         }
         Ok(())
