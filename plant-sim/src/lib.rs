@@ -7,6 +7,7 @@ pub mod closed_loop;
 pub mod ipc;
 pub mod scenario;
 pub mod sensor_faults;
+pub mod shard;
 pub mod sim;
 pub mod summary;
 pub mod sweep;

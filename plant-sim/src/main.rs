@@ -35,9 +35,16 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Model studies: CSV on stdout, header first.
-    #[command(subcommand)]
-    Sweep(sweep::Sweep),
+    /// Model studies: CSV on stdout, header first (`--shard I/N`: one share of the grid).
+    Sweep(sweep::SweepCmd),
+    /// Join the CSVs of a sweep's shards (`plant-sim sweep … --shard I/N`, every I of one N)
+    /// into the whole sweep's CSV, on stdout; refuses shards of different grids, missing,
+    /// repeated or cut-short ones, by file name.
+    Merge {
+        /// The shards' CSV files, in any order.
+        #[arg(required = true, value_name = "FILE")]
+        files: Vec<PathBuf>,
+    },
     /// Run the simulated rig as a sample source for rigd (or passive with --coil).
     Run(Box<RunArgs>),
 }
@@ -446,10 +453,20 @@ fn run(a: RunArgs) -> Result<()> {
     Ok(())
 }
 
+fn merge(files: &[PathBuf]) -> anyhow::Result<()> {
+    use std::io::Write;
+    let text = plant_sim::shard::merge(files)?;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes())?;
+    out.flush()?;
+    Ok(())
+}
+
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sweep(s) => sweep::run(s),
+        Command::Merge { files } => merge(&files),
         Command::Run(a) => run(*a),
     };
     if let Err(e) = result {

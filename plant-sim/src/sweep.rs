@@ -2,6 +2,7 @@
 //! figures. Column names and flags are an interface users' scripts rely on.
 
 use crate::closed_loop::{Case, Row, Start, SweepBase, run_case};
+use crate::shard;
 use rig_control::config::EstimatorKind;
 use rig_model::ResidualForm;
 use std::io::Write;
@@ -54,6 +55,18 @@ impl std::str::FromStr for List {
             Ok(List(v))
         }
     }
+}
+
+/// `plant-sim sweep`: one study, or a shard of its grid.
+#[derive(Debug, Args)]
+pub struct SweepCmd {
+    /// Compute only the I-th of N shares of the grid (every N-th point from the I-th), as
+    /// one task of a cluster's job array; `plant-sim merge` joins the N shards' CSVs into
+    /// the whole sweep's, byte for byte. No --plot with it: draw from the whole grid.
+    #[arg(long, global = true, value_name = "I/N")]
+    pub shard: Option<crate::shard::Shard>,
+    #[command(subcommand)]
+    pub study: Sweep,
 }
 
 #[derive(Debug, Subcommand)]
@@ -259,6 +272,9 @@ fn check_positive(name: &str, list: &[f64]) -> Result<()> {
 fn write_csv(header: &str, rows: &[Vec<f64>]) -> Result<()> {
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
+    if let Some(l) = shard::first_line() {
+        out.write_all(l.as_bytes())?;
+    }
     writeln!(out, "{header}")?;
     for r in rows {
         let line: Vec<String> = r.iter().map(|v| format!("{v:.6}")).collect();
@@ -321,8 +337,16 @@ fn sim_vs_theory(
     p
 }
 
-pub fn run(sweep: Sweep) -> Result<()> {
-    match sweep {
+/// Runs a study (its shard with `--shard`): CSV on stdout.
+pub fn run(cmd: SweepCmd) -> Result<()> {
+    if let Some(s) = cmd.shard {
+        if draws(&cmd.study) {
+            bail!("--shard {s} with --plot: a shard holds part of the grid; draw the whole sweep");
+        }
+        let args: Vec<String> = std::env::args().skip(1).collect();
+        shard::set(s, &args);
+    }
+    match cmd.study {
         Sweep::Srs(a) => srs(a),
         Sweep::Shock(a) => shock(a),
         Sweep::Residual(a) => residual(a),
@@ -330,6 +354,19 @@ pub fn run(sweep: Sweep) -> Result<()> {
         Sweep::ClosedLoop(a) => closed_loop(*a),
         Sweep::DelayStability(a) => delay_stability(a),
         Sweep::Transmissibility(a) => crate::transmissibility::run(*a),
+    }
+}
+
+/// Whether the study was asked to draw its figure.
+fn draws(s: &Sweep) -> bool {
+    match s {
+        Sweep::Srs(a) => a.plot.plot.is_some(),
+        Sweep::Shock(a) => a.plot.plot.is_some(),
+        Sweep::Residual(a) => a.plot.plot.is_some(),
+        Sweep::Impact(a) => a.plot.plot.is_some(),
+        Sweep::DelayStability(a) => a.plot.plot.is_some(),
+        Sweep::ClosedLoop(a) => a.plot.plot.is_some(),
+        Sweep::Transmissibility(a) => a.plot.is_some(),
     }
 }
 
@@ -345,7 +382,7 @@ fn srs(a: SrsArgs) -> Result<()> {
     if !(0.0..1.0).contains(&a.zeta) {
         bail!("--zeta {}: must be in [0, 1)", a.zeta);
     }
-    let rows: Vec<Vec<f64>> = par_map(&a.tau_hat.0, |&r| {
+    let rows: Vec<Vec<f64>> = par_map(&shard::mine(a.tau_hat.0.clone()), |&r| {
         let p = studies::srs_point(shape, r, a.zeta);
         vec![p.tau_hat, p.primary, p.residual, p.maximax]
     });
@@ -402,7 +439,7 @@ fn shock(a: ShockArgs) -> Result<()> {
             }
         }
     }
-    let rows: Vec<Vec<f64>> = par_map(&cases, |&(t, s, d1, d2)| {
+    let rows: Vec<Vec<f64>> = par_map(&shard::mine(cases), |&(t, s, d1, d2)| {
         let p = studies::shock_point(m, s, t, d1, d2, a.omega, damping);
         vec![
             p.tau_hat,
@@ -446,7 +483,7 @@ fn residual(a: ResidualArgs) -> Result<()> {
             cases.push((s, z));
         }
     }
-    let rows: Vec<Vec<f64>> = par_map(&cases, |&(s, z)| {
+    let rows: Vec<Vec<f64>> = par_map(&shard::mine(cases), |&(s, z)| {
         let p = studies::residual_point(m, s, z, a.omega);
         vec![
             p.sigma,
@@ -481,7 +518,7 @@ fn impact(a: ImpactArgs) -> Result<()> {
             cases.push((o, s));
         }
     }
-    let rows: Vec<Vec<f64>> = par_map(&cases, |&(o, s)| {
+    let rows: Vec<Vec<f64>> = par_map(&shard::mine(cases), |&(o, s)| {
         let p = studies::impact_point(o, s);
         vec![
             p.omega,
@@ -509,7 +546,7 @@ fn impact(a: ImpactArgs) -> Result<()> {
 fn delay_stability(a: DelayArgs) -> Result<()> {
     check_sigma(&a.sigma.0)?;
     check_positive("--sigma", &a.sigma.0)?;
-    let rows: Vec<Vec<f64>> = par_map(&a.sigma.0, |&s| {
+    let rows: Vec<Vec<f64>> = par_map(&shard::mine(a.sigma.0.clone()), |&s| {
         vec![s, studies::max_stable_delay_over_tm(s)]
     });
     write_csv("sigma,max_stable_delay_over_tm", &rows)?;
@@ -648,7 +685,7 @@ fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
     let base = loop_base(&a)?;
     // Check the scenario once, so a bad pulse is one error, not one per case.
     base.scenario.build()?;
-    let cases = axes.cases(&a);
+    let cases = shard::mine(axes.cases(&a));
     let rows = par_map(&cases, |c| run_case(&base, c));
     let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
     write_loop_csv(&rows)?;
@@ -661,6 +698,9 @@ fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
 fn write_loop_csv(rows: &[Row]) -> Result<()> {
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
+    if let Some(l) = shard::first_line() {
+        out.write_all(l.as_bytes())?;
+    }
     writeln!(
         out,
         "preset,model,estimator,law,noise_g_rms,delay_over_limit,delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s,sensor_alarms"

@@ -206,6 +206,7 @@ pub fn run(a: TransmissibilityArgs) -> Result<()> {
     } else {
         window
     };
+    let points = crate::shard::mine(points);
     let rows = crate::sweep::par_map(&points, |sc| three(sc, &cfg, mode, window));
     let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
     let random = a.random.is_some();
@@ -219,7 +220,7 @@ pub fn run(a: TransmissibilityArgs) -> Result<()> {
             }
         })
         .collect();
-    let mut text = String::new();
+    let mut text = crate::shard::first_line().unwrap_or_default();
     text.push_str(header);
     text.push('\n');
     for (x, r) in x.iter().zip(&rows) {

@@ -167,6 +167,150 @@ fn sweeps_draw_their_figure_and_refuse_bad_input() {
 }
 
 #[test]
+fn a_sweep_in_shards_merges_to_the_whole_sweep_byte_for_byte() {
+    let rig = Rig::new("shards");
+    // Every study's grid, small: the closed loop (real pipeline, exact plant) with more
+    // points than shards and fewer, the passive studies, the transmissibility dwells.
+    let studies: [&[&str]; 4] = [
+        &[
+            "sweep",
+            "closed-loop",
+            "--delay",
+            "0:1:0.25",
+            "--estimator",
+            "observer",
+            "--law",
+            "disp-vel,accel-vel",
+            "--duration",
+            "0.5",
+        ],
+        &[
+            "sweep",
+            "shock",
+            "--sigma",
+            "0.3,0.6",
+            "--tau-hat",
+            "0.5,1,2",
+        ],
+        &[
+            "sweep",
+            "srs",
+            "--pulse",
+            "half-sine",
+            "--tau-hat",
+            "0.5,1,2",
+        ],
+        &[
+            "sweep",
+            "transmissibility",
+            "--from",
+            "5",
+            "--to",
+            "40",
+            "--points",
+            "3",
+            "--dwell",
+            "3",
+        ],
+    ];
+    for (k, study) in studies.iter().enumerate() {
+        let whole = run_bin("plant-sim", study);
+        assert!(whole.status.success(), "{study:?}: {}", text(&whole).1);
+        let mut files = Vec::new();
+        for i in 0..4 {
+            let shard = format!("{i}/4");
+            let out = run_bin("plant-sim", &[&study[..], &["--shard", &shard]].concat());
+            let (stdout, stderr) = text(&out);
+            assert!(out.status.success(), "{study:?} --shard {shard}: {stderr}");
+            assert!(stdout.starts_with(&format!("# plant-sim shard {shard} of ")));
+            let f = rig.path(&format!("study{k}-{i}.csv"));
+            std::fs::write(&f, stdout).unwrap();
+            files.push(f);
+        }
+        // In any order.
+        files.reverse();
+        let mut args = vec!["merge"];
+        args.extend(files.iter().map(|f| f.to_str().unwrap()));
+        let merged = run_bin("plant-sim", &args);
+        assert!(merged.status.success(), "{}", text(&merged).1);
+        assert_eq!(
+            merged.stdout, whole.stdout,
+            "{study:?}: the merged shards differ from the whole sweep"
+        );
+    }
+    // Refusals, each naming the file: a shard missing, one given twice, shards of another
+    // grid, a shard cut short, a file that is no shard, and a plot of a shard.
+    let f = |k: usize, i: usize| rig.path(&format!("study{k}-{i}.csv"));
+    let s = |p: &std::path::PathBuf| p.to_str().unwrap().to_owned();
+    let cut = rig.path("cut.csv");
+    let full = std::fs::read_to_string(f(0, 1)).unwrap();
+    let mut lines: Vec<&str> = full.lines().collect();
+    lines.pop();
+    std::fs::write(&cut, lines.join("\n") + "\n").unwrap();
+    let whole_csv = rig.path("whole.csv");
+    std::fs::write(&whole_csv, run_bin("plant-sim", studies[1]).stdout).unwrap();
+    let refusals: [(Vec<String>, String); 5] = [
+        (
+            vec![s(&f(0, 0)), s(&f(0, 1)), s(&f(0, 3))],
+            "shard(s) 2 of 4 missing".into(),
+        ),
+        (
+            vec![s(&f(0, 0)), s(&f(0, 1)), s(&f(0, 1)), s(&f(0, 3))],
+            format!("{} and {} are both shard 1/4", s(&f(0, 1)), s(&f(0, 1))),
+        ),
+        (
+            vec![s(&f(0, 0)), s(&f(1, 1))],
+            format!(
+                "{} and {} are shards of different grids",
+                s(&f(0, 0)),
+                s(&f(1, 1))
+            ),
+        ),
+        (
+            vec![s(&f(0, 0)), s(&cut), s(&f(0, 2)), s(&f(0, 3))],
+            format!("{}: holds", s(&cut)),
+        ),
+        (
+            vec![s(&whole_csv)],
+            format!("{}: not a shard of a sweep", s(&whole_csv)),
+        ),
+    ];
+    for (files, needle) in refusals {
+        let mut args = vec!["merge"];
+        args.extend(files.iter().map(String::as_str));
+        let out = run_bin("plant-sim", &args);
+        assert_eq!(out.status.code(), Some(2), "{files:?}");
+        assert!(
+            text(&out).1.contains(&needle),
+            "{files:?}: {}",
+            text(&out).1
+        );
+    }
+    let png = s(&rig.path("shard.png"));
+    let srs = [
+        "sweep",
+        "srs",
+        "--pulse",
+        "half-sine",
+        "--tau-hat",
+        "1",
+        "--shard",
+    ];
+    for (extra, needle) in [
+        (
+            &["0/2", "--plot", &png][..],
+            "a shard holds part of the grid",
+        ),
+        (&["2/2"][..], "0 ≤ I < N"),
+    ] {
+        let args = [&srs[..], extra].concat();
+        let out = run_bin("plant-sim", &args);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(text(&out).1.contains(needle), "{args:?}: {}", text(&out).1);
+    }
+}
+
+#[test]
 fn passive_runs_reproduce_table_5_1() {
     // (preset, f_off, ζ_off, f_on, ζ_on); the frequencies of Table 5.1 and its stiffnesses
     // agree to 0.05 %, so 0.1 % holds against either.

@@ -6,7 +6,7 @@
 
 use crate::engine::{Observation, Plant, Schedule, Watch};
 use crate::laws::{ResidualForm, residual_switching_function};
-use crate::params::{CompoundParams, Preset, RigParams, damping_constant};
+use crate::params::{CoilParams, CompoundParams, Preset, RigParams, damping_constant};
 use crate::propagator::Propagator;
 use crate::pulse::{Pulse, Shape};
 use crate::theory;
@@ -509,9 +509,70 @@ pub fn delayed_decay_ratio(sigma: f64, delay_over_tm: f64) -> f64 {
     (b / a).powf(1.0 / (peaks.len() - 3) as f64)
 }
 
+/// A process-wide table of a pure study's results, keyed by the bits of its inputs: the
+/// studies that every controller pipeline needs of its rig (the App. D delay limit, the
+/// forcing monitor's switching band) simulate the switched rig tens of times (0.1 s of
+/// CPU), and a sweep builds thousands of pipelines for a handful of rigs. Computed outside
+/// the lock, so another rig's study is not held up (two threads on one rig compute the
+/// same value twice, once); the same computation, so the same bits. At most
+/// `MEMO_ENTRIES` rigs are kept; past them a study is computed each time.
+type MemoTable = std::sync::Mutex<Vec<(Vec<u64>, f64)>>;
+
+const MEMO_ENTRIES: usize = 1024;
+
+fn memoized(table: &MemoTable, key: Vec<u64>, f: impl FnOnce() -> f64) -> f64 {
+    let find = |t: &[(Vec<u64>, f64)]| t.iter().find(|(k, _)| *k == key).map(|e| e.1);
+    if let Some(v) = find(&table.lock().unwrap_or_else(|p| p.into_inner())) {
+        return v;
+    }
+    let v = f();
+    let mut t = table.lock().unwrap_or_else(|p| p.into_inner());
+    if find(&t).is_none() && t.len() < MEMO_ENTRIES {
+        t.push((key, v));
+    }
+    v
+}
+
+/// The bits of every field of a rig, for [`memoized`].
+fn rig_key(p: &RigParams) -> Vec<u64> {
+    let mut k: Vec<u64> = [
+        p.mass_kg,
+        p.k_on_npm,
+        p.k_off_npm,
+        p.c_on_nspm,
+        p.c_off_nspm,
+    ]
+    .iter()
+    .map(|v| v.to_bits())
+    .collect();
+    match p.coil {
+        CoilParams::Ideal => k.push(0),
+        CoilParams::Rl {
+            inductance_h,
+            resistance_ohm,
+            supply_v,
+        } => k.extend([
+            1,
+            inductance_h.to_bits(),
+            resistance_ohm.to_bits(),
+            supply_v.to_bits(),
+        ]),
+    }
+    if let Some(c) = p.compound {
+        k.extend([c.mu.to_bits(), c.c_secondary_nspm.to_bits()]);
+    }
+    k
+}
+
 /// The largest delay (fraction of `T_m`) for which the on-off law still removes energy:
-/// the amplitude ratio per cycle reaches 1 (fig. E2). Bisection to 1e-5 T_m.
+/// the amplitude ratio per cycle reaches 1 (fig. E2). Bisection to 1e-5 T_m, once per σ
+/// and process ([`memoized`]).
 pub fn max_stable_delay_over_tm(sigma: f64) -> f64 {
+    static KNOWN: MemoTable = MemoTable::new(Vec::new());
+    memoized(&KNOWN, vec![sigma.to_bits()], || bisect_stable_delay(sigma))
+}
+
+fn bisect_stable_delay(sigma: f64) -> f64 {
     let (mut lo, mut hi) = (0.0, 0.25);
     if delayed_decay_ratio(sigma, hi) < 1.0 {
         return hi;
@@ -591,8 +652,14 @@ pub fn switching_gain(p: &RigParams, f_hz: f64) -> f64 {
 /// soft rig's resonance; above, it adds the law's damping to the stiff rig's.
 ///
 /// Found by a scan from `0.8 f_off` to `1.5 f_on` (24 geometric steps) for the highest
-/// frequency where the gain exceeds 1, then bisection to 0.1 %. Costs about 5 ms.
+/// frequency where the gain exceeds 1, then bisection to 0.1 %. Costs about 5 ms, once per
+/// rig and process ([`memoized`]).
 pub fn switching_crossover_hz(p: &RigParams) -> f64 {
+    static KNOWN: MemoTable = MemoTable::new(Vec::new());
+    memoized(&KNOWN, rig_key(p), || scan_crossover_hz(p))
+}
+
+fn scan_crossover_hz(p: &RigParams) -> f64 {
     let (lo, hi) = (0.8 * p.omega_off(), 1.5 * p.omega_on());
     let (lo, hi) = (lo / std::f64::consts::TAU, hi / std::f64::consts::TAU);
     const N: usize = 24;
@@ -619,8 +686,16 @@ pub fn switching_crossover_hz(p: &RigParams) -> f64 {
 /// `1 − gain` (the switched response reaches `gain` times the stiff rig's), Hz: far above
 /// the resonances both states follow the base alike and switching gains nothing, while the
 /// real law, switching four times a period with a minimum dwell, hysteresis and a delay,
-/// loses the last few percent. Scan from `f_on` to `8 f_on`, then bisection to 0.1 %.
+/// loses the last few percent. Scan from `f_on` to `8 f_on`, then bisection to 0.1 %, once
+/// per rig, gain and process ([`memoized`]).
 pub fn switching_upper_hz(p: &RigParams, gain: f64) -> f64 {
+    static KNOWN: MemoTable = MemoTable::new(Vec::new());
+    let mut key = rig_key(p);
+    key.push(gain.to_bits());
+    memoized(&KNOWN, key, || scan_upper_hz(p, gain))
+}
+
+fn scan_upper_hz(p: &RigParams, gain: f64) -> f64 {
     let f_on = p.f_on_hz();
     const N: usize = 24;
     let f_at = |i: usize| f_on * 8f64.powf(i as f64 / N as f64);
@@ -645,6 +720,33 @@ pub fn switching_upper_hz(p: &RigParams, gain: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_kept_study_is_the_computation_bit_for_bit() {
+        let p = Preset::Nylon12V.params();
+        for _ in 0..2 {
+            assert_eq!(
+                max_stable_delay_over_tm(0.484).to_bits(),
+                bisect_stable_delay(0.484).to_bits()
+            );
+            assert_eq!(
+                switching_crossover_hz(&p).to_bits(),
+                scan_crossover_hz(&p).to_bits()
+            );
+            assert_eq!(
+                switching_upper_hz(&p, 0.97).to_bits(),
+                scan_upper_hz(&p, 0.97).to_bits()
+            );
+        }
+        // Another rig is another entry, not the first one's value.
+        let q = Preset::Titanium18V.params();
+        assert_eq!(
+            switching_crossover_hz(&q).to_bits(),
+            scan_crossover_hz(&q).to_bits()
+        );
+        assert_ne!(switching_crossover_hz(&q), switching_crossover_hz(&p));
+        assert_ne!(rig_key(&p), rig_key(&p.with_compound_omega(3.0, 0.05)));
+    }
 
     #[test]
     fn srs_matches_closed_forms_and_reference_table() {
