@@ -210,6 +210,8 @@ pub struct Case {
     pub noise_g_rms: f64,
     /// Plant actuation delay over the App. D limit of the plant's preset.
     pub delay_over_limit: f64,
+    /// The plant's noise seed.
+    pub seed: u64,
 }
 
 /// One row of the sweep.
@@ -240,6 +242,7 @@ pub fn run_case(base: &SweepBase, case: &Case) -> anyhow::Result<Row> {
     let mut sc = base.scenario.clone();
     sc.preset = case.preset.clone();
     sc.noise_g_rms = case.noise_g_rms;
+    sc.seed = case.seed;
     let mut cfg = base.config.clone();
     let preset = rig_model::Preset::parse(&case.preset)?;
     if !base.fixed_model {

@@ -87,9 +87,10 @@ pub enum Sweep {
     /// Columns: sigma,max_stable_delay_over_tm
     DelayStability(DelayArgs),
     /// The real controller pipeline (rig-control) in closed loop with the exact plant, over
-    /// a grid of plant actuation delay, sensor noise, estimator, law and preset: the
-    /// robustness envelope. Columns: preset,model,estimator,law,noise_g_rms,delay_over_limit,
-    /// delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s
+    /// a grid of plant actuation delay, sensor noise, estimator, law, preset and noise seed:
+    /// the robustness envelope. Columns: preset,model,estimator,law,noise_g_rms,
+    /// delay_over_limit,delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,
+    /// measured_delay_s,sensor_alarms (and seed, with --seeds)
     ClosedLoop(Box<ClosedLoopArgs>),
     /// The rig under a sustained base forcing (beyond the thesis): steady response to sine
     /// dwells from --from to --to Hz (or to random vibration, --random), passive stiff,
@@ -228,6 +229,11 @@ pub struct ClosedLoopArgs {
     /// Noise seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Noise realisations per grid point: seeds --seed to --seed + K − 1, the innermost
+    /// axis. The CSV then ends with a `seed` column, and the spread of ζ over the seeds of
+    /// each point goes to stderr.
+    #[arg(long, value_name = "K")]
+    pub seeds: Option<u64>,
     #[command(flatten)]
     pub plot: PlotArg,
 }
@@ -611,6 +617,19 @@ impl LoopAxes {
         if !(a.duration > 0.3 && a.duration <= 60.0) {
             bail!("--duration {}: in (0.3, 60] s", a.duration);
         }
+        if let Some(k) = a.seeds {
+            if !(1..=10_000).contains(&k) || a.seed.checked_add(k).is_none() {
+                bail!(
+                    "--seeds {k}: a count in [1, 10000] (from --seed {} on)",
+                    a.seed
+                );
+            }
+            if a.plot.plot.is_some() {
+                bail!(
+                    "--seeds with --plot: the figure draws one draw per point; plot without --seeds"
+                );
+            }
+        }
         Ok(Self {
             presets,
             estimators,
@@ -626,13 +645,16 @@ impl LoopAxes {
                 for &l in &self.laws {
                     for &n in &a.noise.0 {
                         for &d in &a.delay.0 {
-                            cases.push(Case {
-                                preset: p.clone(),
-                                estimator: e,
-                                law: l,
-                                noise_g_rms: n,
-                                delay_over_limit: d,
-                            });
+                            for seed in a.seed..a.seed + a.seeds.unwrap_or(1) {
+                                cases.push(Case {
+                                    preset: p.clone(),
+                                    estimator: e,
+                                    law: l,
+                                    noise_g_rms: n,
+                                    delay_over_limit: d,
+                                    seed,
+                                });
+                            }
                         }
                     }
                 }
@@ -688,14 +710,75 @@ fn closed_loop(a: ClosedLoopArgs) -> Result<()> {
     let cases = shard::mine(axes.cases(&a));
     let rows = par_map(&cases, |c| run_case(&base, c));
     let rows = rows.into_iter().collect::<Result<Vec<_>>>()?;
-    write_loop_csv(&rows)?;
+    write_loop_csv(&rows, a.seeds.is_some())?;
+    if a.seeds.is_some() {
+        for line in seed_spread(&rows) {
+            rig_runtime::say!("{line}");
+        }
+    }
     if a.plot.plot.is_some() {
         plot_loop(&a, &rows, &axes.presets[0])?;
     }
     Ok(())
 }
 
-fn write_loop_csv(rows: &[Row]) -> Result<()> {
+/// The spread of ζ over the seeds of each grid point (the rows of one point differ in
+/// their seed only), one line per point: min, median and max over the seeds that gave a
+/// ζ, and the faults. A shard spreads only over the seeds it holds.
+fn seed_spread(rows: &[Row]) -> Vec<String> {
+    let mut lines = Vec::new();
+    let mut i = 0;
+    while i < rows.len() {
+        let c = &rows[i].case;
+        let same = |r: &Row| {
+            let d = &r.case;
+            (
+                &d.preset,
+                d.estimator,
+                d.law,
+                d.noise_g_rms,
+                d.delay_over_limit,
+            ) == (
+                &c.preset,
+                c.estimator,
+                c.law,
+                c.noise_g_rms,
+                c.delay_over_limit,
+            )
+        };
+        let n = rows[i..].iter().take_while(|r| same(r)).count();
+        let group = &rows[i..i + n];
+        let mut z: Vec<f64> = group.iter().filter_map(|r| r.result.zeta).collect();
+        z.sort_by(f64::total_cmp);
+        let faults = group.iter().filter(|r| r.result.fault.is_some()).count();
+        let spread = match z.len() {
+            0 => "no ζ".to_string(),
+            k => format!(
+                "ζ min {:.4}, median {:.4}, max {:.4}",
+                z[0],
+                if k % 2 == 1 {
+                    z[k / 2]
+                } else {
+                    0.5 * (z[k / 2 - 1] + z[k / 2])
+                },
+                z[k - 1]
+            ),
+        };
+        lines.push(format!(
+            "{} {} {} {} g, delay {:.4} of the limit: {spread} over {} seeds, {faults} faulted",
+            c.preset,
+            estimator_name(c.estimator),
+            c.law.name(),
+            c.noise_g_rms,
+            c.delay_over_limit,
+            z.len(),
+        ));
+        i += n;
+    }
+    lines
+}
+
+fn write_loop_csv(rows: &[Row], with_seed: bool) -> Result<()> {
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
     if let Some(l) = shard::first_line() {
@@ -703,14 +786,15 @@ fn write_loop_csv(rows: &[Row]) -> Result<()> {
     }
     writeln!(
         out,
-        "preset,model,estimator,law,noise_g_rms,delay_over_limit,delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s,sensor_alarms"
+        "preset,model,estimator,law,noise_g_rms,delay_over_limit,delay_s,delay_limit_s,zeta,switches,end_stage,fault,fault_t_s,measured_delay_s,sensor_alarms{}",
+        if with_seed { ",seed" } else { "" }
     )?;
     for r in rows {
         let (fault, ft) = match &r.result.fault {
             Some((t, c, _)) => (c.to_string(), format!("{t:.4}")),
             None => ("none".into(), String::new()),
         };
-        writeln!(
+        write!(
             out,
             "{},{},{},{},{},{:.4},{:.6},{:.6},{},{},{},{},{},{:.6},{}",
             r.case.preset,
@@ -729,6 +813,10 @@ fn write_loop_csv(rows: &[Row]) -> Result<()> {
             r.result.measured_delay_s,
             r.result.sensor_alarms.len(),
         )?;
+        if with_seed {
+            write!(out, ",{}", r.case.seed)?;
+        }
+        writeln!(out)?;
     }
     out.flush()?;
     Ok(())

@@ -311,6 +311,58 @@ fn a_sweep_in_shards_merges_to_the_whole_sweep_byte_for_byte() {
 }
 
 #[test]
+fn a_closed_loop_sweep_spreads_over_seeds() {
+    let point = [
+        "sweep",
+        "closed-loop",
+        "--delay",
+        "0.5",
+        "--estimator",
+        "observer",
+        "--law",
+        "disp-vel",
+        "--noise",
+        "0.012",
+        "--duration",
+        "0.5",
+        "--seed",
+        "7",
+    ];
+    let one = run_bin("plant-sim", &point);
+    let many = run_bin("plant-sim", &[&point[..], &["--seeds", "3"]].concat());
+    assert!(many.status.success(), "{}", text(&many).1);
+    let (one, (many, spread)) = (text(&one).0, text(&many));
+    let rows: Vec<&str> = many.lines().collect();
+    assert!(rows[0].ends_with(",sensor_alarms,seed"), "{}", rows[0]);
+    assert_eq!(rows.len(), 4, "{many}");
+    // Seeds 7, 8, 9, innermost; the first is the run without --seeds, to the byte.
+    for (row, seed) in rows[1..].iter().zip(7..) {
+        assert!(row.ends_with(&format!(",{seed}")), "{row}");
+    }
+    assert_eq!(
+        rows[1].rsplit_once(',').unwrap().0,
+        one.lines().nth(1).unwrap()
+    );
+    // The spread over the three, on stderr: the ζ of the rows, min to max.
+    let zeta = |r: &str| r.split(',').nth(8).unwrap().parse::<f64>().unwrap();
+    let mut z: Vec<f64> = rows[1..].iter().map(|r| zeta(r)).collect();
+    z.sort_by(f64::total_cmp);
+    let want = format!(
+        "nylon-12v observer disp-vel 0.012 g, delay 0.5000 of the limit: ζ min {:.4}, median {:.4}, max {:.4} over 3 seeds, 0 faulted",
+        z[0], z[1], z[2]
+    );
+    assert!(spread.contains(&want), "{spread}\nwanted: {want}");
+    for (bad, needle) in [
+        ("0", "--seeds 0: a count in [1, 10000]"),
+        ("x", "invalid value"),
+    ] {
+        let out = run_bin("plant-sim", &[&point[..], &["--seeds", bad]].concat());
+        assert!(!out.status.success());
+        assert!(text(&out).1.contains(needle), "{}", text(&out).1);
+    }
+}
+
+#[test]
 fn passive_runs_reproduce_table_5_1() {
     // (preset, f_off, ζ_off, f_on, ζ_on); the frequencies of Table 5.1 and its stiffnesses
     // agree to 0.05 %, so 0.1 % holds against either.
