@@ -645,7 +645,7 @@ impl LoopAxes {
                 for &l in &self.laws {
                     for &n in &a.noise.0 {
                         for &d in &a.delay.0 {
-                            for seed in a.seed..a.seed + a.seeds.unwrap_or(1) {
+                            for seed in (0..a.seeds.unwrap_or(1)).map(|i| a.seed + i) {
                                 cases.push(Case {
                                     preset: p.clone(),
                                     estimator: e,
