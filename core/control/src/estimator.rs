@@ -84,6 +84,11 @@ impl HighPass {
         }
     }
 
+    /// `p` of `y[n] = p (y[n−1] + x[n] − x[n−1])`.
+    pub fn pole(&self) -> f64 {
+        self.pole
+    }
+
     #[inline]
     pub fn step(&mut self, x: f64) -> f64 {
         self.y = self.pole * (self.y + x - self.x_prev);

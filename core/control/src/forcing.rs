@@ -61,8 +61,35 @@ impl LowPass {
 }
 
 /// The white-noise power gain `Σ h[n]²` of the high-pass and low-pass in cascade, from
-/// their impulse response (at construction only).
-fn noise_gain(mut hp: HighPass, mut lp: LowPass) -> f64 {
+/// their impulse response. The drift corner's pole makes that response some 3·10⁴ samples
+/// long, about a million instructions, and every pipeline built asks for it, and rebuilds its
+/// watch when it learns its noise at arming, inside a sample. The gain depends only on the
+/// sample period and the cutoff, so it is kept per pair in a fixed table: found again without
+/// allocating, and the same bits as computing it. (A closed form, the Lyapunov sum of a
+/// realisation by doubling, was 2.5e-10 off the 30-digit sum at 50 kHz and 20 Hz: the
+/// low-pass's near-double pole makes its powers ill-conditioned.)
+fn noise_gain(cutoff_hz: f64, dt: f64) -> f64 {
+    type Known = [(u64, u64, f64); 16];
+    static KNOWN: std::sync::Mutex<(Known, usize)> = std::sync::Mutex::new(([(0, 0, 0.0); 16], 0));
+    let key = (cutoff_hz.to_bits(), dt.to_bits());
+    let find = |t: &(Known, usize)| t.0[..t.1].iter().find(|e| (e.0, e.1) == key).map(|e| e.2);
+    if let Some(g) = find(&KNOWN.lock().unwrap_or_else(|p| p.into_inner())) {
+        return g;
+    }
+    let g = impulse_power(
+        HighPass::new(DRIFT_CORNER_HZ, dt),
+        LowPass::new(cutoff_hz, dt),
+    );
+    let mut t = KNOWN.lock().unwrap_or_else(|p| p.into_inner());
+    let n = t.1;
+    if find(&t).is_none() && n < t.0.len() {
+        t.0[n] = (key.0, key.1, g);
+        t.1 += 1;
+    }
+    g
+}
+
+fn impulse_power(mut hp: HighPass, mut lp: LowPass) -> f64 {
     let mut sum = 0.0;
     for n in 0..200_000 {
         let h = lp.step(hp.step(if n == 0 { 1.0 } else { 0.0 }));
@@ -133,7 +160,7 @@ impl BaseWatch {
         let cutoff = cutoff_hz.min(0.25 / dt);
         let lp = LowPass::new(cutoff, dt);
         let hp = HighPass::new(DRIFT_CORNER_HZ, dt);
-        let band = BAND_SIGMAS * noise_mps2 * noise_gain(hp, lp).sqrt();
+        let band = BAND_SIGMAS * noise_mps2 * noise_gain(cutoff, dt).sqrt();
         Self {
             hp,
             lp,
@@ -401,6 +428,17 @@ mod tests {
 
     fn watch() -> BaseWatch {
         BaseWatch::new(DT, 60.0, 0.03, 0.08)
+    }
+
+    #[test]
+    fn the_noise_gain_is_kept_per_period_and_cutoff() {
+        let fresh = |c: f64, dt: f64| {
+            impulse_power(HighPass::new(DRIFT_CORNER_HZ, dt), LowPass::new(c, dt))
+        };
+        for (c, dt) in [(53.25, 1e-4), (60.0, 1e-4), (20.0, 2e-5), (53.25, 1e-4)] {
+            assert_eq!(noise_gain(c, dt).to_bits(), fresh(c, dt).to_bits());
+            assert_eq!(noise_gain(c, dt).to_bits(), fresh(c, dt).to_bits());
+        }
     }
 
     fn run(w: &mut BaseWatch, from_s: f64, to_s: f64, seed: u64, mut a: impl FnMut(f64) -> f64) {

@@ -7,6 +7,11 @@
 //! laws of the model studies switch at the exact zero of `v·v̇`). Inside a section the state
 //! is propagated exactly ([`Propagator`]); an RL coil's current transient is followed with
 //! sub-steps of `L/R / 6` during which stiffness and damping are held at their mid-step value.
+//!
+//! What a step costs: the sample step of a settled coil reuses its section's propagator (one
+//! 2×2 product and the input's two terms); a transient's sub-steps each sum their own short
+//! series ([`Propagator`], tens of nanoseconds); guards are evaluated only for a [`Watch`]
+//! that has them, and events are located only inside a section where one changed sign.
 
 use nalgebra::Vector2;
 
@@ -69,6 +74,12 @@ pub trait Watch {
     /// Called at every section end (with the state just before any coil change due there)
     /// and after coil changes were applied, e.g. to track maxima that sit on a switch.
     fn sample(&mut self, _obs: &Observation, _schedule: &mut Schedule) {}
+    /// Whether the watch looks at the plant at all. [`NoWatch`] does not, and the engine
+    /// then builds none of the observations its guards and samples would be given: a
+    /// closed-loop study's step is the propagation and nothing else.
+    fn observes(&self) -> bool {
+        true
+    }
 }
 
 /// No guards.
@@ -79,6 +90,9 @@ impl Watch for NoWatch {
         0
     }
     fn crossed(&mut self, _: usize, _: &Observation, _: &mut Schedule) {}
+    fn observes(&self) -> bool {
+        false
+    }
 }
 
 const QUEUE: usize = 256;
@@ -354,19 +368,29 @@ impl Plant {
         }
     }
 
-    fn propagate(&mut self, mech: Mech, frac: f64, t0: f64, h: f64) -> Mech {
+    /// One section. `cached`: its stiffness state comes back (a sample step of a settled
+    /// coil), so its propagator is kept; the sections of an RL transient each have their
+    /// own stiffness, and keeping them would only push the sample steps' out of the cache.
+    fn propagate(&mut self, mech: Mech, frac: f64, t0: f64, h: f64, cached: bool) -> Mech {
         let u0 = self.base_at(t0, false).accel_mps2;
         let u1 = self.base_at(t0 + h, true).accel_mps2;
         let ((k, c, m), sec) = sections(&self.p, mech, frac);
         // A force on the mass enters the relative coordinates like a base acceleration of
         // the opposite sign: m z̈ = −k z − c ż − m ξ̈ + F.
         let (f0, f1) = (self.force_accel(t0, m), self.force_accel(t0 + h, m));
-        let prop = self.cache.get(k, c, m, h);
+        let mut get = |k, c, m| {
+            if cached {
+                self.cache.get(k, c, m, h)
+            } else {
+                Propagator::new(k, c, m, h)
+            }
+        };
+        let prop = get(k, c, m);
         match mech {
             Mech::Attached(x) => Mech::Attached(prop.step(x, u0 - f0, u1 - f1)),
             Mech::Detached(a, b) => {
                 let (k2, c2, m2) = sec.expect("detached has a secondary");
-                let p2 = self.cache.get(k2, c2, m2, h);
+                let p2 = get(k2, c2, m2);
                 Mech::Detached(prop.step(a, u0 - f0, u1 - f1), p2.step(b, u0, u1))
             }
         }
@@ -481,6 +505,10 @@ impl Plant {
     }
 
     fn apply_due_commands_watched(&mut self, watch: &mut dyn Watch) {
+        if !watch.observes() {
+            self.apply_due_commands();
+            return;
+        }
         let o = self.observe();
         watch.sample(&o, &mut self.schedule);
         if self.apply_due_commands() {
@@ -498,8 +526,13 @@ impl Plant {
     pub fn advance_watched(&mut self, t_end: f64, watch: &mut dyn Watch) {
         let period = self.p.period_on();
         let tol = EVENT_TOL * period;
+        let observes = watch.observes();
         let mut g_prev = [0.0f64; 4];
-        let mut n_prev = watch.guards(&self.observe(), &mut g_prev);
+        let mut n_prev = if observes {
+            watch.guards(&self.observe(), &mut g_prev)
+        } else {
+            0
+        };
         let mut clamp_prev = Self::clamp_guard(self.mech);
         self.apply_due_commands_watched(watch);
         while self.t < t_end - tol {
@@ -558,12 +591,16 @@ impl Plant {
             } else {
                 (self.frac, self.frac)
             };
-            let mech_end = self.propagate(self.mech, frac_sec, self.t, h);
+            let mech_end = self.propagate(self.mech, frac_sec, self.t, h, !transient);
 
             // State events inside the section.
-            let obs_end = self.observe_at(t_next, mech_end, frac_sec, true);
             let mut g_end = [0.0f64; 4];
-            let n_end = watch.guards(&obs_end, &mut g_end);
+            let n_end = if observes {
+                let obs_end = self.observe_at(t_next, mech_end, frac_sec, true);
+                watch.guards(&obs_end, &mut g_end)
+            } else {
+                0
+            };
             let clamp_active = self.wants_clamp();
             let clamp_end = Self::clamp_guard(mech_end);
             // Roots of every guard that changed sign; several may coincide (the law switches
@@ -856,6 +893,45 @@ mod tests {
         let want = factor / wn;
         // The force is held linearly over sections of w/256: 1.3e-5 relative (trapezoid).
         assert!((o.v - want).abs() < 3e-5 * want, "{} vs {want}", o.v);
+    }
+
+    #[test]
+    fn a_watch_that_looks_changes_nothing() {
+        // The engine builds no observation for [`NoWatch`]; a watch that is given them all
+        // and does nothing with them must see the same plant, bit for bit: through a pulse,
+        // a coil switched every 0.7 ms (RL transients), and the compound model's impacts.
+        struct Looks;
+        impl Watch for Looks {
+            fn guards(&self, _: &Observation, _: &mut [f64; 4]) -> usize {
+                0
+            }
+            fn crossed(&mut self, _: usize, _: &Observation, _: &mut Schedule) {}
+        }
+        let rig = crate::Preset::Nylon12V.params();
+        let pulse = Pulse::VersedSine {
+            amplitude_m: 1e-3,
+            tau_s: 0.025,
+        };
+        for p in [rig, rig.with_compound_omega(3.0, 0.05)] {
+            let mut a = Plant::new(p, pulse.clone(), 0.01, 1.0);
+            let mut b = a.clone();
+            for i in 1..=2000 {
+                let t = i as f64 * 1e-4;
+                if i % 7 == 0 {
+                    let level = if (i / 7) % 2 == 0 { 1.0 } else { 0.0 };
+                    a.schedule().at(t, level);
+                    b.schedule().at(t, level);
+                }
+                a.advance_to(t);
+                b.advance_watched(t, &mut Looks);
+                assert_eq!(a.observe(), b.observe(), "at {t}");
+            }
+            assert_eq!(a.stats(), b.stats());
+            assert!(a.stats().switches > 100);
+            if p.compound.is_some() {
+                assert!(a.stats().impacts > 0);
+            }
+        }
     }
 
     #[test]
