@@ -72,6 +72,7 @@ fn documented_ranges(c: &Config) {
     within("end_delay_s", s.end_delay_s, 0.0, 1.0);
     within("end_fraction", s.end_fraction, 0.001, 0.9);
     within("shock.max_duration_s", s.max_duration_s, 0.001, 10.0);
+    within("minima_hysteresis_mps2", s.minima_hysteresis_mps2, 0.0, 100.0);
     let q = &c.residual;
     within("hysteresis", q.hysteresis, 0.0, 0.5);
     within("min_dwell_s", q.min_dwell_s, 0.0, 0.1);

@@ -3,6 +3,7 @@
 //! simulated rig and tests can drive it.
 
 pub mod board;
+pub mod chapter6;
 pub mod closed_loop;
 pub mod ipc;
 pub mod scenario;

@@ -47,6 +47,25 @@ enum Command {
     },
     /// Run the simulated rig as a sample source for rigd (or passive with --coil).
     Run(Box<RunArgs>),
+    /// The thesis's experiments on the simulated rig, table by table.
+    #[command(subcommand)]
+    Study(StudyCmd),
+}
+
+#[derive(Debug, Subcommand)]
+enum StudyCmd {
+    /// Chapter 6: Tables 6.1 (absolute acceleration), 6.2 (displacements, τ/T = 0.44) and 6.3
+    /// (total damping) row by row: the thesis's predicted and measured values, the ideal
+    /// versed sine of chapter 3, and the thesis's shaker (0, 1, 2 kg added) under the lab's
+    /// drive and a matched one, in closed loop with the real pipeline, the shock stage by
+    /// threshold or by the circuit's two minima. CSV (every cell's source and window) on
+    /// stdout. Columns: table,row_tau_hat,tau_hat,quantity,source,window,value
+    #[command(name = "chapter-6")]
+    Chapter6 {
+        /// Also draw the base pulses (as figs 6.4-6.9): .png or .svg.
+        #[arg(long, value_name = "FILE")]
+        plot: Option<PathBuf>,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -71,12 +90,29 @@ struct RunArgs {
     zeta: Option<f64>,
     /// versed-sine, half-sine, rectangular, impulse (a 1 ms tap on the mass that the mass
     /// accelerometer records; alias hammer; --tau sets the contact time), ideal-impulse (an
-    /// initial velocity, eq. 2.7), decaying-sine, shaker, random
+    /// initial velocity, eq. 2.7), decaying-sine, shaker (the thesis's shaker and its lab
+    /// drive, 6.2.2: --added-mass-kg sets the duration), shaker-matched (the two-pulse drive
+    /// matched to a shaker of half period τ), random
     /// (broadband 0-200 Hz for identification), sine (a dwell at --freq), sweep (logarithmic,
     /// --from to --to), csv:FILE, none. sine, sweep and random last from the onset to the
     /// end of the run.
     #[arg(long)]
     pulse: Option<String>,
+    /// shaker: mass added to the shaker's table, kg (6.2.2: 1 kg gives a 30 ms pulse, 2 kg
+    /// 35 ms; default 0, 25 ms).
+    #[arg(long, value_name = "KG")]
+    added_mass_kg: Option<f64>,
+    /// shaker: lab (the thesis's WAV file: 5 ms pulses, the second 0.77 of the first at
+    /// 0.025 s, whatever the load; default) or matched (spacing and ratio that cancel the
+    /// loaded shaker's ringing, 6.1).
+    #[arg(long, value_name = "lab|matched")]
+    drive: Option<String>,
+    /// shaker, lab drive: the second pulse this long after the first, s (default 0.025).
+    #[arg(long, value_name = "SECONDS")]
+    drive_spacing: Option<f64>,
+    /// shaker, lab drive: the second pulse's amplitude over the first's (default 0.77).
+    #[arg(long, value_name = "RATIO")]
+    drive_ratio: Option<f64>,
     /// Pulse duration over the coils-on natural period, τ/T.
     #[arg(long, conflicts_with = "tau")]
     tau_hat: Option<f64>,
@@ -254,6 +290,14 @@ fn scenario(a: &RunArgs) -> Result<Scenario> {
         sc.zeta = a.zeta;
     }
     set!(pulse, a.pulse.clone());
+    set!(added_mass_kg, a.added_mass_kg);
+    set!(drive, a.drive.clone());
+    if a.drive_spacing.is_some() {
+        sc.drive_spacing_s = a.drive_spacing;
+    }
+    if a.drive_ratio.is_some() {
+        sc.drive_ratio = a.drive_ratio;
+    }
     if a.tau.is_some() || a.tau_hat.is_some() {
         sc.tau_s = a.tau;
         sc.tau_hat = a.tau_hat;
@@ -462,12 +506,22 @@ fn merge(files: &[PathBuf]) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn study_chapter6(plot: Option<&std::path::Path>) -> Result<()> {
+    let cells = plant_sim::chapter6::study()?;
+    print!("{}", plant_sim::chapter6::csv(&cells));
+    if let Some(p) = plot {
+        plant_sim::chapter6::plot(p)?;
+    }
+    Ok(())
+}
+
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sweep(s) => sweep::run(s),
         Command::Merge { files } => merge(&files),
         Command::Run(a) => run(*a),
+        Command::Study(StudyCmd::Chapter6 { plot }) => study_chapter6(plot.as_deref()),
     };
     if let Err(e) = result {
         rig_runtime::say!("plant-sim: error: {e:#}");

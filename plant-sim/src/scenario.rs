@@ -184,7 +184,9 @@ pub struct Scenario {
     pub actuation_delay_s: f64,
     /// Pulse: versed-sine, half-sine, rectangular, impulse (a 1 ms tap on the mass, alias
     /// hammer; `tau_s` sets its contact time), ideal-impulse (the mass starts with a velocity
-    /// no sample shows, eq. 2.7), decaying-sine, shaker,
+    /// no sample shows, eq. 2.7), decaying-sine, shaker (the thesis's shaker played the
+    /// lab's two-pulse drive, 6.2.2: its duration follows from `added_mass_kg`),
+    /// shaker-matched (the two-pulse drive matched to a shaker whose half period is τ),
     /// random (broadband, 0-200 Hz, for identification), sine (a dwell at `freq_hz`), sweep
     /// (logarithmic, `from_hz` to `to_hz`), csv:FILE or none. sine, sweep and random last
     /// from the onset to the end of the run.
@@ -229,6 +231,16 @@ pub struct Scenario {
     pub base_full_scale_g: Option<f64>,
     /// The mass accelerometer's range, g, in place of `full_scale_g`.
     pub mass_full_scale_g: Option<f64>,
+    /// shaker: mass added to the shaker's table, kg (6.2.2: 0, 1 and 2 kg).
+    pub added_mass_kg: f64,
+    /// shaker: `lab` (the WAV file of 6.2.2: 5 ms pulses, the second 0.77 of the first at
+    /// 0.025 s, whatever the load) or `matched` (spacing and ratio that cancel the loaded
+    /// shaker's ringing, 6.1).
+    pub drive: String,
+    /// shaker: the lab drive's spacing, s, in place of 0.025.
+    pub drive_spacing_s: Option<f64>,
+    /// shaker: the lab drive's second-over-first ratio, in place of 0.77.
+    pub drive_ratio: Option<f64>,
     /// Seed of the noise.
     pub seed: u64,
     pub faults: Vec<Fault>,
@@ -262,6 +274,10 @@ impl Default for Scenario {
             full_scale_g: None,
             base_full_scale_g: None,
             mass_full_scale_g: None,
+            added_mass_kg: 0.0,
+            drive: "lab".into(),
+            drive_spacing_s: None,
+            drive_ratio: None,
             seed: 1,
             faults: Vec::new(),
         }
@@ -410,9 +426,22 @@ impl Scenario {
             // Default: the thesis's shortest shaker pulse, τ/T = 0.44.
             (None, None) => 0.44 * t_on,
         };
+        if self.pulse == "shaker" && (self.tau_s.is_some() || self.tau_hat.is_some()) {
+            bail!(
+                "pulse = \"shaker\" takes no duration: the shaker's half period sets it \
+                 (added_mass_kg); for a pulse of a chosen τ use shaker-matched"
+            );
+        }
         let needs_tau = !matches!(
             self.pulse.as_str(),
-            "impulse" | "hammer" | "ideal-impulse" | "none" | "sine" | "sweep" | "random"
+            "impulse"
+                | "hammer"
+                | "ideal-impulse"
+                | "none"
+                | "sine"
+                | "sweep"
+                | "random"
+                | "shaker"
         ) && !self.pulse.starts_with("csv:");
         if needs_tau && !(tau_s > 0.0 && tau_s <= 10.0) {
             bail!("pulse duration τ = {tau_s} s is out of range: (0, 10]");
@@ -430,6 +459,17 @@ impl Scenario {
                 bail!("amplitude = {a} {unit} is out of range: non-zero, |a| <= {max}")
             }
         };
+        let shaker_set = self.added_mass_kg != 0.0
+            || self.drive != "lab"
+            || self.drive_spacing_s.is_some()
+            || self.drive_ratio.is_some();
+        if shaker_set && self.pulse != "shaker" {
+            bail!(
+                "added_mass_kg, drive, drive_spacing_s and drive_ratio are the shaker's: they \
+                 need pulse = \"shaker\" (the pulse is {:?})",
+                self.pulse
+            );
+        }
         Ok(match self.pulse.as_str() {
             "none" => Pulse::None,
             "versed-sine" => Pulse::VersedSine {
@@ -464,7 +504,34 @@ impl Scenario {
                 self.seed,
             ),
             "sine" | "sweep" => self.sustained(check_amp(amp.unwrap_or(0.6), "m/s²", 1000.0)?)?,
-            "shaker" => pulse::shaker_pulse(
+            "shaker" => {
+                let shaker = pulse::Shaker::THESIS.with_added_mass(self.added_mass_kg);
+                shaker.validate().map_err(anyhow::Error::msg)?;
+                let drive = match self.drive.as_str() {
+                    "lab" => pulse::ShakerDrive {
+                        spacing_s: self
+                            .drive_spacing_s
+                            .unwrap_or(pulse::ShakerDrive::LAB.spacing_s),
+                        ratio: self.drive_ratio.unwrap_or(pulse::ShakerDrive::LAB.ratio),
+                        ..pulse::ShakerDrive::LAB
+                    },
+                    "matched" if self.drive_spacing_s.is_none() && self.drive_ratio.is_none() => {
+                        pulse::ShakerDrive::matched(&shaker)
+                    }
+                    "matched" => bail!(
+                        "drive = \"matched\" computes its spacing and ratio: give \
+                         drive_spacing_s and drive_ratio only with drive = \"lab\""
+                    ),
+                    d => bail!("drive = {d:?} is not valid: use lab or matched"),
+                };
+                drive.validate().map_err(anyhow::Error::msg)?;
+                pulse::shaker_driven(
+                    check_amp(amp.unwrap_or(15.0), "m/s²", 1000.0)?,
+                    &shaker,
+                    &drive,
+                )
+            }
+            "shaker-matched" => pulse::shaker_pulse(
                 check_amp(amp.unwrap_or(15.0), "m/s²", 1000.0)?,
                 tau_s,
                 pulse::SHAKER_ZETA,
@@ -472,7 +539,8 @@ impl Scenario {
             p if p.starts_with("csv:") => load_csv(&PathBuf::from(&p[4..]), amp.unwrap_or(1.0))?,
             p => bail!(
                 "pulse = {p:?} is not valid: use versed-sine, half-sine, rectangular, impulse \
-                 (hammer), ideal-impulse, decaying-sine, shaker, random, sine, sweep, csv:FILE \
+                 (hammer), ideal-impulse, decaying-sine, shaker, shaker-matched, random, sine, \
+                 sweep, csv:FILE \
                  or none"
             ),
         })
@@ -650,6 +718,42 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(toml_err.contains("presett"), "{toml_err}");
+    }
+
+    #[test]
+    fn the_shaker_takes_its_mass_and_drive_and_refuses_what_is_not_its() {
+        let shaker = |f: fn(&mut Scenario)| {
+            let mut s = Scenario {
+                pulse: "shaker".into(),
+                ..Scenario::default()
+            };
+            f(&mut s);
+            s.build()
+        };
+        // The duration follows from the mass: 25 ms unloaded, 30.2 ms with 1 kg.
+        let b = shaker(|_| {}).unwrap();
+        assert!((b.tau_s - 0.025).abs() < 1e-12, "{}", b.tau_s);
+        let b = shaker(|s| s.added_mass_kg = 1.0).unwrap();
+        assert!((b.tau_s - 0.0302).abs() < 1e-4, "{}", b.tau_s);
+        assert!(shaker(|s| s.drive = "matched".into()).is_ok());
+        let err = |r: Result<Built>| match r {
+            Ok(_) => panic!("accepted"),
+            Err(e) => e.to_string(),
+        };
+        assert!(err(shaker(|s| s.tau_s = Some(0.03))).contains("shaker-matched"));
+        assert!(err(shaker(|s| s.added_mass_kg = -1.0)).contains("out of range"));
+        assert!(err(shaker(|s| s.drive = "wav".into())).contains("lab or matched"));
+        assert!(err(shaker(|s| s.drive_ratio = Some(3.0))).contains("out of range"));
+        let both = shaker(|s| {
+            s.drive = "matched".into();
+            s.drive_spacing_s = Some(0.03);
+        });
+        assert!(err(both).contains("only with drive"));
+        let other = Scenario {
+            added_mass_kg: 1.0,
+            ..Scenario::default()
+        };
+        assert!(err(other.build()).contains("need pulse = \"shaker\""));
     }
 
     #[test]

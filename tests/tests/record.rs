@@ -20,7 +20,7 @@ fn sixty_seconds_of_10_khz_telemetry_lose_nothing_and_analyze_matches_the_plant(
     let rec = rig.start_recorder("run.mcap", &["--duration", "61"]);
     let p = rig.plant(&[
         "--pulse",
-        "shaker",
+        "shaker-matched",
         "--tau",
         "0.025",
         "--onset",

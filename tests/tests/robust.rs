@@ -138,7 +138,7 @@ fn sensor_noise_is_measured_and_the_law_works_from_the_floor_to_0_03_g() {
 
 #[test]
 fn the_integrator_estimator_reaches_the_thesis_band_on_the_shaker_pulse_and_a_tap() {
-    for pulse in ["shaker", "impulse"] {
+    for pulse in ["shaker-matched", "impulse"] {
         let o = run(
             &format!("integ{pulse}"),
             "[estimator]\nkind = \"integrator\"\n",

@@ -15,6 +15,7 @@ pub mod health;
 pub mod identify;
 pub mod intake;
 pub mod law;
+pub mod minima;
 pub mod monitor;
 pub mod outcome;
 pub mod pipeline;

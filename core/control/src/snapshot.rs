@@ -26,7 +26,7 @@ use crate::pipeline::PipelineState;
 pub const MAGIC: [u8; 8] = *b"RIGSNAP\0";
 /// The layout of the state body this build reads and writes. Any change to a type in
 /// [`PipelineState`] changes it; the header's layout is the same for every version.
-pub const FORMAT_VERSION: u16 = 1;
+pub const FORMAT_VERSION: u16 = 2;
 /// Bytes of the fixed header.
 pub const HEADER_LEN: usize = 128;
 /// Bytes of the checksum at the end.

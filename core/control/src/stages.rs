@@ -8,11 +8,12 @@ use rig_model::laws::shock_stage_law;
 use rig_protocol::{CoilState, CommandReason, EventKind, FaultCode, Mode, Stage};
 
 use crate::condition::Thresholds;
-use crate::config::{Config, SafetyConfig, ShockConfig};
+use crate::config::{Config, SafetyConfig, ShockConfig, ShockDetect};
 use crate::delay::Delay;
 use crate::estimator::{Estimate, Motion};
 use crate::forcing::{BaseWatch, SUSTAINED_LOBES, StrongLobes};
 use crate::law::{Decision, Law};
+use crate::minima::{Found, MinimaDetector};
 use crate::monitor::{Monitor, Trip};
 use crate::outcome::{At, Recorder, coil_state};
 use crate::residual::LiveDecay;
@@ -84,6 +85,12 @@ struct Pulse {
     max_xid: f64,
     max_xidd: f64,
     lobes: StrongLobes,
+    /// `shock.detect = "minima"`: the circuit's detector, and when it found the first
+    /// minimum (the coils went off).
+    #[serde(default)]
+    minima: MinimaDetector,
+    #[serde(default)]
+    first_minimum_ns: Option<u64>,
 }
 
 /// How the shock stage's pulse ended.
@@ -93,18 +100,30 @@ enum End {
     AtRest,
     /// `shock.max_duration_s` passed.
     TooLong,
+    /// `shock.detect = "minima"`: the second minimum of the base acceleration.
+    SecondMinimum,
     /// The base keeps vibrating: a sustained forcing, not a shock.
     Sustained,
 }
 
 impl Pulse {
-    fn start(t_ns: u64, base_accel: f64, base: &BaseWatch) -> Self {
+    /// A pulse from its onset; `lobe_level` is the onset threshold in use (the height the
+    /// minima detector's lobe between its minima must reach).
+    fn start(
+        t_ns: u64,
+        base_accel: f64,
+        base: &BaseWatch,
+        c: &ShockConfig,
+        lobe_level: f64,
+    ) -> Self {
         Self {
             onset_ns: t_ns,
             end_ns: None,
             max_xid: 0.0,
             max_xidd: base_accel.abs(),
             lobes: StrongLobes::start(base),
+            minima: MinimaDetector::new(c.minima_hysteresis_mps2, lobe_level),
+            first_minimum_ns: None,
         }
     }
 
@@ -126,6 +145,17 @@ impl Pulse {
         if self.end_ns.is_some() {
             return None;
         }
+        let minima = c.detect == ShockDetect::Minima;
+        if minima {
+            match self.minima.update(est.base_accel) {
+                Some(Found::First) => self.first_minimum_ns = Some(t_ns),
+                Some(Found::Second) => {
+                    self.end_ns = Some(t_ns);
+                    return Some(End::SecondMinimum);
+                }
+                None => {}
+            }
+        }
         // Sample time that went back (a source's clock stepping) counts as no time passed.
         let since = t_ns.saturating_sub(self.onset_ns);
         let f = c.end_fraction;
@@ -134,13 +164,24 @@ impl Pulse {
             End::TooLong
         } else if strong >= SUSTAINED_LOBES {
             End::Sustained
-        } else if since >= MIN_SHOCK_NS && at_rest {
+        } else if !minima && since >= MIN_SHOCK_NS && at_rest {
             End::AtRest
         } else {
             return None;
         };
         self.end_ns = Some(t_ns);
         Some(end)
+    }
+
+    /// `shock.detect = "minima"`: the coils are on until the first minimum, off until the
+    /// second, and on again `end_delay_s` after it (App. F); on throughout if the stage ended
+    /// (too long, a forcing) before a first minimum.
+    fn minima_law(&self, t_ns: u64, end_delay_s: f64) -> bool {
+        match (self.first_minimum_ns, self.end_ns) {
+            (None, _) => true,
+            (Some(_), None) => false,
+            (Some(_), Some(end)) => (t_ns.saturating_sub(end)) as f64 * 1e-9 >= end_delay_s,
+        }
     }
 
     /// The pulse's duration τ so far as the schedule sees it: infinite until it ended, s.
@@ -459,7 +500,8 @@ impl StageMachine {
             && x.zeroed
             && base.abs() > th.onset_threshold_mps2
         {
-            self.pulse = Pulse::start(x.t_ns, base, x.base);
+            let c = &p.cfg.shock;
+            self.pulse = Pulse::start(x.t_ns, base, x.base, c, th.onset_threshold_mps2);
             self.transition(rec, Stage::Shock, x.t_ns, base, "onset");
             return Step {
                 onset: true,
@@ -491,12 +533,18 @@ impl StageMachine {
                     match end {
                         End::AtRest => "",
                         End::TooLong => " (shock.max_duration_s reached)",
+                        End::SecondMinimum => " (the second minimum of the base acceleration)",
                         End::Sustained => " (the base keeps vibrating: a forcing, not a shock)",
                     }
                 ));
         }
         let since_s = (x.t_ns.saturating_sub(self.pulse.onset_ns)) as f64 * 1e-9;
-        let on = shock_stage_law(since_s, self.pulse.tau_s(), c.onset_delay_s, c.end_delay_s);
+        let on = match c.detect {
+            ShockDetect::Threshold => {
+                shock_stage_law(since_s, self.pulse.tau_s(), c.onset_delay_s, c.end_delay_s)
+            }
+            ShockDetect::Minima => self.pulse.minima_law(x.t_ns, c.end_delay_s),
+        };
         self.coil = coil_state(on);
         let mut step = Step::of(CommandReason::ShockStage);
         if self.pulse.over(x.t_ns, c.end_delay_s) {
@@ -829,7 +877,7 @@ mod tests {
     #[test]
     fn a_shock_sample_before_the_onset_is_not_too_long() {
         let base = BaseWatch::new(1e-4, 50.0, 0.03, 0.08);
-        let mut p = Pulse::start(5_000_000, 20.0, &base);
+        let mut p = Pulse::start(5_000_000, 20.0, &base, &ShockConfig::default(), 2.0);
         let est = Estimate {
             base_accel: 20.0,
             ..Estimate::ZERO

@@ -438,6 +438,143 @@ pub fn shaker_pulse(amplitude_mps2: f64, tau_s: f64, zeta_s: f64) -> Pulse {
     tabulate(resp, tau_s, amplitude_mps2)
 }
 
+/// The thesis's shaker as a damped SDOF (6.2): the Derritron VP4 with the rig on its table,
+/// about 20 Hz (6.2, "the frequency of the shaker plus the mass of the rig"), with the damping
+/// that makes the 77 % second pulse of 6.2.2 cancel its ringing (6.1). Mass added to the
+/// table lowers the frequency and the damping ratio alike (`k`, `c` fixed:
+/// `f ∝ 1/√M`, `ζ = c/(2√(kM)) ∝ 1/√M`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Shaker {
+    /// Natural frequency with nothing added, Hz.
+    pub unloaded_hz: f64,
+    /// Damping ratio with nothing added.
+    pub unloaded_zeta: f64,
+    /// Moving mass with nothing added (armature, table, rig), kg.
+    pub moving_mass_kg: f64,
+    /// Mass added to the table, kg (6.2.2: 1 kg and 2 kg for the longer pulses).
+    pub added_mass_kg: f64,
+}
+
+impl Shaker {
+    /// The thesis's: 20 Hz and ζ 0.0832 unloaded. The moving mass, 2.2 kg, is fitted to the
+    /// two longer pulses of 6.2.2 (an effective duration of half the shaker's period: 30 ms
+    /// with 1 kg, 35 ms with 2 kg); it gives 30.2 and 34.6 ms.
+    pub const THESIS: Shaker = Shaker {
+        unloaded_hz: 20.0,
+        unloaded_zeta: SHAKER_ZETA,
+        moving_mass_kg: 2.2,
+        added_mass_kg: 0.0,
+    };
+
+    pub fn with_added_mass(self, added_mass_kg: f64) -> Self {
+        Self {
+            added_mass_kg,
+            ..self
+        }
+    }
+
+    fn scale(&self) -> f64 {
+        (self.moving_mass_kg / (self.moving_mass_kg + self.added_mass_kg)).sqrt()
+    }
+
+    /// Natural frequency of the loaded shaker, Hz.
+    pub fn natural_hz(&self) -> f64 {
+        self.unloaded_hz * self.scale()
+    }
+
+    /// Damping ratio of the loaded shaker.
+    pub fn zeta(&self) -> f64 {
+        self.unloaded_zeta * self.scale()
+    }
+
+    /// Half the loaded shaker's undamped period, s: the effective pulse duration of 6.2.2.
+    pub fn effective_duration_s(&self) -> f64 {
+        0.5 / self.natural_hz()
+    }
+
+    /// The checks of a shaker a user gives.
+    pub fn validate(&self) -> Result<(), String> {
+        let ok = self.unloaded_hz > 0.0
+            && self.unloaded_hz <= 1000.0
+            && (0.0..1.0).contains(&self.unloaded_zeta)
+            && self.moving_mass_kg > 0.0
+            && self.moving_mass_kg.is_finite()
+            && (0.0..=100.0).contains(&self.added_mass_kg);
+        if ok {
+            Ok(())
+        } else {
+            Err(format!(
+                "shaker {self:?} is out of range: (0, 1000] Hz, ζ in [0, 1), a moving mass > 0 \
+                 and 0-100 kg added"
+            ))
+        }
+    }
+}
+
+/// The drive of the thesis's WAV file (6.2.2): two short half-sine pulses, the second a
+/// `ratio` of the first, `spacing_s` after it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShakerDrive {
+    /// Each pulse's length, s (5 ms).
+    pub width_s: f64,
+    /// Second pulse over the first, `B/A` (0.77).
+    pub ratio: f64,
+    /// From the first pulse's start to the second's, s (0.025).
+    pub spacing_s: f64,
+}
+
+impl ShakerDrive {
+    /// The file of 6.2.2, made for the unloaded shaker and played unchanged with 1 kg and
+    /// 2 kg added.
+    pub const LAB: ShakerDrive = ShakerDrive {
+        width_s: 0.005,
+        ratio: 0.77,
+        spacing_s: 0.025,
+    };
+
+    /// The drive that cancels `shaker`'s ringing (6.1): the second pulse half a damped
+    /// period after the first, scaled by `e^{−ζ ω t0}`; the lab's pulse width.
+    pub fn matched(shaker: &Shaker) -> Self {
+        let (w, z) = (2.0 * PI * shaker.natural_hz(), shaker.zeta());
+        let t0 = PI / (w * (1.0 - z * z).sqrt());
+        Self {
+            width_s: Self::LAB.width_s,
+            ratio: (-z * w * t0).exp(),
+            spacing_s: t0,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        let ok = self.width_s > 0.0
+            && self.width_s <= 0.1
+            && (0.0..=2.0).contains(&self.ratio)
+            && self.spacing_s >= 0.0
+            && self.spacing_s <= 1.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(format!(
+                "shaker drive {self:?} is out of range: pulses (0, 0.1] s, a ratio in [0, 2], \
+                 a spacing in [0, 1] s"
+            ))
+        }
+    }
+}
+
+/// The table acceleration of `shaker` played `drive`, scaled to a peak of `amplitude_mps2`:
+/// the base motion of the lab's shock tests (6.2.2, 6.3), residual ringing included when the
+/// drive does not match the loaded shaker. Its duration (for τ/T) is the shaker's effective
+/// duration.
+pub fn shaker_driven(amplitude_mps2: f64, shaker: &Shaker, drive: &ShakerDrive) -> Pulse {
+    let resp = shaker_response(
+        shaker.natural_hz(),
+        shaker.zeta(),
+        &[(0.0, 1.0), (drive.spacing_s, drive.ratio)],
+        drive.width_s,
+    );
+    tabulate(resp, shaker.effective_duration_s(), amplitude_mps2)
+}
+
 /// Broadband base acceleration for identification (chapter 5): white Gaussian noise through
 /// a second-order Butterworth low-pass at `cutoff_hz` (the thesis analysed 0-200 Hz), scaled
 /// to `rms_mps2`, lasting `duration_s`. Reproducible from `seed`.
@@ -664,6 +801,97 @@ mod tests {
         let end = double.at(double.end_s() + 1.0);
         assert!(end.vel_mps.abs() < 1e-4 * 10.0 * tau, "{end:?}");
         check_consistency(&double, 0.1);
+    }
+
+    /// Largest |ξ̈| of `p` over `[from, to)` s, sampled every 10 µs.
+    fn ringing(p: &Pulse, from: f64, to: f64) -> f64 {
+        let n = ((to - from) / 1e-5) as usize;
+        (0..n)
+            .map(|i| p.at(from + i as f64 * 1e-5).accel_mps2.abs())
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_shaker_rings_at_its_loaded_frequency_and_damping() {
+        for added in [0.0, 1.0, 2.0] {
+            let shaker = Shaker::THESIS.with_added_mass(added);
+            let single = ShakerDrive {
+                ratio: 0.0,
+                ..ShakerDrive::LAB
+            };
+            let p = shaker_driven(10.0, &shaker, &single);
+            // Free ringing after the drive pulse: upward zero crossings one damped period
+            // apart, successive positive peaks in the ratio e^{−2πζ/√(1−ζ²)}.
+            let dt = 1e-5;
+            let a = |t: f64| p.at(t).accel_mps2;
+            let mut ups = Vec::new();
+            let mut peaks = Vec::new();
+            let (mut t, mut best) = (0.01, 0.0f64);
+            while t < 0.5 {
+                let (a0, a1) = (a(t), a(t + dt));
+                if a0 < 0.0 && a1 >= 0.0 {
+                    ups.push(t + dt * a0 / (a0 - a1));
+                    if best > 0.0 {
+                        peaks.push(best);
+                    }
+                    best = 0.0;
+                }
+                best = best.max(a1);
+                t += dt;
+            }
+            let fd = (ups.len() - 1) as f64 / (ups[ups.len() - 1] - ups[0]);
+            let z = shaker.zeta();
+            let want_fd = shaker.natural_hz() * (1.0 - z * z).sqrt();
+            assert!(
+                (fd / want_fd - 1.0).abs() < 1e-6,
+                "{added} kg: {fd} vs {want_fd} Hz"
+            );
+            let n = peaks.len() - 1;
+            let decrement = (peaks[1] / peaks[n]).ln() / (n - 1) as f64;
+            let zeta = decrement / (4.0 * PI * PI + decrement * decrement).sqrt();
+            assert!((zeta / z - 1.0).abs() < 1e-4, "{added} kg: ζ {zeta} vs {z}");
+        }
+        // Added mass: 30.2 and 34.6 ms effective durations (the thesis: 30 and 35 ms).
+        let tau = |m: f64| Shaker::THESIS.with_added_mass(m).effective_duration_s();
+        assert!((tau(0.0) - 0.025).abs() < 1e-12);
+        assert!((tau(1.0) - 0.030).abs() < 0.0005, "{}", tau(1.0));
+        assert!((tau(2.0) - 0.035).abs() < 0.0005, "{}", tau(2.0));
+    }
+
+    #[test]
+    fn the_labs_drive_cancels_only_the_unloaded_shakers_ringing() {
+        let single = ShakerDrive {
+            ratio: 0.0,
+            ..ShakerDrive::LAB
+        };
+        let residual = |shaker: &Shaker, drive: &ShakerDrive| {
+            // Ringing after both pulses (and their 5 ms), over that of the first alone: the
+            // pulses scale to the same peak, so compare at one drive level.
+            let from = drive.spacing_s + drive.width_s + 0.01;
+            let a = shaker_driven(1.0, shaker, drive);
+            let b = shaker_driven(1.0, shaker, &single);
+            let (pa, pb) = (ringing(&a, 0.0, from), ringing(&b, 0.0, from));
+            (ringing(&a, from, from + 0.3) / pa) / (ringing(&b, from, from + 0.3) / pb)
+        };
+        // 6.2.2: 0.77 at 0.025 s leaves the unloaded shaker within 2 % of still (1.0 %: the
+        // exact match is 0.769 at 25.09 ms).
+        let unloaded = Shaker::THESIS;
+        let r = residual(&unloaded, &ShakerDrive::LAB);
+        assert!(r < 0.02, "unloaded: {r}");
+        // The same file with 1 kg and 2 kg added no longer cancels it; a matched one does.
+        for added in [1.0, 2.0] {
+            let loaded = unloaded.with_added_mass(added);
+            let lab = residual(&loaded, &ShakerDrive::LAB);
+            let matched = residual(&loaded, &ShakerDrive::matched(&loaded));
+            // 48 % and 76 % of the single pulse's ringing is left.
+            assert!(lab > 0.4, "{added} kg, the lab's drive: {lab}");
+            assert!(matched < 0.005, "{added} kg, matched: {matched}");
+        }
+        let m = ShakerDrive::matched(&unloaded);
+        assert!(
+            (m.ratio - 0.77).abs() < 0.005 && (m.spacing_s - 0.025).abs() < 1e-4,
+            "{m:?}"
+        );
     }
 
     #[test]

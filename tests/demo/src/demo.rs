@@ -23,8 +23,9 @@ use rig_daemon::{DaemonOptions, start};
 
 #[derive(Debug, clap::Args, Clone)]
 pub struct DemoArgs {
-    /// Pulse: shaker (the thesis's two-impulse pulse, default), versed-sine, half-sine, ...
-    #[arg(long, default_value = "shaker")]
+    /// Pulse: shaker-matched (the thesis's two-impulse pulse, matched to a shaker of half
+    /// period τ; default), shaker (the thesis's shaker and lab drive), versed-sine, ...
+    #[arg(long, default_value = "shaker-matched")]
     pub pulse: String,
     /// Pulse duration over the coils-on period, τ/T (0.44 is the thesis's shortest pulse).
     #[arg(long, default_value_t = 0.44)]

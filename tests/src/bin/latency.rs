@@ -477,7 +477,7 @@ fn plant_run(name: &str, seconds: f64) -> RunResult {
     let dur = (seconds + WARM_UP_S).to_string();
     let mut p = vec![
         "--pulse",
-        "shaker",
+        "shaker-matched",
         "--tau",
         "0.025",
         "--duration",

@@ -24,7 +24,7 @@ pub use rig_protocol::WaitMode;
 pub use runtime_keys::{RUNTIME_KEYS, RuntimeKey};
 pub use sensing::{ConditioningConfig, EstimatorConfig, EstimatorKind};
 pub use stages::{
-    Compensation, DelayConfig, MAX_DELAY_S, MonitorConfig, ResidualConfig, ShockConfig,
+    Compensation, DelayConfig, MAX_DELAY_S, MonitorConfig, ResidualConfig, ShockConfig, ShockDetect,
 };
 pub use timing::{RealtimePolicy, TimingConfig};
 

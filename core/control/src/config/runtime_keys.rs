@@ -9,7 +9,7 @@
 use rig_model::ResidualForm;
 
 use super::check::out_of_range;
-use super::stages::Compensation;
+use super::stages::{Compensation, ShockDetect};
 use super::{Config, ConfigError};
 
 /// One run-time parameter.
@@ -128,6 +128,11 @@ pub const RUNTIME_KEYS: &[RuntimeKey] = &[
     real!("shock.onset_delay_s", shock.onset_delay_s),
     real!("shock.end_delay_s", shock.end_delay_s),
     real!("shock.end_fraction", shock.end_fraction),
+    words!("shock.detect", shock.detect, [
+        ShockDetect::Threshold => "threshold",
+        ShockDetect::Minima => "minima",
+    ]),
+    real!("shock.minima_hysteresis_mps2", shock.minima_hysteresis_mps2),
     words!("residual.law", residual.law, [
         ResidualForm::DispVel => "disp-vel",
         ResidualForm::AccelVel => "accel-vel",

@@ -23,6 +23,24 @@ pub struct ShockConfig {
     pub end_fraction: f64,
     /// The shock stage ends after this long whatever the base does, s.
     pub max_duration_s: f64,
+    /// How the pulse is found: `threshold` (off `Δt1` after the onset, on `Δt2` after the
+    /// base is back at rest, 3.3) or `minima` (the thesis's circuit, 6.3.1 and App. F: armed
+    /// at the onset threshold, off after the first minimum of the base acceleration, on at
+    /// the second).
+    pub detect: ShockDetect,
+    /// `minima`: the rise above a minimum that confirms it, m/s² (the detector's own noise
+    /// margin: some 3 σ of the base channel's noise; 0 for a noiseless signal).
+    pub minima_hysteresis_mps2: f64,
+}
+
+/// How the shock stage finds its pulse ([`ShockConfig::detect`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "arbitrary", derive(arbitrary::Arbitrary))]
+#[serde(rename_all = "kebab-case")]
+pub enum ShockDetect {
+    #[default]
+    Threshold,
+    Minima,
 }
 
 impl Default for ShockConfig {
@@ -33,6 +51,8 @@ impl Default for ShockConfig {
             end_delay_s: 0.0,
             end_fraction: 0.1,
             max_duration_s: 0.25,
+            detect: ShockDetect::Threshold,
+            minima_hysteresis_mps2: 0.1,
         }
     }
 }
@@ -63,6 +83,13 @@ impl ShockConfig {
             0.001,
             10.0,
             "[0.001, 10] s",
+        )?;
+        range(
+            "shock.minima_hysteresis_mps2",
+            s.minima_hysteresis_mps2,
+            0.0,
+            100.0,
+            "[0, 100] m/s²",
         )?;
         Ok(())
     }
