@@ -37,13 +37,13 @@ const T63: (f64, f64, f64) = (0.150, 0.134, 0.133);
 /// One number of the study.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Cell {
-    /// `6.1`, `6.2` or `6.3`.
+    /// `6.1`, `6.2`, `6.3`, or `6.3.3` (the recovery's jump).
     pub table: &'static str,
     /// The thesis's τ/T of the row.
     pub row_tau_hat: f64,
     /// τ/T of the excitation itself (the shaker's half period over the rig's on period).
     pub tau_hat: f64,
-    /// `abs_accel`, `abs_disp`, `rel_disp` (reductions, %) or `zeta`.
+    /// `abs_accel`, `abs_disp`, `rel_disp` (reductions, %), `zeta`, or `recovery_jump` (%).
     pub quantity: &'static str,
     pub source: String,
     pub window: &'static str,
@@ -111,20 +111,36 @@ struct Run {
     mass: Vec<f64>,
     base: Vec<f64>,
     zeta: Option<f64>,
+    /// The rig's true absolute acceleration and whether the coils act (i ≥ I_on/2).
+    truth: Vec<(f64, bool)>,
 }
 
 fn run(sc: &Scenario, cfg: &Config, mode: Mode) -> Result<Run> {
-    let (mut mass, mut base) = (Vec::new(), Vec::new());
+    let (mut mass, mut base, mut truth) = (Vec::new(), Vec::new(), Vec::new());
     let r = crate::closed_loop::run_scenario(sc, cfg.clone(), mode, &mut |p| {
         mass.push(p.mass_mps2);
         base.push(p.base_mps2);
+        truth.push((p.truth.vdd, p.truth.coil_on()));
     })?;
     Ok(Run {
         summary: r.summary,
         mass,
         base,
         zeta: r.zeta,
+        truth,
     })
+}
+
+/// The recovery's jump (6.3.3: "a small jump ... when the stiffness is recovered", about 6 %
+/// above the previous maximum): the largest |v̈| in the half period of the stiff rig after
+/// the coils act again, over the largest before, less one, %. `None` if the coils never
+/// went off and back on.
+fn recovery_jump(r: &Run, dt: f64, half_period_s: f64) -> Option<f64> {
+    let off = r.truth.iter().position(|s| !s.1)?;
+    let on = off + r.truth[off..].iter().position(|s| s.1)?;
+    let end = (on + (half_period_s / dt) as usize).min(r.truth.len());
+    let max = |a: &[(f64, bool)]| a.iter().map(|s| s.0.abs()).fold(0.0, f64::max);
+    Some(100.0 * (max(&r.truth[on..end]) / max(&r.truth[..on]) - 1.0))
 }
 
 /// The mass's and the base's absolute displacements, integrated twice from the
@@ -275,6 +291,10 @@ pub fn study() -> Result<Vec<Cell>> {
                 ] {
                     let r = reduction(field(&sw.summary, path), field(&passive.summary, path));
                     push("6.1", row, tau_hat, "abs_accel", source.clone(), window, r);
+                }
+                if let Some(j) = recovery_jump(&sw, dt, 0.5 * t_on) {
+                    let w = "the half period after the coils act again; over the maximum before";
+                    push("6.3.3", row, tau_hat, "recovery_jump", source.clone(), w, j);
                 }
                 if i == 0 {
                     let (pa, pr) = integrated_maxima(&passive, dt, sc.onset_s, pulse_end)?;

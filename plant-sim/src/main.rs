@@ -113,6 +113,9 @@ struct RunArgs {
     /// shaker, lab drive: the second pulse's amplitude over the first's (default 0.77).
     #[arg(long, value_name = "RATIO")]
     drive_ratio: Option<f64>,
+    /// shaker: each drive pulse's length, s (default 0.005).
+    #[arg(long, value_name = "SECONDS")]
+    drive_width: Option<f64>,
     /// Pulse duration over the coils-on natural period, τ/T.
     #[arg(long, conflicts_with = "tau")]
     tau_hat: Option<f64>,
@@ -297,6 +300,9 @@ fn scenario(a: &RunArgs) -> Result<Scenario> {
     }
     if a.drive_ratio.is_some() {
         sc.drive_ratio = a.drive_ratio;
+    }
+    if a.drive_width.is_some() {
+        sc.drive_width_s = a.drive_width;
     }
     if a.tau.is_some() || a.tau_hat.is_some() {
         sc.tau_s = a.tau;

@@ -241,6 +241,8 @@ pub struct Scenario {
     pub drive_spacing_s: Option<f64>,
     /// shaker: the lab drive's second-over-first ratio, in place of 0.77.
     pub drive_ratio: Option<f64>,
+    /// shaker: each drive pulse's length, s, in place of 0.005 (both drives).
+    pub drive_width_s: Option<f64>,
     /// Seed of the noise.
     pub seed: u64,
     pub faults: Vec<Fault>,
@@ -278,6 +280,7 @@ impl Default for Scenario {
             drive: "lab".into(),
             drive_spacing_s: None,
             drive_ratio: None,
+            drive_width_s: None,
             seed: 1,
             faults: Vec::new(),
         }
@@ -462,10 +465,12 @@ impl Scenario {
         let shaker_set = self.added_mass_kg != 0.0
             || self.drive != "lab"
             || self.drive_spacing_s.is_some()
-            || self.drive_ratio.is_some();
+            || self.drive_ratio.is_some()
+            || self.drive_width_s.is_some();
         if shaker_set && self.pulse != "shaker" {
             bail!(
-                "added_mass_kg, drive, drive_spacing_s and drive_ratio are the shaker's: they \
+                "added_mass_kg, drive, drive_spacing_s, drive_ratio and drive_width_s are the \
+                 shaker's: they \
                  need pulse = \"shaker\" (the pulse is {:?})",
                 self.pulse
             );
@@ -523,6 +528,10 @@ impl Scenario {
                          drive_spacing_s and drive_ratio only with drive = \"lab\""
                     ),
                     d => bail!("drive = {d:?} is not valid: use lab or matched"),
+                };
+                let drive = pulse::ShakerDrive {
+                    width_s: self.drive_width_s.unwrap_or(drive.width_s),
+                    ..drive
                 };
                 drive.validate().map_err(anyhow::Error::msg)?;
                 pulse::shaker_driven(
@@ -744,6 +753,8 @@ mod tests {
         assert!(err(shaker(|s| s.added_mass_kg = -1.0)).contains("out of range"));
         assert!(err(shaker(|s| s.drive = "wav".into())).contains("lab or matched"));
         assert!(err(shaker(|s| s.drive_ratio = Some(3.0))).contains("out of range"));
+        assert!(shaker(|s| s.drive_width_s = Some(0.004)).is_ok());
+        assert!(err(shaker(|s| s.drive_width_s = Some(0.5))).contains("out of range"));
         let both = shaker(|s| {
             s.drive = "matched".into();
             s.drive_spacing_s = Some(0.03);

@@ -146,13 +146,14 @@ fn damaged_foreign_and_newer_snapshots_are_refused_by_name() {
     }
     // A format this build does not read: refused, but its header (the coils) still read.
     let mut newer = bytes.clone();
-    newer[8] = 2;
+    let next = snapshot::FORMAT_VERSION + 1;
+    newer[8..10].copy_from_slice(&next.to_le_bytes());
     let n = newer.len() - 4;
     let crc = snapshot::crc32(&newer[..n]);
     newer[n..].copy_from_slice(&crc.to_le_bytes());
     assert_eq!(
         snapshot::decode(&newer).unwrap_err(),
-        SnapshotError::Version { found: 2 }
+        SnapshotError::Version { found: next }
     );
     let h = snapshot::decode_header(&newer).unwrap();
     assert_eq!(h.rig, "snap-test");
