@@ -115,6 +115,9 @@ fn run(cli: Cli) -> Result<i32> {
         cfg.estimator.kind,
         cfg.safety.safe_coil
     );
+    if let Some(w) = cfg.rig.preset_disagreement() {
+        tracing::warn!("{w}");
+    }
     let margin = if limit.is_finite() && limit > 0.0 {
         delay / limit * 100.0
     } else {

@@ -51,6 +51,35 @@ impl RigConfig {
         )
     }
 
+    /// When `preset` names a preset of Table 5.1 whose values are not the ones given: what
+    /// differs, with the preset's values. The values are the rig the controller models; the
+    /// name only says where they came from, so a `[rig]` that gives the name alone models
+    /// the default rig, not the named one, and says so here.
+    pub fn preset_disagreement(&self) -> Option<String> {
+        let p = Preset::parse(&self.preset).ok()?;
+        let want = Self::from_preset(p);
+        let differ = |a: f64, b: f64| (a - b).abs() > 1e-9 * a.abs().max(b.abs());
+        let keys: Vec<String> = [
+            ("mass_kg", self.mass_kg, want.mass_kg),
+            ("k_on_npm", self.k_on_npm, want.k_on_npm),
+            ("k_off_npm", self.k_off_npm, want.k_off_npm),
+            ("zeta_on", self.zeta_on, want.zeta_on),
+            ("zeta_off", self.zeta_off, want.zeta_off),
+        ]
+        .into_iter()
+        .filter(|&(_, have, w)| differ(have, w))
+        .map(|(k, have, w)| format!("{k} = {have} (the preset's: {w})"))
+        .collect();
+        (!keys.is_empty()).then(|| {
+            format!(
+                "[rig] preset = {:?} but {}: the values are the rig modelled; write the \
+                 preset's values (`rigd --print-config` shows what is used) or change the name",
+                self.preset,
+                keys.join(", ")
+            )
+        })
+    }
+
     /// `σ = Δk/k` (3.12), [`RigParams::sigma`].
     pub fn sigma(&self) -> f64 {
         self.params().sigma()
@@ -84,5 +113,38 @@ impl RigConfig {
         range("rig.zeta_on", r.zeta_on, 0.0, 0.7, "[0, 0.7]")?;
         range("rig.zeta_off", r.zeta_off, 0.0, 0.7, "[0, 0.7]")?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_preset_named_without_its_values_is_told() {
+        for p in Preset::ALL {
+            assert_eq!(
+                RigConfig::from_preset(p).preset_disagreement(),
+                None,
+                "{p:?}"
+            );
+        }
+        // The name alone: the default values, not the named rig's.
+        let named = RigConfig {
+            preset: "nylon-18v".into(),
+            ..RigConfig::default()
+        };
+        let w = named.preset_disagreement().expect("told");
+        assert!(w.contains("k_on_npm = 936.6 (the preset's: 1073)"), "{w}");
+        assert!(!w.contains("mass_kg"), "{w}");
+        // A name that is no preset, or none: nothing to compare.
+        for name in ["my-rig", ""] {
+            let own = RigConfig {
+                preset: name.into(),
+                k_on_npm: 1000.0,
+                ..RigConfig::default()
+            };
+            assert_eq!(own.preset_disagreement(), None);
+        }
     }
 }
