@@ -177,11 +177,7 @@ impl Pulse {
     /// second, and on again `end_delay_s` after it (App. F); on throughout if the stage ended
     /// (too long, a forcing) before a first minimum.
     fn minima_law(&self, t_ns: u64, end_delay_s: f64) -> bool {
-        match (self.first_minimum_ns, self.end_ns) {
-            (None, _) => true,
-            (Some(_), None) => false,
-            (Some(_), Some(end)) => (t_ns.saturating_sub(end)) as f64 * 1e-9 >= end_delay_s,
-        }
+        self.first_minimum_ns.is_none() || self.over(t_ns, end_delay_s)
     }
 
     /// The pulse's duration τ so far as the schedule sees it: infinite until it ended, s.
