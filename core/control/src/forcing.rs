@@ -12,6 +12,7 @@
 //! table) or none when it is not (random vibration). Allocation-free, per sample.
 
 use crate::estimator::HighPass;
+use rig_model::memo::Memo;
 
 /// Half periods the frequency is measured over.
 const HALVES: usize = 6;
@@ -64,29 +65,18 @@ impl LowPass {
 /// their impulse response. The drift corner's pole makes that response some 3·10⁴ samples
 /// long, about a million instructions, and every pipeline built asks for it, and rebuilds its
 /// watch when it learns its noise at arming, inside a sample. The gain depends only on the
-/// sample period and the cutoff, so it is kept per pair in a fixed table: found again without
-/// allocating, and the same bits as computing it. (A closed form, the Lyapunov sum of a
+/// sample period and the cutoff, so it is kept per pair ([`Memo`]: found again without
+/// allocating, the same bits as computing it). (A closed form, the Lyapunov sum of a
 /// realisation by doubling, was 2.5e-10 off the 30-digit sum at 50 kHz and 20 Hz: the
 /// low-pass's near-double pole makes its powers ill-conditioned.)
 fn noise_gain(cutoff_hz: f64, dt: f64) -> f64 {
-    type Known = [(u64, u64, f64); 16];
-    static KNOWN: std::sync::Mutex<(Known, usize)> = std::sync::Mutex::new(([(0, 0, 0.0); 16], 0));
-    let key = (cutoff_hz.to_bits(), dt.to_bits());
-    let find = |t: &(Known, usize)| t.0[..t.1].iter().find(|e| (e.0, e.1) == key).map(|e| e.2);
-    if let Some(g) = find(&KNOWN.lock().unwrap_or_else(|p| p.into_inner())) {
-        return g;
-    }
-    let g = impulse_power(
-        HighPass::new(DRIFT_CORNER_HZ, dt),
-        LowPass::new(cutoff_hz, dt),
-    );
-    let mut t = KNOWN.lock().unwrap_or_else(|p| p.into_inner());
-    let n = t.1;
-    if find(&t).is_none() && n < t.0.len() {
-        t.0[n] = (key.0, key.1, g);
-        t.1 += 1;
-    }
-    g
+    static KNOWN: Memo<2, 16> = Memo::new();
+    KNOWN.get_or([cutoff_hz.to_bits(), dt.to_bits()], || {
+        impulse_power(
+            HighPass::new(DRIFT_CORNER_HZ, dt),
+            LowPass::new(cutoff_hz, dt),
+        )
+    })
 }
 
 fn impulse_power(mut hp: HighPass, mut lp: LowPass) -> f64 {

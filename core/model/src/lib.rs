@@ -9,11 +9,13 @@
 //! - [`laws`]: the switching laws (3.3, 4.3, 6.3, E4), one implementation for every user;
 //! - [`theory`]: the thesis's closed forms;
 //! - [`closed_form`]: the shock stage of the simple model solved exactly between switches;
-//! - [`studies`]: the model studies behind `plant-sim sweep`.
+//! - [`studies`]: the model studies behind `plant-sim sweep`;
+//! - [`memo`]: the process-wide table those studies' results are kept in.
 
 pub mod closed_form;
 pub mod engine;
 pub mod laws;
+pub mod memo;
 pub mod params;
 pub mod propagator;
 pub mod pulse;

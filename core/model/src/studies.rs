@@ -6,6 +6,7 @@
 
 use crate::engine::{Observation, Plant, Schedule, Watch};
 use crate::laws::{ResidualForm, residual_switching_function};
+use crate::memo::Memo;
 use crate::params::{CoilParams, CompoundParams, Preset, RigParams, damping_constant};
 use crate::propagator::Propagator;
 use crate::pulse::{Pulse, Shape};
@@ -509,67 +510,49 @@ pub fn delayed_decay_ratio(sigma: f64, delay_over_tm: f64) -> f64 {
     (b / a).powf(1.0 / (peaks.len() - 3) as f64)
 }
 
-/// A process-wide table of a pure study's results, keyed by the bits of its inputs: the
-/// studies that every controller pipeline needs of its rig (the App. D delay limit, the
-/// forcing monitor's switching band) simulate the switched rig tens of times (0.1 s of
-/// CPU), and a sweep builds thousands of pipelines for a handful of rigs. Computed outside
-/// the lock, so another rig's study is not held up (two threads on one rig compute the
-/// same value twice, once); the same computation, so the same bits. At most
-/// `MEMO_ENTRIES` rigs are kept; past them a study is computed each time.
-type MemoTable = std::sync::Mutex<Vec<(Vec<u64>, f64)>>;
-
+/// Rigs whose studies are kept ([`Memo`]).
 const MEMO_ENTRIES: usize = 1024;
 
-fn memoized(table: &MemoTable, key: Vec<u64>, f: impl FnOnce() -> f64) -> f64 {
-    let find = |t: &[(Vec<u64>, f64)]| t.iter().find(|(k, _)| *k == key).map(|e| e.1);
-    if let Some(v) = find(&table.lock().unwrap_or_else(|p| p.into_inner())) {
-        return v;
-    }
-    let v = f();
-    let mut t = table.lock().unwrap_or_else(|p| p.into_inner());
-    if find(&t).is_none() && t.len() < MEMO_ENTRIES {
-        t.push((key, v));
-    }
-    v
-}
+/// Words of [`rig_key`].
+const RIG_KEY: usize = 12;
 
-/// The bits of every field of a rig, for [`memoized`].
-fn rig_key(p: &RigParams) -> Vec<u64> {
-    let mut k: Vec<u64> = [
-        p.mass_kg,
-        p.k_on_npm,
-        p.k_off_npm,
-        p.c_on_nspm,
-        p.c_off_nspm,
-    ]
-    .iter()
-    .map(|v| v.to_bits())
-    .collect();
-    match p.coil {
-        CoilParams::Ideal => k.push(0),
+/// The bits of every field of a rig, for [`Memo`]: the mass, stiffnesses and dampers, the
+/// coil (a tag, then L, R and the supply, zero for an ideal one) and the compound model (a
+/// tag, then μ and the secondary's damper).
+fn rig_key(p: &RigParams) -> [u64; RIG_KEY] {
+    let (coil, l, r, v) = match p.coil {
+        CoilParams::Ideal => (0, 0.0, 0.0, 0.0),
         CoilParams::Rl {
             inductance_h,
             resistance_ohm,
             supply_v,
-        } => k.extend([
-            1,
-            inductance_h.to_bits(),
-            resistance_ohm.to_bits(),
-            supply_v.to_bits(),
-        ]),
-    }
-    if let Some(c) = p.compound {
-        k.extend([c.mu.to_bits(), c.c_secondary_nspm.to_bits()]);
-    }
-    k
+        } => (1, inductance_h, resistance_ohm, supply_v),
+    };
+    let (compound, mu, c2) = p
+        .compound
+        .map_or((0, 0.0, 0.0), |c| (1, c.mu, c.c_secondary_nspm));
+    [
+        p.mass_kg.to_bits(),
+        p.k_on_npm.to_bits(),
+        p.k_off_npm.to_bits(),
+        p.c_on_nspm.to_bits(),
+        p.c_off_nspm.to_bits(),
+        coil,
+        l.to_bits(),
+        r.to_bits(),
+        v.to_bits(),
+        compound,
+        mu.to_bits(),
+        c2.to_bits(),
+    ]
 }
 
 /// The largest delay (fraction of `T_m`) for which the on-off law still removes energy:
 /// the amplitude ratio per cycle reaches 1 (fig. E2). Bisection to 1e-5 T_m, once per σ
-/// and process ([`memoized`]).
+/// and process ([`Memo`]).
 pub fn max_stable_delay_over_tm(sigma: f64) -> f64 {
-    static KNOWN: MemoTable = MemoTable::new(Vec::new());
-    memoized(&KNOWN, vec![sigma.to_bits()], || bisect_stable_delay(sigma))
+    static KNOWN: Memo<1, MEMO_ENTRIES> = Memo::new();
+    KNOWN.get_or([sigma.to_bits()], || bisect_stable_delay(sigma))
 }
 
 fn bisect_stable_delay(sigma: f64) -> f64 {
@@ -653,10 +636,10 @@ pub fn switching_gain(p: &RigParams, f_hz: f64) -> f64 {
 ///
 /// Found by a scan from `0.8 f_off` to `1.5 f_on` (24 geometric steps) for the highest
 /// frequency where the gain exceeds 1, then bisection to 0.1 %. Costs about 5 ms, once per
-/// rig and process ([`memoized`]).
+/// rig and process ([`Memo`]).
 pub fn switching_crossover_hz(p: &RigParams) -> f64 {
-    static KNOWN: MemoTable = MemoTable::new(Vec::new());
-    memoized(&KNOWN, rig_key(p), || scan_crossover_hz(p))
+    static KNOWN: Memo<RIG_KEY, MEMO_ENTRIES> = Memo::new();
+    KNOWN.get_or(rig_key(p), || scan_crossover_hz(p))
 }
 
 fn scan_crossover_hz(p: &RigParams) -> f64 {
@@ -687,12 +670,13 @@ fn scan_crossover_hz(p: &RigParams) -> f64 {
 /// the resonances both states follow the base alike and switching gains nothing, while the
 /// real law, switching four times a period with a minimum dwell, hysteresis and a delay,
 /// loses the last few percent. Scan from `f_on` to `8 f_on`, then bisection to 0.1 %, once
-/// per rig, gain and process ([`memoized`]).
+/// per rig, gain and process ([`Memo`]).
 pub fn switching_upper_hz(p: &RigParams, gain: f64) -> f64 {
-    static KNOWN: MemoTable = MemoTable::new(Vec::new());
-    let mut key = rig_key(p);
-    key.push(gain.to_bits());
-    memoized(&KNOWN, key, || scan_upper_hz(p, gain))
+    static KNOWN: Memo<{ RIG_KEY + 1 }, MEMO_ENTRIES> = Memo::new();
+    let mut key = [0; RIG_KEY + 1];
+    key[..RIG_KEY].copy_from_slice(&rig_key(p));
+    key[RIG_KEY] = gain.to_bits();
+    KNOWN.get_or(key, || scan_upper_hz(p, gain))
 }
 
 fn scan_upper_hz(p: &RigParams, gain: f64) -> f64 {
