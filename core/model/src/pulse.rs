@@ -431,11 +431,8 @@ pub fn decaying_sine(amplitude_mps2: f64, tau_s: f64, zeta_s: f64) -> Pulse {
 /// the thesis's shaker). Impulses are `τ/5` long (5 ms for τ = 25 ms, as in the thesis).
 pub fn shaker_pulse(amplitude_mps2: f64, tau_s: f64, zeta_s: f64) -> Pulse {
     let f_s = 1.0 / (2.0 * tau_s);
-    let w = 2.0 * PI * f_s;
-    let t0 = PI / (w * (1.0 - zeta_s * zeta_s).sqrt());
-    let b = (-zeta_s * w * t0).exp();
-    let resp = shaker_response(f_s, zeta_s, &[(0.0, 1.0), (t0, b)], tau_s / 5.0);
-    tabulate(resp, tau_s, amplitude_mps2)
+    let drive = ShakerDrive::matched_to(f_s, zeta_s, tau_s / 5.0);
+    driven(amplitude_mps2, f_s, zeta_s, &drive, tau_s)
 }
 
 /// The thesis's shaker as a damped SDOF (6.2): the Derritron VP4 with the rig on its table,
@@ -535,11 +532,17 @@ impl ShakerDrive {
     /// The drive that cancels `shaker`'s ringing (6.1): the second pulse half a damped
     /// period after the first, scaled by `e^{−ζ ω t0}`; the lab's pulse width.
     pub fn matched(shaker: &Shaker) -> Self {
-        let (w, z) = (2.0 * PI * shaker.natural_hz(), shaker.zeta());
-        let t0 = PI / (w * (1.0 - z * z).sqrt());
+        Self::matched_to(shaker.natural_hz(), shaker.zeta(), Self::LAB.width_s)
+    }
+
+    /// The matched drive of a shaker of natural frequency `f_s` and damping `zeta_s`, with
+    /// pulses `width_s` long.
+    fn matched_to(f_s: f64, zeta_s: f64, width_s: f64) -> Self {
+        let w = 2.0 * PI * f_s;
+        let t0 = PI / (w * (1.0 - zeta_s * zeta_s).sqrt());
         Self {
-            width_s: Self::LAB.width_s,
-            ratio: (-z * w * t0).exp(),
+            width_s,
+            ratio: (-zeta_s * w * t0).exp(),
             spacing_s: t0,
         }
     }
@@ -566,13 +569,22 @@ impl ShakerDrive {
 /// drive does not match the loaded shaker. Its duration (for τ/T) is the shaker's effective
 /// duration.
 pub fn shaker_driven(amplitude_mps2: f64, shaker: &Shaker, drive: &ShakerDrive) -> Pulse {
-    let resp = shaker_response(
+    let tau_s = shaker.effective_duration_s();
+    driven(
+        amplitude_mps2,
         shaker.natural_hz(),
         shaker.zeta(),
-        &[(0.0, 1.0), (drive.spacing_s, drive.ratio)],
-        drive.width_s,
-    );
-    tabulate(resp, shaker.effective_duration_s(), amplitude_mps2)
+        drive,
+        tau_s,
+    )
+}
+
+/// A shaker of `f_s` and `zeta_s` played `drive`, scaled to a peak of `amplitude_mps2`, its
+/// duration `tau_s`.
+fn driven(amplitude_mps2: f64, f_s: f64, zeta_s: f64, drive: &ShakerDrive, tau_s: f64) -> Pulse {
+    let impulses = [(0.0, 1.0), (drive.spacing_s, drive.ratio)];
+    let resp = shaker_response(f_s, zeta_s, &impulses, drive.width_s);
+    tabulate(resp, tau_s, amplitude_mps2)
 }
 
 /// Broadband base acceleration for identification (chapter 5): white Gaussian noise through
