@@ -470,8 +470,7 @@ impl Scenario {
         if shaker_set && self.pulse != "shaker" {
             bail!(
                 "added_mass_kg, drive, drive_spacing_s, drive_ratio and drive_width_s are the \
-                 shaker's: they \
-                 need pulse = \"shaker\" (the pulse is {:?})",
+                 shaker's: they need pulse = \"shaker\" (the pulse is {:?})",
                 self.pulse
             );
         }
@@ -509,37 +508,7 @@ impl Scenario {
                 self.seed,
             ),
             "sine" | "sweep" => self.sustained(check_amp(amp.unwrap_or(0.6), "m/s²", 1000.0)?)?,
-            "shaker" => {
-                let shaker = pulse::Shaker::THESIS.with_added_mass(self.added_mass_kg);
-                shaker.validate().map_err(anyhow::Error::msg)?;
-                let drive = match self.drive.as_str() {
-                    "lab" => pulse::ShakerDrive {
-                        spacing_s: self
-                            .drive_spacing_s
-                            .unwrap_or(pulse::ShakerDrive::LAB.spacing_s),
-                        ratio: self.drive_ratio.unwrap_or(pulse::ShakerDrive::LAB.ratio),
-                        ..pulse::ShakerDrive::LAB
-                    },
-                    "matched" if self.drive_spacing_s.is_none() && self.drive_ratio.is_none() => {
-                        pulse::ShakerDrive::matched(&shaker)
-                    }
-                    "matched" => bail!(
-                        "drive = \"matched\" computes its spacing and ratio: give \
-                         drive_spacing_s and drive_ratio only with drive = \"lab\""
-                    ),
-                    d => bail!("drive = {d:?} is not valid: use lab or matched"),
-                };
-                let drive = pulse::ShakerDrive {
-                    width_s: self.drive_width_s.unwrap_or(drive.width_s),
-                    ..drive
-                };
-                drive.validate().map_err(anyhow::Error::msg)?;
-                pulse::shaker_driven(
-                    check_amp(amp.unwrap_or(15.0), "m/s²", 1000.0)?,
-                    &shaker,
-                    &drive,
-                )
-            }
+            "shaker" => self.shaker(check_amp(amp.unwrap_or(15.0), "m/s²", 1000.0)?)?,
             "shaker-matched" => pulse::shaker_pulse(
                 check_amp(amp.unwrap_or(15.0), "m/s²", 1000.0)?,
                 tau_s,
@@ -553,6 +522,30 @@ impl Scenario {
                  or none"
             ),
         })
+    }
+
+    /// The thesis's shaker with `added_mass_kg` on its table, played the lab's drive (with
+    /// any of its spacing, ratio and width given) or the matched one.
+    fn shaker(&self, amplitude_mps2: f64) -> Result<Pulse> {
+        let shaker = pulse::Shaker::THESIS.with_added_mass(self.added_mass_kg);
+        shaker.validate().map_err(anyhow::Error::msg)?;
+        let fixed = self.drive_spacing_s.is_some() || self.drive_ratio.is_some();
+        let drive = match self.drive.as_str() {
+            "lab" => pulse::ShakerDrive::LAB,
+            "matched" if !fixed => pulse::ShakerDrive::matched(&shaker),
+            "matched" => bail!(
+                "drive = \"matched\" computes its spacing and ratio: give drive_spacing_s and \
+                 drive_ratio only with drive = \"lab\""
+            ),
+            d => bail!("drive = {d:?} is not valid: use lab or matched"),
+        };
+        let drive = pulse::ShakerDrive {
+            width_s: self.drive_width_s.unwrap_or(drive.width_s),
+            ratio: self.drive_ratio.unwrap_or(drive.ratio),
+            spacing_s: self.drive_spacing_s.unwrap_or(drive.spacing_s),
+        };
+        drive.validate().map_err(anyhow::Error::msg)?;
+        Ok(pulse::shaker_driven(amplitude_mps2, &shaker, &drive))
     }
 
     /// The sine dwell or the sweep, from the onset to the end of the run.
