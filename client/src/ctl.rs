@@ -193,6 +193,20 @@ impl Operator {
         })
     }
 
+    /// The command as a bridge takes it (`rigctl serve`'s service, `rig-bridge`'s queryable):
+    /// JSON `{"command", "arg"}` that [`Operator::parse`] reads back to the same command.
+    pub fn request_json(&self) -> serde_json::Value {
+        use serde_json::json;
+        match self {
+            Self::Arm => json!({"command": "arm"}),
+            Self::Disarm => json!({"command": "disarm"}),
+            Self::Reset => json!({"command": "reset"}),
+            Self::Mode(m) => json!({"command": "mode", "arg": m.as_str()}),
+            Self::Set { key, value } => json!({"command": "set", "arg": format!("{key}={value}")}),
+            Self::Get { key } => json!({"command": "get", "arg": key}),
+        }
+    }
+
     /// Sends the command; rigd's answer as the line rigctl prints.
     pub fn send(&self, ctl: &mut Ctl) -> Result<String> {
         Ok(match self {
@@ -230,6 +244,23 @@ mod tests {
                 key: "residual.hysteresis".into()
             }
         );
+        for op in [
+            Operator::Arm,
+            Operator::Disarm,
+            Operator::Reset,
+            Operator::Mode(Mode::PassiveOff),
+            Operator::Set {
+                key: "residual.hysteresis".into(),
+                value: 0.031,
+            },
+            Operator::Get {
+                key: "residual.law".into(),
+            },
+        ] {
+            let j = op.request_json();
+            let back = Operator::parse(j["command"].as_str().unwrap(), j["arg"].as_str());
+            assert_eq!(back.unwrap(), op, "{j}");
+        }
         for (c, a, why) in [
             ("mode", None, "give a mode"),
             ("mode", Some("fast"), "use combined"),

@@ -5,6 +5,7 @@ pub mod analyze;
 pub mod ctl;
 pub mod doctor;
 pub mod export;
+pub mod lab;
 pub mod mcapfmt;
 pub mod monitor;
 pub mod plot;

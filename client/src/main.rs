@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use iceoryx2::prelude::PortFactory;
 use rig_client::ctl::{Ctl, Operator};
 use rig_client::{
-    analyze, doctor, export, monitor, plot, record, replay, serve, status_json, status_text,
+    analyze, doctor, export, lab, monitor, plot, record, replay, serve, status_json, status_text,
 };
 use rig_protocol::{ControlOp, Event, EventKind, RigName, Stage, read_text};
 use rig_runtime::{NodeOptions, create_node, open_topic};
@@ -27,6 +27,10 @@ struct Cli {
     /// RIG environment variable.
     #[arg(long, global = true, env = "RIG", default_value = "rig")]
     rig: String,
+    /// The lab's Zenoh instead of this PC's iceoryx2: monitor, record, status and the
+    /// operator commands then reach the rig through its rig-bridge.
+    #[command(flatten)]
+    zenoh: lab::ZenohArgs,
     #[command(subcommand)]
     command: Cmd,
 }
@@ -124,6 +128,10 @@ enum Cmd {
         #[arg(long, value_name = "FILE", requires = "qualify")]
         config: Option<PathBuf>,
     },
+    /// The lab's rigs on Zenoh (needs --zenoh): every rig whose rig-bridge is alive, with its
+    /// stage, armed, fault, sample rate, ζ live, coil temperature and last event, live in the
+    /// terminal; --json prints one snapshot.
+    Fleet(lab::fleet::FleetArgs),
     /// Analyse recordings: maximax, residual ζ_eq, SRS of the base pulse; with --on/--off
     /// broadband recordings, transmissibility, natural frequencies, damping and σ (5.1).
     Analyze(analyze::AnalyzeArgs),
@@ -133,11 +141,34 @@ fn rig_name(r: &str) -> Result<RigName> {
     Ok(RigName::new(r)?)
 }
 
-/// An operator command: parsed first (a typing error is not rigd's), then sent.
-fn operator(rig: &str, command: &str, arg: Option<&str>) -> Result<()> {
+/// An operator command: parsed first (a typing error is not rigd's), then sent, to rigd on
+/// this PC or through the lab's Zenoh as the user of --zenoh-config.
+fn operator(
+    cli: &Cli,
+    session: Option<&zenoh::Session>,
+    command: &str,
+    arg: Option<&str>,
+) -> Result<()> {
     let op = Operator::parse(command, arg)?;
-    println!("{}", op.send(&mut Ctl::connect(&rig_name(rig)?)?)?);
+    let rig = rig_name(&cli.rig)?;
+    let answer = match session {
+        Some(session) => {
+            let user = lab::user_of(cli.zenoh.zenoh_config.as_deref())?;
+            lab::command::send(session, rig.as_str(), user.as_deref(), &op)?
+        }
+        None => op.send(&mut Ctl::connect(&rig)?)?,
+    };
+    println!("{answer}");
     Ok(())
+}
+
+/// The lab's Zenoh session, if --zenoh was given.
+fn zenoh_session(cli: &Cli) -> Result<Option<zenoh::Session>> {
+    cli.zenoh
+        .zenoh
+        .as_deref()
+        .map(|e| lab::open(e, cli.zenoh.zenoh_config.as_deref(), lab::Role::Client))
+        .transpose()
 }
 
 fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
@@ -212,39 +243,42 @@ fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    match cli.command {
-        Cmd::Monitor { opts } => monitor::run(&rig_name(&cli.rig)?, &opts),
+    if let Some(session) = zenoh_session(&cli)? {
+        return run_zenoh(&cli, &session);
+    }
+    match &cli.command {
+        Cmd::Monitor { opts } => monitor::run(&rig_name(&cli.rig)?, opts),
         Cmd::Status { json } => {
             let r = Ctl::connect(&rig_name(&cli.rig)?)?.op(ControlOp::GetStatus)?;
-            if json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&status_json(&cli.rig, &r.status))?
-                );
-            } else {
-                print!("{}", status_text(&cli.rig, &r.status));
-            }
-            Ok(())
+            print_status(&cli.rig, &r.status, *json)
         }
-        Cmd::Arm {} => operator(&cli.rig, "arm", None),
-        Cmd::Disarm {} => operator(&cli.rig, "disarm", None),
-        Cmd::Reset {} => operator(&cli.rig, "reset", None),
-        Cmd::Mode { mode } => operator(&cli.rig, "mode", Some(&mode)),
-        Cmd::Set { assignment } => operator(&cli.rig, "set", Some(&assignment)),
-        Cmd::Get { key } => operator(&cli.rig, "get", Some(&key)),
-        Cmd::Events { follow, alarms } => events(&rig_name(&cli.rig)?, follow, alarms),
+        Cmd::Arm {} => operator(&cli, None, "arm", None),
+        Cmd::Disarm {} => operator(&cli, None, "disarm", None),
+        Cmd::Reset {} => operator(&cli, None, "reset", None),
+        Cmd::Mode { mode } => operator(&cli, None, "mode", Some(mode)),
+        Cmd::Set { assignment } => operator(&cli, None, "set", Some(assignment)),
+        Cmd::Get { key } => operator(&cli, None, "get", Some(key)),
+        Cmd::Fleet(_) => bail!(
+            "fleet lists the lab's rigs on Zenoh: give --zenoh ENDPOINT (the lab's router, e.g. \
+             tcp/192.168.1.10:7447)"
+        ),
+        Cmd::Events { follow, alarms } => events(&rig_name(&cli.rig)?, *follow, *alarms),
         Cmd::Clean {} => clean(&rig_name(&cli.rig)?),
-        Cmd::Record { opts } => record::run(&rig_name(&cli.rig)?, &opts),
-        Cmd::Serve(a) => serve::run(&rig_name(&cli.rig)?, &a),
+        Cmd::Record { opts } if opts.rigs.is_some() => bail!(
+            "--rigs records the lab's rigs on Zenoh: give --zenoh ENDPOINT as well (one PC's \
+             recorder takes --rig)"
+        ),
+        Cmd::Record { opts } => record::run(&rig_name(&cli.rig)?, opts),
+        Cmd::Serve(a) => serve::run(&rig_name(&cli.rig)?, a),
         Cmd::Replay(a) => {
-            if !replay::run(&rig_name(&cli.rig)?, &a)? {
+            if !replay::run(&rig_name(&cli.rig)?, a)? {
                 std::process::exit(1);
             }
             Ok(())
         }
-        Cmd::Export(a) => export::run(&a),
-        Cmd::Plot { file, out } => plot::run(&file, &out),
-        Cmd::Analyze(a) => analyze::run(&a),
+        Cmd::Export(a) => export::run(a),
+        Cmd::Plot { file, out } => plot::run(file, out),
+        Cmd::Analyze(a) => analyze::run(a),
         Cmd::Doctor {
             port,
             json,
@@ -252,11 +286,46 @@ fn run(cli: Cli) -> Result<()> {
             config,
         } => {
             let rig = rig_name(&cli.rig)?;
-            if !doctor::run(&rig, port.as_deref(), json, qualify, config.as_deref())? {
+            if !doctor::run(&rig, port.as_deref(), *json, *qualify, config.as_deref())? {
                 std::process::exit(1);
             }
             Ok(())
         }
+    }
+}
+
+fn print_status(rig: &str, s: &rig_protocol::RigStatus, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(&status_json(rig, s))?);
+    } else {
+        print!("{}", status_text(rig, s));
+    }
+    Ok(())
+}
+
+/// The subcommands that reach a rig through the lab's Zenoh (--zenoh).
+fn run_zenoh(cli: &Cli, session: &zenoh::Session) -> Result<()> {
+    match &cli.command {
+        Cmd::Fleet(a) => lab::fleet::run(session, a),
+        Cmd::Monitor { opts } => monitor::run_zenoh(session, &rig_name(&cli.rig)?, opts),
+        Cmd::Record { opts } => {
+            let rigs = lab::remote::rigs_to_record(session, Some(&cli.rig), opts.rigs.as_deref())?;
+            lab::remote::record(session, &rigs, opts, opts.rigs.is_some()).map(drop)
+        }
+        Cmd::Status { json } => {
+            let s = lab::fleet::latest_status(session, &cli.rig)?;
+            print_status(&cli.rig, &s, *json)
+        }
+        Cmd::Arm {} => operator(cli, Some(session), "arm", None),
+        Cmd::Disarm {} => operator(cli, Some(session), "disarm", None),
+        Cmd::Reset {} => operator(cli, Some(session), "reset", None),
+        Cmd::Mode { mode } => operator(cli, Some(session), "mode", Some(mode)),
+        Cmd::Set { assignment } => operator(cli, Some(session), "set", Some(assignment)),
+        Cmd::Get { key } => operator(cli, Some(session), "get", Some(key)),
+        _ => bail!(
+            "--zenoh works with fleet, monitor, record, status, arm, disarm, reset, mode, set \
+             and get; the others run on the rig's PC (without --zenoh)"
+        ),
     }
 }
 

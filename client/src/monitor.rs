@@ -220,7 +220,6 @@ impl State {
     }
 
     fn telemetry(&mut self, t: &Telemetry) {
-        self.last_seen = Some(Instant::now());
         if let Some(last) = self.last_seq
             && t.seq > last + 1
         {
@@ -230,6 +229,13 @@ impl State {
         }
         self.last_seq = Some(t.seq);
         self.last_lost = t.lost_samples;
+        self.telemetry_sample(t);
+    }
+
+    /// A telemetry sample into the charts, the counters and the trigger (its gaps counted by
+    /// the caller).
+    fn telemetry_sample(&mut self, t: &Telemetry) {
+        self.last_seen = Some(Instant::now());
         self.received += 1;
         self.window_received += 1;
         self.base.push(t.t_ns, t.base_accel_mps2);
@@ -399,11 +405,7 @@ pub fn run_with_stop(
         .buffer_size(1024)
         .create()
         .map_err(|e| anyhow!("cannot subscribe {rig}/events: {e:?}"))?;
-    let plain = a.plain || !std::io::stdout().is_terminal();
-    let mut st = State::new(a.window, 240);
-    let started = Instant::now();
-    let mut window = Instant::now();
-    let mut poll = |st: &mut State| -> Result<()> {
+    let poll = |st: &mut State| -> Result<()> {
         while let Some(t) = tele.receive().map_err(|e| anyhow!("{e:?}"))? {
             st.telemetry(&t);
         }
@@ -415,6 +417,27 @@ pub fn run_with_stop(
         }
         Ok(())
     };
+    let waiting = (tele_svc.dynamic_config().number_of_publishers() == 0).then(|| {
+        format!("rigctl: nobody publishes {rig}/telemetry yet (is rigd running?); waiting")
+    });
+    drive(rig, a, poll, waiting, done, stop)
+}
+
+/// The monitor's loop over a source (`poll` takes what arrived into the state): the plain
+/// lines or the dashboard, until `done` or `stop`. `waiting`: said first when nothing
+/// publishes yet.
+fn drive(
+    rig: &RigName,
+    a: &MonitorArgs,
+    mut poll: impl FnMut(&mut State) -> Result<()>,
+    waiting: Option<String>,
+    done: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Result<()> {
+    let plain = a.plain || !std::io::stdout().is_terminal();
+    let mut st = State::new(a.window, 240);
+    let started = Instant::now();
+    let mut window = Instant::now();
     let finished = done;
     let done = |started: &Instant| {
         stop.load(std::sync::atomic::Ordering::Relaxed)
@@ -423,10 +446,8 @@ pub fn run_with_stop(
                 .is_some_and(|d| started.elapsed().as_secs_f64() >= d)
     };
     if plain {
-        if tele_svc.dynamic_config().number_of_publishers() == 0 {
-            rig_runtime::say!(
-                "rigctl: nobody publishes {rig}/telemetry yet (is rigd running?); waiting"
-            );
+        if let Some(w) = waiting {
+            rig_runtime::say!("{w}");
         }
         while !done(&started) {
             poll(&mut st)?;
@@ -459,6 +480,81 @@ pub fn run_with_stop(
         return Ok(());
     }
     tui(rig, a, &mut st, &mut poll, &done, &started)
+}
+
+/// `rigctl monitor --zenoh`: the same monitor over the lab's Zenoh (a decimated bridge is
+/// fine: the envelopes and the trigger take what comes, and only the bridge's numbers count
+/// as missed, not the samples the decimation left out).
+pub fn run_zenoh(session: &zenoh::Session, rig: &RigName, a: &MonitorArgs) -> Result<()> {
+    use crate::lab::{self, Header};
+    use zenoh::Wait;
+    if !(a.interval > 0.0 && a.window > 0.0) {
+        return Err(anyhow!("--interval and --window must be > 0"));
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        let _ = ctrlc::set_handler(move || {
+            if s.swap(true, std::sync::atomic::Ordering::Relaxed) {
+                std::process::exit(130);
+            }
+        });
+    }
+    let name = rig.as_str();
+    let subscribe = |suffix: &str| {
+        session
+            .declare_subscriber(lab::key(name, suffix))
+            .with(zenoh::handlers::FifoChannel::new(1 << 15))
+            .wait()
+            .map_err(|e| anyhow!("cannot subscribe {}: {e}", lab::key(name, suffix)))
+    };
+    let (tele, status, events) = (
+        subscribe("telemetry")?,
+        subscribe("status")?,
+        subscribe("events")?,
+    );
+    let history = lab::remote::event_history(session, name, Some(50)).unwrap_or_default();
+    let mut numbers = lab::remote::NetStream::default();
+    let mut history = Some(history);
+    let poll = move |st: &mut State| -> Result<()> {
+        if let Some(h) = history.take() {
+            for (bytes, _) in h {
+                if let Some(e) = crate::mcapfmt::decode::<Event>(&bytes) {
+                    st.event(&e);
+                }
+            }
+        }
+        while let Ok(Some(s)) = tele.try_recv() {
+            let bytes = s.payload().to_bytes();
+            if let (Some(t), Some(h)) = (
+                crate::mcapfmt::decode::<Telemetry>(&bytes),
+                Header::of(s.attachment()),
+            ) {
+                let lost = numbers.lost + numbers.outage_missed;
+                numbers.arrived(h.session, h.seq);
+                st.skipped += numbers.lost + numbers.outage_missed - lost;
+                st.telemetry_sample(&t);
+            }
+        }
+        while let Ok(Some(s)) = status.try_recv() {
+            if let Some(v) = crate::mcapfmt::decode::<RigStatus>(&s.payload().to_bytes()) {
+                st.status = Some(v);
+            }
+        }
+        while let Ok(Some(s)) = events.try_recv() {
+            if let Some(e) = crate::mcapfmt::decode::<Event>(&s.payload().to_bytes()) {
+                st.event(&e);
+            }
+        }
+        Ok(())
+    };
+    let waiting = lab::live_rigs(session, name, Duration::from_secs(1))
+        .ok()
+        .filter(|r| r.is_empty())
+        .map(|_| {
+            format!("rigctl: no bridge of rig {name} on the lab's Zenoh yet (is rig-bridge running?); waiting")
+        });
+    drive(rig, a, poll, waiting, stop.clone(), stop)
 }
 
 fn tui(

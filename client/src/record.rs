@@ -47,6 +47,10 @@ pub struct RecordArgs {
     /// Print the summary as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+    /// With --zenoh: every live rig whose name matches (`bench-*`, `*` for all), one file
+    /// each, `<rig>.mcap` in the directory --out.
+    #[arg(long, value_name = "PATTERN")]
+    pub rigs: Option<String>,
 }
 
 const fn max(a: usize, b: usize) -> usize {
@@ -75,8 +79,24 @@ pub(crate) struct Msg {
 }
 
 impl Msg {
+    /// The largest CDR message a `Msg` holds.
+    pub const CAPACITY: usize = MAX_MSG;
+
     pub fn cdr(&self) -> &[u8] {
         &self.data[..self.len]
+    }
+
+    /// A message of stored bytes (`cdr.len()` ≤ [`Msg::CAPACITY`]), as received from a bridge.
+    pub fn from_cdr(stream: usize, cdr: &[u8], log_time: u64, publish_time: u64) -> Self {
+        let mut data = [0u8; MAX_MSG];
+        data[..cdr.len()].copy_from_slice(cdr);
+        Self {
+            stream,
+            log_time,
+            publish_time,
+            len: cdr.len(),
+            data,
+        }
     }
 }
 
@@ -103,7 +123,7 @@ pub(crate) struct Snap {
 }
 
 /// Snapshots the writer may lag behind by: 6 s of rigd's 10 Hz, 2 MiB at most.
-const SNAP_QUEUE: usize = 64;
+pub(crate) const SNAP_QUEUE: usize = 64;
 
 /// The reader's counts of the snapshots.
 #[derive(Debug, Default, Clone, Copy)]
@@ -114,10 +134,12 @@ pub struct SnapshotCount {
 }
 
 /// What the reader counted: every stream's counters and the snapshots'.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct ReaderCounts {
     pub streams: [StreamCount; 7],
     pub snapshots: SnapshotCount,
+    /// A recording from Zenoh: what the network lost, against the bridge's numbers.
+    pub network: Option<crate::lab::remote::NetworkCounts>,
 }
 
 /// Per-stream counters of the reader.
@@ -266,6 +288,93 @@ pub(crate) const NAMES: [&str; 7] = [
     "daq_status",
 ];
 
+/// A recorder's accounting of what arrives, whatever it arrives by (iceoryx2 here, Zenoh in
+/// [`crate::lab::remote`]): every stream's messages, gaps and restarts, the silences (sent
+/// to the writer as they end), and the telemetry's jumps settled against rigd's skips.
+pub(crate) struct Accounting {
+    counts: [StreamCount; 7],
+    skips: Skips,
+    silences: Sender<Silence>,
+}
+
+impl Accounting {
+    pub fn new(silences: Sender<Silence>) -> Self {
+        Self {
+            counts: [StreamCount::default(); 7],
+            skips: Skips::default(),
+            silences,
+        }
+    }
+
+    /// Stream `i` had a message; true if it ended a silence (which goes to the writer).
+    fn heard(&mut self, i: usize) -> bool {
+        match self.counts[i].arrived(i, mono_ns()) {
+            Some(s) => {
+                let _ = self.silences.try_send(s);
+                true
+            }
+            None => false,
+        }
+    }
+
+    pub fn accel(&mut self, seq: u64) {
+        self.counts[0].seq(seq);
+        let _ = self.heard(0);
+    }
+
+    pub fn coil(&mut self) {
+        self.counts[1].messages += 1;
+        let _ = self.heard(1);
+    }
+
+    pub fn telemetry(&mut self, seq: u64, lost_samples: u64) {
+        let after_silence = self.heard(2);
+        if let Some(j) = self.counts[2].telemetry(seq, lost_samples, after_silence) {
+            self.skips.jump(&mut self.counts[2], j);
+        }
+    }
+
+    pub fn event(&mut self, e: &Event) {
+        self.counts[3].seq(e.seq);
+        self.skips.event(e);
+    }
+
+    pub fn status(&mut self) {
+        self.counts[4].messages += 1;
+    }
+
+    pub fn truth(&mut self, seq: u64) {
+        self.counts[5].seq(seq);
+    }
+
+    pub fn daq(&mut self) {
+        self.counts[6].messages += 1;
+    }
+
+    /// A message of stream `i` as the recordings store it (CDR); false if its bytes are
+    /// not one of that stream (not counted).
+    pub fn recorded(&mut self, i: usize, cdr: &[u8]) -> bool {
+        use crate::mcapfmt::decode;
+        match i {
+            0 => decode::<AccelSample>(cdr).map(|s| self.accel(s.seq)),
+            1 => decode::<CoilCommand>(cdr).map(|_| self.coil()),
+            2 => decode::<Telemetry>(cdr).map(|s| self.telemetry(s.seq, s.lost_samples)),
+            3 => decode::<Event>(cdr).map(|e| self.event(&e)),
+            4 => decode::<RigStatus>(cdr).map(|_| self.status()),
+            5 => decode::<SimTruth>(cdr).map(|s| self.truth(s.seq)),
+            6 => decode::<DaqStatus>(cdr).map(|_| self.daq()),
+            _ => None,
+        }
+        .is_some()
+    }
+
+    /// The counts at the end, the telemetry's jumps settled.
+    pub fn settle(mut self) -> [StreamCount; 7] {
+        self.skips.settle(&mut self.counts[2]);
+        self.counts
+    }
+}
+
 /// The recorder's reader as a [`Task`]: drains every subscriber into the writer's queue,
 /// counting each stream's messages, gaps, restarts and silences.
 pub(crate) struct Reader {
@@ -277,10 +386,8 @@ pub(crate) struct Reader {
     truth: Subscriber<ipc::Service, SimTruth, ()>,
     daq: Subscriber<ipc::Service, DaqStatus, ()>,
     _node: RigNode,
-    counts: [StreamCount; 7],
-    skips: Skips,
+    acct: Accounting,
     tx: Sender<Msg>,
-    silences: Sender<Silence>,
     /// The snapshots' subscriber and queue: only for a recorder (`rigctl serve` does not
     /// forward them).
     snapshots: Option<(Subscriber<ipc::Service, SnapshotFrame, ()>, Sender<Snap>)>,
@@ -321,25 +428,12 @@ impl Reader {
             truth: recorder_subscriber(&node, 0)?,
             daq: recorder_subscriber(&node, 1)?,
             _node: node,
-            counts: [StreamCount::default(); 7],
-            skips: Skips::default(),
+            acct: Accounting::new(silences),
             tx,
-            silences,
             snapshots,
             snapshot_count: SnapshotCount::default(),
             idle_turns: 0,
         })
-    }
-
-    /// Stream `i` had a message; true if it ended a silence (which goes to the writer).
-    fn heard(&mut self, i: usize) -> bool {
-        match self.counts[i].arrived(i, mono_ns()) {
-            Some(s) => {
-                let _ = self.silences.try_send(s);
-                true
-            }
-            None => false,
-        }
     }
 
     /// Takes what every subscriber holds; returns how many messages.
@@ -352,46 +446,40 @@ impl Reader {
     fn drain_counting(&mut self) -> (usize, usize) {
         let mut n = 0;
         while let Ok(Some(s)) = self.accel.receive() {
-            self.counts[0].seq(s.seq);
-            let _ = self.heard(0);
+            self.acct.accel(s.seq);
             let _ = self.tx.send(Msg::of(0, &*s, s.t_ns));
             n += 1;
         }
         while let Ok(Some(s)) = self.coil.receive() {
-            self.counts[1].messages += 1;
-            let _ = self.heard(1);
+            self.acct.coil();
             let _ = self.tx.send(Msg::of(1, &*s, s.sample_t_ns));
             n += 1;
         }
         while let Ok(Some(s)) = self.tele.receive() {
-            let after_silence = self.heard(2);
-            if let Some(j) = self.counts[2].telemetry(s.seq, s.lost_samples, after_silence) {
-                self.skips.jump(&mut self.counts[2], j);
-            }
+            self.acct.telemetry(s.seq, s.lost_samples);
             let _ = self.tx.send(Msg::of(2, &*s, s.t_ns));
             n += 1;
         }
         let per_sample = n;
         while let Ok(Some(s)) = self.events.receive() {
-            self.counts[3].seq(s.seq);
-            self.skips.event(&s);
+            self.acct.event(&s);
             let _ = self.tx.send(Msg::of(3, &*s, s.t_ns));
             n += 1;
         }
         while let Ok(Some(s)) = self.status.receive() {
-            self.counts[4].messages += 1;
+            self.acct.status();
             let _ = self.tx.send(Msg::of(4, &*s, s.last_t_ns));
             n += 1;
         }
         let mut truth = 0;
         while let Ok(Some(s)) = self.truth.receive() {
-            self.counts[5].seq(s.seq);
+            self.acct.truth(s.seq);
             let _ = self.tx.send(Msg::of(5, &*s, s.t_ns));
             n += 1;
             truth += 1;
         }
         while let Ok(Some(s)) = self.daq.receive() {
-            self.counts[6].messages += 1;
+            self.acct.daq();
             let _ = self.tx.send(Msg::of(6, &*s, s.mono_ns));
             n += 1;
         }
@@ -443,10 +531,10 @@ impl Task for Reader {
     /// What arrived before the stop is recorded too: drains until the subscribers are empty.
     fn safe(mut self) -> ReaderCounts {
         while self.drain() > 0 {}
-        self.skips.settle(&mut self.counts[2]);
         ReaderCounts {
-            streams: self.counts,
+            streams: self.acct.settle(),
             snapshots: self.snapshot_count,
+            network: None,
         }
     }
 }
@@ -733,15 +821,22 @@ fn write_metadata<W: Write + Seek>(
     Ok(total_gaps)
 }
 
-/// Every stream of a rig, as the reader thread delivers it: what `record` writes and `serve`
-/// forwards.
+/// Every stream of a rig, as the reader thread delivers it: what `record` writes, `serve`
+/// forwards and `rig-bridge` publishes; from iceoryx2 ([`Feed::start`]) or from the lab's
+/// Zenoh ([`crate::lab::remote::feed`]).
 pub(crate) struct Feed {
-    pub reader: lifecycle::Running<Reader>,
+    /// Waits for the reader (after the stop): every stream's counters and the snapshots'.
+    pub join: Box<dyn FnOnce() -> Result<ReaderCounts> + Send>,
     pub messages: Receiver<Msg>,
     pub silences: Receiver<Silence>,
     /// rigd's snapshots, if asked for.
     pub snapshots: Option<Receiver<Snap>>,
 }
+
+/// The reader's queue: 26 s of the four per-sample streams at 10 kHz.
+pub(crate) const FEED_QUEUE: usize = 1 << 18;
+/// Silences the writer may be told of before it reads them.
+pub(crate) const SILENCE_QUEUE: usize = 4096;
 
 impl Feed {
     /// Starts the reader thread (node `node_name`) that runs until `stop`; with `snapshots`,
@@ -752,8 +847,8 @@ impl Feed {
         stop: Arc<AtomicBool>,
         snapshots: bool,
     ) -> Result<Self> {
-        let (tx, messages) = bounded::<Msg>(1 << 18);
-        let (stx, silences) = bounded::<Silence>(4096);
+        let (tx, messages) = bounded::<Msg>(FEED_QUEUE);
+        let (stx, silences) = bounded::<Silence>(SILENCE_QUEUE);
         let (snap_tx, snapshots) = snapshots.then(|| bounded::<Snap>(SNAP_QUEUE)).unzip();
         let (rig, node_name) = (rig.clone(), node_name.to_string());
         let thread = format!("{node_name}-reader");
@@ -761,20 +856,15 @@ impl Feed {
             Reader::open(&rig, &node_name, tx, stx, snap_tx)
         })?;
         Ok(Self {
-            reader,
+            join: Box::new(move || match reader.join() {
+                Ok(Ok(counts)) => Ok(counts),
+                Ok(Err(never)) => match never {},
+                Err(_) => Err(anyhow!("the reader thread panicked")),
+            }),
             messages,
             silences,
             snapshots,
         })
-    }
-
-    /// Waits for the reader (after `stop`): every stream's counters and the snapshots'.
-    pub fn join(reader: lifecycle::Running<Reader>) -> Result<ReaderCounts> {
-        match reader.join() {
-            Ok(Ok(counts)) => Ok(counts),
-            Ok(Err(never)) => match never {},
-            Err(_) => Err(anyhow!("the reader thread panicked")),
-        }
     }
 }
 
@@ -807,19 +897,42 @@ fn snapshot_summary(s: &Snapshots, c: &SnapshotCount) -> serde_json::Value {
 }
 
 pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
-    let mut sink = Sink::new(create_file(rig, &a.out)?);
+    let sink = file_sink(rig, &a.out)?;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let s = stop.clone();
         let _ = ctrlc::set_handler(move || s.store(true, Ordering::Relaxed));
     }
+    let feed = Feed::start(rig, "rigctl-record", stop.clone(), true)?;
+    request_snapshot(rig);
+    write(rig, a, sink, feed, &stop).map(drop)
+}
+
+/// A recording's file, created with its channels.
+pub(crate) struct FileSink(Sink<BufWriter<File>>);
+
+/// Creates the recording `out` of `rig` (before anything is subscribed: a path that cannot be
+/// written is said first).
+pub(crate) fn file_sink(rig: &RigName, out: &Path) -> Result<FileSink> {
+    Ok(FileSink(Sink::new(create_file(rig, out)?)))
+}
+
+/// Writes a feed into `sink` until `stop` or `a.duration`, then the metadata, and says the
+/// summary (on stdout as JSON with `a.json`); returns the summary.
+pub(crate) fn write(
+    rig: &RigName,
+    a: &RecordArgs,
+    sink: FileSink,
+    feed: Feed,
+    stop: &AtomicBool,
+) -> Result<serde_json::Value> {
+    let FileSink(mut sink) = sink;
     let Feed {
-        reader,
+        join,
         messages: rx,
         silences: srx,
         snapshots: snaps,
-    } = Feed::start(rig, "rigctl-record", stop.clone(), true)?;
-    request_snapshot(rig);
+    } = feed;
     rig_runtime::say!(
         "rigctl: recording rig {} to {}{}",
         rig.as_str(),
@@ -828,14 +941,20 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
             .map_or(" until Ctrl-C".into(), |d| format!(" for {d} s"))
     );
     let started = Instant::now();
-    let silences = write_messages(&mut sink, &rx, snaps.as_ref(), &srx, &stop, a.duration)?;
-    let all = Feed::join(reader)?;
+    let silences = write_messages(&mut sink, &rx, snaps.as_ref(), &srx, stop, a.duration)?;
+    let all = join()?;
     let counts = &all.streams;
     let elapsed = started.elapsed().as_secs_f64();
     let total_gaps = write_metadata(&mut sink, rig, elapsed, &all, &silences)?;
+    if let Some(net) = &all.network {
+        sink.w.write_metadata(&mcap::records::Metadata {
+            name: crate::lab::remote::NETWORK_METADATA.into(),
+            metadata: net.metadata(),
+        })?;
+    }
     sink.w.finish()?;
     let snapshots = snapshot_summary(&sink.snapshots, &all.snapshots);
-    let summary = json!({
+    let mut summary = json!({
         "file": a.out.display().to_string(),
         "rig": rig.as_str(),
         "duration_s": elapsed,
@@ -881,10 +1000,14 @@ pub fn run(rig: &RigName, a: &RecordArgs) -> Result<()> {
             }
         );
     }
+    if let Some(net) = &all.network {
+        summary["network"] = net.summary();
+        rig_runtime::say!("rigctl: {}", net.line());
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     }
-    Ok(())
+    Ok(summary)
 }
 
 /// Recordings made by the recorder's own writer, for the tests of this crate.
@@ -933,6 +1056,7 @@ pub(crate) mod testing {
         let mut counts = ReaderCounts {
             streams: [StreamCount::default(); 7],
             snapshots: SnapshotCount::default(),
+            network: None,
         };
         for item in items {
             match item {
@@ -1113,7 +1237,7 @@ mod tests {
         };
         assert_eq!((snap.mono_ns, &snap.bytes), (123, &bytes));
         stop.store(true, Ordering::Relaxed);
-        let counts = Feed::join(feed.reader).unwrap();
+        let counts = (feed.join)().unwrap();
         assert_eq!(
             (counts.snapshots.received, counts.snapshots.dropped),
             (1, 0)

@@ -265,10 +265,8 @@ pub fn run(rig: &RigName, a: &ServeArgs) -> Result<()> {
     let mut decimate = Decimate::new(a.decimate);
     let mut forwarded = forward(&feed, &channels, &mut decimate, a, &stop);
     stop.store(true, Ordering::Relaxed);
-    let Feed {
-        reader, messages, ..
-    } = feed;
-    let counts = Feed::join(reader)?.streams;
+    let Feed { join, messages, .. } = feed;
+    let counts = join()?.streams;
     // What the reader drained at its stop goes out too: nothing received is held back.
     for m in messages.try_iter() {
         send(&m, &channels, &mut decimate, &mut forwarded);
