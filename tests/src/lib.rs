@@ -32,7 +32,7 @@ fn bin_dir() -> &'static PathBuf {
             .to_owned();
         let target_dir = profile_dir.parent().expect("target dir").to_path_buf();
         // Make sure the binaries exist and are current: cargo only builds a package's own
-        // binaries for its integration tests, and these come from four other packages.
+        // binaries for its integration tests, and these come from five other packages.
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
         cmd.args([
@@ -46,6 +46,8 @@ fn bin_dir() -> &'static PathBuf {
             "rig-client",
             "-p",
             "rig-demo",
+            "-p",
+            "rig-bridge",
             // rigd's injected faults (`RIGD_TEST_*`), which a user's build does not read.
             "--features",
             "rig-daemon/test-hooks",

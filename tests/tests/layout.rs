@@ -59,13 +59,43 @@ fn rigd_and_rig_daq_link_no_simulator_ui_recording_plotting_or_bridge() {
         "zstd",
         "plotters",
         "png",
-        // The Foxglove bridge is rigctl's; rigd must not carry an async runtime.
+        // The Foxglove bridge is rigctl's and the lab's Zenoh rig-bridge's; rigd must not
+        // carry an async runtime, a network stack or TLS.
         "foxglove",
         "tokio",
+        "zenoh",
+        "rig-bridge",
+        "rustls",
     ] {
         assert!(
             !deps.iter().any(|d| d == banned),
             "rig-daemon (rigd, rig-daq) depends on {banned}"
+        );
+    }
+}
+
+#[test]
+fn plant_sim_links_no_network_and_rig_bridge_links_zenoh_with_tcp_alone() {
+    let sim = normal_deps("plant-sim");
+    for banned in ["zenoh", "tokio", "foxglove"] {
+        assert!(
+            !sim.iter().any(|d| d == banned),
+            "plant-sim depends on {banned}"
+        );
+    }
+    // The lab's transport is TCP with user/password (docs/operating.md, A lab of rigs):
+    // Zenoh's other links (and QUIC's and TLS's crates) would add build time and no use.
+    let bridge = normal_deps("rig-bridge");
+    assert!(bridge.contains(&"zenoh-link-tcp".to_owned()), "{bridge:?}");
+    let links: Vec<&String> = bridge
+        .iter()
+        .filter(|d| d.starts_with("zenoh-link-") && *d != "zenoh-link-commons")
+        .collect();
+    assert_eq!(links, ["zenoh-link-tcp"], "Zenoh links in rig-bridge");
+    for banned in ["rustls", "quinn"] {
+        assert!(
+            !bridge.iter().any(|d| d == banned),
+            "rig-bridge depends on {banned}"
         );
     }
 }
@@ -78,6 +108,7 @@ fn shared_libraries_never_depend_on_a_process_package() {
         "rig-client",
         "rig-tests",
         "rig-demo",
+        "rig-bridge",
     ];
     for lib in CONTRACT_AND_CORE.into_iter().chain(["rig-runtime"]) {
         let deps = normal_deps(lib);

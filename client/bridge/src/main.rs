@@ -18,6 +18,10 @@ use tracing_subscriber::layer::Context;
 const ACCESS_CONTROL: &str = "zenoh::net::routing::interceptor::access_control";
 const HANDSHAKE: &str = "zenoh_transport::unicast::establishment::accept";
 
+/// The log's default filter.
+const WARN: &str = "warn,zenoh::net::runtime::orchestrator=error,zenoh_link_tcp=error,\
+                    zenoh_link_commons=error";
+
 /// The router's refusals in its log, whatever the log's level: a lab's operator must see
 /// who was turned away (a command the rules refuse never reaches a bridge to be logged).
 struct Refusals;
@@ -49,8 +53,9 @@ impl<S: Subscriber> Layer<S> for Refusals {
 fn main() {
     let args = BridgeArgs::parse();
     // Zenoh logs through tracing; its warnings and errors are worth an operator's eye, its
-    // routine chatter is not. RUST_LOG overrides.
-    let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into());
+    // routine chatter is not, nor its warning at each try while the router is away (the
+    // bridge says that once, as an event). RUST_LOG overrides.
+    let filter = std::env::var("RUST_LOG").unwrap_or_else(|_| WARN.into());
     // Only a router with access control refuses anyone; elsewhere its trace is not read.
     let refusals = args.router_config.is_some().then(|| {
         Refusals.with_filter(
@@ -59,7 +64,7 @@ fn main() {
                 .with_target(HANDSHAKE, Level::DEBUG),
         )
     });
-    rig_runtime::log::init_with(&filter, "warn", refusals);
+    rig_runtime::log::init_with(&filter, WARN, refusals);
     if let Err(e) = bridge::run(&args) {
         rig_runtime::say!("rig-bridge: {e:#}");
         std::process::exit(1);

@@ -142,12 +142,6 @@ pub fn run(a: &BridgeArgs) -> Result<()> {
     if rig.is_none() && a.allow_control {
         bail!("--allow-control needs --rig: a router alone takes no commands");
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
-            .map_err(|e| anyhow!("cannot handle Ctrl-C/SIGTERM: {e}"))?;
-    }
     let session = match &a.router {
         Some(listen) => {
             let s =
@@ -163,12 +157,23 @@ pub fn run(a: &BridgeArgs) -> Result<()> {
             );
             s
         }
-        None => super::open(
-            a.zenoh.zenoh.as_deref().unwrap_or_default(),
-            a.zenoh.zenoh_config.as_deref(),
-            Role::Client,
-        )?,
+        None => {
+            let endpoint = a.zenoh.zenoh.as_deref().unwrap_or_default();
+            rig_runtime::say!(
+                "rig-bridge: connecting to the Zenoh router at {endpoint} (waiting for it as \
+                 long as it takes)"
+            );
+            super::open(endpoint, a.zenoh.zenoh_config.as_deref(), Role::Bridge)?
+        }
     };
+    // Ctrl-C and SIGTERM end the bridge in order from here on (until now, nothing was
+    // open that needed closing, and a bridge waiting for its router ended at once).
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let s = stop.clone();
+        ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+            .map_err(|e| anyhow!("cannot handle Ctrl-C/SIGTERM: {e}"))?;
+    }
     let Some(rig) = rig else {
         let started = Instant::now();
         while !stop.load(Ordering::Relaxed)

@@ -152,16 +152,20 @@ impl Header {
 /// How a process joins the lab's Zenoh.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
-    /// A client of the lab's router (bridges, desks, the archive).
+    /// A client of the lab's router (desks, the archive, operators): it fails at once when
+    /// the router does not answer.
     Client,
+    /// A bridge: a client that waits for its router at start for as long as it takes (a
+    /// rig's PC may boot before the lab's router), as it does when the router goes later.
+    Bridge,
     /// The router itself, listening on the endpoint (`rig-bridge --router`).
     Router,
 }
 
 /// A Zenoh configuration: `file` if given (else Zenoh's defaults), in `role`, with
 /// `endpoint` to connect to (client) or to listen on (router), multicast scouting off (a
-/// lab's routers are named, and tests stay on loopback), and a client that keeps trying to
-/// reach its router for ever instead of giving up at start.
+/// lab's routers are named, and tests stay on loopback), and a client that tries its router
+/// again within a second after losing it (Zenoh's default backs off to 4 s).
 pub fn config(endpoint: &str, file: Option<&Path>, role: Role) -> Result<zenoh::Config> {
     let mut c = match file {
         Some(f) => zenoh::Config::from_file(f)
@@ -174,9 +178,17 @@ pub fn config(endpoint: &str, file: Option<&Path>, role: Role) -> Result<zenoh::
             .map_err(|e| anyhow!("Zenoh configuration {k} = {v}: {e}"))
     };
     match role {
-        Role::Client => {
+        Role::Client | Role::Bridge => {
             set(&mut c, "mode", r#""client""#)?;
             set(&mut c, "connect/endpoints", &endpoint_json)?;
+            set(
+                &mut c,
+                "connect/retry",
+                r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#,
+            )?;
+            if role == Role::Bridge {
+                set(&mut c, "connect/timeout_ms", "-1")?;
+            }
         }
         Role::Router => {
             set(&mut c, "mode", r#""router""#)?;
@@ -192,7 +204,7 @@ pub fn open(endpoint: &str, file: Option<&Path>, role: Role) -> Result<zenoh::Se
     check_endpoint(endpoint)?;
     let c = config(endpoint, file, role)?;
     zenoh::open(c).wait().map_err(|e| match role {
-        Role::Client => anyhow!(
+        Role::Client | Role::Bridge => anyhow!(
             "cannot reach the Zenoh router at {endpoint}: {e} (is a router running there — \
              rig-bridge --router or zenohd — and, if it asks for credentials, are they in \
              --zenoh-config?)"

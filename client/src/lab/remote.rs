@@ -199,6 +199,10 @@ struct RemoteReader {
     /// Until when (mono ns) the streams settle after the last outage.
     settle_until: u64,
     latencies: Vec<u32>,
+    /// To ask the bridge, at the end, for its events that an outage kept from the stream.
+    session: zenoh::Session,
+    rig: String,
+    started_ns: u64,
 }
 
 impl RemoteReader {
@@ -262,10 +266,48 @@ impl RemoteReader {
             .send(Msg::from_cdr(i, &bytes, h.log_time, h.bridge_in_ns));
     }
 
+    /// The bridge's events since the recording started that did not come live (a bridge
+    /// says "the router is back" before the routes to its receivers are), from its query.
+    fn missed_bridge_events(&mut self) {
+        let seen: std::collections::BTreeSet<u64> = self
+            .net
+            .bridge_events
+            .iter()
+            .filter_map(|e| serde_json::from_str::<Value>(e).ok()?["mono_ns"].as_u64())
+            .collect();
+        let selector = format!("{}?last=1000", super::key(&self.rig, BRIDGE_EVENTS));
+        let Ok(Some((bytes, _))) = super::fleet::ask(&self.session, &selector) else {
+            return;
+        };
+        let Ok(state) = serde_json::from_slice::<Value>(&bytes) else {
+            return;
+        };
+        let mut all: Vec<(u64, String)> = self
+            .net
+            .bridge_events
+            .drain(..)
+            .map(|e| {
+                let t = serde_json::from_str::<Value>(&e)
+                    .ok()
+                    .and_then(|v| v["mono_ns"].as_u64());
+                (t.unwrap_or(0), e)
+            })
+            .collect();
+        for e in state["events"].as_array().into_iter().flatten() {
+            let t = e["mono_ns"].as_u64().unwrap_or(0);
+            if t >= self.started_ns && !seen.contains(&t) {
+                all.push((t, e.to_string()));
+            }
+        }
+        all.sort_by_key(|(t, _)| *t);
+        self.net.bridge_events = all.into_iter().map(|(_, e)| e).collect();
+    }
+
     fn finish(mut self) -> ReaderCounts {
         while let Ok(Some(s)) = self.sub.try_recv() {
             self.take(&s);
         }
+        self.missed_bridge_events();
         self.latencies.sort_unstable();
         if !self.latencies.is_empty() {
             self.net.latency_us = Some((
@@ -334,6 +376,9 @@ pub(crate) fn feed(session: &zenoh::Session, rig: &RigName, stop: Arc<AtomicBool
         last_any: 0,
         settle_until: 0,
         latencies: Vec::with_capacity(1 << 16),
+        session: session.clone(),
+        rig: name.to_string(),
+        started_ns: mono_ns(),
     };
     let history = event_history(session, name, None).unwrap_or_else(|e| {
         rig_runtime::say!("rigctl: no event history from rig {name}'s bridge ({e:#})");
