@@ -21,7 +21,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Result, anyhow, bail};
-use crossbeam::channel::RecvTimeoutError;
+use crossbeam::channel::TryRecvError;
 use rig_protocol::{Event, RigName, RigStatus};
 use rig_runtime::mono_ns;
 use serde_json::{Value, json};
@@ -398,22 +398,29 @@ fn bridge(
     let mut watched = Instant::now();
     let mut router_lost: Option<(Instant, u64)> = None;
     let is_router = a.router.is_some();
-    loop {
+    'run: loop {
         if stop.load(Ordering::Relaxed)
             || a.duration
                 .is_some_and(|d| started.elapsed().as_secs_f64() >= d)
         {
             break;
         }
-        match feed.messages.recv_timeout(Duration::from_millis(20)) {
-            Ok(m) => {
-                fwd.message(&m, rig, &bridge_pub);
-                for m in feed.messages.try_iter().take(4096) {
-                    fwd.message(&m, rig, &bridge_pub);
-                }
+        // In batches a millisecond apart, as the recorder drains iceoryx2: a wake-up per
+        // message cost more than the message (docs/measurements.md).
+        let mut taken = 0;
+        loop {
+            match feed.messages.try_recv() {
+                Ok(m) => fwd.message(&m, rig, &bridge_pub),
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => break 'run,
             }
-            Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => break,
+            taken += 1;
+            if taken == 4096 {
+                break;
+            }
+        }
+        if taken < 4096 {
+            std::thread::sleep(BATCH);
         }
         for s in feed.snapshots.iter().flat_map(|r| r.try_iter()) {
             fwd.snapshot(&s);
@@ -532,6 +539,9 @@ fn bridge(
 }
 
 /// The forwarding loop's state: the publishers, each stream's next number, the decimation.
+/// How long the bridge lets the rig's messages gather before it publishes them.
+const BATCH: Duration = Duration::from_millis(1);
+
 struct Forward<'a> {
     publishers: &'a [zenoh::pubsub::Publisher<'static>],
     shared: &'a Mutex<Shared>,

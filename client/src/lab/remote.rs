@@ -40,6 +40,9 @@ pub const OUTAGE: Duration = Duration::from_millis(300);
 /// misses in this long after the rig came back is the reconnection's, counted apart.
 pub const SETTLE: Duration = Duration::from_secs(1);
 
+/// How long the reader lets a rig's messages gather before it takes them.
+const BATCH: Duration = Duration::from_millis(1);
+
 /// Delivery latencies kept for the percentiles (a minute of the four per-sample streams at
 /// 10 kHz would be 2.4 million; the first million tell the distribution).
 const LATENCIES_KEPT: usize = 1_000_000;
@@ -181,10 +184,11 @@ impl NetworkCounts {
     }
 }
 
+/// The `q` quantile of latencies in 0.1 µs, in µs.
 fn percentile(sorted: &[u32], q: f64) -> f64 {
     sorted
         .get(((sorted.len() as f64 * q) as usize).min(sorted.len().saturating_sub(1)))
-        .map_or(0.0, |v| *v as f64 / 1e3)
+        .map_or(0.0, |v| *v as f64 / 10.0)
 }
 
 /// The reader of one rig's Zenoh streams: what the iceoryx2 reader is to the local recorder.
@@ -239,8 +243,9 @@ impl RemoteReader {
         }
         let bytes = sample.payload().to_bytes();
         if matches!(i, 0 | 1 | 2 | 5) && self.latencies.len() < LATENCIES_KEPT {
+            // In 0.1 µs: a u32 holds 7 minutes, a backlog's delays among them.
             self.latencies
-                .push(now.saturating_sub(h.bridge_in_ns).min(u32::MAX as u64) as u32);
+                .push((now.saturating_sub(h.bridge_in_ns) / 100).min(u32::MAX as u64) as u32);
         }
         if i == SNAPSHOT_STREAM {
             let Some(snap) = mcapfmt::decode_snapshot(&bytes) else {
@@ -413,12 +418,17 @@ pub(crate) fn feed(session: &zenoh::Session, rig: &RigName, stop: Arc<AtomicBool
     let thread = std::thread::Builder::new()
         .name(format!("zenoh-{name}"))
         .spawn(move || {
-            while !stop.load(Ordering::Relaxed) {
-                match reader.sub.recv_timeout(Duration::from_millis(50)) {
-                    Ok(Some(s)) => reader.take(&s),
-                    Ok(None) => {}
-                    Err(_) => break,
+            // Drained in batches, a millisecond apart: waking for each of a rig's 40 000
+            // messages a second cost more than taking them (docs/measurements.md).
+            'run: while !stop.load(Ordering::Relaxed) {
+                loop {
+                    match reader.sub.try_recv() {
+                        Ok(Some(s)) => reader.take(&s),
+                        Ok(None) => break,
+                        Err(_) => break 'run,
+                    }
                 }
+                std::thread::sleep(BATCH);
             }
             reader.finish()
         })?;
@@ -540,7 +550,7 @@ mod tests {
 
     #[test]
     fn percentiles_of_the_kept_latencies() {
-        let v: Vec<u32> = (1..=1000).map(|i| i * 1000).collect();
+        let v: Vec<u32> = (1..=1000).map(|i| i * 10).collect();
         assert_eq!(percentile(&v, 0.5), 501.0);
         assert_eq!(percentile(&v, 0.99), 991.0);
         assert_eq!(percentile(&v, 1.0), 1000.0);
