@@ -233,7 +233,7 @@ fn synthetic_rig(endpoint: &str, name: &str, stop: &AtomicBool, out: &Published)
             continue;
         }
         for (i, p) in &pubs {
-            if *i == 4 && n % 1000 != 0 {
+            if *i == 4 && !n.is_multiple_of(1000) {
                 continue;
             }
             let t_ns = n * 100_000;
