@@ -111,11 +111,18 @@ fn the_units_pass_systemd_analyze_verify() {
     let units = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/systemd");
     let bin_dir = bin("rigd").parent().unwrap().to_str().unwrap().to_owned();
     let mut paths = Vec::new();
-    for unit in ["rigd", "rig-daq", "rig-foxglove"] {
-        let text = std::fs::read_to_string(format!("{units}/{unit}@.service")).unwrap();
+    for unit in [
+        "rigd@",
+        "rig-daq@",
+        "rig-foxglove@",
+        "rig-bridge@",
+        "rig-zenoh-router",
+    ] {
+        let text = std::fs::read_to_string(format!("{units}/{unit}.service")).unwrap();
         // The units name the installed binaries; here they are the ones just built.
         let text = text.replace("/usr/local/bin", &bin_dir);
-        paths.push(rig.write(&format!("{unit}@bench.service"), &text));
+        let instance = if unit.ends_with('@') { "bench" } else { "" };
+        paths.push(rig.write(&format!("{unit}{instance}.service"), &text));
     }
     let out = Command::new("systemd-analyze")
         .arg("verify")
