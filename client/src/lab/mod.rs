@@ -32,7 +32,7 @@ pub struct ZenohArgs {
     #[arg(long, value_name = "ENDPOINT", global = true)]
     pub zenoh: Option<String>,
     /// A Zenoh configuration file (JSON5): user/password under transport/auth/usrpwd, TLS,
-    /// timeouts; deploy/zenoh/ has examples. --zenoh adds to its connect endpoints.
+    /// timeouts; deploy/zenoh/ has examples. --zenoh names the router it connects to.
     #[arg(long, value_name = "FILE", global = true, requires = "zenoh")]
     pub zenoh_config: Option<PathBuf>,
 }
