@@ -162,13 +162,39 @@ fn operator(
     Ok(())
 }
 
-/// The lab's Zenoh session, if --zenoh was given.
+/// Why a subcommand refuses --zenoh.
+const OVER_ZENOH: &str = "--zenoh works with fleet, monitor, record, status, arm, disarm, \
+                          reset, mode, set and get; the others run on the rig's PC (without \
+                          --zenoh)";
+
+/// The lab's Zenoh session, if --zenoh was given (and the subcommand works over Zenoh: the
+/// others are refused before any connection is tried).
 fn zenoh_session(cli: &Cli) -> Result<Option<zenoh::Session>> {
-    cli.zenoh
-        .zenoh
-        .as_deref()
-        .map(|e| lab::open(e, cli.zenoh.zenoh_config.as_deref(), lab::Role::Client))
-        .transpose()
+    let Some(endpoint) = cli.zenoh.zenoh.as_deref() else {
+        return Ok(None);
+    };
+    let over_zenoh = matches!(
+        cli.command,
+        Cmd::Fleet(_)
+            | Cmd::Monitor { .. }
+            | Cmd::Record { .. }
+            | Cmd::Status { .. }
+            | Cmd::Arm {}
+            | Cmd::Disarm {}
+            | Cmd::Reset {}
+            | Cmd::Mode { .. }
+            | Cmd::Set { .. }
+            | Cmd::Get { .. }
+    );
+    if !over_zenoh {
+        bail!("{OVER_ZENOH}");
+    }
+    lab::open(
+        endpoint,
+        cli.zenoh.zenoh_config.as_deref(),
+        lab::Role::Client,
+    )
+    .map(Some)
 }
 
 fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
@@ -322,10 +348,7 @@ fn run_zenoh(cli: &Cli, session: &zenoh::Session) -> Result<()> {
         Cmd::Mode { mode } => operator(cli, Some(session), "mode", Some(mode)),
         Cmd::Set { assignment } => operator(cli, Some(session), "set", Some(assignment)),
         Cmd::Get { key } => operator(cli, Some(session), "get", Some(key)),
-        _ => bail!(
-            "--zenoh works with fleet, monitor, record, status, arm, disarm, reset, mode, set \
-             and get; the others run on the rig's PC (without --zenoh)"
-        ),
+        _ => bail!("{OVER_ZENOH}"),
     }
 }
 

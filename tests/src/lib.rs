@@ -430,6 +430,21 @@ impl Rig {
         &mut self.procs[i]
     }
 
+    /// Waits until process `i`'s log (stderr) holds `text`; fails the test with the rig's
+    /// logs if it ends first or `within` passes.
+    pub fn wait_for_log(&mut self, i: usize, text: &str, within: Duration) {
+        let t = Instant::now();
+        while !self.procs[i].stderr_text().contains(text) {
+            assert!(
+                t.elapsed() < within && self.procs[i].is_running(),
+                "{} never said {text:?}: {}",
+                self.procs[i].name,
+                self.logs()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
     /// Starts rigd on this rig; waits until its control server answers.
     pub fn rigd(&mut self, extra: &[&str]) -> usize {
         self.rigd_env(extra, &[])

@@ -29,15 +29,7 @@ fn router(lab: &mut Rig, endpoint: &str, config: Option<&Path>) -> usize {
         args.extend(["--router-config", c.to_str().unwrap()]);
     }
     let i = lab.spawn("router", "rig-bridge", &args, &[]);
-    let t = Instant::now();
-    while !lab.proc(i).stderr_text().contains("listening on") {
-        assert!(
-            t.elapsed() < Duration::from_secs(20) && lab.proc(i).is_running(),
-            "the router did not start: {}",
-            lab.logs()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    lab.wait_for_log(i, "listening on", Duration::from_secs(20));
     i
 }
 
@@ -48,15 +40,7 @@ fn bridge(rig: &mut Rig, endpoint: &str, extra: &[&str]) -> usize {
     let mut args = vec!["--rig", &name, "--zenoh", endpoint, "--json"];
     args.extend_from_slice(extra);
     let i = rig.spawn("bridge", "rig-bridge", &args, &[]);
-    let t = Instant::now();
-    while !rig.proc(i).stderr_text().contains("rigd found") {
-        assert!(
-            t.elapsed() < Duration::from_secs(20) && rig.proc(i).is_running(),
-            "the bridge did not find rigd: {}",
-            rig.logs()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    rig.wait_for_log(i, "rigd found", Duration::from_secs(20));
     i
 }
 

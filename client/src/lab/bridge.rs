@@ -159,6 +159,7 @@ pub fn run(a: &BridgeArgs) -> Result<()> {
         }
         None => {
             let endpoint = a.zenoh.zenoh.as_deref().unwrap_or_default();
+            super::check_endpoint(endpoint)?;
             rig_runtime::say!(
                 "rig-bridge: connecting to the Zenoh router at {endpoint} (waiting for it as \
                  long as it takes)"

@@ -69,15 +69,7 @@ fn router(lab: &mut Rig, endpoint: &str) -> usize {
 }
 
 fn wait_for(rig: &mut Rig, i: usize, text: &str) {
-    let t = Instant::now();
-    while !rig.proc(i).stderr_text().contains(text) {
-        assert!(
-            t.elapsed() < Duration::from_secs(30) && rig.proc(i).is_running(),
-            "no {text:?}: {}",
-            rig.logs()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    rig.wait_for_log(i, text, Duration::from_secs(30));
 }
 
 /// CPU of a process over a window: the share of one core.
