@@ -162,6 +162,19 @@ fn operator(
     Ok(())
 }
 
+/// The operator command of a subcommand (its name and argument), if it is one.
+fn operator_of(cmd: &Cmd) -> Option<(&'static str, Option<&str>)> {
+    Some(match cmd {
+        Cmd::Arm {} => ("arm", None),
+        Cmd::Disarm {} => ("disarm", None),
+        Cmd::Reset {} => ("reset", None),
+        Cmd::Mode { mode } => ("mode", Some(mode.as_str())),
+        Cmd::Set { assignment } => ("set", Some(assignment.as_str())),
+        Cmd::Get { key } => ("get", Some(key.as_str())),
+        _ => return None,
+    })
+}
+
 /// Why a subcommand refuses --zenoh.
 const OVER_ZENOH: &str = "--zenoh works with fleet, monitor, record, status, arm, disarm, \
                           reset, mode, set and get; the others run on the rig's PC (without \
@@ -173,19 +186,11 @@ fn zenoh_session(cli: &Cli) -> Result<Option<zenoh::Session>> {
     let Some(endpoint) = cli.zenoh.zenoh.as_deref() else {
         return Ok(None);
     };
-    let over_zenoh = matches!(
-        cli.command,
-        Cmd::Fleet(_)
-            | Cmd::Monitor { .. }
-            | Cmd::Record { .. }
-            | Cmd::Status { .. }
-            | Cmd::Arm {}
-            | Cmd::Disarm {}
-            | Cmd::Reset {}
-            | Cmd::Mode { .. }
-            | Cmd::Set { .. }
-            | Cmd::Get { .. }
-    );
+    let over_zenoh = operator_of(&cli.command).is_some()
+        || matches!(
+            cli.command,
+            Cmd::Fleet(_) | Cmd::Monitor { .. } | Cmd::Record { .. } | Cmd::Status { .. }
+        );
     if !over_zenoh {
         bail!("{OVER_ZENOH}");
     }
@@ -269,7 +274,11 @@ fn events(rig: &RigName, follow: bool, alarms: bool) -> Result<()> {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    if let Some(session) = zenoh_session(&cli)? {
+    let session = zenoh_session(&cli)?;
+    if let Some((command, arg)) = operator_of(&cli.command) {
+        return operator(&cli, session.as_ref(), command, arg);
+    }
+    if let Some(session) = session {
         return run_zenoh(&cli, &session);
     }
     match &cli.command {
@@ -278,12 +287,12 @@ fn run(cli: Cli) -> Result<()> {
             let r = Ctl::connect(&rig_name(&cli.rig)?)?.op(ControlOp::GetStatus)?;
             print_status(&cli.rig, &r.status, *json)
         }
-        Cmd::Arm {} => operator(&cli, None, "arm", None),
-        Cmd::Disarm {} => operator(&cli, None, "disarm", None),
-        Cmd::Reset {} => operator(&cli, None, "reset", None),
-        Cmd::Mode { mode } => operator(&cli, None, "mode", Some(mode)),
-        Cmd::Set { assignment } => operator(&cli, None, "set", Some(assignment)),
-        Cmd::Get { key } => operator(&cli, None, "get", Some(key)),
+        Cmd::Arm {}
+        | Cmd::Disarm {}
+        | Cmd::Reset {}
+        | Cmd::Mode { .. }
+        | Cmd::Set { .. }
+        | Cmd::Get { .. } => unreachable!("operator commands are sent before this match"),
         Cmd::Fleet(_) => bail!(
             "fleet lists the lab's rigs on Zenoh: give --zenoh ENDPOINT (the lab's router, e.g. \
              tcp/192.168.1.10:7447)"
@@ -342,12 +351,6 @@ fn run_zenoh(cli: &Cli, session: &zenoh::Session) -> Result<()> {
             let s = lab::fleet::latest_status(session, &cli.rig)?;
             print_status(&cli.rig, &s, *json)
         }
-        Cmd::Arm {} => operator(cli, Some(session), "arm", None),
-        Cmd::Disarm {} => operator(cli, Some(session), "disarm", None),
-        Cmd::Reset {} => operator(cli, Some(session), "reset", None),
-        Cmd::Mode { mode } => operator(cli, Some(session), "mode", Some(mode)),
-        Cmd::Set { assignment } => operator(cli, Some(session), "set", Some(assignment)),
-        Cmd::Get { key } => operator(cli, Some(session), "get", Some(key)),
         _ => bail!("{OVER_ZENOH}"),
     }
 }

@@ -321,18 +321,28 @@ impl State {
 }
 
 pub fn run(rig: &RigName, a: &MonitorArgs) -> Result<()> {
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        // SIGINT, SIGTERM and SIGHUP (the terminal closed) end the monitor; a second one
-        // ends it at once, whatever it is doing.
-        let _ = ctrlc::set_handler(move || {
-            if s.swap(true, std::sync::atomic::Ordering::Relaxed) {
-                std::process::exit(130);
-            }
-        });
-    }
+    let stop = stop_on_signals();
     run_with_stop(rig, a, stop.clone(), stop)
+}
+
+/// SIGINT, SIGTERM and SIGHUP (the terminal closed) end the monitor; a second one ends it
+/// at once, whatever it is doing.
+fn stop_on_signals() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let s = stop.clone();
+    let _ = ctrlc::set_handler(move || {
+        if s.swap(true, std::sync::atomic::Ordering::Relaxed) {
+            std::process::exit(130);
+        }
+    });
+    stop
+}
+
+fn check(a: &MonitorArgs) -> Result<()> {
+    if !(a.interval > 0.0 && a.window > 0.0) {
+        return Err(anyhow!("--interval and --window must be > 0"));
+    }
+    Ok(())
 }
 
 /// Waits up to `timeout` for input on the terminal; false on a timeout or a hang-up.
@@ -379,9 +389,7 @@ pub fn run_with_stop(
     done: std::sync::Arc<std::sync::atomic::AtomicBool>,
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
 ) -> Result<()> {
-    if !(a.interval > 0.0 && a.window > 0.0) {
-        return Err(anyhow!("--interval and --window must be > 0"));
-    }
+    check(a)?;
     let node = create_node(
         rig,
         &NodeOptions {
@@ -488,18 +496,8 @@ fn drive(
 pub fn run_zenoh(session: &zenoh::Session, rig: &RigName, a: &MonitorArgs) -> Result<()> {
     use crate::lab::{self, Header};
     use zenoh::Wait;
-    if !(a.interval > 0.0 && a.window > 0.0) {
-        return Err(anyhow!("--interval and --window must be > 0"));
-    }
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    {
-        let s = stop.clone();
-        let _ = ctrlc::set_handler(move || {
-            if s.swap(true, std::sync::atomic::Ordering::Relaxed) {
-                std::process::exit(130);
-            }
-        });
-    }
+    check(a)?;
+    let stop = stop_on_signals();
     let name = rig.as_str();
     let subscribe = |suffix: &str| {
         session

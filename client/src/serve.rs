@@ -49,19 +49,25 @@ pub struct ServeArgs {
 
 /// `HOST:PORT` (`[::1]:8765` for IPv6) as the server binds it.
 pub fn parse_listen(text: &str) -> Result<(String, u16)> {
-    let (host, port) = text
-        .rsplit_once(':')
-        .with_context(|| format!("--foxglove {text:?}: write HOST:PORT, e.g. 127.0.0.1:8765"))?;
+    parse_host_port(&format!("--foxglove {text:?}"), text, "127.0.0.1:8765")
+}
+
+/// `HOST:PORT` (`[::1]:PORT` for IPv6) as a user types it, for `what` (the option and its
+/// value, in the errors, with `example`).
+pub(crate) fn parse_host_port(what: &str, text: &str, example: &str) -> Result<(String, u16)> {
+    let (host, port) = text.rsplit_once(':').with_context(|| {
+        format!("{what}: write HOST:PORT, e.g. {example} (the port is missing)")
+    })?;
     let host = host
         .strip_prefix('[')
         .and_then(|h| h.strip_suffix(']'))
         .unwrap_or(host);
     if host.is_empty() || host.contains(char::is_whitespace) {
-        bail!("--foxglove {text:?}: the host is missing, e.g. 127.0.0.1:8765");
+        bail!("{what}: the host is missing: write HOST:PORT, e.g. {example}");
     }
-    let port = port
-        .parse::<u16>()
-        .with_context(|| format!("--foxglove {text:?}: the port must be 0..65535"))?;
+    let port = port.parse::<u16>().with_context(|| {
+        format!("{what}: the port must be 0..65535 (HOST:PORT, e.g. {example})")
+    })?;
     Ok((host.to_string(), port))
 }
 
@@ -84,6 +90,12 @@ pub struct Decimate {
 /// telemetry, truth.
 const PER_SAMPLE: [bool; 7] = [true, true, true, false, false, true, false];
 
+/// Whether stream `i` has one message per sample (false for any index past the seven, the
+/// snapshots').
+pub(crate) fn per_sample(i: usize) -> bool {
+    PER_SAMPLE.get(i).copied().unwrap_or(false)
+}
+
 impl Decimate {
     pub fn new(every: u32) -> Self {
         Self {
@@ -94,7 +106,7 @@ impl Decimate {
 
     /// Whether this message of `stream` is forwarded.
     pub fn keep(&mut self, stream: usize) -> bool {
-        if !PER_SAMPLE[stream] {
+        if !per_sample(stream) {
             return true;
         }
         let n = self.seen[stream];

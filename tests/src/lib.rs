@@ -445,6 +445,18 @@ impl Rig {
         }
     }
 
+    /// Starts a lab's Zenoh router (`rig-bridge --router`) on `endpoint`, with `config` (its
+    /// access control) if given; returns its index once it listens.
+    pub fn zenoh_router(&mut self, endpoint: &str, config: Option<&std::path::Path>) -> usize {
+        let mut args = vec!["--router", endpoint];
+        if let Some(c) = config {
+            args.extend(["--router-config", c.to_str().expect("UTF-8 path")]);
+        }
+        let i = self.spawn("router", "rig-bridge", &args, &[]);
+        self.wait_for_log(i, "listening on", Duration::from_secs(30));
+        i
+    }
+
     /// Starts rigd on this rig; waits until its control server answers.
     pub fn rigd(&mut self, extra: &[&str]) -> usize {
         self.rigd_env(extra, &[])
@@ -626,6 +638,14 @@ impl Drop for Rig {
             let _ = std::fs::remove_dir_all(&self.dir);
         }
     }
+}
+
+/// A loopback TCP port nobody listens on now (for a test's Zenoh router).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
 }
 
 /// Runs a command to completion with a timeout (then kills it).

@@ -3,7 +3,6 @@
 //! commands through the router. The tests of this file run one at a time: their plants pace
 //! in real time and each holds the machine's two cores.
 
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -12,26 +11,6 @@ use rig_tests::{Rig, run_with_timeout};
 use serde_json::Value;
 
 static SERIAL: Mutex<()> = Mutex::new(());
-
-/// A loopback TCP port nobody listens on now.
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port()
-}
-
-/// Starts the lab's router on `endpoint` (with `config`: its access control); returns its
-/// index once it listens.
-fn router(lab: &mut Rig, endpoint: &str, config: Option<&Path>) -> usize {
-    let mut args = vec!["--router", endpoint];
-    if let Some(c) = config {
-        args.extend(["--router-config", c.to_str().unwrap()]);
-    }
-    let i = lab.spawn("router", "rig-bridge", &args, &[]);
-    lab.wait_for_log(i, "listening on", Duration::from_secs(20));
-    i
-}
 
 /// Starts the rig's rig-bridge to `endpoint` with `extra` arguments; returns its index once
 /// it has found rigd.
@@ -160,9 +139,9 @@ fn last_telemetry_ns(file: &Path) -> u64 {
 #[test]
 fn a_lab_of_two_rigs_is_listed_recorded_without_a_gap_and_rides_out_router_and_rigd_restarts() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = format!("tcp/127.0.0.1:{}", rig_tests::free_port());
     let mut lab = Rig::new("zenohlab");
-    let mut router_i = router(&mut lab, &endpoint, None);
+    let mut router_i = lab.zenoh_router(&endpoint, None);
     let mut rigs = [Rig::new("zenoha"), Rig::new("zenohb")];
     for rig in &mut rigs {
         rig.rigd(&[]);
@@ -247,7 +226,7 @@ fn a_lab_of_two_rigs_is_listed_recorded_without_a_gap_and_rides_out_router_and_r
     lab.proc(router_i).signal(libc::SIGKILL);
     let _ = lab.wait(router_i, Duration::from_secs(5));
     std::thread::sleep(Duration::from_secs(2));
-    router_i = router(&mut lab, &endpoint, None);
+    router_i = lab.zenoh_router(&endpoint, None);
     let f = fleet_with(&endpoint, None, &names, true, Duration::from_secs(15));
     assert_eq!(f["count"], 2, "the fleet after the router came back: {f:#}");
     std::thread::sleep(Duration::from_secs(2));
@@ -355,12 +334,12 @@ fn deploy_config(lab: &Rig, file: &str) -> PathBuf {
 #[test]
 fn commands_through_zenoh_pass_only_whom_the_router_admits_and_are_logged_with_the_caller() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = format!("tcp/127.0.0.1:{}", rig_tests::free_port());
     let mut lab = Rig::new("zenohacl");
     let router_cfg = deploy_config(&lab, "router.json5");
     let [bridge_cfg, desk, alice] =
         ["bridge.json5", "desk.json5", "alice.json5"].map(|f| deploy_config(&lab, f));
-    let router_i = router(&mut lab, &endpoint, Some(&router_cfg));
+    let router_i = lab.zenoh_router(&endpoint, Some(&router_cfg));
     let mut ctl = Rig::new("zenohctl");
     ctl.rigd(&[]);
     let ctl_bridge = bridge(

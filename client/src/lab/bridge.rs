@@ -16,7 +16,7 @@
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
@@ -31,7 +31,7 @@ use zenoh::qos::{CongestionControl, Priority};
 use super::{BRIDGE_EVENTS, Header, Role, SNAPSHOT_STREAM, STREAM_COUNT, ZenohArgs};
 use crate::mcapfmt::{self, decode};
 use crate::record::{Feed, Msg, Snap};
-use crate::serve::Decimate;
+use crate::serve::{Decimate, per_sample};
 
 #[derive(Debug, Clone, clap::Parser)]
 #[command(
@@ -93,7 +93,7 @@ const RIGD_SILENT: Duration = Duration::from_secs(1);
 const WATCH_EVERY: Duration = Duration::from_millis(100);
 
 /// What the queryables answer from: the latest status, the events since rigd started, the
-/// bridge's own events and counters. Written by the forwarding loop, read by the queryables'
+/// bridge's own events and state. Written by the forwarding loop, read by the queryables'
 /// callbacks (a query waits for a lock held for a copy, never for the network).
 struct Shared {
     status: Option<(Vec<u8>, Header, Instant)>,
@@ -101,8 +101,11 @@ struct Shared {
     bridge_events: VecDeque<Value>,
     rigd: RigdState,
     router_connected: bool,
-    published: [u64; STREAM_COUNT],
 }
+
+/// Each stream's next number, which is also how many of its messages went out: the
+/// forwarding loop counts, the bridge's state query reads (no lock per message).
+type Numbers = [AtomicU64; STREAM_COUNT];
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum RigdState {
@@ -227,7 +230,7 @@ fn last_of(query: &zenoh::query::Query) -> Option<usize> {
         .and_then(|v| v.parse::<usize>().ok())
 }
 
-fn state_json(s: &Shared, rig: &RigName, a: &BridgeArgs, session: u64) -> Value {
+fn state_json(s: &Shared, numbers: &Numbers, rig: &RigName, a: &BridgeArgs, session: u64) -> Value {
     json!({
         "rig": rig.as_str(),
         "session": session,
@@ -239,7 +242,7 @@ fn state_json(s: &Shared, rig: &RigName, a: &BridgeArgs, session: u64) -> Value 
         "router_connected": s.router_connected,
         "decimate": a.decimate,
         "control": a.allow_control,
-        "published": (0..STREAM_COUNT).map(|i| (super::suffix(i).to_string(), json!(s.published[i]))).collect::<serde_json::Map<_, _>>(),
+        "published": (0..STREAM_COUNT).map(|i| (super::suffix(i).to_string(), json!(numbers[i].load(Ordering::Relaxed)))).collect::<serde_json::Map<_, _>>(),
     })
 }
 
@@ -256,7 +259,6 @@ fn bridge(
     let declare = |e: zenoh::Error, what: &str| anyhow!("cannot declare {what}: {e}");
     let publishers: Vec<zenoh::pubsub::Publisher<'static>> = (0..STREAM_COUNT)
         .map(|i| {
-            let per_sample = matches!(i, 0 | 1 | 2 | 5);
             session
                 .declare_publisher(super::key(name, super::suffix(i)))
                 .encoding(super::encoding(i))
@@ -264,7 +266,7 @@ fn bridge(
                 // queue and then its iceoryx2 buffers take it, and what is lost shows in the
                 // payloads' own numbers. Nothing is discarded unseen.
                 .congestion_control(CongestionControl::Block)
-                .priority(if per_sample {
+                .priority(if per_sample(i) {
                     Priority::Data
                 } else {
                     Priority::DataHigh
@@ -290,8 +292,8 @@ fn bridge(
         bridge_events: VecDeque::new(),
         rigd: RigdState::NeverSeen,
         router_connected: true,
-        published: [0; STREAM_COUNT],
     }));
+    let numbers: Arc<Numbers> = Arc::new(std::array::from_fn(|_| AtomicU64::new(0)));
     let status_key = super::key(name, "status");
     let _status_q = {
         let (shared, key) = (shared.clone(), status_key.clone());
@@ -345,13 +347,19 @@ fn bridge(
     };
     let bridge_key = super::key(name, BRIDGE_EVENTS);
     let _bridge_q = {
-        let (shared, key, a2, rig2) = (shared.clone(), bridge_key.clone(), a.clone(), rig.clone());
+        let (shared, numbers, key, a2, rig2) = (
+            shared.clone(),
+            numbers.clone(),
+            bridge_key.clone(),
+            a.clone(),
+            rig.clone(),
+        );
         session
             .declare_queryable(&bridge_key)
             .callback(move |q| {
                 let v = {
                     let s = shared.lock().unwrap_or_else(|e| e.into_inner());
-                    let mut v = state_json(&s, &rig2, &a2, id);
+                    let mut v = state_json(&s, &numbers, &rig2, &a2, id);
                     let skip = last_of(&q).map_or(0, |n| s.bridge_events.len().saturating_sub(n));
                     v["events"] = s.bridge_events.iter().skip(skip).cloned().collect();
                     v
@@ -388,7 +396,7 @@ fn bridge(
     let mut fwd = Forward {
         publishers: &publishers,
         shared: &shared,
-        seq: [0; STREAM_COUNT],
+        seq: &numbers,
         decimate: Decimate::new(a.decimate),
         session: id,
         buf: Vec::new(),
@@ -432,18 +440,19 @@ fn bridge(
         watched = Instant::now();
         // rigd: silent when its 10 Hz status has stopped for a second.
         let silent_for = {
-            let s = shared.lock().unwrap_or_else(|e| e.into_inner());
+            let mut s = shared.lock().unwrap_or_else(|e| e.into_inner());
             match (&s.status, s.rigd) {
                 (Some((_, _, at)), RigdState::Running) if at.elapsed() > RIGD_SILENT => {
-                    Some(at.elapsed())
+                    let d = at.elapsed();
+                    s.rigd = RigdState::Silent {
+                        since: Instant::now() - d,
+                    };
+                    Some(d)
                 }
                 _ => None,
             }
         };
         if let Some(d) = silent_for {
-            shared.lock().unwrap_or_else(|e| e.into_inner()).rigd = RigdState::Silent {
-                since: Instant::now() - d,
-            };
             bridge_event(
                 &shared,
                 &bridge_pub,
@@ -512,7 +521,8 @@ fn bridge(
         c.join();
     }
     let elapsed = started.elapsed().as_secs_f64();
-    let published = fwd.seq;
+    let published: [u64; STREAM_COUNT] =
+        std::array::from_fn(|i| numbers[i].load(Ordering::Relaxed));
     rig_runtime::say!(
         "rig-bridge {name}: {elapsed:.1} s, telemetry {} received, {} published; events {}; \
          snapshots {}",
@@ -539,14 +549,14 @@ fn bridge(
     }))
 }
 
-/// The forwarding loop's state: the publishers, each stream's next number, the decimation.
 /// How long the bridge lets the rig's messages gather before it publishes them.
 const BATCH: Duration = Duration::from_millis(1);
 
+/// The forwarding loop's state: the publishers, each stream's next number, the decimation.
 struct Forward<'a> {
     publishers: &'a [zenoh::pubsub::Publisher<'static>],
     shared: &'a Mutex<Shared>,
-    seq: [u64; STREAM_COUNT],
+    seq: &'a Numbers,
     decimate: Decimate,
     session: u64,
     buf: Vec<u8>,
@@ -557,19 +567,17 @@ struct Forward<'a> {
 
 impl Forward<'_> {
     fn total(&self) -> u64 {
-        self.seq.iter().sum()
+        self.seq.iter().map(|n| n.load(Ordering::Relaxed)).sum()
     }
 
     fn header(&mut self, i: usize, log_time: u64, bridge_in_ns: u64) -> Header {
-        let h = Header {
+        Header {
             session: self.session,
-            seq: self.seq[i],
+            seq: self.seq[i].fetch_add(1, Ordering::Relaxed),
             log_time,
             bridge_in_ns,
             age_ns: 0,
-        };
-        self.seq[i] += 1;
-        h
+        }
     }
 
     fn put(&self, i: usize, bytes: &[u8], h: &Header) {
@@ -586,69 +594,71 @@ impl Forward<'_> {
         }
         let h = self.header(m.stream, m.log_time, m.publish_time);
         self.put(m.stream, m.cdr(), &h);
-        let mut events = Vec::new();
-        {
-            let mut s = self.shared.lock().unwrap_or_else(|e| e.into_inner());
-            s.published[m.stream] += 1;
-            match m.stream {
-                3 => {
-                    if let Some(e) = decode::<Event>(m.cdr()) {
-                        if self.last_event_seq.is_some_and(|l| e.seq < l) {
-                            // rigd's events started again from 0: a new rigd.
-                            s.events.clear();
-                        }
-                        self.last_event_seq = Some(e.seq);
-                    }
-                    if s.events.len() == EVENTS_KEPT {
-                        s.events.pop_front();
-                    }
-                    s.events.push_back((m.cdr().to_vec(), h));
-                }
-                4 => {
-                    let status = decode::<RigStatus>(m.cdr());
-                    s.status = Some((m.cdr().to_vec(), h, Instant::now()));
-                    let uptime = status.map(|st| st.uptime_s);
-                    let restarted =
-                        matches!((self.last_uptime, uptime), (Some(l), Some(u)) if u < l);
-                    self.last_uptime = uptime.or(self.last_uptime);
-                    match s.rigd {
-                        RigdState::NeverSeen => {
-                            s.rigd = RigdState::Running;
-                            events.push((
-                                "rigd-found",
-                                "rigd found: its streams are published".to_string(),
-                            ));
-                        }
-                        RigdState::Silent { since } => {
-                            s.rigd = RigdState::Running;
-                            events.push(if restarted {
-                                ("rigd-restarted", format!(
-                                    "rigd restarted (silent {:.1} s, its uptime started again); \
-                                     the bridge follows it",
-                                    since.elapsed().as_secs_f64()
-                                ))
-                            } else {
-                                ("rigd-back", format!(
-                                    "rigd back after {:.1} s of silence",
-                                    since.elapsed().as_secs_f64()
-                                ))
-                            });
-                        }
-                        RigdState::Running if restarted => {
-                            events.push((
-                                "rigd-restarted",
-                                "rigd restarted (its uptime started again); the bridge follows it"
-                                    .to_string(),
-                            ));
-                        }
-                        RigdState::Running => {}
-                    }
-                }
-                _ => {}
+        // Only the events and the status are kept for the queries: the per-sample streams
+        // take no lock.
+        let said = match m.stream {
+            3 => {
+                self.event(m.cdr(), h);
+                None
             }
-        }
-        for (kind, text) in events {
+            4 => self.status(m.cdr(), h),
+            _ => None,
+        };
+        if let Some((kind, text)) = said {
             bridge_event(self.shared, bridge_pub, rig, kind, text);
+        }
+    }
+
+    /// An event of rigd's, kept for the events query.
+    fn event(&mut self, cdr: &[u8], h: Header) {
+        let mut s = self.shared.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(e) = decode::<Event>(cdr) {
+            if self.last_event_seq.is_some_and(|l| e.seq < l) {
+                // rigd's events started again from 0: a new rigd.
+                s.events.clear();
+            }
+            self.last_event_seq = Some(e.seq);
+        }
+        if s.events.len() == EVENTS_KEPT {
+            s.events.pop_front();
+        }
+        s.events.push_back((cdr.to_vec(), h));
+    }
+
+    /// rigd's status, kept for the status query; the bridge event it makes, if any (rigd
+    /// found, back after a silence, restarted).
+    fn status(&mut self, cdr: &[u8], h: Header) -> Option<(&'static str, String)> {
+        let uptime = decode::<RigStatus>(cdr).map(|st| st.uptime_s);
+        let restarted = matches!((self.last_uptime, uptime), (Some(l), Some(u)) if u < l);
+        self.last_uptime = uptime.or(self.last_uptime);
+        let mut s = self.shared.lock().unwrap_or_else(|e| e.into_inner());
+        s.status = Some((cdr.to_vec(), h, Instant::now()));
+        let was = std::mem::replace(&mut s.rigd, RigdState::Running);
+        match was {
+            RigdState::NeverSeen => Some((
+                "rigd-found",
+                "rigd found: its streams are published".to_string(),
+            )),
+            RigdState::Silent { since } if restarted => Some((
+                "rigd-restarted",
+                format!(
+                    "rigd restarted (silent {:.1} s, its uptime started again); the bridge \
+                     follows it",
+                    since.elapsed().as_secs_f64()
+                ),
+            )),
+            RigdState::Silent { since } => Some((
+                "rigd-back",
+                format!(
+                    "rigd back after {:.1} s of silence",
+                    since.elapsed().as_secs_f64()
+                ),
+            )),
+            RigdState::Running if restarted => Some((
+                "rigd-restarted",
+                "rigd restarted (its uptime started again); the bridge follows it".to_string(),
+            )),
+            RigdState::Running => None,
         }
     }
 
@@ -658,9 +668,5 @@ impl Forward<'_> {
         let bytes = std::mem::take(&mut self.buf);
         self.put(SNAPSHOT_STREAM, &bytes, &h);
         self.buf = bytes;
-        self.shared
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .published[SNAPSHOT_STREAM] += 1;
     }
 }

@@ -79,9 +79,8 @@ pub fn rig_json(session: &zenoh::Session, rig: &str) -> Value {
     match ask(session, &super::key(rig, "status")) {
         Ok(Some((bytes, h))) => match decode::<RigStatus>(&bytes) {
             Some(s) => {
-                let mut st = crate::status_json(rig, &s);
+                let st = crate::status_json(rig, &s);
                 let age = h.map_or(0.0, |h| h.age_ns as f64 * 1e-9);
-                st["age_s"] = age.into();
                 v["status"] = json!({
                     "stage": st["stage"],
                     "mode": st["mode"],

@@ -17,7 +17,7 @@ pub mod remote;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
 use rig_protocol::RigName;
 use zenoh::Wait;
 
@@ -243,13 +243,12 @@ pub fn check_endpoint(endpoint: &str) -> Result<()> {
              docs/operating.md, A lab of rigs, says why)"
         );
     }
-    let (host, port) = addr
-        .rsplit_once(':')
-        .with_context(|| format!("Zenoh endpoint {endpoint:?}: the port is missing"))?;
-    if host.is_empty() || port.parse::<u16>().is_err() {
-        bail!("Zenoh endpoint {endpoint:?}: write tcp/HOST:PORT with a port 0..65535");
-    }
-    Ok(())
+    crate::serve::parse_host_port(
+        &format!("Zenoh endpoint {endpoint:?}"),
+        addr,
+        "tcp/127.0.0.1:7447",
+    )
+    .map(drop)
 }
 
 /// A rig-name pattern as an operator writes it (`*`, `bench-*`, `*-left`, `bench-?` is not

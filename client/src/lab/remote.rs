@@ -242,7 +242,7 @@ impl RemoteReader {
             return;
         }
         let bytes = sample.payload().to_bytes();
-        if matches!(i, 0 | 1 | 2 | 5) && self.latencies.len() < LATENCIES_KEPT {
+        if crate::serve::per_sample(i) && self.latencies.len() < LATENCIES_KEPT {
             // In 0.1 µs: a u32 holds 7 minutes, a backlog's delays among them.
             self.latencies
                 .push((now.saturating_sub(h.bridge_in_ns) / 100).min(u32::MAX as u64) as u32);
@@ -274,12 +274,6 @@ impl RemoteReader {
     /// The bridge's events since the recording started that did not come live (a bridge
     /// says "the router is back" before the routes to its receivers are), from its query.
     fn missed_bridge_events(&mut self) {
-        let seen: std::collections::BTreeSet<u64> = self
-            .net
-            .bridge_events
-            .iter()
-            .filter_map(|e| serde_json::from_str::<Value>(e).ok()?["mono_ns"].as_u64())
-            .collect();
         let selector = format!("{}?last=1000", super::key(&self.rig, BRIDGE_EVENTS));
         let Ok(Some((bytes, _))) = super::fleet::ask(&self.session, &selector) else {
             return;
@@ -287,19 +281,19 @@ impl RemoteReader {
         let Ok(state) = serde_json::from_slice::<Value>(&bytes) else {
             return;
         };
+        let mono_of = |e: &Value| e["mono_ns"].as_u64().unwrap_or(0);
         let mut all: Vec<(u64, String)> = self
             .net
             .bridge_events
             .drain(..)
             .map(|e| {
-                let t = serde_json::from_str::<Value>(&e)
-                    .ok()
-                    .and_then(|v| v["mono_ns"].as_u64());
-                (t.unwrap_or(0), e)
+                let t = serde_json::from_str::<Value>(&e).map_or(0, |v| mono_of(&v));
+                (t, e)
             })
             .collect();
+        let seen: std::collections::BTreeSet<u64> = all.iter().map(|(t, _)| *t).collect();
         for e in state["events"].as_array().into_iter().flatten() {
-            let t = e["mono_ns"].as_u64().unwrap_or(0);
+            let t = mono_of(e);
             if t >= self.started_ns && !seen.contains(&t) {
                 all.push((t, e.to_string()));
             }

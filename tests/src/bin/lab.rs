@@ -16,7 +16,6 @@
 //! [--rigs LIST] [--json]`. Every process shares the machine's two cores with the others:
 //! on a lab's network, each bridge has its rig's PC to itself (docs/measurements.md).
 
-use std::net::TcpListener;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
@@ -54,23 +53,8 @@ fn loopback_bytes() -> u64 {
         .unwrap_or(0)
 }
 
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port()
-}
-
-/// Starts a router on `endpoint` in `lab`; its index once it listens.
-fn router(lab: &mut Rig, endpoint: &str) -> usize {
-    let i = lab.spawn("router", "rig-bridge", &["--router", endpoint], &[]);
-    wait_for(lab, i, "listening on");
-    i
-}
-
-fn wait_for(rig: &mut Rig, i: usize, text: &str) {
-    rig.wait_for_log(i, text, Duration::from_secs(30));
-}
+/// How long a process may take to say it has started.
+const START: Duration = Duration::from_secs(30);
 
 /// CPU of a process over a window: the share of one core.
 struct Cpu {
@@ -93,9 +77,9 @@ impl Cpu {
 
 /// One real rig through the router into the recorder, with `--decimate d`.
 fn real_rig(seconds: f64, d: u32) -> Value {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = format!("tcp/127.0.0.1:{}", rig_tests::free_port());
     let mut lab = Rig::new("labbench");
-    let r = router(&mut lab, &endpoint);
+    let r = lab.zenoh_router(&endpoint, None);
     let mut rig = Rig::new("labrig");
     let name = rig.name.clone();
     rig.rigd(&[]);
@@ -108,7 +92,7 @@ fn real_rig(seconds: f64, d: u32) -> Value {
         &["--rig", &name, "--zenoh", &endpoint, "--decimate", &dec],
         &[],
     );
-    wait_for(&mut rig, b, "rigd found");
+    rig.wait_for_log(b, "rigd found", START);
     std::thread::sleep(Duration::from_secs(2));
 
     // The archive: everything.
@@ -131,7 +115,7 @@ fn real_rig(seconds: f64, d: u32) -> Value {
         ],
         &[],
     );
-    wait_for(&mut lab, rec, "recording rig");
+    lab.wait_for_log(rec, "recording rig", START);
     let (bridge_pid, router_pid, rec_pid) =
         (rig.proc(b).pid(), lab.proc(r).pid(), lab.proc(rec).pid());
     let cpus = [bridge_pid, router_pid, rec_pid].map(Cpu::start);
@@ -291,9 +275,9 @@ fn synthetic_rig(endpoint: &str, name: &str, stop: &AtomicBool, out: &Published)
 
 /// `count` synthetic rigs through one router into one archive for `seconds`.
 fn synthetic(seconds: f64, count: usize) -> Value {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = format!("tcp/127.0.0.1:{}", rig_tests::free_port());
     let mut lab = Rig::new("labsyn");
-    let r = router(&mut lab, &endpoint);
+    let r = lab.zenoh_router(&endpoint, None);
     let prefix = format!("s{}x{count}", std::process::id());
     let names: Vec<String> = (0..count).map(|k| format!("{prefix}_{k}")).collect();
     let stop = AtomicBool::new(false);
