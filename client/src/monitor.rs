@@ -528,9 +528,9 @@ pub fn run_zenoh(session: &zenoh::Session, rig: &RigName, a: &MonitorArgs) -> Re
                 crate::mcapfmt::decode::<Telemetry>(&bytes),
                 Header::of(s.attachment()),
             ) {
-                let lost = numbers.lost + numbers.outage_missed;
+                let missed = numbers.missed();
                 numbers.arrived(h.session, h.seq);
-                st.skipped += numbers.lost + numbers.outage_missed - lost;
+                st.skipped += numbers.missed() - missed;
                 st.telemetry_sample(&t);
             }
         }

@@ -68,6 +68,11 @@ pub struct NetStream {
 }
 
 impl NetStream {
+    /// Every number missing so far, whatever the cause (loss, outage, reconnection).
+    pub fn missed(&self) -> u64 {
+        self.lost + self.outage_missed + self.reconnect_lost
+    }
+
     /// A sample numbered `seq` of bridge `session` arrived; false if it is late (already
     /// counted past), which the caller drops.
     pub fn arrived(&mut self, session: u64, seq: u64) -> bool {
@@ -535,6 +540,7 @@ mod tests {
         s.settling = true;
         assert!(s.arrived(1, 104));
         assert_eq!((s.lost, s.reconnect_lost), (3, 2), "the routes coming back");
+        assert_eq!(s.missed(), 3 + 86 + 2);
         s.settling = false;
         assert!(s.arrived(2, 0), "a new bridge numbers from 0");
         assert_eq!((s.bridge_restarts, s.lost), (1, 3));
